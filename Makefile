@@ -1,0 +1,31 @@
+# Set-up and main jobs. Each target creates .venv and installs the package into it first.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN     = $(VENV)/bin
+
+.PHONY: demo test lint bench clean
+
+$(BIN)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $@
+
+## the main job: the RPV design (full state, N = 25) and its report
+demo: $(BIN)/.installed
+	$(BIN)/mecc-nlp design rpv_lateral
+
+## the test suite
+test: $(BIN)/.installed
+	$(BIN)/python -m pytest
+
+lint: $(BIN)/.installed
+	$(BIN)/ruff check mecc_nlp scenarios tests benchmarks
+	$(BIN)/ruff format --check mecc_nlp scenarios tests benchmarks
+
+## the paper's Table 1 and Table 3 rows, NLP beside the gradient method (not part of the tests)
+bench: $(BIN)/.installed
+	$(BIN)/python benchmarks/paper_tables.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -1,0 +1,116 @@
+"""The expected cost of a gain, its gradient, and independent checks, by scipy.
+
+For a gain C, at design point i with closed loop ``Ac_i = A_i - B_i C H_i``:
+
+    S_i Ac_i + Ac_i^T S_i + Q + H_i^T C^T R C H_i = 0        (eq. 7)
+    L_i Ac_i^T + Ac_i L_i + X0 = 0                            (eq. 14)
+    J(C) = sum_i p_i Tr(S_i X0)                               (eq. 10, discrete)
+    dJ/dC = 2 sum_i p_i (R C H_i L_i H_i^T - B_i^T S_i L_i H_i^T)   (eq. 13)
+
+The Lyapunov equations are solved by scipy's Bartels-Stewart solver. Nothing
+here uses CasADi: these functions are the gradient method's engine and the
+independent verification of every NLP result.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_continuous_lyapunov
+
+from .problem import Problem
+
+
+def closed_loop_eigenvalues(problem: Problem, C: np.ndarray) -> np.ndarray:
+    """Closed-loop eigenvalues at every design point, N x n, each row sorted by real part."""
+    ev = np.linalg.eigvals(problem.closed_loop(C))
+    order = np.argsort(ev.real, axis=1, kind="stable")
+    return np.take_along_axis(ev, order, axis=1)
+
+
+def spectral_abscissa(problem: Problem, C: np.ndarray) -> np.ndarray:
+    """Largest real part of the closed-loop eigenvalues at every design point (N,)."""
+    return np.linalg.eigvals(problem.closed_loop(C)).real.max(axis=1)
+
+
+@dataclass
+class CostEvaluation:
+    """The cost of a gain at the design points."""
+
+    cost: float
+    per_point: np.ndarray  # (N,), inf where unstable
+    stable: np.ndarray  # (N,) bool
+    abscissa: np.ndarray  # (N,)
+    S: np.ndarray | None  # (N, n, n), NaN where unstable
+    L: np.ndarray | None
+    gradient: np.ndarray | None  # (m, m'), full matrix (free and fixed entries)
+
+
+def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: float = 0.0) -> CostEvaluation:
+    """Expected cost (and optionally the gradient, eq. 13) of the gain C.
+
+    Parameters
+    ----------
+    problem : Problem
+    C : ndarray, m x m'
+        The full gain (structural zeros included).
+    gradient : bool
+        Also solve eq. (14) and return dJ/dC.
+    shift : float
+        Evaluate the shifted plants ``A_i - shift * I`` instead (used by the
+        start-up homotopy); 0 is the problem as stated.
+    """
+    C = np.asarray(C, dtype=float)
+    N, n = problem.n_points, problem.n_states
+    Ac = problem.closed_loop(C) - shift * np.eye(n)
+    absc = np.linalg.eigvals(Ac).real.max(axis=1)
+    stable = absc < 0
+    per = np.full(N, np.inf)
+    S = np.full((N, n, n), np.nan)
+    L = np.full((N, n, n), np.nan) if gradient else None
+    RC = problem.R @ C
+    for i in np.flatnonzero(stable):
+        Hi = problem.H[i]
+        M = problem.Q + Hi.T @ C.T @ RC @ Hi
+        Si = solve_continuous_lyapunov(Ac[i].T, -M)
+        S[i] = 0.5 * (Si + Si.T)
+        per[i] = float(np.sum(S[i] * problem.X0))
+        if gradient:
+            Li = solve_continuous_lyapunov(Ac[i], -problem.X0)
+            L[i] = 0.5 * (Li + Li.T)
+    w = problem.weights
+    if stable.all():
+        cost = float(w @ per)
+    else:
+        # a zero-weight point that is unstable still makes the design unusable
+        cost = np.inf
+    G = None
+    if gradient and stable.all():
+        G = np.zeros_like(C)
+        for i in range(N):
+            Hi, Bi = problem.H[i], problem.B[i]
+            LH = L[i] @ Hi.T
+            G += w[i] * (RC @ Hi @ LH - Bi.T @ S[i] @ LH)
+        G *= 2.0
+    return CostEvaluation(cost, per, stable, absc, S, L, G)
+
+
+def lyapunov_residuals(problem: Problem, C: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """Relative residual of eq. (7) for given S_i, per point.
+
+    ``|| S Ac + Ac^T S + Q + H^T C^T R C H ||_F / (2 ||S||_F ||Ac||_F + ||Q + H^T C^T R C H||_F)``,
+    a backward-error measure that is small (near machine precision) for a
+    backward-stable solve whatever the scaling of the problem.
+    """
+    C = np.asarray(C, dtype=float)
+    Ac = problem.closed_loop(C)
+    out = np.empty(problem.n_points)
+    RC = problem.R @ C
+    for i in range(problem.n_points):
+        Hi = problem.H[i]
+        M = problem.Q + Hi.T @ C.T @ RC @ Hi
+        res = S[i] @ Ac[i] + Ac[i].T @ S[i] + M
+        den = 2 * np.linalg.norm(S[i]) * np.linalg.norm(Ac[i]) + np.linalg.norm(M)
+        out[i] = np.linalg.norm(res) / den if den > 0 else np.linalg.norm(res)
+    return out

@@ -1,0 +1,74 @@
+"""Nominal LQR baseline: the full-state Riccati gain at one parameter value.
+
+The conventional design the paper compares against (Table 1, last row): the
+gain that is optimal at the nominal point only, ``K = R^-1 B^T P`` with P the
+stabilizing solution of ``A^T P + P A - P B R^-1 B^T P + Q = 0``, by scipy.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.linalg import solve_continuous_are
+
+from .errors import ProblemError
+from .problem import Problem
+from .result import Result, build_result
+
+
+def lqr_gain(A, B, Q, R) -> np.ndarray:
+    """The LQR gain ``K = R^-1 B^T P`` (u = -K x) by scipy's Riccati solver."""
+    A, B, Q, R = (np.asarray(M, dtype=float) for M in (A, B, Q, R))
+    try:
+        P = solve_continuous_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ProblemError(
+            f"the Riccati equation has no stabilizing solution ({exc}); "
+            f"check that (A, B) is stabilizable and (A, Q^1/2) detectable at this point"
+        ) from None
+    return np.linalg.solve(R, B.T @ P)
+
+
+def nominal_lqr(problem: Problem, at=None) -> Result:
+    """The LQR gain designed at one parameter value, evaluated at the design points.
+
+    Parameters
+    ----------
+    problem : Problem
+        Must measure the full state (H = I); the gain structure is ignored,
+        as LQR is full-state feedback.
+    at : array_like, optional
+        The parameter vector w to design at; default ``w = 0``, the nominal
+        point of a family written about its nominal values (as in the paper).
+
+    Returns
+    -------
+    Result
+        ``method = "lqr"``; status ``"stabilizing"`` (success) if the gain
+        stabilizes every design point, else ``"not_stabilizing"`` with an
+        infinite expected cost.
+    """
+    n = problem.n_states
+    if problem.n_outputs != n or not np.allclose(problem.H, np.eye(n)[None]):
+        raise ProblemError("the LQR baseline needs the full state as output (H = I at every point)")
+    w = np.zeros(problem.points.w.shape[1]) if at is None else np.asarray(at, dtype=float).reshape(-1)
+    t0 = time.perf_counter()
+    A, B, _ = problem.plant.at(w)
+    K = lqr_gain(A, B, problem.Q, problem.R)
+    t1 = time.perf_counter()
+    full = problem.with_mask(np.ones_like(problem.mask))
+    res = build_result(
+        full,
+        K,
+        status="stabilizing",
+        message=f"LQR gain designed at w = {np.round(w, 6).tolist()}",
+        method="lqr",
+        nit=0,
+        timings={"solve": t1 - t0},
+        check_optimality=False,
+    )
+    if not res.checks["stable"]:
+        res.status = "not_stabilizing"
+        res.success = False
+    return res

@@ -1,0 +1,165 @@
+"""Design point sets: the points w_i in parameter space and their weights.
+
+A :class:`PointSet` holds the parameter vectors w_i (N x k) the plant family is
+evaluated at, the weights p_i (non-negative, summing to one: the discrete
+probability mass of eq. (9) of the paper), and optionally the same points in
+the scenario's physical coordinates (airspeed and altitude for the RPV), which
+reports show instead of w.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .errors import DimensionError, ProblemError
+
+#: Tolerance on ``sum(weights) == 1``.
+WEIGHT_SUM_TOL = 1e-9
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True)
+class PointSet:
+    """Design points and weights.
+
+    Parameters
+    ----------
+    w : array_like, N x k
+        Parameter vectors (one row a point). A 1-D array is one parameter.
+    weights : array_like, N, optional
+        Non-negative weights summing to one; default equal weights.
+    coords : array_like, N x d, optional
+        The same points in physical coordinates; default ``w``.
+    coord_names, coord_units : sequence of str, optional
+        Names and units of the physical coordinates.
+    rule : str, optional
+        How the points were chosen (for reports).
+    """
+
+    w: Any
+    weights: Any = None
+    coords: Any = None
+    coord_names: Sequence[str] | None = None
+    coord_units: Sequence[str] | None = None
+    rule: str = "explicit"
+
+    def __post_init__(self) -> None:
+        w = np.asarray(self.w, dtype=float)
+        if w.ndim == 1:
+            w = w.reshape(-1, 1)
+        if w.ndim != 2:
+            raise DimensionError(f"design points w must be N x k (one row a point); got shape {w.shape}")
+        N = w.shape[0]
+        if N == 0:
+            raise ProblemError("the point set is empty: give at least one design point")
+        if not np.isfinite(w).all():
+            raise ProblemError(f"design point {int(np.argwhere(~np.isfinite(w))[0, 0])} has a non-finite coordinate")
+        if self.weights is None:
+            p = np.full(N, 1.0 / N)
+        else:
+            p = np.asarray(self.weights, dtype=float).reshape(-1)
+            if p.size != N:
+                raise DimensionError(f"weights must number {N} (one per design point); got {p.size}")
+            if not np.isfinite(p).all():
+                raise ProblemError("weights must be finite numbers")
+            if (p < 0).any():
+                i = int(np.argmax(p < 0))
+                raise ProblemError(f"weights must be non-negative; weight {i} is {p[i]:.6g}")
+            total = p.sum()
+            if abs(total - 1.0) > WEIGHT_SUM_TOL:
+                raise ProblemError(f"weights must sum to one; they sum to {total:.12g} (divide them by their sum)")
+        coords = w if self.coords is None else np.asarray(self.coords, dtype=float)
+        if coords.ndim == 1:
+            coords = coords.reshape(-1, 1)
+        if coords.shape[0] != N:
+            raise DimensionError(f"coords must have one row per design point ({N}); got shape {coords.shape}")
+        d = coords.shape[1]
+        names = tuple(self.coord_names) if self.coord_names is not None else tuple(f"w{j + 1}" for j in range(d))
+        units = tuple(self.coord_units) if self.coord_units is not None else ("",) * d
+        if len(names) != d or len(units) != d:
+            raise DimensionError(f"coord_names and coord_units must number {d}; got {len(names)} and {len(units)}")
+        object.__setattr__(self, "w", _ro(w))
+        object.__setattr__(self, "weights", _ro(p))
+        object.__setattr__(self, "coords", _ro(coords))
+        object.__setattr__(self, "coord_names", names)
+        object.__setattr__(self, "coord_units", units)
+
+    def __len__(self) -> int:
+        return self.w.shape[0]
+
+    def label(self, i: int) -> str:
+        """A readable name of point i in physical coordinates, e.g. ``290 kt, 36,000 ft``."""
+        parts = []
+        for value, unit in zip(self.coords[i], self.coord_units):
+            text = f"{value:,.0f}" if abs(value) >= 100 else f"{value:.4g}"
+            parts.append(f"{text} {unit}".strip())
+        return ", ".join(parts)
+
+    def repeated(self, times: int) -> PointSet:
+        """Every point ``times`` times over, weights divided accordingly."""
+        return PointSet(
+            np.repeat(self.w, times, axis=0),
+            np.repeat(self.weights, times) / times,
+            np.repeat(self.coords, times, axis=0),
+            self.coord_names,
+            self.coord_units,
+            rule=f"{self.rule} x{times}",
+        )
+
+
+def grid_side(N: int) -> int:
+    """The side of a square grid of N points; a clear error when N is no perfect square."""
+    if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 1:
+        raise ProblemError(f"the number of design points must be a positive whole number; got {N!r}")
+    side = math.isqrt(int(N))
+    if side * side != N:
+        lo, hi = side * side, (side + 1) ** 2
+        raise ProblemError(
+            f"a uniform grid needs a perfect square number of points (sqrt(N) per axis); "
+            f"got N = {N}. The nearest are {lo if lo else 1} and {hi}"
+        )
+    return side
+
+
+def uniform_grid(bounds: Sequence[tuple[float, float]], per_axis: int | Sequence[int]) -> np.ndarray:
+    """A tensor grid, corners included, equally spaced in each coordinate.
+
+    Parameters
+    ----------
+    bounds : sequence of (low, high)
+        One pair per coordinate, ``low <= high``.
+    per_axis : int or sequence of int
+        Points per coordinate (1 gives the midpoint).
+
+    Returns
+    -------
+    ndarray, (prod(per_axis), d)
+        The points, the first coordinate varying slowest.
+    """
+    bounds = [tuple(map(float, b)) for b in bounds]
+    for j, (lo, hi) in enumerate(bounds):
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            raise ProblemError(f"bound {j} must be finite; got ({lo}, {hi})")
+        if lo > hi:
+            raise ProblemError(f"bound {j} is reversed: low {lo:g} > high {hi:g}; give (low, high)")
+    if isinstance(per_axis, (int, np.integer)):
+        per_axis = [int(per_axis)] * len(bounds)
+    if len(per_axis) != len(bounds):
+        raise DimensionError(f"per_axis must have {len(bounds)} entries (one per coordinate); got {len(per_axis)}")
+    axes = []
+    for (lo, hi), k in zip(bounds, per_axis):
+        if k < 1:
+            raise ProblemError(f"each axis needs at least one point; got {k}")
+        axes.append(np.array([(lo + hi) / 2]) if k == 1 else np.linspace(lo, hi, k))
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.column_stack([g.reshape(-1) for g in mesh])

@@ -1,0 +1,463 @@
+"""Plant families, weights, design points and gain structure: the problem.
+
+A design problem is the family of linear plants
+
+    x' = A(w) x + B(w) u,    y = H(w) x,    u = -C y,
+
+evaluated at N design points w_1 ... w_N with weights p_1 ... p_N (non-negative,
+summing to one), the quadratic cost weights Q (n x n, positive semidefinite),
+R (m x m, positive definite), the initial-state covariance X0 (n x n, positive
+definite) and a boolean mask over C (m x m') whose False entries are structural
+zeros of the gain. The expected cost of a gain C is
+
+    J(C) = sum_i p_i Tr(S_i X0),
+
+where S_i solves the Lyapunov equation (7) of the paper at point i.
+
+The problem is an immutable value, validated once when built; every array is
+stored as a read-only float array. Solvers (:mod:`mecc_nlp.nlp`,
+:mod:`mecc_nlp.gradient`) read only the stacked matrices ``A``, ``B``, ``H``
+at the design points and the weights.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from .errors import DimensionError, MeccWarning, OptionError, ProblemError
+from .points import PointSet
+
+#: Q counts as "indefinite by rounding" (warning, not error) when its smallest
+#: eigenvalue is at least ``-Q_ROUNDING_TOL`` times its largest: a matrix printed
+#: to three or four significant digits lands inside this band, a genuinely
+#: indefinite weight does not.
+Q_ROUNDING_TOL = 1e-3
+#: Relative asymmetry accepted (and removed) in Q, R and X0.
+SYMMETRY_TOL = 1e-9
+
+Q_REPAIRS = ("keep", "nearest")
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+def _shape(a: np.ndarray) -> str:
+    return "x".join(str(s) for s in a.shape) if a.ndim else "a scalar"
+
+
+def _matrix(name: str, value: Any, where: str = "") -> np.ndarray:
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"{name}{where} must be a real matrix; got {type(value).__name__} ({exc})") from None
+    if a.ndim == 0:
+        a = a.reshape(1, 1)
+    if a.ndim != 2:
+        raise DimensionError(f"{name}{where} must be a 2-D matrix; got an array of shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
+        raise ProblemError(
+            f"{name}{where} has a non-finite entry {a[bad]} at {bad}; every entry must be a finite number"
+        )
+    return a
+
+
+class Affine:
+    """A matrix affine in the parameters: ``M(w) = M0 + sum_k w_k M_k``.
+
+    Parameters
+    ----------
+    M0 : array_like
+        The value at ``w = 0``.
+    *Mk : array_like
+        One sensitivity matrix per parameter, each of the shape of ``M0``.
+    """
+
+    def __init__(self, M0: Any, *Mk: Any):
+        self.M0 = _readonly(_matrix("M0", M0))
+        mats = []
+        for k, M in enumerate(Mk, start=1):
+            M = _matrix(f"M{k}", M)
+            if M.shape != self.M0.shape:
+                raise DimensionError(f"sensitivity M{k} must be {_shape(self.M0)} like M0; got {_shape(M)}")
+            mats.append(M)
+        self.Mk = _readonly(np.stack(mats) if mats else np.zeros((0,) + self.M0.shape))
+
+    @property
+    def n_params(self) -> int:
+        return self.Mk.shape[0]
+
+    def __call__(self, w: Any) -> np.ndarray:
+        w = np.asarray(w, dtype=float).reshape(-1)
+        return self.M0 + np.tensordot(w, self.Mk, axes=1)
+
+    def stack(self, W: np.ndarray) -> np.ndarray:
+        """Evaluate at every row of ``W`` (N x k) at once: an N x rows x cols array."""
+        return self.M0[None] + np.tensordot(W, self.Mk, axes=(1, 0))
+
+    def __repr__(self) -> str:
+        return f"Affine({_shape(self.M0)}, {self.n_params} parameter(s))"
+
+
+MatrixSpec = np.ndarray | Sequence | Affine | Callable[[np.ndarray], Any]
+
+
+def _stack_spec(name: str, spec: MatrixSpec, W: np.ndarray) -> np.ndarray:
+    """Evaluate a constant, affine or callable matrix at every design point."""
+    N, k = W.shape
+    if isinstance(spec, Affine):
+        if spec.n_params not in (0, k):
+            raise DimensionError(
+                f"{name} is affine in {spec.n_params} parameter(s) but the design points have {k}; "
+                f"give one sensitivity matrix per parameter"
+            )
+        if spec.n_params == 0:
+            return np.broadcast_to(spec.M0, (N,) + spec.M0.shape).copy()
+        return spec.stack(W)
+    if callable(spec):
+        out = []
+        for i in range(N):
+            try:
+                value = spec(W[i].copy())
+            except Exception as exc:  # the user's function failed: say where
+                raise ProblemError(
+                    f"{name}(w) raised {type(exc).__name__} at point {i} (w = {W[i].tolist()}): {exc}"
+                ) from exc
+            M = _matrix(name, value, f" at point {i}")
+            if out and M.shape != out[0].shape:
+                raise DimensionError(f"{name} at point {i} must be {_shape(out[0])} like at point 0; got {_shape(M)}")
+            out.append(M)
+        return np.stack(out)
+    M = _matrix(name, spec)
+    return np.broadcast_to(M, (N,) + M.shape).copy()
+
+
+@dataclass(frozen=True)
+class Plant:
+    """A plant family ``x' = A(w)x + B(w)u, y = H(w)x``.
+
+    Each of ``A``, ``B``, ``H`` is a constant matrix, an :class:`Affine`
+    matrix, or a callable ``w -> matrix``. ``H`` defaults to the identity
+    (full state feedback).
+    """
+
+    A: MatrixSpec
+    B: MatrixSpec
+    H: MatrixSpec | None = None
+
+    @classmethod
+    def affine(cls, A0, A_k=(), B0=None, B_k=(), H0=None, H_k=()) -> Plant:
+        """The paper's form: ``A(w) = A0 + sum_k w_k A_k`` and likewise B and H."""
+        if B0 is None:
+            raise ProblemError("Plant.affine needs B0, the input matrix at w = 0")
+        return cls(Affine(A0, *A_k), Affine(B0, *B_k), None if H0 is None else Affine(H0, *H_k))
+
+    def stack(self, W: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A, B, H at every row of ``W``: arrays N x n x n, N x n x m, N x m' x n.
+
+        Shapes are checked with messages that name the matrix and the point.
+        """
+        W = np.atleast_2d(np.asarray(W, dtype=float))
+        A = _stack_spec("A", self.A, W)
+        N, n, n2 = A.shape
+        if n != n2:
+            raise DimensionError(f"A at point 0 must be square (n x n); got {n}x{n2}")
+        B = _stack_spec("B", self.B, W)
+        if B.shape[1] != n:
+            raise DimensionError(f"B at point 0 must be {n}x{B.shape[2]} (n x m); got {B.shape[1]}x{B.shape[2]}")
+        if self.H is None:
+            H = np.broadcast_to(np.eye(n), (N, n, n)).copy()
+        else:
+            H = _stack_spec("H", self.H, W)
+            if H.shape[2] != n:
+                raise DimensionError(f"H at point 0 must be {H.shape[1]}x{n} (m' x n); got {H.shape[1]}x{H.shape[2]}")
+        return A, B, H
+
+    def at(self, w: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A, B, H at a single parameter vector ``w``."""
+        A, B, H = self.stack(np.atleast_2d(np.asarray(w, dtype=float)))
+        return A[0], B[0], H[0]
+
+
+def nearest_psd(M: np.ndarray) -> np.ndarray:
+    """Nearest symmetric positive semidefinite matrix in the Frobenius norm (Higham 1988).
+
+    The symmetric part with its negative eigenvalues set to zero.
+    """
+    M = 0.5 * (np.asarray(M, dtype=float) + np.asarray(M, dtype=float).T)
+    lam, V = np.linalg.eigh(M)
+    out = (V * np.clip(lam, 0.0, None)) @ V.T
+    return 0.5 * (out + out.T)
+
+
+def _symmetric(name: str, M: np.ndarray) -> np.ndarray:
+    scale = max(np.abs(M).max(), np.finfo(float).tiny)
+    asym = np.abs(M - M.T)
+    if asym.max() > SYMMETRY_TOL * scale:
+        i, j = np.unravel_index(np.argmax(asym), asym.shape)
+        raise ProblemError(
+            f"{name} must be symmetric; {name}[{i},{j}] = {M[i, j]:.6g} but {name}[{j},{i}] = {M[j, i]:.6g}"
+        )
+    return 0.5 * (M + M.T)
+
+
+def _names(
+    kind: str, given: Sequence[str] | None, count: int, default: Sequence[str], distinct: bool = True
+) -> tuple[str, ...]:
+    if given is None:
+        return tuple(default)
+    names = (given,) if isinstance(given, str) else tuple(str(s) for s in given)
+    if len(names) != count:
+        raise DimensionError(f"{kind} names must number {count}; got {len(names)}: {list(names)}")
+    if distinct and len(set(names)) != len(names):
+        raise ProblemError(f"{kind} names must be distinct; got {list(names)}")
+    return names
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A minimum (discrete) expected cost design problem.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant family.
+    Q, R, X0 : array_like
+        State weight (n x n, symmetric positive semidefinite), input weight
+        (m x m, symmetric positive definite), initial-state covariance (n x n,
+        symmetric positive definite; the paper's choice is the identity).
+    points : PointSet
+        Design points and their weights.
+    mask : array_like of bool, optional
+        m x m' gain structure; False entries are structural zeros of C.
+        Default: every entry free.
+    state_names, input_names, output_names : sequence of str, optional
+        Names used in results and reports. With H the identity the outputs
+        default to the state names.
+    state_units, input_units, output_units : sequence of str, optional
+        Units of each state, input and output (for reports).
+    q_repair : {"keep", "nearest"}, optional
+        What to do when Q is indefinite by rounding only (smallest eigenvalue
+        at least ``-Q_ROUNDING_TOL`` times the largest): ``"keep"`` (default)
+        uses Q as given and warns, ``"nearest"`` replaces it by its nearest
+        positive semidefinite matrix. A more indefinite Q is an error.
+    name : str, optional
+        A short name for reports.
+    info : dict, optional
+        Free-form description (scenario options, atmosphere, ...), carried into results.
+    """
+
+    plant: Plant
+    Q: Any
+    R: Any
+    X0: Any
+    points: PointSet
+    mask: Any = None
+    state_names: Sequence[str] | None = None
+    input_names: Sequence[str] | None = None
+    output_names: Sequence[str] | None = None
+    state_units: Sequence[str] | None = None
+    input_units: Sequence[str] | None = None
+    output_units: Sequence[str] | None = None
+    q_repair: str | None = None
+    name: str = "problem"
+    info: dict = field(default_factory=dict)
+    # derived, set in __post_init__
+    A: np.ndarray = field(init=False, repr=False)
+    B: np.ndarray = field(init=False, repr=False)
+    H: np.ndarray = field(init=False, repr=False)
+    q_min_eig: float = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        def put(name, value):
+            object.__setattr__(self, name, value)
+
+        if not isinstance(self.plant, Plant):
+            raise ProblemError(f"plant must be a mecc_nlp.Plant; got {type(self.plant).__name__}")
+        if not isinstance(self.points, PointSet):
+            raise ProblemError(f"points must be a mecc_nlp.PointSet; got {type(self.points).__name__}")
+        A, B, H = self.plant.stack(self.points.w)
+        N, n, m = B.shape
+        mp = H.shape[1]
+        for name, M in (("A", A), ("B", B), ("H", H)):
+            bad = ~np.isfinite(M).reshape(N, -1).all(axis=1)
+            if bad.any():
+                raise ProblemError(f"{name} at point {int(np.argmax(bad))} has non-finite entries")
+        put("A", _readonly(A))
+        put("B", _readonly(B))
+        put("H", _readonly(H))
+
+        Q = _symmetric("Q", _matrix("Q", self.Q))
+        R = _symmetric("R", _matrix("R", self.R))
+        X0 = _symmetric("X0", _matrix("X0", self.X0))
+        for name, M, k, what in (("Q", Q, n, "n x n"), ("R", R, m, "m x m"), ("X0", X0, n, "n x n")):
+            if M.shape != (k, k):
+                raise DimensionError(f"{name} must be {k}x{k} ({what}); got {_shape(M)}")
+        try:
+            np.linalg.cholesky(R)
+        except np.linalg.LinAlgError:
+            raise ProblemError(
+                f"R must be positive definite; its smallest eigenvalue is {np.linalg.eigvalsh(R)[0]:.6g}"
+            ) from None
+        try:
+            np.linalg.cholesky(X0)
+        except np.linalg.LinAlgError:
+            raise ProblemError(
+                f"X0 must be positive definite; its smallest eigenvalue is {np.linalg.eigvalsh(X0)[0]:.6g} "
+                f"(use the identity when nothing is known about the initial state)"
+            ) from None
+
+        repair = "keep" if self.q_repair is None else self.q_repair
+        if repair not in Q_REPAIRS:
+            raise OptionError(f"q_repair must be one of {', '.join(Q_REPAIRS)}; got {repair!r}")
+        lam = np.linalg.eigvalsh(Q)
+        put("q_min_eig", float(lam[0]))
+        top = max(abs(lam[-1]), np.finfo(float).tiny)
+        if lam[0] < -Q_ROUNDING_TOL * top:
+            raise ProblemError(
+                f"Q must be positive semidefinite; its smallest eigenvalue is {lam[0]:.6g} "
+                f"(largest {lam[-1]:.6g}), more than rounding can explain "
+                f"(threshold {Q_ROUNDING_TOL:g} x largest)"
+            )
+        if lam[0] < 0:
+            if repair == "nearest":
+                Q = nearest_psd(Q)
+            else:
+                warnings.warn(
+                    f"Q is indefinite by rounding: smallest eigenvalue {lam[0]:.4g} "
+                    f"(largest {lam[-1]:.4g}); using Q as given. Pass q_repair='nearest' "
+                    f"to use its nearest positive semidefinite matrix instead",
+                    MeccWarning,
+                    stacklevel=3,
+                )
+        put("Q", _readonly(Q))
+        put("R", _readonly(R))
+        put("X0", _readonly(X0))
+        put("q_repair", repair)
+
+        if self.mask is None:
+            mask = np.ones((m, mp), dtype=bool)
+        else:
+            mask = np.asarray(self.mask)
+            if mask.dtype != bool:
+                if not np.isin(mask, (0, 1)).all():
+                    raise ProblemError("mask must hold booleans (True = free gain entry, False = structural zero)")
+                mask = mask.astype(bool)
+            if mask.ndim == 1 and m == 1:
+                mask = mask.reshape(1, -1)
+            if mask.shape != (m, mp):
+                raise DimensionError(f"mask must be {m}x{mp} (m x m', like C); got {_shape(mask)}")
+        if not mask.any():
+            raise ProblemError("mask has no free entry: at least one gain entry must be free")
+        mask = mask.copy()
+        mask.setflags(write=False)
+        put("mask", mask)
+
+        put("state_names", _names("state", self.state_names, n, [f"x{j + 1}" for j in range(n)]))
+        put("input_names", _names("input", self.input_names, m, [f"u{j + 1}" for j in range(m)]))
+        identity_h = mp == n and np.allclose(H, np.eye(n)[None])
+        default_out = self.state_names if identity_h else [f"y{j + 1}" for j in range(mp)]
+        put("output_names", _names("output", self.output_names, mp, default_out))
+        put("state_units", _names("state unit", self.state_units, n, [""] * n, False))
+        put("input_units", _names("input unit", self.input_units, m, [""] * m, False))
+        default_out_units = self.state_units if identity_h else [""] * mp
+        put("output_units", _names("output unit", self.output_units, mp, default_out_units, False))
+        put("info", dict(self.info))
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def n_states(self) -> int:
+        return self.A.shape[1]
+
+    @property
+    def n_inputs(self) -> int:
+        return self.B.shape[2]
+
+    @property
+    def n_outputs(self) -> int:
+        return self.H.shape[1]
+
+    @property
+    def n_points(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def weights(self) -> np.ndarray:
+        return self.points.weights
+
+    @property
+    def n_free(self) -> int:
+        return int(self.mask.sum())
+
+    # ------------------------------------------------------------ gains
+    def gain_from_free(self, values: Any) -> np.ndarray:
+        """The full m x m' gain with ``values`` in the free entries (row-major) and exact zeros elsewhere."""
+        values = np.asarray(values, dtype=float).reshape(-1)
+        if values.size != self.n_free:
+            raise DimensionError(f"the gain has {self.n_free} free entries; got {values.size} values")
+        C = np.zeros(self.mask.shape)
+        C[self.mask] = values
+        return C
+
+    def check_gain(self, C: Any, name: str = "gain") -> np.ndarray:
+        """Validate a full gain against the structure; return it as a float array."""
+        C = _matrix(name, C)
+        if C.shape != self.mask.shape:
+            if self.n_inputs == 1 and C.size == self.mask.size:
+                C = C.reshape(self.mask.shape)
+            else:
+                raise DimensionError(
+                    f"{name} must be {self.mask.shape[0]}x{self.mask.shape[1]} (m x m'); got {_shape(C)}"
+                )
+        off = (~self.mask) & (C != 0)
+        if off.any():
+            i, j = np.argwhere(off)[0]
+            raise ProblemError(
+                f"{name}[{i},{j}] = {C[i, j]:.6g} but that entry is a structural zero "
+                f"(input {self.input_names[i]}, output {self.output_names[j]} is not fed back)"
+            )
+        return C
+
+    def closed_loop(self, C: Any) -> np.ndarray:
+        """Closed-loop matrices ``A_i - B_i C H_i`` at every design point (N x n x n)."""
+        C = np.asarray(C, dtype=float)
+        return self.A - self.B @ C @ self.H
+
+    def _replace(self, **changes) -> Problem:
+        # the user has been warned about Q once, when this problem was built
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", MeccWarning)
+            return replace(self, **changes)
+
+    def with_points(self, points: PointSet) -> Problem:
+        """The same problem at other design points."""
+        return self._replace(points=points)
+
+    def with_mask(self, mask: Any) -> Problem:
+        """The same problem with another gain structure."""
+        return self._replace(mask=mask)
+
+    def describe(self) -> dict:
+        """A JSON-friendly summary of the problem."""
+        return {
+            "name": self.name,
+            "n_states": self.n_states,
+            "n_inputs": self.n_inputs,
+            "n_outputs": self.n_outputs,
+            "n_points": self.n_points,
+            "states": list(self.state_names),
+            "inputs": list(self.input_names),
+            "outputs": list(self.output_names),
+            "mask": self.mask.astype(int).tolist(),
+            "q_repair": self.q_repair,
+            "q_min_eig": self.q_min_eig,
+            **self.info,
+        }

@@ -1,0 +1,90 @@
+"""Plain-text reports of results (tables for the terminal)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .result import Result
+
+
+def _eig_list(row: np.ndarray) -> str:
+    """Eigenvalues with conjugate pairs shown once as a +/- b j."""
+    out, skip = [], set()
+    for k, z in enumerate(row):
+        if k in skip:
+            continue
+        if abs(z.imag) > 1e-9:
+            for k2 in range(k + 1, len(row)):
+                if k2 not in skip and abs(row[k2] - np.conj(z)) < 1e-8 * max(1.0, abs(z)):
+                    skip.add(k2)
+                    break
+            out.append(f"{z.real:.4g} ± {abs(z.imag):.4g}j")
+        else:
+            out.append(f"{z.real:.4g}")
+    return ", ".join(out)
+
+
+def table(headers: list[str], rows: list[list[str]]) -> str:
+    """A left/right aligned text table (numbers right-aligned)."""
+    widths = [max(len(h), *(len(r[j]) for r in rows)) if rows else len(h) for j, h in enumerate(headers)]
+
+    def line(cells):
+        parts = []
+        for j, c in enumerate(cells):
+            numeric = c[:1].isdigit() or c[:1] in "+-." and c[1:2].isdigit()
+            parts.append(c.rjust(widths[j]) if numeric else c.ljust(widths[j]))
+        return "  ".join(parts).rstrip()
+
+    sep = "  ".join("-" * w for w in widths)
+    return "\n".join([line(headers), sep] + [line(r) for r in rows])
+
+
+def text_report(res: Result) -> str:
+    """A readable account of a result: verdict, gain, costs and eigenvalues per design point."""
+    p = res.problem
+    lines = []
+    verdict = "SUCCESS" if res.success else "NOT A VERIFIED DESIGN"
+    lines.append(f"{p.name}: {verdict} [{res.status}] by {res.method}")
+    lines.append(f"  {res.message}")
+    info = ", ".join(f"{k}={v}" for k, v in p.info.items() if k != "scenario")
+    lines.append(
+        f"  {p.n_states} states, {p.n_inputs} input(s), {p.n_outputs} output(s), "
+        f"{p.n_points} design points ({p.points.rule}){'; ' + info if info else ''}"
+    )
+    if res.start:
+        how = res.start.get("how", "")
+        stages = res.start.get("stages")
+        lines.append(f"  start: {how}" + (f" ({stages} homotopy stage(s))" if stages else ""))
+    cost = f"{res.fun:,.6g}" if np.isfinite(res.fun) else "inf (unstable at a design point)"
+    lines.append(f"  expected cost J = {cost}; iterations {res.nit}")
+    if res.timings:
+        lines.append("  time: " + ", ".join(f"{k} {v:.3f} s" for k, v in res.timings.items()))
+    chk = res.checks
+    if chk:
+        parts = [f"max Re(eig) {chk.get('max_real_eig', float('nan')):+.4g}"]
+        if "max_lyapunov_residual" in chk:
+            parts.append(f"Lyapunov residual {chk['max_lyapunov_residual']:.1e}")
+        if "gradient_norm" in chk:
+            parts.append(f"relative gradient {chk['gradient_norm']:.1e}")
+        lines.append("  independent check: " + ", ".join(parts))
+    lines.append("")
+    lines.append("Gain C (u = -C y):")
+    headers = ["input"] + [f"{y} [{u}]" if u else y for y, u in zip(p.output_names, p.output_units)]
+    rows = []
+    for i, u in enumerate(p.input_names):
+        rows.append([u] + [("0" if not p.mask[i, j] else f"{res.gain[i, j]:.5g}") for j in range(p.n_outputs)])
+    lines.append(table(headers, rows))
+    lines.append("")
+    lines.append("Design points:")
+    coord_heads = [f"{n} [{u}]" if u else n for n, u in zip(p.points.coord_names, p.points.coord_units)]
+    rows = []
+    for i in range(p.n_points):
+        coords = [f"{v:,.6g}" for v in p.points.coords[i]]
+        c = res.per_point_cost[i]
+        rows.append(
+            [str(i)]
+            + coords
+            + [f"{p.weights[i]:.4g}", f"{c:,.1f}" if np.isfinite(c) else "inf", _eig_list(res.eigenvalues[i])]
+        )
+    lines.append(table(["#"] + coord_heads + ["weight", "cost", "closed-loop eigenvalues"], rows))
+    return "\n".join(lines)

@@ -1,0 +1,75 @@
+"""Finding and loading scenario modules.
+
+A scenario is a Python module with a function ``problem(**options) ->
+Problem``. It is named either by its short name, a module of
+``mecc_nlp.scenarios`` (the repository's ``scenarios/`` folder, installed
+under that name), or by the path of a Python file.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import inspect
+import pkgutil
+import sys
+from pathlib import Path
+from types import ModuleType
+
+from .errors import OptionError, ScenarioError
+
+
+class ScenarioImportError(ScenarioError):
+    """A scenario file was found but raised while importing; carries its traceback."""
+
+
+def available() -> list[str]:
+    """Short names of the bundled scenarios."""
+    from . import scenarios
+
+    return sorted(m.name for m in pkgutil.iter_modules(scenarios.__path__) if not m.name.startswith("_"))
+
+
+def load(name: str) -> ModuleType:
+    """The scenario module for a short name or a path to a ``.py`` file."""
+    looks_like_path = name.endswith(".py") or "/" in name or "\\" in name
+    if looks_like_path:
+        path = Path(name)
+        if not path.is_file():
+            raise ScenarioError(f"scenario file {name!r} does not exist")
+        mod_name = f"mecc_nlp_user_scenario_{abs(hash(str(path.resolve())))}"
+        spec = importlib.util.spec_from_file_location(mod_name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[mod_name] = module
+        try:
+            spec.loader.exec_module(module)
+        except Exception as exc:
+            del sys.modules[mod_name]
+            raise ScenarioImportError(f"scenario file {name!r} failed to import: {type(exc).__name__}: {exc}") from exc
+    else:
+        if name not in available():
+            raise ScenarioError(
+                f"unknown scenario {name!r}; available: {', '.join(available())} (or give a path to a .py file)"
+            )
+        try:
+            module = importlib.import_module(f"mecc_nlp.scenarios.{name}")
+        except Exception as exc:
+            raise ScenarioImportError(f"scenario {name!r} failed to import: {type(exc).__name__}: {exc}") from exc
+    if not callable(getattr(module, "problem", None)):
+        raise ScenarioError(f"scenario {name!r} has no function problem(**options) returning a mecc_nlp.Problem")
+    return module
+
+
+def build(module: ModuleType, **options):
+    """Call the scenario's ``problem`` with the options it accepts; unknown ones are an error."""
+    sig = inspect.signature(module.problem)
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values())
+    valid = [n for n, p in sig.parameters.items() if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    unknown = [k for k in options if k not in valid]
+    if unknown and not takes_any:
+        name = getattr(module, "NAME", module.__name__)
+        raise OptionError(
+            f"scenario {name!r} does not take option{'s' if len(unknown) > 1 else ''} "
+            f"{', '.join(unknown)}; it takes: {', '.join(valid) or 'none'}"
+        )
+    return module.problem(**options)

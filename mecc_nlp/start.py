@@ -1,0 +1,138 @@
+"""Initial gains: check a user's start, or find one that stabilizes every design point.
+
+The paper's method needs a start C0 that stabilizes all N design points (its
+step 3). When the user gives none, candidates are tried first: the zero gain,
+the nominal LQR gain restricted to the structure and, for a partial structure,
+a (loose) design with every gain entry free, restricted to the structure. The
+stabilizing candidate of lowest cost is the start. The last candidate matters:
+on the RPV with feedback on v, p, phi the first two lead to a poor local
+minimum (cost 14,718) and the restricted full design to the paper's (12,827).
+If no candidate stabilizes every point, a shift homotopy is run: for ``sigma > 0`` large enough, the candidate
+stabilizes the shifted plants ``A_i - sigma I``; the expected-cost problem of
+the shifted plants is solved from it, which moves the closed-loop eigenvalues
+left of ``sigma``; sigma is then lowered to just above the new spectral abscissa
+and the step repeated until the unshifted plants are stable at every point.
+
+Each stage is solved by the calling method (NLP or gradient), loosely: only
+stability matters for a start.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from .cost import evaluate, spectral_abscissa
+from .errors import StartError
+from .problem import Problem
+
+#: ``stage(problem, C0, shift) -> C``: loosely minimise the expected cost of the
+#: plants ``A_i - shift I`` from the gain C0, which stabilizes them.
+StageSolver = Callable[[Problem, np.ndarray, float], np.ndarray]
+
+#: Most homotopy stages before giving up.
+MAX_STAGES = 25
+
+
+class NoStabilizingStart(Exception):
+    """The start search ended without a gain stabilizing every design point."""
+
+    def __init__(self, gain: np.ndarray, abscissa: np.ndarray, history: list):
+        self.gain, self.abscissa, self.history = gain, abscissa, history
+        super().__init__("no stabilizing start")
+
+
+def check_user_start(problem: Problem, start) -> np.ndarray:
+    """Validate a user's start gain: shape, structure, stability at every design point."""
+    if hasattr(start, "gain"):
+        start = start.gain
+    C0 = problem.check_gain(start, "start gain")
+    absc = spectral_abscissa(problem, C0)
+    if (absc >= 0).any():
+        i = int(np.argmax(absc))
+        raise StartError(
+            f"the start gain does not stabilize design point {i} ({problem.points.label(i)}): "
+            f"closed-loop eigenvalue with real part {absc[i]:+.4g}; every design point must be stable at the start "
+            f"(omit the start to let mecc_nlp find one)"
+        )
+    return C0
+
+
+def candidates(problem: Problem, stage: StageSolver | None = None) -> list[tuple[str, np.ndarray]]:
+    """Start candidates: the zero gain, the nominal LQR gain on the structure and,
+    given a stage solver and a partial structure, the restricted full design."""
+    from .lqr import lqr_gain  # local: lqr imports result, which imports cost
+
+    out = [("zero gain", np.zeros(problem.mask.shape))]
+    k = problem.points.w.shape[1]
+    try:
+        A, B, H = problem.plant.at(np.zeros(k))
+        K = lqr_gain(A, B, problem.Q, problem.R)
+        C = K @ np.linalg.pinv(H)
+        C[~problem.mask] = 0.0
+        out.append(("nominal LQR gain restricted to the structure", C))
+    except Exception:  # an LQR that cannot be formed is simply no candidate
+        pass
+    if stage is not None and not problem.mask.all():
+        full = problem.with_mask(np.ones_like(problem.mask))
+        try:
+            C_full = stage(full, find_start(full, stage)[0], 0.0)
+        except NoStabilizingStart:
+            C_full = None
+        if C_full is not None:
+            C_full = np.where(problem.mask, C_full, 0.0)
+            out.append(("full-structure design restricted to the structure", C_full))
+    return out
+
+
+def find_start(problem: Problem, stage: StageSolver) -> tuple[np.ndarray, dict]:
+    """A gain that stabilizes every design point, and a record of how it was found.
+
+    Raises
+    ------
+    NoStabilizingStart
+        When the homotopy stalls with some design point still unstable.
+    """
+    best = None
+    cands = candidates(problem, stage)
+    for name, C in cands:
+        absc = spectral_abscissa(problem, C)
+        if absc.max() < 0:
+            cost = evaluate(problem, C).cost
+            if best is None or cost < best[2]:
+                best = (name, C, cost)
+    if best is not None:
+        return best[1], {"how": best[0], "stages": 0}
+
+    # homotopy from the candidate closest to stability
+    scored = [(spectral_abscissa(problem, C).max(), name, C) for name, C in cands]
+    alpha, name, C = min(scored, key=lambda t: t[0])
+    scale = float(np.abs(np.linalg.eigvals(problem.A)).max())  # the plant's fastest rate
+    history = []
+    sigma = alpha + max(0.1 * abs(alpha), 1e-3 * scale)
+    for k in range(MAX_STAGES):
+        C = stage(problem, C, sigma)
+        absc = spectral_abscissa(problem, C)
+        alpha_new = float(absc.max())
+        history.append({"shift": float(sigma), "max_real_eig": alpha_new})
+        if alpha_new < 0:
+            return C, {"how": f"shift homotopy from the {name}", "stages": k + 1, "history": history}
+        new_sigma = alpha_new + max(0.1 * abs(alpha_new), 1e-4 * scale)
+        if new_sigma > sigma - 1e-6 * scale:  # no progress: the structure cannot do better
+            raise NoStabilizingStart(C, absc, history)
+        sigma = new_sigma
+    raise NoStabilizingStart(C, spectral_abscissa(problem, C), history)
+
+
+def no_start_message(problem: Problem, err: NoStabilizingStart) -> str:
+    i = int(np.argmax(err.abscissa))
+    fed = ", ".join(f"{problem.output_names[j]}" for j in range(problem.n_outputs) if problem.mask[:, j].any())
+    return (
+        f"no gain with feedback on {fed} was found that stabilizes the {problem.n_points} design points "
+        f"(best spectral abscissa {err.abscissa[i]:+.4g} at design point {i}, {problem.points.label(i)}); "
+        f"add measured states or shrink the envelope"
+    )
+
+
+__all__ = ["check_user_start", "find_start", "NoStabilizingStart", "no_start_message", "StartError"]

@@ -1,0 +1,212 @@
+"""Lateral autopilot of a rudderless remotely piloted vehicle (the paper's example).
+
+Eqs. (15)-(24) of the paper: states x = [v, p, r, phi, delta_a] (sideslip
+velocity in ft/s, roll rate and yaw rate in rad/s, roll angle and aileron
+deflection in rad), one input (commanded aileron deflection, rad),
+
+    A(w) = A0 + w1 A1 + w2 A2,   B = [0 0 0 0 20]^T,
+    w1 = rho V / (rho_nom V_nom) - 1,   w2 = rho V^2 / (rho_nom V_nom^2) - 1,
+
+over the envelope 290-425 kt by 20,000-36,000 ft, nominal 400 kt at 25,000 ft
+(where w = 0). The weights are eq. (23)-(24) and X0 = I (eq. 12).
+
+Design points are the paper's: a sqrt(N) x sqrt(N) grid, uniform in airspeed
+and altitude, corners included, equal weights.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+
+from mecc_nlp import MeccWarning, Plant, PointSet, Problem
+from mecc_nlp.atmosphere import density_ratio
+from mecc_nlp.errors import OptionError, ProblemError
+from mecc_nlp.points import grid_side, uniform_grid
+
+NAME = "rpv_lateral"
+STATES = ("v", "p", "r", "phi", "delta_a")
+STATE_UNITS = ("ft/s", "rad/s", "rad/s", "rad", "rad")
+INPUTS = ("delta_a_c",)
+INPUT_UNITS = ("rad",)
+
+AIRSPEED_KT = (290.0, 425.0)
+ALTITUDE_FT = (20_000.0, 36_000.0)
+NOMINAL = (400.0, 25_000.0)  # kt, ft
+COORD_NAMES = ("airspeed", "altitude")
+COORD_UNITS = ("kt", "ft")
+
+#: Table 2's flight conditions (kt, ft): the nominal point and the four corners.
+FLIGHT_CONDITIONS = ((400.0, 25_000.0), (290.0, 20_000.0), (290.0, 36_000.0), (425.0, 20_000.0), (425.0, 36_000.0))
+
+# eq. (17)
+A0 = np.array(
+    [
+        [-0.3031, 40.58, -672.8, 31.87, 0.0],
+        [-0.1824, -3.087, 1.004, 0.0, 19.73],
+        [0.0079, -0.201, -0.4221, 0.0, 1.875],
+        [0.0, 1.0, 0.1365, 0.0, 0.0],
+        [0.0, 0.0, 0.0, 0.0, -20.0],
+    ]
+)
+# eq. (18): the aerodynamic block scales with rho V
+A1 = np.zeros((5, 5))
+A1[:3, :3] = A0[:3, :3]
+# eq. (19): the aileron effectiveness scales with rho V^2
+A2 = np.zeros((5, 5))
+A2[1, 4], A2[2, 4] = 19.73, 1.875
+# eq. (20)
+B = np.array([[0.0], [0.0], [0.0], [0.0], [20.0]])
+# eq. (23), as printed (slightly indefinite: smallest eigenvalue -0.0035, from rounding)
+Q_PRINTED = np.array(
+    [
+        [0.14, 0.94, -15.58, 0.52, -0.41],
+        [0.94, 16.48, -273.87, 12.60, -0.57],
+        [-15.58, -273.87, 4553.7, -213.90, 2.02],
+        [0.52, 12.60, -213.90, 23.54, 22.83],
+        [-0.41, -0.57, 2.02, 22.83, 38.96],
+    ]
+)
+R = np.array([[2500.0]])  # eq. (24)
+X0 = np.eye(5)  # eq. (12)
+
+Q_CHOICES = {"printed": "keep", "psd": "nearest"}
+
+
+def omega(airspeed_kt, altitude_ft, atmosphere: str = "exponential") -> np.ndarray:
+    """The parameters (w1, w2) of eqs. (21)-(22) at airspeeds and altitudes (broadcast); shape (..., 2)."""
+    V = np.asarray(airspeed_kt, dtype=float)
+    rho = density_ratio(altitude_ft, atmosphere) / density_ratio(NOMINAL[1], atmosphere)
+    q1 = rho * V / NOMINAL[0]
+    q2 = rho * V**2 / NOMINAL[0] ** 2
+    return np.stack(np.broadcast_arrays(q1 - 1.0, q2 - 1.0), axis=-1)
+
+
+def plant() -> Plant:
+    """The plant family of eqs. (16)-(20); H is the identity (states are measured, the mask selects)."""
+    return Plant.affine(A0, (A1, A2), B)
+
+
+def parse_feedback(feedback: str | Sequence[str] | None) -> np.ndarray:
+    """The 1 x 5 gain mask for the states fed back, e.g. ``"v,p,r"``; None means full state."""
+    if feedback is None:
+        return np.ones((1, 5), dtype=bool)
+    names = (
+        [s.strip() for s in feedback.split(",")] if isinstance(feedback, str) else [str(s).strip() for s in feedback]
+    )
+    names = [s for s in names if s]
+    if not names:
+        raise ProblemError(f"feedback names no state; give some of: {', '.join(STATES)}")
+    unknown = [s for s in names if s not in STATES]
+    if unknown:
+        raise ProblemError(
+            f"unknown state{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} in feedback; "
+            f"the states are: {', '.join(STATES)}"
+        )
+    return np.array([[s in names for s in STATES]])
+
+
+def in_envelope(airspeed_kt, altitude_ft) -> np.ndarray:
+    V, h = np.asarray(airspeed_kt, dtype=float), np.asarray(altitude_ft, dtype=float)
+    return (V >= AIRSPEED_KT[0]) & (V <= AIRSPEED_KT[1]) & (h >= ALTITUDE_FT[0]) & (h <= ALTITUDE_FT[1])
+
+
+def grid_points(N: int, atmosphere: str = "exponential") -> PointSet:
+    """The paper's point set: sqrt(N) x sqrt(N), uniform in airspeed and altitude, corners included."""
+    side = grid_side(N)
+    coords = uniform_grid([AIRSPEED_KT, ALTITUDE_FT], side)
+    return PointSet(
+        omega(coords[:, 0], coords[:, 1], atmosphere),
+        None,
+        coords,
+        COORD_NAMES,
+        COORD_UNITS,
+        rule="uniform",
+    )
+
+
+def explicit_points(coords, weights=None, atmosphere: str = "exponential") -> PointSet:
+    """Design points at given (airspeed kt, altitude ft) pairs, which must lie in the envelope."""
+    coords = np.atleast_2d(np.asarray(coords, dtype=float))
+    if coords.shape[1] != 2:
+        raise ProblemError(f"points must be (airspeed kt, altitude ft) pairs; got shape {coords.shape}")
+    out = ~in_envelope(coords[:, 0], coords[:, 1])
+    if out.any():
+        i = int(np.argmax(out))
+        raise ProblemError(
+            f"point {i} ({coords[i, 0]:g} kt, {coords[i, 1]:,.0f} ft) lies outside the envelope "
+            f"{AIRSPEED_KT[0]:g}-{AIRSPEED_KT[1]:g} kt by {ALTITUDE_FT[0]:,.0f}-{ALTITUDE_FT[1]:,.0f} ft"
+        )
+    return PointSet(omega(coords[:, 0], coords[:, 1], atmosphere), weights, coords, COORD_NAMES, COORD_UNITS)
+
+
+def problem(
+    *,
+    points: int | PointSet | None = None,
+    feedback: str | Sequence[str] | None = None,
+    atmosphere: str | None = None,
+    q: str | None = None,
+) -> Problem:
+    """The RPV lateral autopilot design problem.
+
+    Parameters
+    ----------
+    points : int or PointSet, optional
+        N for the paper's uniform grid (a perfect square; default 25), or a
+        ready point set (for example from :func:`explicit_points`).
+    feedback : str or sequence of str, optional
+        The states fed back, e.g. ``"v,p,r"``; default all five.
+    atmosphere : {"exponential", "isa"}, optional
+        Density model for eqs. (21)-(22); default ``"exponential"``, which
+        reproduces the paper.
+    q : {"printed", "psd"}, optional
+        Q as printed in eq. (23) (default, as the paper did; slightly
+        indefinite, so a warning is given) or its nearest positive semidefinite
+        matrix (the optimal cost changes by less than 0.05 %).
+    """
+    atmosphere = "exponential" if atmosphere is None else atmosphere
+    density_ratio(NOMINAL[1], atmosphere)  # validates the name
+    q = "printed" if q is None else q
+    if q not in Q_CHOICES:
+        raise OptionError(f"q must be one of: {', '.join(Q_CHOICES)}; got {q!r}")
+    if points is None:
+        points = 25
+    pts = points if isinstance(points, PointSet) else grid_points(points, atmosphere)
+    mask = parse_feedback(feedback)
+    fed = [s for s, k in zip(STATES, mask[0]) if k]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", MeccWarning)
+        prob = Problem(
+            plant(),
+            Q_PRINTED,
+            R,
+            X0,
+            pts,
+            mask=mask,
+            state_names=STATES,
+            input_names=INPUTS,
+            state_units=STATE_UNITS,
+            input_units=INPUT_UNITS,
+            q_repair=Q_CHOICES[q],
+            name=NAME,
+            info={"scenario": NAME, "atmosphere": atmosphere, "q": q, "feedback": ",".join(fed)},
+        )
+    for w in caught:
+        if issubclass(w.category, MeccWarning) and "indefinite by rounding" in str(w.message):
+            warnings.warn(
+                f"Q as printed in eq. (23) is indefinite by rounding (smallest eigenvalue {prob.q_min_eig:.4g}); "
+                f"using it as printed, as the paper did. Choose q='psd' (command line: --q psd) for its nearest "
+                f"positive semidefinite matrix (the optimal cost changes by less than 0.05 %)",
+                MeccWarning,
+                stacklevel=2,
+            )
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return prob
+
+
+def nominal_w(atmosphere: str = "exponential") -> np.ndarray:
+    """w at the nominal flight condition (zero by construction)."""
+    return omega(*NOMINAL, atmosphere)
