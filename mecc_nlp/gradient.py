@@ -23,7 +23,7 @@ from .errors import check_options
 from .problem import Problem
 from .result import Result, build_result
 from .scaling import Scaling
-from .start import NoStabilizingStart, check_user_start, find_start, no_start_message
+from .start import NoStabilizingStart, no_start_result, obtain_start
 
 DEFAULTS = {
     "gtol": 1e-9,  # on the scaled, normalised gradient (inf-norm)
@@ -91,24 +91,10 @@ def solve_gradient(problem: Problem, *, start=None, options: dict | None = None)
         check_options(options, DEFAULTS, "the gradient method")
         opts.update(options)
     t0 = time.perf_counter()
-    if start is not None:
-        C0 = check_user_start(problem, start)
-        start_info = {"how": "given by the user", "stages": 0}
-    else:
-        try:
-            C0, start_info = find_start(problem, lambda p, C, s: _minimize(p, C, s, 1e-4, 200)[0])
-        except NoStabilizingStart as err:
-            return build_result(
-                problem,
-                err.gain,
-                status="not_stabilizing",
-                message=no_start_message(problem, err),
-                method="gradient",
-                nit=0,
-                timings={"start": time.perf_counter() - t0},
-                start={"how": "failed", "history": err.history},
-            )
-    start_info["gain"] = np.asarray(C0).tolist()
+    try:
+        C0, start_info = obtain_start(problem, start, lambda p, C, s: _minimize(p, C, s, 1e-4, 200)[0])
+    except NoStabilizingStart as err:
+        return no_start_result(problem, err, "gradient", {"start": time.perf_counter() - t0})
     t1 = time.perf_counter()
     C, res, nfev = _minimize(problem, C0, 0.0, opts["gtol"], opts["max_iter"])
     t2 = time.perf_counter()

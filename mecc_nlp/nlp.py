@@ -25,6 +25,9 @@ Why this form:
   the plant data enter as NLP parameters, so the graph, and the time to build
   it, do not grow with N, and the same solver is reused across homotopy stages.
 - ``J_ref`` is the cost at the start, so the objective is about 1.
+- Ipopt starts from the exact multipliers of the start (eq. 14), and the exact
+  problem is preceded by proximal rounds that add ``rho/2 ||c - c_ref||^2``
+  (see :data:`PROX_MAX_ROUNDS`); the last solve has ``rho = 0``.
 
 Multipliers. CasADi's Lagrangian is ``f + lam_g^T g``. Stationarity in S_i
 gives ``Ac_i Lam_i + Lam_i Ac_i^T + p_i X0 = 0`` for the symmetric matrix
@@ -48,7 +51,7 @@ from .errors import OptionError, check_options
 from .problem import Problem
 from .result import Result, build_result, ipopt_status
 from .scaling import Scaling
-from .start import NoStabilizingStart, check_user_start, find_start, no_start_message
+from .start import NoStabilizingStart, no_start_result, obtain_start
 
 #: Ipopt options used unless the user overrides them (``options={"ipopt": {...}}``).
 IPOPT_DEFAULTS: dict[str, Any] = {
@@ -89,10 +92,6 @@ PROX_MAX = 1e4
 PROX_STATIONARY = 1e-6
 
 
-def _tri_indices(n: int):
-    return np.tril_indices(n)
-
-
 class _NLP:
     """The CasADi NLP for one problem structure (sizes, mask, N)."""
 
@@ -101,7 +100,7 @@ class _NLP:
         nf = int(mask.sum())
         nt = n * (n + 1) // 2
         self.nf, self.nt = nf, nt
-        il, jl = _tri_indices(n)
+        il, jl = np.tril_indices(n)
         iu, ju = np.triu_indices(n)
         self.il, self.jl, self.iu, self.ju = il, jl, iu, ju
 
@@ -351,7 +350,8 @@ def solve_nlp(problem: Problem, *, start=None, options: dict | None = None) -> R
     options : dict, optional
         ``ipopt``: Ipopt options laid over :data:`IPOPT_DEFAULTS`;
         ``verbose``: print Ipopt's log; ``stage_tol``: Ipopt's tol in the
-        start-up stages.
+        start-up stages; ``prox``: the first proximal weight (default 1; 0
+        solves the exact problem directly from the start).
 
     Returns
     -------
@@ -368,32 +368,18 @@ def solve_nlp(problem: Problem, *, start=None, options: dict | None = None) -> R
     t0 = time.perf_counter()
     session = _Session(problem, opts)
     t_build = time.perf_counter() - t0
-    if start is not None:
-        C0 = check_user_start(problem, start)
-        start_info: dict = {"how": "given by the user", "stages": 0}
-    else:
-        sessions = {problem.mask.tobytes(): session}
+    sessions = {problem.mask.tobytes(): session}
 
-        def stage(p: Problem, C: np.ndarray, sigma: float) -> np.ndarray:
-            s = sessions.get(p.mask.tobytes())
-            if s is None:
-                s = sessions[p.mask.tobytes()] = _Session(p, opts)
-            return s.solve(C, sigma, ipopt={"tol": opts["stage_tol"], "max_iter": 500}, prox_start=opts["prox"])[0]
+    def stage(p: Problem, C: np.ndarray, sigma: float) -> np.ndarray:
+        s = sessions.get(p.mask.tobytes())
+        if s is None:
+            s = sessions[p.mask.tobytes()] = _Session(p, opts)
+        return s.solve(C, sigma, ipopt={"tol": opts["stage_tol"], "max_iter": 500}, prox_start=opts["prox"])[0]
 
-        try:
-            C0, start_info = find_start(problem, stage)
-        except NoStabilizingStart as err:
-            return build_result(
-                problem,
-                err.gain,
-                status="not_stabilizing",
-                message=no_start_message(problem, err),
-                method="nlp",
-                nit=0,
-                timings={"build": t_build, "start": time.perf_counter() - t0 - t_build},
-                start={"how": "failed", "history": err.history},
-            )
-    start_info["gain"] = np.asarray(C0).tolist()
+    try:
+        C0, start_info = obtain_start(problem, start, stage)
+    except NoStabilizingStart as err:
+        return no_start_result(problem, err, "nlp", {"build": t_build, "start": time.perf_counter() - t0 - t_build})
     t1 = time.perf_counter()
     C, S, L_mult, stats, t_solve, J_ref = session.solve(C0, 0.0, prox_start=opts["prox"])
     ret = stats.get("return_status", "unknown")

@@ -68,7 +68,10 @@ def text_report(res: Result) -> str:
             parts.append(f"relative gradient {chk['gradient_norm']:.1e}")
         lines.append("  independent check: " + ", ".join(parts))
     lines.append("")
-    lines.append("Gain C (u = -C y):")
+    if res.success:
+        lines.append("Gain C (u = -C y):")
+    else:
+        lines.append("Last gain reached (u = -C y) -- NOT a verified design, do not use it as one:")
     headers = ["input"] + [f"{y} [{u}]" if u else y for y, u in zip(p.output_names, p.output_units)]
     rows = []
     for i, u in enumerate(p.input_names):

@@ -125,6 +125,35 @@ def find_start(problem: Problem, stage: StageSolver) -> tuple[np.ndarray, dict]:
     raise NoStabilizingStart(C, spectral_abscissa(problem, C), history)
 
 
+def obtain_start(problem: Problem, start, stage: StageSolver) -> tuple[np.ndarray, dict]:
+    """The user's start, checked, or one found by :func:`find_start`; with a record of how.
+
+    Raises :class:`NoStabilizingStart` when the search fails.
+    """
+    if start is not None:
+        C0, info = check_user_start(problem, start), {"how": "given by the user", "stages": 0}
+    else:
+        C0, info = find_start(problem, stage)
+    info["gain"] = np.asarray(C0).tolist()
+    return C0, info
+
+
+def no_start_result(problem: Problem, err: NoStabilizingStart, method: str, timings: dict):
+    """The result of a design whose start search failed: status ``not_stabilizing``."""
+    from .result import build_result
+
+    return build_result(
+        problem,
+        err.gain,
+        status="not_stabilizing",
+        message=no_start_message(problem, err),
+        method=method,
+        nit=0,
+        timings=timings,
+        start={"how": "failed", "history": err.history},
+    )
+
+
 def no_start_message(problem: Problem, err: NoStabilizingStart) -> str:
     i = int(np.argmax(err.abscissa))
     fed = ", ".join(f"{problem.output_names[j]}" for j in range(problem.n_outputs) if problem.mask[:, j].any())
@@ -135,4 +164,12 @@ def no_start_message(problem: Problem, err: NoStabilizingStart) -> str:
     )
 
 
-__all__ = ["check_user_start", "find_start", "NoStabilizingStart", "no_start_message", "StartError"]
+__all__ = [
+    "NoStabilizingStart",
+    "StartError",
+    "check_user_start",
+    "find_start",
+    "no_start_message",
+    "no_start_result",
+    "obtain_start",
+]
