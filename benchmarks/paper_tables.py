@@ -45,9 +45,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     warnings.simplefilter("ignore", MeccWarning)
-    rows = [(f"T1 N={N}", N, None, TABLE1[N]) for N in TABLE1] + [
-        (f"T3 {fb}", 25, fb, TABLE3[fb]) for fb in TABLE3
-    ]
+    rows = [(f"T1 N={N}", N, None, TABLE1[N]) for N in TABLE1] + [(f"T3 {fb}", 25, fb, TABLE3[fb]) for fb in TABLE3]
     head = (
         f"{'row':14s} {'NLP cost':>10s} {'paper':>7s} {'diff %':>7s} {'grad cost':>10s} {'NLP it':>6s} "
         f"{'NLP s':>6s} {'grad it':>7s} {'grad s':>6s} {'grad/NLP':>8s}  gain (v, p, r, phi, delta_a)"

@@ -326,9 +326,13 @@ class _Session:
         elapsed = time.perf_counter() - t
         Ss = Ls @ Ls.transpose(0, 2, 1)
         S = np.stack([self.sc.S_from_scaled(Si) for Si in Ss])
-        if stats.get("return_status") != "Solve_Succeeded" and accepted:
-            # the exact solve failed: the best verified point is the last accepted round's
-            stats["best_point"] = "the last accepted proximal round (stabilizing, not optimal)"
+        if stats.get("return_status") != "Solve_Succeeded":
+            # the exact solve failed: report the last gain known to stabilize, labelled as such
+            stats["best_point"] = (
+                "the last accepted proximal round's (stabilizing, not optimal)"
+                if accepted
+                else "the start gain (no round improved on it)"
+            )
             return C, None, None, stats, elapsed, J_ref
         C = C_exact
         Lam = self.nlp.multipliers(sol["lam_g"].full())

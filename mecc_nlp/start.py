@@ -31,8 +31,9 @@ from .problem import Problem
 #: plants ``A_i - shift I`` from the gain C0, which stabilizes them.
 StageSolver = Callable[[Problem, np.ndarray, float], np.ndarray]
 
-#: Most homotopy stages before giving up.
+#: Most homotopy stages before giving up, and most stages in a row without progress.
 MAX_STAGES = 25
+MAX_FAILED_STAGES = 2
 
 
 class NoStabilizingStart(Exception):
@@ -105,24 +106,35 @@ def find_start(problem: Problem, stage: StageSolver) -> tuple[np.ndarray, dict]:
     if best is not None:
         return best[1], {"how": best[0], "stages": 0}
 
-    # homotopy from the candidate closest to stability
-    scored = [(spectral_abscissa(problem, C).max(), name, C) for name, C in cands]
-    alpha, name, C = min(scored, key=lambda t: t[0])
+    # homotopy from the candidate closest to stability. Invariant: C stabilizes the
+    # plants shifted by sigma (abscissa(C) < sigma); each stage lowers sigma.
+    scored = [(float(spectral_abscissa(problem, C).max()), name, C) for name, C in cands]
+    alpha_C, name, C = min(scored, key=lambda t: t[0])
+    best = (alpha_C, C, spectral_abscissa(problem, C))
     scale = float(np.abs(np.linalg.eigvals(problem.A)).max())  # the plant's fastest rate
     history = []
-    sigma = alpha + max(0.1 * abs(alpha), 1e-3 * scale)
+    sigma = alpha_C + max(0.1 * abs(alpha_C), 1e-3 * scale)
+    failures = 0
     for k in range(MAX_STAGES):
-        C = stage(problem, C, sigma)
-        absc = spectral_abscissa(problem, C)
-        alpha_new = float(absc.max())
-        history.append({"shift": float(sigma), "max_real_eig": alpha_new})
-        if alpha_new < 0:
-            return C, {"how": f"shift homotopy from the {name}", "stages": k + 1, "history": history}
-        new_sigma = alpha_new + max(0.1 * abs(alpha_new), 1e-4 * scale)
+        C_new = stage(problem, C, sigma)
+        absc = spectral_abscissa(problem, C_new)
+        alpha = float(absc.max())
+        history.append({"shift": float(sigma), "max_real_eig": alpha})
+        if alpha < best[0]:
+            best = (alpha, C_new, absc)
+        if alpha < 0:
+            return C_new, {"how": f"shift homotopy from the {name}", "stages": k + 1, "history": history}
+        if alpha >= sigma:  # the stage failed to keep the shifted plants stable: widen the margin
+            failures += 1
+            if failures > MAX_FAILED_STAGES:
+                break
+            sigma = alpha_C + 4.0 * (sigma - alpha_C)
+            continue
+        new_sigma = alpha + max(0.1 * abs(alpha), 1e-4 * scale)
         if new_sigma > sigma - 1e-6 * scale:  # no progress: the structure cannot do better
-            raise NoStabilizingStart(C, absc, history)
-        sigma = new_sigma
-    raise NoStabilizingStart(C, spectral_abscissa(problem, C), history)
+            break
+        C, alpha_C, sigma, failures = C_new, alpha, new_sigma, 0
+    raise NoStabilizingStart(best[1], best[2], history)
 
 
 def obtain_start(problem: Problem, start, stage: StageSolver) -> tuple[np.ndarray, dict]:

@@ -1,0 +1,117 @@
+"""The mecc-nlp command: JSON output, exit codes, scenario loading, input errors."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+
+import pytest
+
+from mecc_nlp.cli import EXIT_FAILED, EXIT_INPUT, EXIT_OK, main
+
+# Table 3 of the paper, row "p, r": printed cost 13,320; our converged optimum 13,312.25
+# (both methods agree; tests/test_agreement.py).
+P_R_COST = 13312.25
+
+
+def run_json(capsys, *argv):
+    code = main(list(argv))
+    out = capsys.readouterr()
+    return code, json.loads(out.out), out.err
+
+
+def test_design_json_has_the_documented_fields(capsys):
+    code, obj, err = run_json(capsys, "design", "rpv_lateral", "--feedback", "p,r", "--json")
+    assert code == EXIT_OK
+    for key in ("success", "status", "message", "method", "cost", "gain", "per_point_cost", "iterations"):
+        assert key in obj
+    assert obj["success"] is True and obj["status"] == "optimal" and obj["method"] == "nlp"
+    assert obj["cost"] == pytest.approx(P_R_COST, rel=1e-6)
+    assert obj["gain_columns"] == ["v", "p", "r", "phi", "delta_a"]
+    row = obj["gain"][0]
+    assert row[0] == 0.0 and row[3] == 0.0 and row[4] == 0.0  # not fed back: exactly zero
+    assert len(obj["per_point_cost"]) == 25
+    assert any("indefinite by rounding" in w for w in obj["warnings"])
+
+
+def test_design_gradient_method_and_text_report(capsys):
+    code = main(["design", "rpv_lateral", "--points", "4", "--method", "gradient"])
+    out = capsys.readouterr().out
+    assert code == EXIT_OK
+    assert "SUCCESS [optimal] by gradient" in out
+    assert "closed-loop eigenvalues" in out
+    assert "290" in out and "36,000" in out  # the design points are listed in physical units
+
+
+def test_isa_atmosphere_is_named_in_the_result(capsys):
+    code, obj, _ = run_json(capsys, "design", "rpv_lateral", "--points", "4", "--atmosphere", "isa", "--json")
+    assert code == EXIT_OK
+    assert obj["problem"]["atmosphere"] == "isa"
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["design", "rpv_lateral", "--feedback", "v,x"], "unknown state 'x' in feedback; the states are: v, p, r"),
+        (["design", "rpv_lateral", "--points", "10"], "perfect square"),
+        (["design", "no_such_scenario"], "unknown scenario 'no_such_scenario'; available: rpv_lateral"),
+        (["design", "missing_file.py"], "does not exist"),
+    ],
+)
+def test_bad_input_exits_2_with_a_message(capsys, argv, message):
+    assert main(argv) == EXIT_INPUT
+    assert message in capsys.readouterr().err
+
+
+USER_SCENARIO = """
+import numpy as np
+from mecc_nlp import Plant, PointSet, Problem
+
+def problem(*, points=None):
+    # a double integrator whose damping varies: x'' = -w x' + u, full state measured
+    w = np.linspace(0.5, 1.5, 3 if points is None else points)
+    A = lambda wi: np.array([[0.0, 1.0], [0.0, -wi[0]]])
+    return Problem(Plant(A, np.array([[0.0], [1.0]])), np.eye(2), np.eye(1), np.eye(2), PointSet(w[:, None]))
+"""
+
+
+def test_scenario_from_a_file_path(tmp_path, capsys):
+    f = tmp_path / "my_plant.py"
+    f.write_text(USER_SCENARIO)
+    code, obj, _ = run_json(capsys, "design", str(f), "--points", "4", "--json")
+    assert code == EXIT_OK and obj["success"] is True
+    assert len(obj["per_point_cost"]) == 4
+
+
+def test_option_the_scenario_does_not_take_is_an_error(tmp_path, capsys):
+    f = tmp_path / "my_plant.py"
+    f.write_text(USER_SCENARIO)
+    assert main(["design", str(f), "--atmosphere", "isa"]) == EXIT_INPUT
+    assert "does not take option atmosphere; it takes: points" in capsys.readouterr().err
+
+
+def test_scenario_file_that_fails_shows_its_own_traceback(tmp_path, capsys):
+    f = tmp_path / "broken.py"
+    f.write_text(
+        textwrap.dedent("""
+        import numpy as np
+
+        def helper():
+            raise RuntimeError("typo in my matrices")
+
+        helper()
+    """)
+    )
+    assert main(["design", str(f)]) == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert "failed to import: RuntimeError: typo in my matrices" in err
+    assert "broken.py" in err and "in helper" in err  # the user's frames, not ours
+
+
+def test_no_verified_design_exits_1(capsys):
+    # feedback on r alone cannot stabilize the 25 design points (FACTS: best abscissa about +0.08)
+    code = main(["design", "rpv_lateral", "--feedback", "r", "--json"])
+    obj = json.loads(capsys.readouterr().out)
+    assert code == EXIT_FAILED
+    assert obj["success"] is False and obj["status"] == "not_stabilizing"
+    assert "add measured states or shrink the envelope" in obj["message"]
