@@ -5,6 +5,7 @@ feedback) for a family of linear plants over a set of design points, by
 minimising the weighted mean of the LQ costs Tr(S_i X0).
 """
 
+from .analysis import Envelope, PostCheck, Spec, postcheck
 from .errors import DimensionError, MeccError, MeccWarning, OptionError, ProblemError, ScenarioError, StartError
 from .points import PointSet, uniform_grid
 from .problem import Affine, Plant, Problem, nearest_psd
@@ -15,18 +16,22 @@ __version__ = "0.1.0"
 __all__ = [
     "Affine",
     "DimensionError",
+    "Envelope",
     "MeccError",
     "MeccWarning",
     "OptionError",
     "Plant",
     "PointSet",
+    "PostCheck",
     "Problem",
     "ProblemError",
     "Result",
     "ScenarioError",
+    "Spec",
     "StartError",
     "design",
     "nearest_psd",
+    "postcheck",
     "uniform_grid",
 ]
 

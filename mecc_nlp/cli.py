@@ -2,10 +2,14 @@
 
     mecc-nlp design SCENARIO [--points N] [--feedback STATES] [--method nlp|gradient]
                              [--atmosphere exponential|isa] [--q printed|psd] [--json]
+                             [--grid K] [--check-decay ALPHA] [--check-damping ZETA]
+    mecc-nlp check SCENARIO --gain GAIN [scenario and post-check options] [--json]
+    mecc-nlp reproduce [--out DIR] [--method nlp|gradient] [--no-figures] [--grid K]
     mecc-nlp scenarios
 
-Exit codes: 0 a verified design; 1 no verified design (the solver failed, the
-check disagreed, or no stabilizing gain was found); 2 bad input.
+Exit codes: 0 a verified design (or, for check, a gain that passes); 1 no
+verified design (the solver failed, the check disagreed, no stabilizing gain was
+found, or the envelope post-check failed); 2 bad input.
 """
 
 from __future__ import annotations
@@ -16,10 +20,17 @@ import os
 import sys
 import traceback
 import warnings
+from pathlib import Path
+
+import numpy as np
 
 from . import design as run_design
-from .errors import MeccError, MeccWarning
+from . import reproduce
+from .analysis import Spec
+from .errors import MeccError, MeccWarning, ProblemError
+from .lqr import nominal_lqr
 from .report import text_report
+from .result import build_result
 from .scenario import ScenarioImportError, available, build, load
 
 EXIT_OK, EXIT_FAILED, EXIT_INPUT = 0, 1, 2
@@ -43,19 +54,58 @@ def _parser() -> argparse.ArgumentParser:
         "--q", choices=["printed", "psd"], help="Q as printed or its nearest PSD matrix (RPV; default printed)"
     )
     d.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
+    _postcheck_args(d)
+
+    c = sub.add_parser("check", help="post-check a given gain over a scenario's envelope")
+    c.add_argument("scenario", help="a bundled scenario's short name or a path to a .py file")
+    c.add_argument(
+        "--gain",
+        required=True,
+        help="'lqr' (the nominal LQR gain), comma-separated values in output order (rows separated by ';'), "
+        "or a JSON file written by design --json; write --gain=-0.01,... when the first value is negative",
+    )
+    c.add_argument("--points", type=int, help="design points at which the cost is evaluated")
+    c.add_argument("--feedback", help="the gain structure, states fed back (default all)")
+    c.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV)")
+    c.add_argument("--q", choices=["printed", "psd"], help="Q as printed or nearest PSD (RPV)")
+    c.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
+    _postcheck_args(c)
+
+    r = sub.add_parser("reproduce", help="regenerate the paper's Tables 1-3 (RPV) with figures")
+    r.add_argument("--out", default="reproduction", help="output folder (default ./reproduction)")
+    r.add_argument("--method", choices=["nlp", "gradient"], default="nlp")
+    r.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (default exponential)")
+    r.add_argument("--no-figures", action="store_true", help="tables only (no matplotlib needed)")
+    r.add_argument("--grid", type=int, help="post-check grid points per coordinate (default 101)")
     sub.add_parser("scenarios", help="list the bundled scenarios")
     return ap
 
 
-def _design(args) -> int:
+def _postcheck_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--grid", type=int, help="post-check grid points per envelope coordinate (default 101)")
+    p.add_argument("--check-decay", type=float, metavar="ALPHA", help="post-check: require Re(eig) <= -ALPHA")
+    p.add_argument("--check-damping", type=float, metavar="ZETA", help="post-check: require damping >= ZETA")
+
+
+def _spec(args) -> Spec | None:
+    if args.check_decay is None and args.check_damping is None:
+        return None
+    return Spec(min_decay=args.check_decay, min_damping=args.check_damping)
+
+
+def _problem(args):
     module = load(args.scenario)
-    options = {k: getattr(args, k) for k in ("points", "feedback", "atmosphere", "q") if getattr(args, k) is not None}
+    options = {
+        k: getattr(args, k) for k in ("points", "feedback", "atmosphere", "q") if getattr(args, k, None) is not None
+    }
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", MeccWarning)
         problem = build(module, **options)
-    notes = [str(w.message) for w in caught if issubclass(w.category, MeccWarning)]
-    res = run_design(problem, method=args.method)
-    if args.json:
+    return problem, [str(w.message) for w in caught if issubclass(w.category, MeccWarning)]
+
+
+def _emit(res, notes: list[str], as_json: bool) -> int:
+    if as_json:
         out = res.to_dict()
         out["warnings"] = notes
         print(json.dumps(out, indent=2))
@@ -66,6 +116,63 @@ def _design(args) -> int:
     return EXIT_OK if res.success else EXIT_FAILED
 
 
+def _design(args) -> int:
+    problem, notes = _problem(args)
+    res = run_design(problem, method=args.method, options={"grid": args.grid, "spec": _spec(args)})
+    return _emit(res, notes, args.json)
+
+
+def _parse_gain(text: str, problem) -> np.ndarray:
+    path = Path(text)
+    if text.endswith(".json") or path.is_file():
+        if not path.is_file():
+            raise ProblemError(f"gain file {text!r} does not exist")
+        try:
+            data = json.loads(path.read_text())
+            values = data["gain"] if isinstance(data, dict) else data
+        except (ValueError, KeyError) as exc:
+            raise ProblemError(f"gain file {text!r} holds no 'gain' matrix ({exc})") from None
+    else:
+        try:
+            values = [[float(v) for v in row.split(",")] for row in text.split(";")]
+        except ValueError:
+            raise ProblemError(
+                f"--gain {text!r} is not 'lqr', a file, or numbers separated by ',' (rows by ';')"
+            ) from None
+    return problem.check_gain(values, "gain")
+
+
+def _check(args) -> int:
+    problem, notes = _problem(args)
+    post = {"grid": args.grid, "spec": _spec(args)}
+    if args.gain.strip().lower() == "lqr":
+        res = nominal_lqr(problem, **post)
+    else:
+        C = _parse_gain(args.gain, problem)
+        res = build_result(
+            problem,
+            C,
+            status="stabilizing",
+            message="given gain",
+            method="given",
+            nit=0,
+            check_optimality=False,
+            **post,
+        )
+        if not res.checks["stable"]:
+            res.status, res.success = "not_stabilizing", False
+    return _emit(res, notes, args.json)
+
+
+def _reproduce(args) -> int:
+    data = reproduce.compute(method=args.method, grid=args.grid, atmosphere=args.atmosphere)
+    print(reproduce.terminal(data))
+    written = reproduce.write(data, args.out, figures=not args.no_figures)
+    print(f"\nreproduced in {data['elapsed_s']:.1f} s; wrote " + ", ".join(str(p) for p in written))
+    ok = all(r["success"] for r in data["table1"] + data["table3"])
+    return EXIT_OK if ok else EXIT_FAILED
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -73,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
             for name in available():
                 print(name)
             return EXIT_OK
-        return _design(args)
+        return {"design": _design, "check": _check, "reproduce": _reproduce}[args.command](args)
     except ScenarioImportError as exc:
         # the user's file failed: show its own traceback, not ours
         cause = exc.__cause__

@@ -28,6 +28,8 @@ from .start import NoStabilizingStart, no_start_result, obtain_start
 DEFAULTS = {
     "gtol": 1e-9,  # on the scaled, normalised gradient (inf-norm)
     "max_iter": 2000,
+    "grid": None,  # post-check grid, points per envelope coordinate (default 101)
+    "spec": None,  # post-check specification, a mecc_nlp.analysis.Spec (default: stable everywhere)
 }
 
 
@@ -79,7 +81,8 @@ def solve_gradient(problem: Problem, *, start=None, options: dict | None = None)
         automatically (see :mod:`mecc_nlp.start`).
     options : dict, optional
         ``gtol`` (BFGS tolerance on the scaled, normalised gradient, default
-        1e-9) and ``max_iter`` (default 2000).
+        1e-9), ``max_iter`` (default 2000), ``grid`` and ``spec`` (the
+        envelope post-check's grid and specification).
 
     Returns
     -------
@@ -94,7 +97,9 @@ def solve_gradient(problem: Problem, *, start=None, options: dict | None = None)
     try:
         C0, start_info = obtain_start(problem, start, lambda p, C, s: _minimize(p, C, s, 1e-4, 200)[0])
     except NoStabilizingStart as err:
-        return no_start_result(problem, err, "gradient", {"start": time.perf_counter() - t0})
+        return no_start_result(
+            problem, err, "gradient", {"start": time.perf_counter() - t0}, grid=opts["grid"], spec=opts["spec"]
+        )
     t1 = time.perf_counter()
     C, res, nfev = _minimize(problem, C0, 0.0, opts["gtol"], opts["max_iter"])
     t2 = time.perf_counter()
@@ -115,4 +120,6 @@ def solve_gradient(problem: Problem, *, start=None, options: dict | None = None)
         timings={"start": t1 - t0, "solve": t2 - t1},
         solver_stats={"nfev": nfev, "scipy_status": int(res.status), "scipy_message": str(res.message)},
         start=start_info,
+        grid=opts["grid"],
+        spec=opts["spec"],
     )

@@ -30,7 +30,7 @@ def lqr_gain(A, B, Q, R) -> np.ndarray:
     return np.linalg.solve(R, B.T @ P)
 
 
-def nominal_lqr(problem: Problem, at=None) -> Result:
+def nominal_lqr(problem: Problem, at=None, *, grid=None, spec=None) -> Result:
     """The LQR gain designed at one parameter value, evaluated at the design points.
 
     Parameters
@@ -41,13 +41,16 @@ def nominal_lqr(problem: Problem, at=None) -> Result:
     at : array_like, optional
         The parameter vector w to design at; default ``w = 0``, the nominal
         point of a family written about its nominal values (as in the paper).
+    grid, spec : optional
+        The envelope post-check's grid and specification.
 
     Returns
     -------
     Result
         ``method = "lqr"``; status ``"stabilizing"`` (success) if the gain
-        stabilizes every design point, else ``"not_stabilizing"`` with an
-        infinite expected cost.
+        stabilizes every design point and passes the envelope post-check,
+        ``"postcheck_failed"`` if it fails only the post-check, else
+        ``"not_stabilizing"`` with an infinite expected cost.
     """
     n = problem.n_states
     if problem.n_outputs != n or not np.allclose(problem.H, np.eye(n)[None]):
@@ -67,6 +70,8 @@ def nominal_lqr(problem: Problem, at=None) -> Result:
         nit=0,
         timings={"solve": t1 - t0},
         check_optimality=False,
+        grid=grid,
+        spec=spec,
     )
     if not res.checks["stable"]:
         res.status = "not_stabilizing"

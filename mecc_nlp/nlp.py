@@ -72,6 +72,8 @@ DEFAULTS: dict[str, Any] = {
     "verbose": False,  # print Ipopt's iteration log
     "stage_tol": 1e-5,  # Ipopt tol in the start-up homotopy stages
     "prox": 1.0,  # first proximal weight (0: solve the exact problem directly)
+    "grid": None,  # post-check grid, points per envelope coordinate (default 101)
+    "spec": None,  # post-check specification, a mecc_nlp.analysis.Spec (default: stable everywhere)
 }
 
 #: Proximal rounds. The expected cost is very flat along some gain directions
@@ -355,7 +357,8 @@ def solve_nlp(problem: Problem, *, start=None, options: dict | None = None) -> R
         ``ipopt``: Ipopt options laid over :data:`IPOPT_DEFAULTS`;
         ``verbose``: print Ipopt's log; ``stage_tol``: Ipopt's tol in the
         start-up stages; ``prox``: the first proximal weight (default 1; 0
-        solves the exact problem directly from the start).
+        solves the exact problem directly from the start); ``grid`` and
+        ``spec``: the envelope post-check's grid and specification.
 
     Returns
     -------
@@ -383,7 +386,14 @@ def solve_nlp(problem: Problem, *, start=None, options: dict | None = None) -> R
     try:
         C0, start_info = obtain_start(problem, start, stage)
     except NoStabilizingStart as err:
-        return no_start_result(problem, err, "nlp", {"build": t_build, "start": time.perf_counter() - t0 - t_build})
+        return no_start_result(
+            problem,
+            err,
+            "nlp",
+            {"build": t_build, "start": time.perf_counter() - t0 - t_build},
+            grid=opts["grid"],
+            spec=opts["spec"],
+        )
     t1 = time.perf_counter()
     C, S, L_mult, stats, t_solve, J_ref = session.solve(C0, 0.0, prox_start=opts["prox"])
     ret = stats.get("return_status", "unknown")
@@ -411,6 +421,8 @@ def solve_nlp(problem: Problem, *, start=None, options: dict | None = None) -> R
         },
         start=start_info,
         multipliers=L_mult,
+        grid=opts["grid"],
+        spec=opts["spec"],
     )
     res.timings["verify"] = time.perf_counter() - t2
     return res

@@ -99,11 +99,7 @@ class PointSet:
 
     def label(self, i: int) -> str:
         """A readable name of point i in physical coordinates, e.g. ``290 kt, 36,000 ft``."""
-        parts = []
-        for value, unit in zip(self.coords[i], self.coord_units):
-            text = f"{value:,.0f}" if abs(value) >= 100 else f"{value:.4g}"
-            parts.append(f"{text} {unit}".strip())
-        return ", ".join(parts)
+        return format_point(self.coords[i], self.coord_units)
 
     def repeated(self, times: int) -> PointSet:
         """Every point ``times`` times over, weights divided accordingly."""
@@ -115,6 +111,15 @@ class PointSet:
             self.coord_units,
             rule=f"{self.rule} x{times}",
         )
+
+
+def format_point(values: Sequence[float], units: Sequence[str]) -> str:
+    """``290 kt, 36,000 ft``: large values with thousands separators, small ones to 4 digits."""
+    parts = []
+    for value, unit in zip(values, units):
+        text = f"{value:,.0f}" if abs(value) >= 100 else f"{value:.4g}"
+        parts.append(f"{text} {unit}".strip())
+    return ", ".join(parts)
 
 
 def grid_side(N: int) -> int:

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from .analysis import Envelope
 from .errors import DimensionError, MeccWarning, OptionError, ProblemError
 from .points import PointSet
 
@@ -253,6 +254,10 @@ class Problem:
         A short name for reports.
     info : dict, optional
         Free-form description (scenario options, atmosphere, ...), carried into results.
+    envelope : Envelope, optional
+        The region in physical coordinates the design must work over; every
+        design is post-checked on a dense grid of it (:mod:`mecc_nlp.analysis`).
+        Design points given in the same coordinates must lie inside it.
     """
 
     plant: Plant
@@ -270,6 +275,7 @@ class Problem:
     q_repair: str | None = None
     name: str = "problem"
     info: dict = field(default_factory=dict)
+    envelope: Envelope | None = None
     # derived, set in __post_init__
     A: np.ndarray = field(init=False, repr=False)
     B: np.ndarray = field(init=False, repr=False)
@@ -284,6 +290,16 @@ class Problem:
             raise ProblemError(f"plant must be a mecc_nlp.Plant; got {type(self.plant).__name__}")
         if not isinstance(self.points, PointSet):
             raise ProblemError(f"points must be a mecc_nlp.PointSet; got {type(self.points).__name__}")
+        env = self.envelope
+        if env is not None:
+            if not isinstance(env, Envelope):
+                raise ProblemError(f"envelope must be a mecc_nlp.Envelope; got {type(env).__name__}")
+            if tuple(self.points.coord_names) == env.names:
+                outside = ~env.contains(self.points.coords)
+                if outside.any():
+                    i = int(np.argmax(outside))
+                    box = " by ".join(f"{lo:,.6g}-{hi:,.6g} {u}".strip() for (lo, hi), u in zip(env.bounds, env.units))
+                    raise ProblemError(f"design point {i} ({self.points.label(i)}) lies outside the envelope {box}")
         A, B, H = self.plant.stack(self.points.w)
         N, n, m = B.shape
         mp = H.shape[1]

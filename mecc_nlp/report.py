@@ -64,9 +64,15 @@ def text_report(res: Result) -> str:
         parts = [f"max Re(eig) {chk.get('max_real_eig', float('nan')):+.4g}"]
         if "max_lyapunov_residual" in chk:
             parts.append(f"Lyapunov residual {chk['max_lyapunov_residual']:.1e}")
-        if "gradient_norm" in chk:
+        if "gradient_norm" in chk and res.method in ("nlp", "gradient"):
             parts.append(f"relative gradient {chk['gradient_norm']:.1e}")
         lines.append("  independent check: " + ", ".join(parts))
+    if res.postcheck is not None:
+        lines.append(
+            f"  envelope post-check ({'x'.join(map(str, res.postcheck.grid))} grid): {res.postcheck.verdict()}"
+        )
+        if res.postcheck.min_damping is not None:
+            lines.append(f"  smallest damping ratio {res.postcheck.min_damping:.3g} at {res.postcheck.labels['damp']}")
     lines.append("")
     if res.success:
         lines.append("Gain C (u = -C y):")

@@ -10,11 +10,13 @@ entries to a small relative size.
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from .analysis import PostCheck, Spec, postcheck
 from .cost import closed_loop_eigenvalues, evaluate, lyapunov_residuals
 from .problem import Problem
 from .scaling import Scaling
@@ -31,6 +33,8 @@ STATUSES = {
     "invalid_number": "a function evaluation gave NaN or Inf",
     "solver_error": "the solver failed internally or was misconfigured",
     "verification_failed": "the solver reported success but the independent check disagrees",
+    "postcheck_failed": "optimal and verified at the design points, but the closed loop fails the "
+    "specification somewhere on the dense envelope grid",
     "stabilizing": "a baseline gain that stabilizes every design point (not an optimization result)",
     "not_stabilizing": "the gain does not stabilize every design point",
 }
@@ -94,6 +98,7 @@ class Result:
     checks: dict = field(default_factory=dict)
     start: dict = field(default_factory=dict)
     multipliers: np.ndarray | None = field(default=None, repr=False)
+    postcheck: PostCheck | None = field(default=None, repr=False)
 
     @property
     def cost(self) -> float:
@@ -143,6 +148,7 @@ class Result:
             "iterations": int(self.nit),
             "checks": {k: (num(v) if isinstance(v, (float, np.floating)) else v) for k, v in self.checks.items()},
             "start": self.start,
+            "postcheck": None if self.postcheck is None else self.postcheck.to_dict(),
             "problem": p.describe(),
             "timings": {k: float(v) for k, v in self.timings.items()},
         }
@@ -191,12 +197,16 @@ def build_result(
     start: dict | None = None,
     multipliers: np.ndarray | None = None,
     check_optimality: bool = True,
+    grid=None,
+    spec: Spec | None = None,
 ) -> Result:
     """Verify a solver's answer and wrap it in a :class:`Result`.
 
     A converged status becomes success only if the independent checks pass;
     otherwise the status becomes ``verification_failed`` and the message says
-    which check failed.
+    which check failed. Then the gain is post-checked over the envelope
+    (:func:`mecc_nlp.analysis.postcheck`, on ``grid`` against ``spec``); a
+    verified optimum that fails it gets the status ``postcheck_failed``.
     """
     C = np.asarray(C, dtype=float).copy()
     C[~problem.mask] = 0.0
@@ -219,6 +229,15 @@ def build_result(
         message = f"{message}; independent check failed: " + "; ".join(problems)
     elif problems and status != "not_stabilizing":
         message = f"{message} ({'; '.join(problems)})"
+    t = time.perf_counter()
+    pc = postcheck(problem, C, grid=grid, spec=spec) if np.isfinite(C).all() else None
+    if pc is not None and success and not pc.meets_spec:
+        success = False
+        where = f"{problem.n_points} design points"
+        message = f"{message}; {'optimal' if status == 'optimal' else 'stabilizing'} at the {where}, but {pc.verdict()}"
+        status = "postcheck_failed"
+    timings = dict(timings or {})
+    timings["postcheck"] = time.perf_counter() - t
     return Result(
         success=success,
         status=status,
@@ -231,9 +250,10 @@ def build_result(
         eigenvalues=closed_loop_eigenvalues(problem, C),
         nit=int(nit),
         problem=problem,
-        timings=dict(timings or {}),
+        timings=timings,
         solver_stats=dict(solver_stats or {}),
         checks=chk,
         start=dict(start or {}),
         multipliers=multipliers,
+        postcheck=pc,
     )

@@ -150,7 +150,7 @@ def obtain_start(problem: Problem, start, stage: StageSolver) -> tuple[np.ndarra
     return C0, info
 
 
-def no_start_result(problem: Problem, err: NoStabilizingStart, method: str, timings: dict):
+def no_start_result(problem: Problem, err: NoStabilizingStart, method: str, timings: dict, **post):
     """The result of a design whose start search failed: status ``not_stabilizing``."""
     from .result import build_result
 
@@ -163,6 +163,7 @@ def no_start_result(problem: Problem, err: NoStabilizingStart, method: str, timi
         nit=0,
         timings=timings,
         start={"how": "failed", "history": err.history},
+        **post,
     )
 
 

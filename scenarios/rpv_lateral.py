@@ -22,6 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from mecc_nlp import MeccWarning, Plant, PointSet, Problem
+from mecc_nlp.analysis import Envelope
 from mecc_nlp.atmosphere import density_ratio
 from mecc_nlp.errors import OptionError, ProblemError
 from mecc_nlp.points import grid_side, uniform_grid
@@ -74,6 +75,71 @@ X0 = np.eye(5)  # eq. (12)
 
 Q_CHOICES = {"printed": "keep", "psd": "nearest"}
 
+# ---------------------------------------------------------------- the paper's printed results
+# Signs restored where the text extraction lost them (every Table 1 gain on v is
+# negative, and so are the LQR row's gains on v and p; FACTS.md).
+
+#: Table 1: N -> (gains on v, p, r, phi, delta_a; J(C); normalised J; CPU time s on an IBM 370/3032).
+PAPER_TABLE1 = {
+    4: ((-0.01544, 0.2922, 1.4271, 0.1525, 0.1663), 12_987, 1.171, 1.99),
+    9: ((-0.01350, 0.1795, 1.5346, 0.05511, 0.1757), 11_970, 1.079, 5.90),
+    16: ((-0.01266, 0.1557, 1.5738, 0.03179, 0.1908), 11_592, 1.045, 22.51),
+    25: ((-0.01163, 0.09010, 1.4628, 0.03126, 0.1081), 11_411, 1.029, 11.54),
+    36: ((-0.01155, 0.09836, 1.5050, 0.01804, 0.09175), 11_298, 1.019, 10.56),
+    49: ((-0.01127, 0.07832, 1.5080, 0.02283, 0.08694), 11_223, 1.012, 10.69),
+    64: ((-0.01121, 0.07608, 1.5084, 0.02092, 0.08634), 11_165, 1.007, 57.88),
+    81: ((-0.01113, 0.07252, 1.5090, 0.02043, 0.08549), 11_122, 1.003, 22.78),
+    100: ((-0.01106, 0.06954, 1.5094, 0.02018, 0.08477), 11_089, 1.000, 31.04),
+}
+#: Table 1, last row: the nominal LQR gain (its expected cost is infinite).
+PAPER_LQR_GAIN = (-0.0045, -0.0678, 1.333, 0.00952, 0.0638)
+
+#: Table 3 (N = 25): states fed back -> (gains on v, p, r, phi, delta_a; J(C)).
+PAPER_TABLE3 = {
+    "p": ((0.0, 0.6076, 0.0, 0.0, 0.0), 20_576),
+    "p,r": ((0.0, 1.193, 2.650, 0.0, 0.0), 13_320),
+    "p,phi": ((0.0, 2.497, 0.0, 0.3559, 0.0), 14_618),
+    "v,p": ((0.01510, 2.114, 0.0, 0.0, 0.0), 19_344),
+    "v,p,r": ((-0.01001, 0.1175, 1.407, 0.0, 0.0), 11_401),
+    "v,p,phi": ((-0.02736, 1.161, 0.0, 1.163, 0.0), 12_832),
+    "p,r,phi": ((0.0, 1.178, 2.663, -0.01648, 0.0), 13_319),
+    "v,p,r,phi": ((-0.01020, 0.1252, 1.406, 0.01485, 0.0), 11_400),
+}
+
+#: Table 2: flight condition (kt, ft) -> closed-loop eigenvalues for the LQR and the
+#: N = 25 design. The extraction lost the column alignment and most minus signs: each
+#: design has a real eigenvalue near -20, two more real ones and a complex pair
+#: (FACTS.md); at 425 kt / 20,000 ft the N = 25 design's fast pair reads
+#: "-12.58 +- 6 4.646 i" and is taken as -12.58 +- 4.646j (uncertain).
+PAPER_TABLE2 = {
+    (400.0, 25_000.0): {
+        "lqr": (-20.15, -3.38, complex(-0.523, 3.74), complex(-0.523, -3.74), -0.517),
+        "mdec": (-15.75, -8.77, complex(-0.58, 3.97), complex(-0.58, -3.97), -0.287),
+    },
+    (290.0, 20_000.0): {
+        "lqr": (-20.58, -2.91, complex(-0.313, 3.22), complex(-0.313, -3.22), -0.435),
+        "mdec": (-18.98, -5.40, complex(-0.39, 3.92), complex(-0.39, -3.92), -0.280),
+    },
+    (290.0, 36_000.0): {
+        "lqr": (-20.88, -1.52, complex(0.012, 1.86), complex(0.012, -1.86), -0.781),
+        "mdec": (-20.53, -2.77, complex(-0.139, 1.908), complex(-0.139, -1.908), -0.468),
+    },
+    (425.0, 20_000.0): {
+        "lqr": (-19.75, -4.40, complex(-0.75, 4.77), complex(-0.75, -4.77), -0.429),
+        "mdec": (
+            complex(-12.58, 4.646),
+            complex(-12.58, -4.646),
+            complex(-0.778, 5.05),
+            complex(-0.778, -5.05),
+            -0.248,
+        ),
+    },
+    (425.0, 36_000.0): {
+        "lqr": (-20.41, -2.19, complex(-0.29, 2.65), complex(-0.29, -2.65), -0.850),
+        "mdec": (-18.07, -5.65, complex(-0.403, 2.81), complex(-0.403, -2.81), -0.393),
+    },
+}
+
 
 def omega(airspeed_kt, altitude_ft, atmosphere: str = "exponential") -> np.ndarray:
     """The parameters (w1, w2) of eqs. (21)-(22) at airspeeds and altitudes (broadcast); shape (..., 2)."""
@@ -108,9 +174,14 @@ def parse_feedback(feedback: str | Sequence[str] | None) -> np.ndarray:
     return np.array([[s in names for s in STATES]])
 
 
-def in_envelope(airspeed_kt, altitude_ft) -> np.ndarray:
-    V, h = np.asarray(airspeed_kt, dtype=float), np.asarray(altitude_ft, dtype=float)
-    return (V >= AIRSPEED_KT[0]) & (V <= AIRSPEED_KT[1]) & (h >= ALTITUDE_FT[0]) & (h <= ALTITUDE_FT[1])
+def envelope(atmosphere: str = "exponential") -> Envelope:
+    """The flight envelope 290-425 kt by 20,000-36,000 ft, mapped to w by eqs. (21)-(22)."""
+    return Envelope(
+        COORD_NAMES,
+        COORD_UNITS,
+        (AIRSPEED_KT, ALTITUDE_FT),
+        lambda c: omega(c[:, 0], c[:, 1], atmosphere),
+    )
 
 
 def grid_points(N: int, atmosphere: str = "exponential") -> PointSet:
@@ -132,7 +203,7 @@ def explicit_points(coords, weights=None, atmosphere: str = "exponential") -> Po
     coords = np.atleast_2d(np.asarray(coords, dtype=float))
     if coords.shape[1] != 2:
         raise ProblemError(f"points must be (airspeed kt, altitude ft) pairs; got shape {coords.shape}")
-    out = ~in_envelope(coords[:, 0], coords[:, 1])
+    out = ~envelope(atmosphere).contains(coords)
     if out.any():
         i = int(np.argmax(out))
         raise ProblemError(
@@ -192,6 +263,7 @@ def problem(
             q_repair=Q_CHOICES[q],
             name=NAME,
             info={"scenario": NAME, "atmosphere": atmosphere, "q": q, "feedback": ",".join(fed)},
+            envelope=envelope(atmosphere),
         )
     for w in caught:
         if issubclass(w.category, MeccWarning) and "indefinite by rounding" in str(w.message):

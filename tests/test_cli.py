@@ -115,3 +115,61 @@ def test_no_verified_design_exits_1(capsys):
     assert code == EXIT_FAILED
     assert obj["success"] is False and obj["status"] == "not_stabilizing"
     assert "add measured states or shrink the envelope" in obj["message"]
+
+
+def test_design_json_carries_the_postcheck(capsys):
+    code, obj, _ = run_json(capsys, "design", "rpv_lateral", "--points", "4", "--grid", "21", "--json")
+    assert code == EXIT_OK
+    pc = obj["postcheck"]
+    assert pc["meets_spec"] is True and pc["grid"] == [21, 21] and pc["unstable_fraction"] == 0.0
+    assert set(pc["max_real_eig_at"]) == {"airspeed", "altitude"}
+
+
+def test_design_that_fails_the_postcheck_spec_exits_1(capsys):
+    code, obj, _ = run_json(capsys, "design", "rpv_lateral", "--points", "4", "--check-damping", "0.2", "--json")
+    assert code == EXIT_FAILED
+    assert obj["status"] == "postcheck_failed" and obj["postcheck"]["meets_spec"] is False
+
+
+def test_check_lqr_reports_the_unstable_corner(capsys):
+    code, obj, _ = run_json(capsys, "check", "rpv_lateral", "--gain", "lqr", "--json")
+    assert code == EXIT_FAILED
+    assert obj["postcheck"]["max_real_eig_at"] == {"airspeed": 290.0, "altitude": 36000.0}
+    assert 0 < obj["postcheck"]["unstable_fraction"] < 0.01
+
+
+def test_check_a_given_gain_and_a_gain_file(tmp_path, capsys):
+    # Table 1 of the paper, row N = 25 (signs restored): stable over the envelope
+    code, obj, _ = run_json(capsys, "check", "rpv_lateral", "--gain=-0.01163,0.09010,1.4628,0.03126,0.1081", "--json")
+    assert code == EXIT_OK and obj["postcheck"]["meets_spec"] is True
+    assert obj["cost"] == pytest.approx(11_411, rel=0.01)  # the paper's J for that gain, on our model
+    f = tmp_path / "design.json"
+    code, obj, _ = run_json(capsys, "design", "rpv_lateral", "--feedback", "p,r", "--json")
+    f.write_text(json.dumps(obj))
+    code, obj2, _ = run_json(capsys, "check", "rpv_lateral", "--feedback", "p,r", "--gain", str(f), "--json")
+    assert code == EXIT_OK and obj2["cost"] == pytest.approx(obj["cost"], rel=1e-12)
+    assert main(["check", "rpv_lateral", "--gain", "1,2"]) == EXIT_INPUT
+    assert "gain must be 1x5 (m x m'); got 1x2" in capsys.readouterr().err
+
+
+def test_reproduce_end_to_end(tmp_path, capsys):
+    out = tmp_path / "repro"
+    code = main(["reproduce", "--out", str(out), "--grid", "41"])
+    text = capsys.readouterr().out
+    assert code == EXIT_OK
+    assert "Table 1" in text and "Table 2" in text and "Table 3" in text
+    data = json.loads((out / "tables.json").read_text())
+    assert [r["N"] for r in data["table1"]] == [4, 9, 16, 25, 36, 49, 64, 81, 100]
+    assert all(r["success"] and r["postcheck"]["meets_spec"] for r in data["table1"] + data["table3"])
+    table3 = ["p", "p,r", "p,phi", "v,p", "v,p,r", "v,p,phi", "p,r,phi", "v,p,r,phi"]
+    assert [r["feedback"] for r in data["table3"]] == table3
+    assert len(data["table2"]) == 5
+    assert data["lqr"]["postcheck"]["meets_spec"] is False and data["lqr"]["cost"] == "inf"
+    # Table 2 LQR eigenvalues agree with the printed ones to about two significant digits
+    for row in data["table2"]:
+        assert row["lqr"]["max_abs_diff"] < 0.02
+    md = (out / "tables.md").read_text()
+    assert md.count("|") > 100 and "## Table 3" in md
+    pytest.importorskip("matplotlib")
+    for name in ("stability_map.png", "table2_eigenvalues.png", "cost_vs_n.png"):
+        assert (out / name).stat().st_size > 10_000

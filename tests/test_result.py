@@ -119,14 +119,14 @@ def test_user_start_from_a_result(method):
 
 def test_unknown_nlp_option_lists_valid_ones():
     with pytest.raises(
-        OptionError, match="unknown option 'tol' for the NLP; valid options are: ipopt, prox, stage_tol, verbose"
+        OptionError, match="unknown option 'tol' for the NLP; valid options are: grid, ipopt, prox, spec, stage_tol, verbose"
     ):
         design(rpv_problem(points=4), options={"tol": 1e-6})
 
 
 def test_unknown_gradient_options_list_valid_ones():
     with pytest.raises(
-        OptionError, match="unknown options 'a', 'b' for the gradient method; valid options are: gtol, max_iter"
+        OptionError, match="unknown options 'a', 'b' for the gradient method; valid options are: grid, gtol, max_iter, spec"
     ):
         design(rpv_problem(points=4), method="gradient", options={"b": 1, "a": 2})
 

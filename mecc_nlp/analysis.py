@@ -1,0 +1,255 @@
+"""Closed-loop analysis over the whole envelope, independent of the solvers.
+
+The post-check evaluates a gain on a dense grid of the scenario's envelope in its
+physical coordinates (airspeed and altitude for the RPV): the plant at every grid
+point, the closed-loop matrices ``A - B C H`` and their eigenvalues, by numpy,
+vectorised over the grid. Nothing here uses CasADi, so it checks the NLP's and
+the gradient method's answers alike, and any user gain.
+
+Reported: the largest real part of any closed-loop eigenvalue and where it
+occurs, the smallest damping ratio ``zeta = -Re(lambda) / |lambda|`` of the
+oscillatory modes (``|Im(lambda)| > 0``) and where, the fraction of the grid
+points that are unstable, and a verdict against a :class:`Spec`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import DimensionError, OptionError, ProblemError
+from .points import format_point, uniform_grid
+
+#: Default grid: points per envelope coordinate.
+DEFAULT_GRID = 101
+#: A mode counts as oscillatory when |Im(lambda)| exceeds this fraction of |lambda|.
+OSCILLATORY_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """The region a design must work over, in physical coordinates.
+
+    Parameters
+    ----------
+    names, units : sequence of str
+        One per coordinate (e.g. ``("airspeed", "altitude")``, ``("kt", "ft")``).
+    bounds : sequence of (low, high)
+        A box, one pair per coordinate.
+    to_w : callable
+        Maps an M x d array of physical points to the M x k parameter vectors w
+        of the plant family.
+    """
+
+    names: Sequence[str]
+    units: Sequence[str]
+    bounds: Sequence[tuple[float, float]]
+    to_w: Callable[[np.ndarray], np.ndarray]
+
+    def __post_init__(self) -> None:
+        b = tuple((float(lo), float(hi)) for lo, hi in self.bounds)
+        if not (len(self.names) == len(self.units) == len(b)):
+            raise DimensionError(
+                f"an envelope needs as many names, units and bounds; got {len(self.names)}, "
+                f"{len(self.units)} and {len(b)}"
+            )
+        for j, (lo, hi) in enumerate(b):
+            if not lo <= hi:
+                raise ProblemError(f"envelope bound {self.names[j]} is reversed: {lo:g} > {hi:g}; give (low, high)")
+        object.__setattr__(self, "names", tuple(self.names))
+        object.__setattr__(self, "units", tuple(self.units))
+        object.__setattr__(self, "bounds", b)
+
+    def grid(self, per_axis: int | Sequence[int] = DEFAULT_GRID) -> np.ndarray:
+        """A tensor grid over the box, corners included (first coordinate slowest)."""
+        return uniform_grid(self.bounds, per_axis)
+
+    def contains(self, coords: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
+        coords = np.atleast_2d(coords)
+        ok = np.ones(coords.shape[0], dtype=bool)
+        for j, (lo, hi) in enumerate(self.bounds):
+            tol = rtol * max(abs(lo), abs(hi), 1.0)
+            ok &= (coords[:, j] >= lo - tol) & (coords[:, j] <= hi + tol)
+        return ok
+
+    def label(self, point: Sequence[float]) -> str:
+        return format_point(point, self.units)
+
+    def as_dict(self, point: Sequence[float]) -> dict:
+        return {n: float(v) for n, v in zip(self.names, point)}
+
+
+@dataclass(frozen=True)
+class Spec:
+    """What the closed loop must satisfy everywhere on the grid.
+
+    ``stable`` everywhere always; optionally every eigenvalue's real part at
+    most ``-min_decay`` and every oscillatory mode's damping ratio at least
+    ``min_damping``.
+    """
+
+    min_decay: float | None = None
+    min_damping: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.min_decay is not None and not (np.isfinite(self.min_decay) and self.min_decay >= 0):
+            raise OptionError(f"min_decay must be a finite rate >= 0 (1/s); got {self.min_decay}")
+        if self.min_damping is not None and not (0 <= self.min_damping <= 1):
+            raise OptionError(f"min_damping must be a damping ratio in [0, 1]; got {self.min_damping}")
+
+    def describe(self) -> str:
+        parts = ["stable everywhere"]
+        if self.min_decay:
+            parts.append(f"Re(eig) <= -{self.min_decay:g}")
+        if self.min_damping:
+            parts.append(f"damping >= {self.min_damping:g}")
+        return ", ".join(parts)
+
+
+@dataclass
+class PostCheck:
+    """The closed loop of one gain over a grid of the envelope."""
+
+    max_real_eig: float
+    max_real_eig_at: dict
+    min_damping: float | None
+    min_damping_at: dict | None
+    unstable_fraction: float
+    grid: list
+    n_points: int
+    meets_spec: bool
+    spec: Spec
+    where: str  # "envelope" or "design points" (a problem without an envelope)
+    coords: np.ndarray = field(repr=False)
+    abscissa: np.ndarray = field(repr=False)  # per grid point
+    damping: np.ndarray = field(repr=False)  # per grid point (1 where no oscillatory mode)
+    labels: dict = field(default_factory=dict, repr=False)
+
+    def verdict(self) -> str:
+        """One sentence: what was checked and what came out."""
+        if self.meets_spec:
+            return (
+                f"meets the specification ({self.spec.describe()}) on all {self.n_points:,} {self.where} grid points; "
+                f"max Re(eig) {self.max_real_eig:+.4g} at {self.labels['max']}"
+            )
+        reasons = []
+        if self.unstable_fraction > 0:
+            reasons.append(
+                f"unstable on {100 * self.unstable_fraction:.3g} % of the {self.where} "
+                f"(max Re(eig) {self.max_real_eig:+.4g} at {self.labels['max']})"
+            )
+        if self.spec.min_decay and self.max_real_eig > -self.spec.min_decay:
+            reasons.append(f"decay rate {-self.max_real_eig:.4g} < {self.spec.min_decay:g} at {self.labels['max']}")
+        if self.spec.min_damping and self.min_damping is not None and self.min_damping < self.spec.min_damping:
+            reasons.append(f"damping {self.min_damping:.4g} < {self.spec.min_damping:g} at {self.labels['damp']}")
+        return "fails the specification: " + "; ".join(reasons)
+
+    def to_dict(self) -> dict:
+        return {
+            "max_real_eig": float(self.max_real_eig),
+            "max_real_eig_at": self.max_real_eig_at,
+            "min_damping": None if self.min_damping is None else float(self.min_damping),
+            "min_damping_at": self.min_damping_at,
+            "unstable_fraction": float(self.unstable_fraction),
+            "grid": list(self.grid),
+            "n_points": int(self.n_points),
+            "where": self.where,
+            "spec": {"min_decay": self.spec.min_decay, "min_damping": self.spec.min_damping},
+            "meets_spec": bool(self.meets_spec),
+            "verdict": self.verdict(),
+        }
+
+
+def closed_loop_eigenvalues_at(problem, C: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Closed-loop eigenvalues at parameter vectors w (M x k): an M x n array, vectorised."""
+    A, B, H = problem.plant.stack(w)
+    return np.linalg.eigvals(A - B @ np.asarray(C, dtype=float) @ H)
+
+
+def _damping(ev: np.ndarray) -> np.ndarray:
+    """Smallest damping ratio of the oscillatory modes at each point (1 where none)."""
+    mag = np.abs(ev)
+    osc = np.abs(ev.imag) > OSCILLATORY_TOL * np.maximum(mag, 1.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zeta = np.where(osc, -ev.real / np.where(mag > 0, mag, 1.0), np.inf)
+    z = zeta.min(axis=1)
+    return np.where(np.isfinite(z), z, 1.0), osc.any(axis=1)
+
+
+def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec: Spec | None = None) -> PostCheck:
+    """Check the closed loop of gain C over a dense grid of the problem's envelope.
+
+    Parameters
+    ----------
+    problem : Problem
+        Its ``envelope`` gives the region; a problem without one is checked at
+        its design points only (and the result says so).
+    C : array_like, m x m'
+    grid : int or sequence of int, optional
+        Points per envelope coordinate (default 101).
+    spec : Spec, optional
+        Default: stable everywhere.
+    """
+    spec = Spec() if spec is None else spec
+    C = np.asarray(C, dtype=float)
+    env = problem.envelope
+    if env is None:
+        coords = problem.points.coords
+        w = problem.points.w
+        shape = [coords.shape[0]]
+        where = "design points"
+        names, units = problem.points.coord_names, problem.points.coord_units
+    else:
+        per = DEFAULT_GRID if grid is None else grid
+        per_list = [int(per)] * len(env.bounds) if np.isscalar(per) else [int(k) for k in per]
+        if any(k < 2 for k in per_list):
+            raise OptionError(f"the post-check grid needs at least 2 points per coordinate; got {per_list}")
+        coords = env.grid(per_list)
+        w = np.asarray(env.to_w(coords), dtype=float)
+        shape = per_list
+        where = "envelope"
+        names, units = env.names, env.units
+    ev = closed_loop_eigenvalues_at(problem, C, w)
+    if not np.isfinite(ev).all():
+        raise ProblemError("the closed loop has non-finite eigenvalues on the grid; check the plant and the gain")
+    absc = ev.real.max(axis=1)
+    zeta, has_osc = _damping(ev)
+    i_max = int(np.argmax(absc))
+    at = {n: float(v) for n, v in zip(names, coords[i_max])}
+
+    def label(i):
+        return format_point(coords[i], units)
+
+    labels = {"max": label(i_max)}
+    if has_osc.any():
+        zz = np.where(has_osc, zeta, np.inf)
+        i_d = int(np.argmin(zz))
+        min_damping, damp_at = float(zeta[i_d]), {n: float(v) for n, v in zip(names, coords[i_d])}
+        labels["damp"] = label(i_d)
+    else:
+        min_damping, damp_at = None, None
+    unstable = float(np.mean(absc >= 0))
+    meets = unstable == 0.0 and absc.max() < 0
+    if spec.min_decay:
+        meets &= bool(absc.max() <= -spec.min_decay)
+    if spec.min_damping and min_damping is not None:
+        meets &= bool(min_damping >= spec.min_damping)
+    return PostCheck(
+        max_real_eig=float(absc[i_max]),
+        max_real_eig_at=at,
+        min_damping=min_damping,
+        min_damping_at=damp_at,
+        unstable_fraction=unstable,
+        grid=shape,
+        n_points=int(coords.shape[0]),
+        meets_spec=bool(meets),
+        spec=spec,
+        where=where,
+        coords=coords,
+        abscissa=absc,
+        damping=zeta,
+        labels=labels,
+    )
