@@ -163,7 +163,9 @@ def _mark(row) -> str:
 def tables_text(data: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     """Headers and rows of the three tables (strings), shared by the terminal and Markdown."""
     t1_head = (
-        ["N"] + [f"C_{s}" for s in STATES] + ["J ours", "J paper", "diff %", "J/J100", "paper", "it", "s", "envelope"]
+        ["N"]
+        + [f"C_{s}" for s in STATES]
+        + ["J ours", "J paper", "diff %", "J/J100", "paper J/J100", "it", "s", "envelope"]
     )
     t1 = []
     for r in data["table1"]:
@@ -203,7 +205,7 @@ def tables_text(data: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     t1.append(["LQR paper"] + [f"{g:.5g}" for g in lq["paper_gain"]] + [""] * 8)
     t1.append(["LQR diff %"] + [f"{100 * d:+.2f}" for d in lq["gain_rel_diff"]] + [""] * 8)
 
-    t2_head = ["condition", "design", "ours", "paper", "max |diff|"]
+    t2_head = ["condition", "design", "ours", "paper", "max abs diff"]
     t2 = []
     for r in data["table2"]:
         cond = f"{r['airspeed_kt']:.0f} kt, {r['altitude_ft']:,.0f} ft"
