@@ -54,6 +54,24 @@ def _parser() -> argparse.ArgumentParser:
         "--q", choices=["printed", "psd"], help="Q as printed or its nearest PSD matrix (RPV; default printed)"
     )
     d.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
+    d.add_argument(
+        "--decay", type=float, metavar="ALPHA", help="constrain Re(eig) <= -ALPHA at every design point (NLP)"
+    )
+    d.add_argument(
+        "--min-damping", type=float, metavar="ZETA", help="constrain damping >= ZETA at every design point (NLP)"
+    )
+    d.add_argument(
+        "--refine", action="store_true", help="add the worst envelope points and redesign until the spec holds"
+    )
+    d.add_argument("--max-rounds", type=int, default=5, help="refinement rounds at most (default 5)")
+    d.add_argument(
+        "--objective",
+        choices=["mean", "max", "blend"],
+        default="mean",
+        help="the expected (mean) cost, the worst point's cost, or (1 - LAMBDA) mean + LAMBDA max (NLP)",
+    )
+    d.add_argument("--blend", type=float, metavar="LAMBDA", help="the weight of the worst point in --objective blend")
+    d.add_argument("--starts", type=int, default=1, help="solve from K starts (the default one and K-1 perturbed; NLP)")
     _postcheck_args(d)
 
     c = sub.add_parser("check", help="post-check a given gain over a scenario's envelope")
@@ -118,7 +136,21 @@ def _emit(res, notes: list[str], as_json: bool) -> int:
 
 def _design(args) -> int:
     problem, notes = _problem(args)
-    res = run_design(problem, method=args.method, options={"grid": args.grid, "spec": _spec(args)})
+    options = {"grid": args.grid, "spec": _spec(args)}
+    if args.starts != 1:
+        options["starts"] = args.starts
+    if args.objective != "mean" or args.blend is not None:
+        options.update(objective=args.objective, blend=args.blend)
+    if args.decay is not None or args.min_damping is not None:
+        options.update(decay=args.decay, min_damping=args.min_damping)
+        if options["spec"] is None:  # verify on the dense grid what was imposed at the points
+            options["spec"] = Spec(min_decay=args.decay, min_damping=args.min_damping)
+    if args.refine:
+        from .refine import refine
+
+        res = refine(problem, method=args.method, options=options, max_rounds=args.max_rounds)
+    else:
+        res = run_design(problem, method=args.method, options=options)
     return _emit(res, notes, args.json)
 
 

@@ -46,6 +46,7 @@ import casadi as ca
 import numpy as np
 from scipy.linalg import cholesky, solve_continuous_lyapunov
 
+from .analysis import Spec
 from .cost import evaluate
 from .errors import OptionError, check_options
 from .problem import Problem
@@ -72,6 +73,11 @@ DEFAULTS: dict[str, Any] = {
     "verbose": False,  # print Ipopt's iteration log
     "stage_tol": 1e-5,  # Ipopt tol in the start-up homotopy stages
     "prox": 1.0,  # first proximal weight (0: solve the exact problem directly)
+    "starts": 1,  # solves from the start and from starts - 1 seeded perturbations of it; the best is kept
+    "objective": None,  # "mean" (default, the expected cost), "max" (worst point cost), "blend"
+    "blend": None,  # lambda of the blend: (1 - lambda) mean + lambda max
+    "decay": None,  # constraint: every closed-loop eigenvalue at every design point has Re <= -decay
+    "min_damping": None,  # constraint: every oscillatory mode at every design point has damping >= this
     "grid": None,  # post-check grid, points per envelope coordinate (default 101)
     "spec": None,  # post-check specification, a mecc_nlp.analysis.Spec (default: stable everywhere)
 }
@@ -93,51 +99,92 @@ PROX_ROUND_MAX_ITER = 50
 PROX_MAX = 1e4
 PROX_STATIONARY = 1e-6
 
+#: Decay and damping constraints are certified at every design point by a second
+#: Lyapunov matrix P_i = M_i M_i^T (diag(M_i) >= 0) with T_i^T P_i + P_i T_i + I = 0,
+#: T_i = Ac_i + alpha I (decay) or the real form of e^{-j phi} Ac_i with sin(phi) =
+#: zeta (damping: the eigenvalues in the sector of damping >= zeta). Such a P_i
+#: exists exactly when T_i is Hurwitz, and grows like 1/(2 distance) as an
+#: eigenvalue nears the region's boundary; bounding Tr(P_i) keeps the certificate
+#: finite at an optimum on the boundary, at the price of a margin of about
+#: 1 / (2 CERT_TRACE_MAX) (scaled units) inside it.
+CERT_TRACE_MAX = 1e4
+
+
+def _lower_product(l, k: int):
+    """L L^T for the lower-triangular k x k matrix L with entries l (row-major lower triangle)."""
+    L = ca.SX.zeros(k, k)
+    for q, (i, j) in enumerate(zip(*np.tril_indices(k))):
+        L[int(i), int(j)] = l[q]
+    return ca.mtimes(L, L.T)
+
+
+def _upper(M):
+    return ca.vertcat(*[M[int(i), int(j)] for i, j in zip(*np.triu_indices(M.shape[0]))])
+
 
 class _NLP:
-    """The CasADi NLP for one problem structure (sizes, mask, N)."""
+    """The CasADi NLP for one problem structure (sizes, mask, N, region constraints)."""
 
-    def __init__(self, n: int, m: int, mp: int, mask: np.ndarray, N: int, ipopt: dict):
+    def __init__(
+        self, n: int, m: int, mp: int, mask: np.ndarray, N: int, ipopt: dict, region=(False, False), epigraph=False
+    ):
         self.n, self.m, self.mp, self.N, self.mask = n, m, mp, N, mask
+        self.decay, self.damping = bool(region[0]), bool(region[1])
+        self.epigraph = bool(epigraph)
         nf = int(mask.sum())
         nt = n * (n + 1) // 2
         self.nf, self.nt = nf, nt
         il, jl = np.tril_indices(n)
         iu, ju = np.triu_indices(n)
         self.il, self.jl, self.iu, self.ju = il, jl, iu, ju
+        # certificate blocks: (size of the Lyapunov matrix) for decay (n) and damping (2n)
+        self.certs = ([n] if self.decay else []) + ([2 * n] if self.damping else [])
+        self.block = nt + sum(k * (k + 1) // 2 for k in self.certs)  # variables per point
 
         # ---- per-point residual, built once (SX: cheap, sparse derivatives)
         c = ca.SX.sym("c", nf)
-        l = ca.SX.sym("l", nt)
+        l = ca.SX.sym("l", self.block)
         a = ca.SX.sym("a", n * n)
         b = ca.SX.sym("b", n * m)
         h = ca.SX.sym("h", mp * n)
         qrx = ca.SX.sym("qrx", n * n + m * m + n * n)  # Q, R, X0 (scaled), column-major
         sigma = ca.SX.sym("sigma")
+        lev = ca.SX.sym("levels", 2)  # decay rate alpha, damping ratio zeta
         Cm = ca.SX.zeros(m, mp)
         for k, (i, j) in enumerate(np.argwhere(mask)):
             Cm[int(i), int(j)] = c[k]
-        Lm = ca.SX.zeros(n, n)
-        for k in range(nt):
-            Lm[int(il[k]), int(jl[k])] = l[k]
         A = ca.reshape(a, n, n)
         B = ca.reshape(b, n, m)
         H = ca.reshape(h, mp, n)
         Q = ca.reshape(qrx[: n * n], n, n)
         R = ca.reshape(qrx[n * n : n * n + m * m], m, m)
         X0 = ca.reshape(qrx[n * n + m * m :], n, n)
-        S = ca.mtimes(Lm, Lm.T)
+        S = _lower_product(l[:nt], n)
         Ac = A - ca.mtimes([B, Cm, H]) - sigma * ca.SX.eye(n)
         CH = ca.mtimes(Cm, H)
         Res = ca.mtimes(S, Ac) + ca.mtimes(Ac.T, S) + Q + ca.mtimes([CH.T, R, CH])
-        res = ca.vertcat(*[Res[int(i), int(j)] for i, j in zip(iu, ju)])
+        res = [_upper(Res)]
+        traces = []
+        k0 = nt
+        for size in self.certs:
+            kt = size * (size + 1) // 2
+            P = _lower_product(l[k0 : k0 + kt], size)
+            k0 += kt
+            if size == n:  # decay: every eigenvalue of Ac + alpha I in the open left half-plane
+                T = Ac + lev[0] * ca.SX.eye(n)
+            else:  # damping: e^{-j phi} Ac Hurwitz, sin(phi) = zeta (real 2n x 2n form)
+                cz, sz = ca.sqrt(1 - lev[1] ** 2), lev[1]
+                T = ca.vertcat(ca.horzcat(cz * Ac, sz * Ac), ca.horzcat(-sz * Ac, cz * Ac))
+            res.append(_upper(ca.mtimes(T.T, P) + ca.mtimes(P, T) + ca.SX.eye(size)))
+            traces.append(ca.trace(P))
         tr = ca.sum1(ca.sum2(S * X0))
-        point = ca.Function("point", [c, l, a, b, h, qrx, sigma], [res, tr])
+        point = ca.Function("point", [c, l, a, b, h, qrx, sigma, lev], [ca.vertcat(*res, *traces), tr])
         mapped = point.map(N, "serial")
+        self.ng_point = nt + sum(k * (k + 1) // 2 for k in self.certs) + len(self.certs)
 
-        # ---- the NLP: x = [c; l_1; ...; l_N], parameters = data
+        # ---- the NLP: x = [c; block_1; ...; block_N], parameters = data
         xc = ca.MX.sym("c", nf)
-        xl = ca.MX.sym("l", nt, N)
+        xl = ca.MX.sym("l", self.block, N)
         pa = ca.MX.sym("A", n * n, N)
         pb = ca.MX.sym("B", n * m, N)
         ph = ca.MX.sym("H", mp * n, N)
@@ -147,16 +194,39 @@ class _NLP:
         pj = ca.MX.sym("J_ref")
         pr = ca.MX.sym("rho")
         pc = ca.MX.sym("c_ref", nf)
-        res_all, tr_all = mapped(xc, xl, pa, pb, ph, pq, ps)
-        f = ca.mtimes(tr_all, pw) / pj + 0.5 * pr * ca.sumsqr(xc - pc)
+        pl = ca.MX.sym("levels", 2)
+        g_all, tr_all = mapped(xc, xl, pa, pb, ph, pq, ps, pl)
+        pe = ca.MX.sym("blend")
+        mean = ca.mtimes(tr_all, pw) / pj
         x = ca.vertcat(xc, ca.vec(xl))
-        p = ca.vertcat(ca.vec(pa), ca.vec(pb), ca.vec(ph), pq, pw, ps, pj, pr, pc)
-        self.expr = {"x": x, "p": p, "f": f, "g": ca.vec(res_all)}
+        g = ca.vec(g_all)
+        if self.epigraph:  # (1 - lambda) mean + lambda t, with every point cost / J_ref <= t
+            xt = ca.MX.sym("t")
+            x = ca.vertcat(x, xt)
+            g = ca.vertcat(g, tr_all.T / pj - xt)
+            mean = (1 - pe) * mean + pe * xt
+        f = mean + 0.5 * pr * ca.sumsqr(xc - pc)
+        p = ca.vertcat(ca.vec(pa), ca.vec(pb), ca.vec(ph), pq, pw, ps, pj, pr, pc, pl, pe)
+        self.expr = {"x": x, "p": p, "f": f, "g": g}
         self._solvers: dict = {}
         self.solver = self.solver_for(ipopt)
-        lbx = np.full((nt, N), -np.inf)
-        lbx[il == jl, :] = 0.0
-        self.lbx = np.concatenate([np.full(nf, -np.inf), lbx.reshape(-1, order="F")])
+        lbx = np.full((self.block, N), -np.inf)
+        k0 = 0
+        for size in [n] + self.certs:  # diagonals of every Cholesky factor >= 0
+            li, lj = np.tril_indices(size)
+            lbx[k0 + np.flatnonzero(li == lj), :] = 0.0
+            k0 += size * (size + 1) // 2
+        self.lbx = np.concatenate(
+            [np.full(nf, -np.inf), lbx.reshape(-1, order="F")] + ([[-np.inf]] if epigraph else [])
+        )
+        ubg = np.zeros((self.ng_point, N))
+        ubg[self.ng_point - len(self.certs) :, :] = CERT_TRACE_MAX
+        lbg = np.zeros((self.ng_point, N))
+        lbg[self.ng_point - len(self.certs) :, :] = -np.inf
+        self.lbg, self.ubg = lbg.reshape(-1, order="F"), ubg.reshape(-1, order="F")
+        if epigraph:
+            self.lbg = np.concatenate([self.lbg, np.full(N, -np.inf)])
+            self.ubg = np.concatenate([self.ubg, np.zeros(N)])
 
     def solver_for(self, ipopt: dict):
         """Ipopt on this NLP with the given options (cached: the graph is shared)."""
@@ -167,7 +237,9 @@ class _NLP:
             )
         return self._solvers[key]
 
-    def params(self, As, Bs, Hs, Qs, Rs, X0s, w, sigma, J_ref, rho=0.0, c_ref=None) -> np.ndarray:
+    def params(
+        self, As, Bs, Hs, Qs, Rs, X0s, w, sigma, J_ref, rho=0.0, c_ref=None, levels=(0.0, 0.0), blend=0.0
+    ) -> np.ndarray:
         def cols(M):  # N x r x c -> (r*c) x N, each column a column-major vec
             return M.transpose(0, 2, 1).reshape(M.shape[0], -1).T
 
@@ -181,27 +253,39 @@ class _NLP:
                 w,
                 [sigma, J_ref, rho],
                 np.zeros(self.nf) if c_ref is None else c_ref,
+                [levels[0], levels[1]],
+                [blend],
             ]
         )
 
-    def x0(self, cs: np.ndarray, Ls: np.ndarray) -> np.ndarray:
-        return np.concatenate([cs, Ls[:, self.il, self.jl].T.reshape(-1, order="F")])
+    def x0(self, cs: np.ndarray, Ls: np.ndarray, certs: list[np.ndarray] = (), t0: float = 1.0) -> np.ndarray:
+        """The start vector from gains and Cholesky factors (the S_i's, then each certificate's)."""
+        blocks = [Ls[:, self.il, self.jl]]
+        for M in certs:
+            li, lj = np.tril_indices(M.shape[1])
+            blocks.append(M[:, li, lj])
+        x = [cs, np.concatenate(blocks, axis=1).T.reshape(-1, order="F")]
+        return np.concatenate(x + ([[t0]] if self.epigraph else []))
 
     def unpack(self, x: np.ndarray):
         x = np.asarray(x).reshape(-1)
         cs = x[: self.nf]
-        l = x[self.nf :].reshape(self.nt, self.N, order="F")
+        l = x[self.nf : self.nf + self.block * self.N].reshape(self.block, self.N, order="F")[: self.nt]
         Ls = np.zeros((self.N, self.n, self.n))
         Ls[:, self.il, self.jl] = l.T
         return cs, Ls
 
     def lam_g(self, Lam: np.ndarray) -> np.ndarray:
-        """Constraint multipliers (upper triangles, off-diagonals doubled) from symmetric matrices."""
-        lam = Lam[:, self.iu, self.ju] * np.where(self.iu == self.ju, 1.0, 2.0)
-        return lam.T.reshape(-1, order="F")
+        """Constraint multipliers (upper triangles, off-diagonals doubled) from symmetric matrices;
+        zero for the certificates."""
+        lam = np.zeros((self.N, self.ng_point))
+        lam[:, : self.nt] = Lam[:, self.iu, self.ju] * np.where(self.iu == self.ju, 1.0, 2.0)
+        out = lam.T.reshape(-1, order="F")
+        return np.concatenate([out, np.zeros(self.N)]) if self.epigraph else out
 
     def multipliers(self, lam_g: np.ndarray) -> np.ndarray:
-        lam = np.asarray(lam_g).reshape(self.nt, self.N, order="F")
+        lam = np.asarray(lam_g).reshape(-1)[: self.ng_point * self.N]
+        lam = lam.reshape(self.ng_point, self.N, order="F")[: self.nt]
         Lam = np.zeros((self.N, self.n, self.n))
         Lam[:, self.iu, self.ju] = lam.T
         off = self.iu != self.ju
@@ -214,8 +298,10 @@ class _NLP:
 class _Session:
     """A problem in scaled coordinates with its NLP, solvable at several shifts and starts."""
 
-    def __init__(self, problem: Problem, opts: dict):
+    def __init__(self, problem: Problem, opts: dict, levels=(None, None), blend: float | None = None):
         self.problem = problem
+        self.levels = levels  # (decay rate alpha, damping ratio zeta); None: not constrained
+        self.blend = blend  # weight of the worst point cost (epigraph); None: the plain mean
         self.sc = Scaling.for_problem(problem)
         self.As, self.Bs, self.Hs = self.sc.plants(problem)
         self.Qs, self.Rs, self.X0s = self.sc.weights(problem)
@@ -225,7 +311,16 @@ class _Session:
         ip.update(opts["ipopt"] or {})
         self.ipopt = ip
         t = time.perf_counter()
-        self.nlp = _NLP(problem.n_states, problem.n_inputs, problem.n_outputs, problem.mask, problem.n_points, ip)
+        self.nlp = _NLP(
+            problem.n_states,
+            problem.n_inputs,
+            problem.n_outputs,
+            problem.mask,
+            problem.n_points,
+            ip,
+            region=(levels[0] is not None, levels[1] is not None),
+            epigraph=blend is not None,
+        )
         self.build_time = time.perf_counter() - t
 
     def start_point(self, C0: np.ndarray, sigma: float):
@@ -256,6 +351,39 @@ class _Session:
                 Ls[i] = cholesky(S + (1e-8 * max(lam[-1], 1.0) - min(lam[0], 0.0)) * np.eye(n), lower=True)
         return Cs[self.problem.mask], Ls, Lam
 
+    def certificate_start(self, C0: np.ndarray, sigma: float) -> list[np.ndarray]:
+        """Cholesky factors of the decay/damping certificates at C0 (N x k x k each).
+
+        Where C0 violates a constraint at a point, the certificate of the nearest
+        Hurwitz matrix (T shifted left just past its abscissa) is used: Ipopt then
+        starts infeasible there and restores feasibility itself.
+        """
+        alpha, zeta = self.levels
+        Cs = self.sc.gain_to_scaled(C0)
+        n = self.problem.n_states
+        Ac = self.As - self.Bs @ Cs @ self.Hs - sigma * np.eye(n)
+        out = []
+        for kind in ("decay", "damping"):
+            if kind == "decay" and alpha is None or kind == "damping" and zeta is None:
+                continue
+            if kind == "decay":
+                T = Ac + alpha * np.eye(n)
+            else:
+                cz, sz = np.sqrt(1 - zeta**2), zeta
+                T = np.block([[cz * Ac, sz * Ac], [-sz * Ac, cz * Ac]])
+            k = T.shape[1]
+            M = np.empty_like(T)
+            for i in range(T.shape[0]):
+                a = np.linalg.eigvals(T[i]).real.max()
+                Ti = T[i] - (max(a, 0.0) + (0.01 if a >= 0 else 0.0)) * np.eye(k)
+                P = solve_continuous_lyapunov(Ti.T, -np.eye(k))
+                P = 0.5 * (P + P.T)
+                if np.trace(P) > 0.5 * CERT_TRACE_MAX:
+                    P *= 0.5 * CERT_TRACE_MAX / np.trace(P)
+                M[i] = cholesky(P, lower=True)
+            out.append(M)
+        return out
+
     def _round(self, solver, C0: np.ndarray, sigma: float, rho: float, c_ref: np.ndarray | None):
         p = self.problem
         J_ref = evaluate(p, C0, shift=sigma).cost
@@ -273,8 +401,13 @@ class _Session:
             J_ref,
             rho,
             cs0 if c_ref is None else c_ref,
+            tuple(0.0 if v is None else float(v) for v in self.levels),
+            0.0 if self.blend is None else self.blend,
         )
-        sol = solver(x0=self.nlp.x0(cs0, Ls0), lam_g0=lam_g0, p=params, lbx=self.nlp.lbx, lbg=0.0, ubg=0.0)
+        t0 = 1.01 * evaluate(p, C0, shift=sigma).per_point.max() / J_ref
+        x0 = self.nlp.x0(cs0, Ls0, self.certificate_start(C0, sigma), t0)
+        nlp = self.nlp
+        sol = solver(x0=x0, lam_g0=lam_g0, p=params, lbx=nlp.lbx, lbg=nlp.lbg, ubg=nlp.ubg)
         stats = solver.stats()
         cs, Ls = self.nlp.unpack(sol["x"].full())
         Cs = np.zeros(p.mask.shape)
@@ -344,6 +477,155 @@ class _Session:
         return C, S, L_mult, stats, elapsed, J_ref
 
 
+def achieved_levels(problem: Problem, C: np.ndarray) -> tuple[float, float]:
+    """Decay rate (-max Re) and smallest damping ratio over the design points."""
+    from .analysis import _damping
+
+    ev = np.linalg.eigvals(problem.closed_loop(C))
+    zeta, has = _damping(ev)
+    return float(-ev.real.max()), float(zeta[has].min()) if has.any() else 1.0
+
+
+def _constrained(problem: Problem, session: _Session, C0: np.ndarray, opts: dict, levels):
+    """Decay/damping-constrained solve: the unconstrained optimum, then a continuation of the
+    levels from what that optimum achieves at the design points to the targets.
+
+    Ipopt restores feasibility from a slightly infeasible start but not from a far one
+    (damping 0.069 -> 0.1 on the RPV at N = 25 fails in one step, 0.069 -> 0.07 takes
+    20 iterations), so the step in the levels is halved after a failure and doubled
+    after a success. Constrained solves use Ipopt's monotone barrier from mu = 1e-6:
+    the adaptive rule raises mu at the certificates' trace bounds and throws the
+    feasible start away.
+    """
+    t = time.perf_counter()
+    free = _Session(problem, opts, (None, None))
+    C_free = free.solve(C0, 0.0, prox_start=opts["prox"])[0]
+    J_free = evaluate(problem, C_free).cost
+    a0, z0 = achieved_levels(problem, C_free)
+    target = np.array([np.nan if v is None else v for v in levels])
+    start = np.array([a0, z0])
+    tune = {"mu_strategy": "monotone", "mu_init": 1e-6, "max_iter": CONTINUATION_MAX_ITER}
+    history, frac, step, C = [], 0.0, CONTINUATION_FIRST_STEP, C_free
+    iters = 0
+    last = None
+    while frac < 1.0 and step >= CONTINUATION_MIN_STEP:
+        trial = min(1.0, frac + step)
+        lev = np.where(start >= target, target, start + trial * (target - start))
+        session.levels = tuple(None if np.isnan(v) else float(v) for v in lev)
+        out = session.solve(C, 0.0, ipopt=tune, prox_start=0.0)
+        iters += out[3].get("iter_count", 0)
+        ok = out[3].get("return_status") == "Solve_Succeeded"
+        history.append(
+            {"levels": [None if np.isnan(v) else float(v) for v in lev], "status": out[3].get("return_status")}
+        )
+        if ok:
+            C, frac, last = out[0], trial, out
+            step *= 1.5
+        else:
+            step /= 2.0
+    session.levels = levels
+    if last is None or frac < 1.0:
+        out = session.solve(C, 0.0, ipopt=tune, prox_start=0.0) if last is None else last
+        stats = dict(out[3])
+        stats["return_status"] = out[3].get("return_status") if frac >= 1.0 else "Maximum_Iterations_Exceeded"
+        if frac < 1.0:
+            stats["best_point"] = (
+                f"the last gain of the continuation (levels reached {history[-1]['levels']} "
+                f"of {list(levels)} not all met)"
+                if last is not None
+                else "the unconstrained optimum"
+            )
+            out = (C, None, None) + out[3:]
+    else:
+        out, stats = last, dict(last[3])
+    stats["iter_count"] = iters
+    stats["continuation"] = history
+    stats["unconstrained_cost"] = J_free
+    stats["unconstrained_levels"] = [a0, z0]
+    return out[0], out[1], out[2], stats, time.perf_counter() - t, out[5]
+
+
+CONTINUATION_FIRST_STEP = 0.25
+CONTINUATION_MIN_STEP = 1 / 64
+CONTINUATION_MAX_ITER = 40
+
+
+def _objective_value(problem: Problem, C: np.ndarray, blend: float | None) -> float:
+    per = evaluate(problem, C).per_point
+    mean = float(problem.weights @ per) if np.isfinite(per).all() else np.inf
+    return mean if blend is None else (1 - blend) * mean + blend * float(per.max())
+
+
+def _multistart(problem, session, C0, starts: int, solve_from, first, blend):
+    """Solve from ``starts`` gains: C0 and seeded perturbations of it that still stabilize.
+
+    Perturbations are Gaussian in the scaled gains, of half the start's size
+    (halved again, up to five times, until every design point is stable).
+    Returns the best converged solve, with a record of the optima found.
+    """
+    rng = np.random.default_rng(MULTISTART_SEED)
+    sc = session.sc
+    cs0 = sc.gain_to_scaled(C0)
+    size = max(np.linalg.norm(cs0[problem.mask]) / np.sqrt(problem.n_free), 1e-3)
+    runs = [first]
+    for _ in range(starts - 1):
+        delta = 0.5 * size
+        for _ in range(6):
+            cs = cs0 + delta * rng.standard_normal(cs0.shape) * problem.mask
+            C = sc.gain_from_scaled(cs)
+            if np.linalg.eigvals(problem.closed_loop(C)).real.max() < 0:
+                runs.append(solve_from(C))
+                break
+            delta /= 2
+    ok = [r for r in runs if r[3].get("return_status") == "Solve_Succeeded"]
+    values = [_objective_value(problem, r[0], blend) for r in ok]
+    distinct: list[float] = []
+    for v in sorted(values):
+        if not distinct or v > distinct[-1] * (1 + MULTISTART_DISTINCT):
+            distinct.append(v)
+    best = ok[int(np.argmin(values))] if ok else first
+    stats = dict(best[3])
+    stats["iter_count"] = sum(r[3].get("iter_count", 0) for r in runs)
+    stats["starts"] = {
+        "tried": len(runs),
+        "converged": len(ok),
+        "distinct_optima": len(distinct),
+        "objective_values": distinct,
+    }
+    return best[0], best[1], best[2], stats, sum(r[4] for r in runs), best[5]
+
+
+#: Seed of the multi-start perturbations (results are reproducible), and the relative
+#: difference of objective values above which two optima count as distinct.
+MULTISTART_SEED = 20261212
+MULTISTART_DISTINCT = 1e-6
+
+
+def _objective(opts: dict) -> tuple[str, float | None]:
+    kind = opts["objective"] or "mean"
+    lam = opts["blend"]
+    if kind == "mean":
+        if lam is not None:
+            raise OptionError("blend is the weight of the 'blend' objective; give objective='blend' with it")
+        return kind, None
+    if kind == "max":
+        return kind, 1.0
+    if kind == "blend":
+        if lam is None or not 0 <= lam <= 1:
+            raise OptionError(f"the blend objective needs blend = lambda in [0, 1]; got {lam}")
+        return kind, float(lam)
+    raise OptionError(f"unknown objective {kind!r}; choose one of: mean, max, blend")
+
+
+def _levels(opts: dict) -> tuple[float | None, float | None]:
+    alpha, zeta = opts["decay"], opts["min_damping"]
+    if alpha is not None and not (np.isfinite(alpha) and alpha > 0):
+        raise OptionError(f"decay must be a positive rate (1/s); got {alpha}")
+    if zeta is not None and not (0 < zeta < 1):
+        raise OptionError(f"min_damping must be a damping ratio strictly between 0 and 1; got {zeta}")
+    return (None if alpha is None else float(alpha), None if zeta is None else float(zeta))
+
+
 def solve_nlp(problem: Problem, *, start=None, options: dict | None = None) -> Result:
     """Minimise the expected cost by the full-space NLP (CasADi + Ipopt).
 
@@ -372,19 +654,31 @@ def solve_nlp(problem: Problem, *, start=None, options: dict | None = None) -> R
         opts.update(options)
     if opts["ipopt"] is not None and not isinstance(opts["ipopt"], dict):
         raise OptionError(f"options['ipopt'] must be a dict of Ipopt options; got {type(opts['ipopt']).__name__}")
+    levels = _levels(opts)
+    kind, blend = _objective(opts)
+    spec = opts["spec"]
+    if spec is None and levels != (None, None):  # verify what was imposed
+        spec = Spec(min_decay=levels[0], min_damping=levels[1])
     t0 = time.perf_counter()
-    session = _Session(problem, opts)
+    session = _Session(problem, opts, levels, blend)
     t_build = time.perf_counter() - t0
-    sessions = {problem.mask.tobytes(): session}
+    # the start search works on the unconstrained problem (shifted plants)
+    sessions = {} if levels != (None, None) or blend is not None else {problem.mask.tobytes(): session}
+
+    spent = {"iterations": 0}
 
     def stage(p: Problem, C: np.ndarray, sigma: float) -> np.ndarray:
         s = sessions.get(p.mask.tobytes())
         if s is None:
             s = sessions[p.mask.tobytes()] = _Session(p, opts)
-        return s.solve(C, sigma, ipopt={"tol": opts["stage_tol"], "max_iter": 500}, prox_start=opts["prox"])[0]
+        out = s.solve(C, sigma, ipopt={"tol": opts["stage_tol"], "max_iter": 500}, prox_start=opts["prox"])
+        spent["iterations"] += out[3].get("iter_count", 0)
+        return out[0]
 
     try:
         C0, start_info = obtain_start(problem, start, stage)
+        start_info["ipopt_iterations"] = spent["iterations"]
+        start_info["time_s"] = time.perf_counter() - t0 - t_build
     except NoStabilizingStart as err:
         return no_start_result(
             problem,
@@ -392,10 +686,21 @@ def solve_nlp(problem: Problem, *, start=None, options: dict | None = None) -> R
             "nlp",
             {"build": t_build, "start": time.perf_counter() - t0 - t_build},
             grid=opts["grid"],
-            spec=opts["spec"],
+            spec=spec,
         )
     t1 = time.perf_counter()
-    C, S, L_mult, stats, t_solve, J_ref = session.solve(C0, 0.0, prox_start=opts["prox"])
+
+    def solve_from(C_start):
+        if levels == (None, None):
+            return session.solve(C_start, 0.0, prox_start=opts["prox"])
+        return _constrained(problem, session, C_start, opts, levels)
+
+    C, S, L_mult, stats, t_solve, J_ref = solve_from(C0)
+    if opts["starts"] > 1:
+        C, S, L_mult, stats, t_solve, J_ref = _multistart(
+            problem, session, C0, opts["starts"], solve_from, (C, S, L_mult, stats, t_solve, J_ref), blend
+        )
+        start_info["starts"] = stats["starts"]
     ret = stats.get("return_status", "unknown")
     status = ipopt_status(ret)
     message = f"Ipopt: {ret}"
@@ -416,13 +721,25 @@ def solve_nlp(problem: Problem, *, start=None, options: dict | None = None) -> R
             "iter_count": stats.get("iter_count"),
             "J_ref": J_ref,
             "rounds": stats.get("rounds"),
+            "continuation": stats.get("continuation"),
+            "unconstrained_cost": stats.get("unconstrained_cost"),
+            "unconstrained_levels": stats.get("unconstrained_levels"),
             "n_variables": session.nlp.nf + problem.n_points * session.nlp.nt,
             "n_constraints": problem.n_points * session.nlp.nt,
         },
         start=start_info,
         multipliers=L_mult,
         grid=opts["grid"],
-        spec=opts["spec"],
+        spec=spec,
+        # at a constrained optimum the gradient (13) need not vanish; Ipopt's KKT
+        # test stands for optimality and the post-check verifies the constraints
+        check_optimality=levels == (None, None) and blend is None,
     )
+    res.objective = {
+        "kind": kind,
+        "blend": blend,
+        "value": float(res.fun if blend is None else (1 - blend) * res.fun + blend * res.per_point_cost.max()),
+        "max_point_cost": float(res.per_point_cost.max()),
+    }
     res.timings["verify"] = time.perf_counter() - t2
     return res

@@ -99,6 +99,8 @@ class Result:
     start: dict = field(default_factory=dict)
     multipliers: np.ndarray | None = field(default=None, repr=False)
     postcheck: PostCheck | None = field(default=None, repr=False)
+    refinement: list | None = field(default=None, repr=False)
+    objective: dict = field(default_factory=lambda: {"kind": "mean"}, repr=False)
 
     @property
     def cost(self) -> float:
@@ -130,13 +132,16 @@ class Result:
             x = float(x)
             return x if np.isfinite(x) else (None if np.isnan(x) else ("inf" if x > 0 else "-inf"))
 
+        gain = [[float(v) for v in row] for row in self.gain]
         return {
             "success": bool(self.success),
             "status": self.status,
             "message": self.message,
             "method": self.method,
             "cost": num(self.fun),
-            "gain": [[float(v) for v in row] for row in self.gain],
+            # no gain is offered as a design when none stabilizes the points
+            "gain": None if self.status == "not_stabilizing" else gain,
+            "best_gain_reached": gain if self.status == "not_stabilizing" else None,
             "gain_rows": list(p.input_names),
             "gain_columns": list(p.output_names),
             "per_point_cost": [num(v) for v in self.per_point_cost],
@@ -149,6 +154,8 @@ class Result:
             "checks": {k: (num(v) if isinstance(v, (float, np.floating)) else v) for k, v in self.checks.items()},
             "start": self.start,
             "postcheck": None if self.postcheck is None else self.postcheck.to_dict(),
+            "refinement": self.refinement,
+            "objective": self.objective,
             "problem": p.describe(),
             "timings": {k: float(v) for k, v in self.timings.items()},
         }

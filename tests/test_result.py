@@ -118,16 +118,15 @@ def test_user_start_from_a_result(method):
 
 
 def test_unknown_nlp_option_lists_valid_ones():
-    with pytest.raises(
-        OptionError, match="unknown option 'tol' for the NLP; valid options are: grid, ipopt, prox, spec, stage_tol, verbose"
-    ):
+    valid = "blend, decay, grid, ipopt, min_damping, objective, prox, spec, stage_tol, starts, verbose"
+    with pytest.raises(OptionError, match=f"unknown option 'tol' for the NLP; valid options are: {valid}"):
         design(rpv_problem(points=4), options={"tol": 1e-6})
 
 
 def test_unknown_gradient_options_list_valid_ones():
-    with pytest.raises(
-        OptionError, match="unknown options 'a', 'b' for the gradient method; valid options are: grid, gtol, max_iter, spec"
-    ):
+    valid = "grid, gtol, max_iter, spec"
+    msg = f"unknown options 'a', 'b' for the gradient method; valid options are: {valid}"
+    with pytest.raises(OptionError, match=msg):
         design(rpv_problem(points=4), method="gradient", options={"b": 1, "a": 2})
 
 

@@ -1,0 +1,110 @@
+"""Designing without a start, verdicts when no gain exists, decay and damping
+constraints, refinement, worst-case and blended objectives, several starts."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mecc_nlp import OptionError, design
+from mecc_nlp.cli import EXIT_FAILED, EXIT_OK, main
+from mecc_nlp.refine import refine
+from mecc_nlp.scenarios import rpv_lateral
+
+from .helpers import rpv_design, rpv_problem
+
+pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
+
+
+def test_v_p_is_designed_from_the_automatic_start():
+    # Table 3, row v,p: the optimum sits near the stability boundary (FACTS.md)
+    res = rpv_design(25, "v,p")
+    assert res.success and res.start["how"].startswith("shift homotopy")
+    assert res.start["stages"] >= 1 and res.start["time_s"] > 0 and res.start["ipopt_iterations"] > 0
+    assert res.fun == pytest.approx(19353.72, rel=1e-6)  # paper: 19,344
+
+
+@pytest.mark.parametrize("state", ["r", "phi", "delta_a"])
+def test_single_state_structures_get_the_no_stabilizing_gain_verdict(state, capsys):
+    code = main(["design", "rpv_lateral", "--feedback", state, "--grid", "21", "--json"])
+    obj = json.loads(capsys.readouterr().out)
+    assert code == EXIT_FAILED
+    assert obj["status"] == "not_stabilizing" and obj["success"] is False
+    assert obj["gain"] is None  # no gain is offered as a design
+    best = max(max(z[0] for z in row) for row in obj["eigenvalues"])
+    assert np.isfinite(best) and 0 < best < 0.2  # FACTS.md: about +0.08
+    assert f"no gain with feedback on {state} was found that stabilizes the 25 design points" in obj["message"]
+    assert (
+        "best spectral abscissa +0.0" in obj["message"]
+        and "add measured states or shrink the envelope" in obj["message"]
+    )
+
+
+def test_damping_constraint_with_refinement(capsys):
+    # N = 25, full state: the unconstrained design's smallest damping is 0.069 (at 290 kt, 36,000 ft)
+    free = rpv_design(25)
+    assert free.postcheck.min_damping < 0.08
+    code = main(["design", "rpv_lateral", "--min-damping", "0.1", "--refine", "--json"])
+    obj = json.loads(capsys.readouterr().out)
+    assert code == EXIT_OK and obj["success"] is True
+    pc = obj["postcheck"]
+    assert pc["meets_spec"] and pc["min_damping"] >= 0.1 and pc["spec"]["min_damping"] == 0.1
+    assert pc["grid"] == [101, 101]
+    assert obj["cost"] > free.fun  # the constraint costs something (measured +1.6 %)
+    rounds = obj["refinement"]
+    assert len(rounds) >= 1 and rounds[-1]["meets_spec"] is True
+    assert all({"round", "n_points", "cost", "max_real_eig", "min_damping", "added"} <= set(r) for r in rounds)
+
+
+def test_refinement_adds_the_worst_points_until_the_spec_holds():
+    # designed at two interior points only: the low-speed, high-altitude corner is poorly damped
+    p = rpv_problem(rpv_lateral.explicit_points([[400.0, 25_000.0], [350.0, 30_000.0]]))
+    res = refine(p, options={"min_damping": 0.1, "grid": 41})
+    h = res.refinement
+    assert res.success and len(h) >= 2
+    assert h[0]["meets_spec"] is False and h[0]["added"]
+    assert {"airspeed": 290.0, "altitude": 36_000.0} in h[0]["added"]  # the worst point first
+    assert h[-1]["meets_spec"] is True and h[-1]["n_points"] == 2 + sum(len(r["added"]) for r in h[:-1])
+
+
+def test_decay_constraint_holds_over_the_envelope():
+    res = design(rpv_problem(25), options={"decay": 0.14})
+    assert res.success
+    assert res.postcheck.max_real_eig <= -0.14  # unconstrained: -0.133
+    assert res.fun > rpv_design(25).fun
+
+
+def test_worst_case_objective_lowers_the_worst_point_cost():
+    mean = rpv_design(25)
+    worst = design(rpv_problem(25), options={"objective": "max"})
+    assert worst.success and worst.objective["kind"] == "max"
+    assert worst.per_point_cost.max() <= mean.per_point_cost.max()  # measured 23,231 vs 27,049
+    assert worst.fun >= mean.fun  # ... at a higher mean cost
+    blend = design(rpv_problem(25), options={"objective": "blend", "blend": 0.5})
+    assert blend.success
+    assert worst.per_point_cost.max() <= blend.per_point_cost.max() <= mean.per_point_cost.max()
+    assert mean.fun <= blend.fun <= worst.fun
+
+
+def test_several_starts_report_the_optima_found():
+    res = design(rpv_problem(25, "p,phi"), options={"starts": 3})
+    assert res.success
+    st = res.start["starts"]
+    assert st["tried"] == 3 and st["converged"] >= 1 and st["distinct_optima"] >= 1
+    assert res.fun == pytest.approx(14624.32, rel=1e-6)
+
+
+def test_options_only_the_nlp_has_and_bad_values():
+    p = rpv_problem(4)
+    with pytest.raises(OptionError, match="decay and damping constraints are available with the NLP method only"):
+        design(p, method="gradient", options={"min_damping": 0.1})
+    with pytest.raises(OptionError, match="the gradient method minimises the mean cost only"):
+        design(p, method="gradient", options={"objective": "max"})
+    with pytest.raises(OptionError, match=r"the blend objective needs blend = lambda in \[0, 1\]; got 2"):
+        design(p, options={"objective": "blend", "blend": 2})
+    with pytest.raises(OptionError, match="unknown objective 'worst'; choose one of: mean, max, blend"):
+        design(p, options={"objective": "worst"})
+    with pytest.raises(OptionError, match="min_damping must be a damping ratio strictly between 0 and 1; got 1.5"):
+        design(p, options={"min_damping": 1.5})
