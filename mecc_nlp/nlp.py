@@ -663,14 +663,15 @@ def solve_nlp(problem: Problem, *, start=None, options: dict | None = None) -> R
     session = _Session(problem, opts, levels, blend)
     t_build = time.perf_counter() - t0
     # the start search works on the unconstrained problem (shifted plants)
-    sessions = {} if levels != (None, None) or blend is not None else {problem.mask.tobytes(): session}
+    # (keyed by the problem object: the search may weigh points differently or free every gain)
+    sessions = {} if levels != (None, None) or blend is not None else {id(problem): (problem, session)}
 
     spent = {"iterations": 0}
 
     def stage(p: Problem, C: np.ndarray, sigma: float) -> np.ndarray:
-        s = sessions.get(p.mask.tobytes())
-        if s is None:
-            s = sessions[p.mask.tobytes()] = _Session(p, opts)
+        if id(p) not in sessions:
+            sessions[id(p)] = (p, _Session(p, opts))
+        s = sessions[id(p)][1]
         out = s.solve(C, sigma, ipopt={"tol": opts["stage_tol"], "max_iter": 500}, prox_start=opts["prox"])
         spent["iterations"] += out[3].get("iter_count", 0)
         return out[0]

@@ -25,6 +25,7 @@ import numpy as np
 
 from .cost import evaluate, spectral_abscissa
 from .errors import StartError
+from .points import PointSet
 from .problem import Problem
 
 #: ``stage(problem, C0, shift) -> C``: loosely minimise the expected cost of the
@@ -95,6 +96,13 @@ def find_start(problem: Problem, stage: StageSolver) -> tuple[np.ndarray, dict]:
     NoStabilizingStart
         When the homotopy stalls with some design point still unstable.
     """
+    if not np.allclose(problem.weights, problem.weights[0]):
+        # only stability matters for a start: weigh every point alike, so that a point
+        # of small or zero weight is pushed to stability like the others
+        pts = problem.points
+        problem = problem.with_points(
+            PointSet(pts.w, None, pts.coords, pts.coord_names, pts.coord_units, rule=pts.rule)
+        )
     best = None
     cands = candidates(problem, stage)
     for name, C in cands:

@@ -108,3 +108,16 @@ def test_options_only_the_nlp_has_and_bad_values():
         design(p, options={"objective": "worst"})
     with pytest.raises(OptionError, match="min_damping must be a damping ratio strictly between 0 and 1; got 1.5"):
         design(p, options={"min_damping": 1.5})
+
+
+def test_start_search_stabilizes_points_of_small_or_zero_weight():
+    # the start only needs stability: the search weighs every point alike
+    pts = rpv_lateral.explicit_points([[400.0, 25_000.0], [290.0, 36_000.0]], weights=[0.9, 0.1])
+    res = design(rpv_problem(pts))
+    assert res.success and res.postcheck.meets_spec
+    zero = rpv_lateral.explicit_points([[400.0, 25_000.0], [290.0, 36_000.0]], weights=[1.0, 0.0])
+    res0 = design(rpv_problem(zero), options={"ipopt": {"max_iter": 200}})
+    assert res0.start["how"].startswith("shift homotopy")  # a start was found ...
+    assert res0.checks["stable"]  # ... and the gain reported stabilizes both points
+    # the infimum lies on the zero-weight point's stability boundary: not attained, never a success
+    assert not res0.success
