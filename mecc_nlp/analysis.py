@@ -169,8 +169,9 @@ def closed_loop_eigenvalues_at(problem, C: np.ndarray, w: np.ndarray) -> np.ndar
     return np.linalg.eigvals(A - B @ np.asarray(C, dtype=float) @ H)
 
 
-def _damping(ev: np.ndarray) -> np.ndarray:
-    """Smallest damping ratio of the oscillatory modes at each point (1 where none)."""
+def damping_ratios(ev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest damping ratio of the oscillatory modes at each point (1 where none), and
+    whether the point has an oscillatory mode; ``ev`` is M x n."""
     mag = np.abs(ev)
     osc = np.abs(ev.imag) > OSCILLATORY_TOL * np.maximum(mag, 1.0)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -216,7 +217,7 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
     if not np.isfinite(ev).all():
         raise ProblemError("the closed loop has non-finite eigenvalues on the grid; check the plant and the gain")
     absc = ev.real.max(axis=1)
-    zeta, has_osc = _damping(ev)
+    zeta, has_osc = damping_ratios(ev)
     i_max = int(np.argmax(absc))
     at = {n: float(v) for n, v in zip(names, coords[i_max])}
 

@@ -46,7 +46,7 @@ import casadi as ca
 import numpy as np
 from scipy.linalg import cholesky, solve_continuous_lyapunov
 
-from .analysis import Spec
+from .analysis import Spec, damping_ratios
 from .cost import evaluate
 from .errors import OptionError, check_options
 from .problem import Problem
@@ -479,10 +479,8 @@ class _Session:
 
 def achieved_levels(problem: Problem, C: np.ndarray) -> tuple[float, float]:
     """Decay rate (-max Re) and smallest damping ratio over the design points."""
-    from .analysis import _damping
-
     ev = np.linalg.eigvals(problem.closed_loop(C))
-    zeta, has = _damping(ev)
+    zeta, has = damping_ratios(ev)
     return float(-ev.real.max()), float(zeta[has].min()) if has.any() else 1.0
 
 
@@ -492,8 +490,8 @@ def _constrained(problem: Problem, session: _Session, C0: np.ndarray, opts: dict
 
     Ipopt restores feasibility from a slightly infeasible start but not from a far one
     (damping 0.069 -> 0.1 on the RPV at N = 25 fails in one step, 0.069 -> 0.07 takes
-    20 iterations), so the step in the levels is halved after a failure and doubled
-    after a success. Constrained solves use Ipopt's monotone barrier from mu = 1e-6:
+    20 iterations), so the step in the levels is halved after a failure and grown by
+    half after a success. Constrained solves use Ipopt's monotone barrier from mu = 1e-6:
     the adaptive rule raises mu at the certificates' trace bounds and throws the
     feasible start away.
     """
@@ -524,20 +522,18 @@ def _constrained(problem: Problem, session: _Session, C0: np.ndarray, opts: dict
         else:
             step /= 2.0
     session.levels = levels
-    if last is None or frac < 1.0:
-        out = session.solve(C, 0.0, ipopt=tune, prox_start=0.0) if last is None else last
-        stats = dict(out[3])
-        stats["return_status"] = out[3].get("return_status") if frac >= 1.0 else "Maximum_Iterations_Exceeded"
-        if frac < 1.0:
-            stats["best_point"] = (
-                f"the last gain of the continuation (levels reached {history[-1]['levels']} "
-                f"of {list(levels)} not all met)"
-                if last is not None
-                else "the unconstrained optimum"
-            )
-            out = (C, None, None) + out[3:]
-    else:
+    if frac >= 1.0:
         out, stats = last, dict(last[3])
+    else:  # the continuation stalled: report the last gain that met the levels reached, as such
+        reached = np.where(start >= target, target, start + frac * (target - start))
+        stats = {
+            "return_status": "Maximum_Iterations_Exceeded",
+            "best_point": "the continuation's last feasible gain (levels "
+            f"{[None if np.isnan(v) else round(float(v), 4) for v in reached]} of the targets {list(levels)})"
+            if last is not None
+            else "the unconstrained optimum (no step of the continuation converged)",
+        }
+        out = (C, None, None, stats, 0.0, evaluate(problem, C).cost)
     stats["iter_count"] = iters
     stats["continuation"] = history
     stats["unconstrained_cost"] = J_free

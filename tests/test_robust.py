@@ -121,3 +121,10 @@ def test_start_search_stabilizes_points_of_small_or_zero_weight():
     assert res0.checks["stable"]  # ... and the gain reported stabilizes both points
     # the infimum lies on the zero-weight point's stability boundary: not attained, never a success
     assert not res0.success
+
+
+def test_a_constraint_the_continuation_cannot_reach_is_no_success():
+    res = design(rpv_problem(4), options={"min_damping": 0.7})
+    assert not res.success and res.status == "iteration_limit"
+    assert "the continuation's last feasible gain (levels [None, 0.1" in res.message
+    assert res.checks["stable"] and res.postcheck.meets_spec is False
