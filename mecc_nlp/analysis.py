@@ -42,12 +42,17 @@ class Envelope:
     to_w : callable
         Maps an M x d array of physical points to the M x k parameter vectors w
         of the plant family.
+    density : callable, optional
+        ``density(coords) -> (M,)``: the probability density of the operating
+        point over the box, up to a constant (default uniform). It weighs the
+        design points of the quadrature rules and the envelope cost.
     """
 
     names: Sequence[str]
     units: Sequence[str]
     bounds: Sequence[tuple[float, float]]
     to_w: Callable[[np.ndarray], np.ndarray]
+    density: Callable[[np.ndarray], np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         b = tuple((float(lo), float(hi)) for lo, hi in self.bounds)
@@ -254,3 +259,64 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
         damping=zeta,
         labels=labels,
     )
+
+
+#: Gauss-Legendre nodes per axis of the two rules the envelope cost compares.
+ENVELOPE_COST_ORDERS = (16, 24)
+
+
+@dataclass
+class EnvelopeCost:
+    """The expected cost of a gain over the continuous envelope under its density."""
+
+    value: float  # by the higher-order rule; inf if the gain is unstable somewhere
+    error: float  # |high - low|: the estimate of the quadrature error
+    orders: tuple
+    n_nodes: int
+    note: str
+
+    def to_dict(self) -> dict:
+        def num(x):
+            return float(x) if np.isfinite(x) else "inf"
+
+        return {"value": num(self.value), "error": num(self.error), "orders": list(self.orders), "note": self.note}
+
+
+def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: PostCheck | None = None) -> EnvelopeCost:
+    """Expected cost of C over the problem's envelope (eq. 9 with its density), with an error estimate.
+
+    Two tensor Gauss-Legendre rules (default 16 and 24 nodes per axis) are
+    compared: the higher gives the value, their difference the error. A gain
+    that is unstable anywhere on the envelope (at a node, or on the post-check
+    grid ``pc`` when given) has an infinite envelope cost.
+    """
+    from .cost import lq_costs
+    from .points import gauss_legendre
+
+    env = problem.envelope
+    if env is None:
+        raise ProblemError("the envelope cost needs a problem with an envelope")
+    lo_k, hi_k = orders or ENVELOPE_COST_ORDERS
+    C = np.asarray(C, dtype=float)
+    vals = []
+    n_nodes = 0
+    for k in (lo_k, hi_k):
+        coords, w = gauss_legendre(env.bounds, k)
+        if env.density is not None:
+            w = w * np.asarray(env.density(coords), dtype=float).reshape(-1)
+            w = w / w.sum()
+        A, B, H = problem.plant.stack(np.asarray(env.to_w(coords), dtype=float))
+        per = lq_costs(A, B, H, C, problem.Q, problem.R, problem.X0)
+        n_nodes += coords.shape[0]
+        vals.append(float(w @ per) if np.isfinite(per[w > 0]).all() else np.inf)
+    if pc is not None and pc.unstable_fraction > 0:
+        return EnvelopeCost(
+            np.inf,
+            np.inf,
+            (lo_k, hi_k),
+            n_nodes,
+            f"infinite: unstable on {100 * pc.unstable_fraction:.3g} % of the envelope",
+        )
+    if not np.isfinite(vals[1]) or not np.isfinite(vals[0]):
+        return EnvelopeCost(np.inf, np.inf, (lo_k, hi_k), n_nodes, "infinite: unstable at a quadrature node")
+    return EnvelopeCost(vals[1], abs(vals[1] - vals[0]), (lo_k, hi_k), n_nodes, "Gauss-Legendre, two orders compared")

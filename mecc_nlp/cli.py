@@ -29,6 +29,7 @@ from . import reproduce
 from .analysis import Spec
 from .errors import MeccError, MeccWarning, ProblemError
 from .lqr import nominal_lqr
+from .points import PointSet
 from .report import text_report
 from .result import build_result
 from .scenario import ScenarioImportError, available, build, load
@@ -54,6 +55,7 @@ def _parser() -> argparse.ArgumentParser:
         "--q", choices=["printed", "psd"], help="Q as printed or its nearest PSD matrix (RPV; default printed)"
     )
     d.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
+    _rule_args(d)
     d.add_argument(
         "--decay", type=float, metavar="ALPHA", help="constrain Re(eig) <= -ALPHA at every design point (NLP)"
     )
@@ -95,8 +97,50 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (default exponential)")
     r.add_argument("--no-figures", action="store_true", help="tables only (no matplotlib needed)")
     r.add_argument("--grid", type=int, help="post-check grid points per coordinate (default 101)")
+    v = sub.add_parser("convergence", help="design and envelope cost against N, per point rule")
+    v.add_argument("scenario", help="a bundled scenario's short name or a path to a .py file")
+    v.add_argument("--rules", default="uniform,gauss,sobol", help="comma-separated rules (default uniform,gauss,sobol)")
+    v.add_argument("--points", default="4,9,16,25,36,49,64,81,100", help="comma-separated N (default 4,...,100)")
+    v.add_argument("--feedback", help="the states fed back (default all)")
+    v.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV)")
+    v.add_argument("--density", help="operating-point density (a scenario's name or module:function)")
+    v.add_argument("--method", choices=["nlp", "gradient"], default="nlp")
+    v.add_argument("--out", help="also write convergence.md, .json and .png to this folder")
+    v.add_argument("--no-figures", action="store_true", help="tables only")
+    v.add_argument("--json", action="store_true", help="print the records as JSON")
     sub.add_parser("scenarios", help="list the bundled scenarios")
     return ap
+
+
+def _rule_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--rule",
+        choices=["uniform", "gauss", "sobol", "file"],
+        help="design points: the paper's uniform grid (default), Gauss-Legendre, Sobol, or --points-file",
+    )
+    p.add_argument("--points-file", help="CSV of design points in envelope coordinates, optional last column weight")
+    p.add_argument("--density", help="operating-point density over the envelope: a scenario's name or module:function")
+
+
+def _points_from_file(problem, path: str):
+    env = problem.envelope
+    if env is None:
+        raise ProblemError("--points-file needs a scenario with an envelope (its coordinates name the columns)")
+    try:
+        data = np.atleast_2d(np.loadtxt(path, delimiter=",", comments="#", dtype=float))
+    except (OSError, ValueError) as exc:
+        raise ProblemError(f"points file {path!r} could not be read as comma-separated numbers: {exc}") from None
+    d = len(env.names)
+    if data.shape[1] not in (d, d + 1):
+        raise ProblemError(
+            f"points file {path!r} must have {d} columns ({', '.join(env.names)}) or {d + 1} (with a weight); "
+            f"got {data.shape[1]}"
+        )
+    coords = data[:, :d]
+    weights = data[:, d] / data[:, d].sum() if data.shape[1] == d + 1 else None
+    w = np.asarray(env.to_w(coords), dtype=float)
+    pts = PointSet(w, weights, coords, env.names, env.units, rule=f"file {path}")
+    return problem._replace(points=pts, info={**problem.info, "rule": "file"})
 
 
 def _postcheck_args(p: argparse.ArgumentParser) -> None:
@@ -113,12 +157,18 @@ def _spec(args) -> Spec | None:
 
 def _problem(args):
     module = load(args.scenario)
-    options = {
-        k: getattr(args, k) for k in ("points", "feedback", "atmosphere", "q") if getattr(args, k, None) is not None
-    }
+    names = ("points", "feedback", "atmosphere", "q", "rule", "density")
+    options = {k: getattr(args, k) for k in names if getattr(args, k, None) is not None}
+    points_file = getattr(args, "points_file", None)
+    if (options.get("rule") == "file") != (points_file is not None):
+        raise ProblemError("--rule file and --points-file PATH go together")
+    if points_file is not None:
+        options.pop("rule")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", MeccWarning)
         problem = build(module, **options)
+        if points_file is not None:
+            problem = _points_from_file(problem, points_file)
     return problem, [str(w.message) for w in caught if issubclass(w.category, MeccWarning)]
 
 
@@ -196,6 +246,28 @@ def _check(args) -> int:
     return _emit(res, notes, args.json)
 
 
+def _convergence(args) -> int:
+    from . import convergence
+
+    module = load(args.scenario)
+    try:
+        Ns = [int(x) for x in args.points.split(",")]
+    except ValueError:
+        raise ProblemError(f"--points must be comma-separated whole numbers; got {args.points!r}") from None
+    rules = [r.strip() for r in args.rules.split(",") if r.strip()]
+    unknown = [r for r in rules if r not in ("uniform", "gauss", "sobol")]
+    if unknown:
+        raise ProblemError(f"unknown rule(s) {', '.join(unknown)}; choose from: uniform, gauss, sobol")
+    scen = {k: getattr(args, k) for k in ("feedback", "atmosphere", "density") if getattr(args, k) is not None}
+    rows = convergence.study(module, rules, Ns, method=args.method, **scen)
+    print(json.dumps(rows, indent=2) if args.json else convergence.terminal(rows))
+    if args.out:
+        written = convergence.write(rows, args.out, figures=not args.no_figures)
+        print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
+    done = [r for r in rows if "skipped" not in r]
+    return EXIT_OK if done and all(r["success"] for r in done) else EXIT_FAILED
+
+
 def _reproduce(args) -> int:
     data = reproduce.compute(method=args.method, grid=args.grid, atmosphere=args.atmosphere)
     print(reproduce.terminal(data))
@@ -212,7 +284,8 @@ def main(argv: list[str] | None = None) -> int:
             for name in available():
                 print(name)
             return EXIT_OK
-        return {"design": _design, "check": _check, "reproduce": _reproduce}[args.command](args)
+        commands = {"design": _design, "check": _check, "reproduce": _reproduce, "convergence": _convergence}
+        return commands[args.command](args)
     except ScenarioImportError as exc:
         # the user's file failed: show its own traceback, not ours
         cause = exc.__cause__

@@ -47,6 +47,20 @@ class CostEvaluation:
     gradient: np.ndarray | None  # (m, m'), full matrix (free and fixed entries)
 
 
+def lq_costs(A, B, H, C, Q, R, X0) -> np.ndarray:
+    """Tr(S_i X0) at stacked plants (M x n x n, ...), inf where the closed loop is unstable."""
+    C = np.asarray(C, dtype=float)
+    Ac = A - B @ C @ H
+    stable = np.linalg.eigvals(Ac).real.max(axis=1) < 0
+    out = np.full(A.shape[0], np.inf)
+    RC = R @ C
+    for i in np.flatnonzero(stable):
+        M = Q + H[i].T @ C.T @ RC @ H[i]
+        S = solve_continuous_lyapunov(Ac[i].T, -M)
+        out[i] = float(np.sum(0.5 * (S + S.T) * X0))
+    return out
+
+
 def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: float = 0.0) -> CostEvaluation:
     """Expected cost (and optionally the gradient, eq. 13) of the gain C.
 

@@ -551,3 +551,49 @@ def cost_vs_n(
     last.set_xticks(N)
     last.set_xticklabels([str(n) for n in Ns])
     return _save(fig, path)
+
+
+def convergence(rows: Sequence[Mapping[str, Any]], path: PathLike) -> PathLike:
+    """Design cost and envelope cost against N, one colour per point rule.
+
+    Top: both costs; bottom: the envelope cost's excess over the best one found
+    (percent, log scale), which shows how fast each rule converges.
+
+    Parameters
+    ----------
+    rows : sequence of mapping
+        Records of :func:`mecc_nlp.convergence.study` (keys rule, N,
+        design_cost, envelope_cost; skipped or unstable ones are left out).
+    path : path-like
+        The PNG to write.
+    """
+    fig = _figure(8.0, 7.0)
+    top = fig.add_subplot(2, 1, 1)
+    bottom = fig.add_subplot(2, 1, 2, sharex=top)
+    good = [r for r in rows if r.get("envelope_cost") is not None]
+    if not good:
+        raise ProblemError("no design of the study has a finite envelope cost to plot")
+    best = min(r["envelope_cost"] for r in good)
+    Ns = sorted({r["N"] for r in good})
+    for k, rule in enumerate(dict.fromkeys(r["rule"] for r in good)):
+        rs = [r for r in good if r["rule"] == rule]
+        N = [r["N"] for r in rs]
+        colour = f"C{k}"
+        top.plot(N, [r["envelope_cost"] for r in rs], "o-", color=colour, label=f"{rule}: envelope cost")
+        design_costs = [r["design_cost"] for r in rs]
+        top.plot(N, design_costs, "s:", color=colour, mfc="none", alpha=0.7, label=f"{rule}: design cost")
+        excess = [max(100 * (r["envelope_cost"] / best - 1), 1e-7) for r in rs]
+        bottom.plot(N, excess, "o-", color=colour, label=rule)
+    top.set_xscale("log")
+    top.set_ylabel("expected cost J")
+    top.set_title("Design cost and envelope cost against the number of design points")
+    top.grid(True, which="both", alpha=0.3)
+    top.legend(fontsize=8, ncol=2)
+    bottom.set_yscale("log")
+    bottom.set_xlabel("number of design points N")
+    bottom.set_ylabel("envelope cost above the best [%]\n(1e-7: the best)")
+    bottom.set_xticks(Ns)
+    bottom.set_xticklabels([str(n) for n in Ns])
+    bottom.grid(True, which="both", alpha=0.3)
+    bottom.legend(fontsize=8)
+    return _save(fig, path)

@@ -168,3 +168,109 @@ def uniform_grid(bounds: Sequence[tuple[float, float]], per_axis: int | Sequence
         axes.append(np.array([(lo + hi) / 2]) if k == 1 else np.linspace(lo, hi, k))
     mesh = np.meshgrid(*axes, indexing="ij")
     return np.column_stack([g.reshape(-1) for g in mesh])
+
+
+# ------------------------------------------------------------------ rules over a box
+RULES = ("uniform", "gauss", "sobol")
+
+
+def per_axis_count(N: int, d: int, rule: str) -> int:
+    """Points per axis of a tensor rule with N points in d dimensions (N must be a d-th power)."""
+    if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 1:
+        raise ProblemError(f"the number of design points must be a positive whole number; got {N!r}")
+    k = int(round(N ** (1.0 / d)))
+    for cand in (k - 1, k, k + 1):
+        if cand >= 1 and cand**d == N:
+            return cand
+    lo = max(int(np.floor(N ** (1.0 / d))), 1)
+    raise ProblemError(
+        f"the {rule} rule is a tensor grid: N must be a perfect {'square' if d == 2 else f'power {d}'} "
+        f"(points per axis ** {d}); got N = {N}. The nearest are {lo**d} and {(lo + 1) ** d}"
+    )
+
+
+def gauss_legendre(bounds: Sequence[tuple[float, float]], per_axis: int | Sequence[int]):
+    """Tensor Gauss-Legendre nodes over a box and their weights (summing to one).
+
+    With k nodes per axis the rule integrates every polynomial of degree up to
+    2k - 1 in each coordinate exactly (the mean over the box, for a uniform density).
+    """
+    bounds = [tuple(map(float, b)) for b in bounds]
+    if isinstance(per_axis, (int, np.integer)):
+        per_axis = [int(per_axis)] * len(bounds)
+    nodes, weights = [], []
+    for (lo, hi), k in zip(bounds, per_axis):
+        if k < 1:
+            raise ProblemError(f"each axis needs at least one Gauss-Legendre node; got {k}")
+        if lo > hi:
+            raise ProblemError(f"bound is reversed: low {lo:g} > high {hi:g}; give (low, high)")
+        x, wt = np.polynomial.legendre.leggauss(k)
+        nodes.append(lo + (x + 1.0) * (hi - lo) / 2.0)
+        weights.append(wt / 2.0)
+    grids = np.meshgrid(*nodes, indexing="ij")
+    wgrid = np.meshgrid(*weights, indexing="ij")
+    coords = np.column_stack([g.reshape(-1) for g in grids])
+    w = np.prod(np.column_stack([g.reshape(-1) for g in wgrid]), axis=1)
+    return coords, w / w.sum()
+
+
+def sobol(bounds: Sequence[tuple[float, float]], N: int, seed: int = 0) -> np.ndarray:
+    """N scrambled Sobol points over a box (scipy.stats.qmc), seeded for reproducibility."""
+    import warnings
+
+    from scipy.stats import qmc
+
+    lo = np.array([b[0] for b in bounds], dtype=float)
+    hi = np.array([b[1] for b in bounds], dtype=float)
+    if (lo > hi).any():
+        raise ProblemError("a bound is reversed: give (low, high) for every coordinate")
+    engine = qmc.Sobol(d=len(bounds), scramble=True, seed=seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # balance properties need N = 2^k; any N is allowed
+        u = engine.random(N)
+    return qmc.scale(u, lo, hi) if (hi > lo).all() else lo + u * (hi - lo)
+
+
+def box_rule(bounds, N: int, rule: str = "uniform", density=None, seed: int = 0):
+    """Points and weights of a rule over a box, optionally weighted by a density.
+
+    Parameters
+    ----------
+    bounds : sequence of (low, high)
+    N : int
+        Number of points (a d-th power for the tensor rules).
+    rule : {"uniform", "gauss", "sobol"}
+        The paper's uniform grid (corners included, equal weights), tensor
+        Gauss-Legendre, or scaled Sobol points with equal weights.
+    density : callable, optional
+        ``density(coords) -> (M,)`` non-negative values of a probability density
+        over the box (up to a constant); the weights become rule weight x density,
+        normalised. Default uniform.
+
+    Returns
+    -------
+    coords : ndarray (N, d)
+    weights : ndarray (N,), summing to one
+    """
+    d = len(bounds)
+    if rule == "uniform":
+        coords = uniform_grid(bounds, per_axis_count(N, d, rule))
+        w = np.full(coords.shape[0], 1.0 / coords.shape[0])
+    elif rule == "gauss":
+        coords, w = gauss_legendre(bounds, per_axis_count(N, d, rule))
+    elif rule == "sobol":
+        if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 1:
+            raise ProblemError(f"the number of design points must be a positive whole number; got {N!r}")
+        coords = sobol(bounds, int(N), seed)
+        w = np.full(int(N), 1.0 / N)
+    else:
+        raise ProblemError(f"unknown point rule {rule!r}; choose one of: {', '.join(RULES)} (or give points)")
+    if density is not None:
+        dens = np.asarray(density(coords), dtype=float).reshape(-1)
+        if dens.shape[0] != coords.shape[0] or not np.isfinite(dens).all() or (dens < 0).any():
+            raise ProblemError("the density must give one finite, non-negative value per point")
+        if dens.sum() <= 0:
+            raise ProblemError("the density is zero at every point of the rule; check it covers the envelope")
+        w = w * dens
+        w = w / w.sum()
+    return coords, w

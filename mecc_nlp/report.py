@@ -67,6 +67,12 @@ def text_report(res: Result) -> str:
         if "gradient_norm" in chk and res.method in ("nlp", "gradient"):
             parts.append(f"relative gradient {chk['gradient_norm']:.1e}")
         lines.append("  independent check: " + ", ".join(parts))
+    if res.envelope_cost is not None:
+        ec = res.envelope_cost
+        if np.isfinite(ec.value):
+            lines.append(f"  envelope cost (expected cost over the whole envelope) {ec.value:,.6g} +- {ec.error:.2g}")
+        else:
+            lines.append(f"  envelope cost {ec.note}")
     if res.postcheck is not None:
         lines.append(
             f"  envelope post-check ({'x'.join(map(str, res.postcheck.grid))} grid): {res.postcheck.verdict()}"

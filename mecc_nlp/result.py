@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .analysis import PostCheck, Spec, postcheck
+from .analysis import EnvelopeCost, PostCheck, Spec, envelope_cost, postcheck
 from .cost import closed_loop_eigenvalues, evaluate, lyapunov_residuals
 from .problem import Problem
 from .scaling import Scaling
@@ -101,6 +101,7 @@ class Result:
     postcheck: PostCheck | None = field(default=None, repr=False)
     refinement: list | None = field(default=None, repr=False)
     objective: dict = field(default_factory=lambda: {"kind": "mean"}, repr=False)
+    envelope_cost: EnvelopeCost | None = field(default=None, repr=False)
 
     @property
     def cost(self) -> float:
@@ -154,6 +155,8 @@ class Result:
             "checks": {k: (num(v) if isinstance(v, (float, np.floating)) else v) for k, v in self.checks.items()},
             "start": self.start,
             "postcheck": None if self.postcheck is None else self.postcheck.to_dict(),
+            "envelope_cost": None if self.envelope_cost is None else num(self.envelope_cost.value),
+            "envelope_cost_error": None if self.envelope_cost is None else num(self.envelope_cost.error),
             "refinement": self.refinement,
             "objective": self.objective,
             "problem": p.describe(),
@@ -245,6 +248,11 @@ def build_result(
         status = "postcheck_failed"
     timings = dict(timings or {})
     timings["postcheck"] = time.perf_counter() - t
+    ec = None
+    if problem.envelope is not None and pc is not None and chk["stable"]:
+        t = time.perf_counter()
+        ec = envelope_cost(problem, C, pc=pc)
+        timings["envelope_cost"] = time.perf_counter() - t
     return Result(
         success=success,
         status=status,
@@ -263,4 +271,5 @@ def build_result(
         start=dict(start or {}),
         multipliers=multipliers,
         postcheck=pc,
+        envelope_cost=ec,
     )

@@ -174,13 +174,41 @@ def parse_feedback(feedback: str | Sequence[str] | None) -> np.ndarray:
     return np.array([[s in names for s in STATES]])
 
 
-def envelope(atmosphere: str = "exponential") -> Envelope:
+def cruise_density(coords) -> np.ndarray:
+    """Most flight time near cruise: a Gaussian bump at 400 kt, 25,000 ft (sd 30 kt, 4,000 ft)."""
+    c = np.atleast_2d(coords)
+    return np.exp(-0.5 * (((c[:, 0] - NOMINAL[0]) / 30.0) ** 2 + ((c[:, 1] - NOMINAL[1]) / 4_000.0) ** 2))
+
+
+#: Named densities of the operating point over the envelope (None: uniform).
+DENSITIES = {"uniform": None, "cruise": cruise_density}
+
+
+def resolve_density(density):
+    """A density by name (``uniform``, ``cruise``), a ``module:function`` path, or a callable."""
+    if density is None or callable(density):
+        return density
+    if density in DENSITIES:
+        return DENSITIES[density]
+    if isinstance(density, str) and ":" in density:
+        import importlib
+
+        mod, _, fn = density.partition(":")
+        try:
+            return getattr(importlib.import_module(mod), fn)
+        except (ImportError, AttributeError) as exc:
+            raise ProblemError(f"density {density!r} could not be loaded: {exc}") from None
+    raise ProblemError(f"unknown density {density!r}; choose one of: {', '.join(DENSITIES)}, or give module:function")
+
+
+def envelope(atmosphere: str = "exponential", density=None) -> Envelope:
     """The flight envelope 290-425 kt by 20,000-36,000 ft, mapped to w by eqs. (21)-(22)."""
     return Envelope(
         COORD_NAMES,
         COORD_UNITS,
         (AIRSPEED_KT, ALTITUDE_FT),
         lambda c: omega(c[:, 0], c[:, 1], atmosphere),
+        resolve_density(density),
     )
 
 
@@ -213,12 +241,22 @@ def explicit_points(coords, weights=None, atmosphere: str = "exponential") -> Po
     return PointSet(omega(coords[:, 0], coords[:, 1], atmosphere), weights, coords, COORD_NAMES, COORD_UNITS)
 
 
+def rule_points(N: int, rule: str, atmosphere: str = "exponential", density=None) -> PointSet:
+    """N points of a rule over the envelope: ``uniform`` (the paper's), ``gauss`` or ``sobol``."""
+    from mecc_nlp.points import box_rule
+
+    coords, w = box_rule([AIRSPEED_KT, ALTITUDE_FT], N, rule, resolve_density(density))
+    return PointSet(omega(coords[:, 0], coords[:, 1], atmosphere), w, coords, COORD_NAMES, COORD_UNITS, rule=rule)
+
+
 def problem(
     *,
     points: int | PointSet | None = None,
     feedback: str | Sequence[str] | None = None,
     atmosphere: str | None = None,
     q: str | None = None,
+    rule: str | None = None,
+    density=None,
 ) -> Problem:
     """The RPV lateral autopilot design problem.
 
@@ -236,6 +274,14 @@ def problem(
         Q as printed in eq. (23) (default, as the paper did; slightly
         indefinite, so a warning is given) or its nearest positive semidefinite
         matrix (the optimal cost changes by less than 0.05 %).
+    rule : {"uniform", "gauss", "sobol"}, optional
+        How the N points are chosen: the paper's uniform grid (default),
+        tensor Gauss-Legendre, or scaled Sobol points.
+    density : str or callable, optional
+        The operating point's density over the envelope: ``"uniform"``
+        (default), ``"cruise"``, a ``module:function`` path or a callable of
+        the (airspeed, altitude) points; it weighs the design points and the
+        envelope cost.
     """
     atmosphere = "exponential" if atmosphere is None else atmosphere
     density_ratio(NOMINAL[1], atmosphere)  # validates the name
@@ -244,7 +290,13 @@ def problem(
         raise OptionError(f"q must be one of: {', '.join(Q_CHOICES)}; got {q!r}")
     if points is None:
         points = 25
-    pts = points if isinstance(points, PointSet) else grid_points(points, atmosphere)
+    dens = resolve_density(density)
+    if isinstance(points, PointSet):
+        pts = points
+    elif rule in (None, "uniform") and dens is None:
+        pts = grid_points(points, atmosphere)
+    else:
+        pts = rule_points(points, rule or "uniform", atmosphere, dens)
     mask = parse_feedback(feedback)
     fed = [s for s, k in zip(STATES, mask[0]) if k]
     with warnings.catch_warnings(record=True) as caught:
@@ -262,8 +314,17 @@ def problem(
             input_units=INPUT_UNITS,
             q_repair=Q_CHOICES[q],
             name=NAME,
-            info={"scenario": NAME, "atmosphere": atmosphere, "q": q, "feedback": ",".join(fed)},
-            envelope=envelope(atmosphere),
+            info={
+                "scenario": NAME,
+                "atmosphere": atmosphere,
+                "q": q,
+                "feedback": ",".join(fed),
+                "rule": pts.rule,
+                "density": density
+                if isinstance(density, str) or density is None
+                else getattr(density, "__name__", "callable"),
+            },
+            envelope=envelope(atmosphere, dens),
         )
     for w in caught:
         if issubclass(w.category, MeccWarning) and "indefinite by rounding" in str(w.message):

@@ -1,0 +1,96 @@
+"""Convergence study: design cost and envelope cost against N, per point rule.
+
+The paper's Table 1 extended by the quantity it could not compute: for each rule
+(uniform grid, Gauss-Legendre, Sobol) and each N, the design cost (the weighted
+sum at the design points that the design minimises) and the envelope cost of the
+resulting gain (the expected cost over the continuous envelope under the
+scenario's density, :func:`mecc_nlp.analysis.envelope_cost`), with the gains and
+the time.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from . import design
+from .errors import MeccWarning, ProblemError
+from .report import table
+from .reproduce import _atomic_write
+from .scenario import build
+
+
+def study(module, rules, Ns, *, method: str | None = None, **scenario_options) -> list[dict]:
+    """Design for every rule and N; one record each (rules whose N does not fit are recorded as skipped)."""
+    rows = []
+    for rule in rules:
+        for N in Ns:
+            t = time.perf_counter()
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", MeccWarning)
+                    problem = build(module, points=N, rule=rule, **scenario_options)
+            except ProblemError as exc:  # e.g. a tensor rule and an N that is no square
+                rows.append({"rule": rule, "N": N, "skipped": str(exc)})
+                continue
+            res = design(problem, method=method)
+            ec = res.envelope_cost
+            rows.append(
+                {
+                    "rule": rule,
+                    "N": N,
+                    "status": res.status,
+                    "success": bool(res.success),
+                    "design_cost": float(res.fun),
+                    "envelope_cost": float(ec.value) if ec is not None and np.isfinite(ec.value) else None,
+                    "envelope_cost_error": float(ec.error) if ec is not None and np.isfinite(ec.error) else None,
+                    "gain": res.gain.tolist(),
+                    "time_s": time.perf_counter() - t,
+                }
+            )
+    best = [r["envelope_cost"] for r in rows if r.get("envelope_cost") is not None and r["success"]]
+    ref = min(best) if best else None
+    for r in rows:
+        if ref and r.get("envelope_cost") is not None:
+            r["vs_best"] = r["envelope_cost"] / ref - 1.0
+    return rows
+
+
+def text_rows(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
+    head = ["rule", "N", "status", "design cost", "envelope cost", "+-", "vs best %", "s", "gain"]
+    out = []
+    for r in rows:
+        if "skipped" in r:
+            out.append([r["rule"], str(r["N"]), "skipped", "", "", "", "", "", r["skipped"][:60]])
+            continue
+        env = "inf" if r["envelope_cost"] is None else f"{r['envelope_cost']:,.3f}"
+        err = "" if r["envelope_cost_error"] is None else f"{r['envelope_cost_error']:.1g}"
+        vs = f"{100 * r['vs_best']:+.4f}" if "vs_best" in r else ""
+        gain = ", ".join(f"{g:.4g}" for g in np.ravel(r["gain"]))
+        out.append(
+            [r["rule"], str(r["N"]), r["status"], f"{r['design_cost']:,.3f}", env, err, vs, f"{r['time_s']:.2f}", gain]
+        )
+    return head, out
+
+
+def terminal(rows: list[dict]) -> str:
+    return table(*text_rows(rows))
+
+
+def write(rows: list[dict], out_dir, *, figures: bool = True) -> list[Path]:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    head, body = text_rows(rows)
+    md = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + ["| " + " | ".join(r) + " |" for r in body]
+    paths = [out / "convergence.md", out / "convergence.json"]
+    _atomic_write(paths[0], "# Convergence study\n\n" + "\n".join(md) + "\n")
+    _atomic_write(paths[1], json.dumps(rows, indent=2))
+    if figures:
+        from .plots import convergence
+
+        paths.append(Path(convergence(rows, out / "convergence.png")))
+    return paths
