@@ -108,6 +108,17 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--out", help="also write convergence.md, .json and .png to this folder")
     v.add_argument("--no-figures", action="store_true", help="tables only")
     v.add_argument("--json", action="store_true", help="print the records as JSON")
+    w = sub.add_parser("sweep", help="design every combination of measured states, in parallel, resumable")
+    w.add_argument("scenario", help="a bundled scenario's short name or a path to a .py file")
+    w.add_argument("--states", default="", help="states to combine, comma separated (every non-empty subset)")
+    w.add_argument("--structures", default="", help="more structures, ';' separated (e.g. 'p,r;v,p,phi')")
+    w.add_argument("--points", type=int, help="design points per structure")
+    w.add_argument("--rule", choices=["uniform", "gauss", "sobol"], help="point rule (default the scenario's)")
+    w.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV)")
+    w.add_argument("--method", choices=["nlp", "gradient"], default="nlp")
+    w.add_argument("--jobs", type=int, help="worker processes (default: the number of cores)")
+    w.add_argument("--out", default="sweep", help="results folder (default ./sweep); rerun to resume")
+    w.add_argument("--json", action="store_true", help="print the records as JSON (no progress bar)")
     sub.add_parser("scenarios", help="list the bundled scenarios")
     return ap
 
@@ -268,6 +279,26 @@ def _convergence(args) -> int:
     return EXIT_OK if done and all(r["success"] for r in done) else EXIT_FAILED
 
 
+def _sweep(args) -> int:
+    from . import sweep
+
+    load(args.scenario)  # a bad name or a broken file fails here, once, with its own message
+    feedbacks = sweep.structures(args.states.split(","), [x for x in args.structures.split(";") if x.strip()])
+    scen = {k: getattr(args, k) for k in ("points", "rule", "atmosphere") if getattr(args, k) is not None}
+    records = sweep.sweep(
+        args.scenario,
+        feedbacks,
+        args.out,
+        scenario_options=scen,
+        design_options={"method": args.method},
+        jobs=args.jobs,
+        progress=False if args.json else None,
+    )
+    print(json.dumps(records, indent=2) if args.json else sweep.terminal(records))
+    print(f"wrote {Path(args.out) / 'results.jsonl'}, table.md, table.csv", file=sys.stderr)
+    return EXIT_OK if all(r["status"] != "error" for r in records) else EXIT_FAILED
+
+
 def _reproduce(args) -> int:
     data = reproduce.compute(method=args.method, grid=args.grid, atmosphere=args.atmosphere)
     print(reproduce.terminal(data))
@@ -284,7 +315,13 @@ def main(argv: list[str] | None = None) -> int:
             for name in available():
                 print(name)
             return EXIT_OK
-        commands = {"design": _design, "check": _check, "reproduce": _reproduce, "convergence": _convergence}
+        commands = {
+            "design": _design,
+            "check": _check,
+            "reproduce": _reproduce,
+            "convergence": _convergence,
+            "sweep": _sweep,
+        }
         return commands[args.command](args)
     except ScenarioImportError as exc:
         # the user's file failed: show its own traceback, not ours
@@ -299,6 +336,9 @@ def main(argv: list[str] | None = None) -> int:
     except MeccError as exc:
         print(f"mecc-nlp: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    except KeyboardInterrupt:  # a sweep's finished records are already on disk
+        print("mecc-nlp: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
     except BrokenPipeError:  # output piped into head & co: stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_FAILED
