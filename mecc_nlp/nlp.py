@@ -310,7 +310,6 @@ class _Session:
             ip.update({"print_level": 5, "sb": "no"})
         ip.update(opts["ipopt"] or {})
         self.ipopt = ip
-        t = time.perf_counter()
         self.nlp = _NLP(
             problem.n_states,
             problem.n_inputs,
@@ -321,7 +320,6 @@ class _Session:
             region=(levels[0] is not None, levels[1] is not None),
             epigraph=blend is not None,
         )
-        self.build_time = time.perf_counter() - t
 
     def start_point(self, C0: np.ndarray, sigma: float):
         """Scaled free gains, Cholesky factors of the S_i and the multipliers at the gain C0.
@@ -386,7 +384,8 @@ class _Session:
 
     def _round(self, solver, C0: np.ndarray, sigma: float, rho: float, c_ref: np.ndarray | None):
         p = self.problem
-        J_ref = evaluate(p, C0, shift=sigma).cost
+        at_start = evaluate(p, C0, shift=sigma)
+        J_ref = at_start.cost
         cs0, Ls0, Lam0 = self.start_point(C0, sigma)
         lam_g0 = self.nlp.lam_g(Lam0 * (p.weights / J_ref)[:, None, None])
         params = self.nlp.params(
@@ -404,7 +403,7 @@ class _Session:
             tuple(0.0 if v is None else float(v) for v in self.levels),
             0.0 if self.blend is None else self.blend,
         )
-        t0 = 1.01 * evaluate(p, C0, shift=sigma).per_point.max() / J_ref
+        t0 = 1.01 * at_start.per_point.max() / J_ref
         x0 = self.nlp.x0(cs0, Ls0, self.certificate_start(C0, sigma), t0)
         nlp = self.nlp
         sol = solver(x0=x0, lam_g0=lam_g0, p=params, lbx=nlp.lbx, lbg=nlp.lbg, ubg=nlp.ubg)
