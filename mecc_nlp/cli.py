@@ -117,6 +117,8 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV)")
     w.add_argument("--method", choices=["nlp", "gradient"], default="nlp")
     w.add_argument("--jobs", type=int, help="worker processes (default: the number of cores)")
+    w.add_argument("--executor", choices=["process", "dask"], default="process", help="process pool or Dask cluster")
+    w.add_argument("--scheduler", help="a Dask scheduler's address (default: a local cluster of --jobs workers)")
     w.add_argument("--out", default="sweep", help="results folder (default ./sweep); rerun to resume")
     w.add_argument("--json", action="store_true", help="print the records as JSON (no progress bar)")
     sub.add_parser("scenarios", help="list the bundled scenarios")
@@ -293,6 +295,8 @@ def _sweep(args) -> int:
         design_options={"method": args.method},
         jobs=args.jobs,
         progress=False if args.json else None,
+        executor=args.executor,
+        scheduler=args.scheduler,
     )
     print(json.dumps(records, indent=2) if args.json else sweep.terminal(records))
     print(f"wrote {Path(args.out) / 'results.jsonl'}, table.md, table.csv", file=sys.stderr)

@@ -164,6 +164,8 @@ def sweep(
     design_options: dict | None = None,
     jobs: int | None = None,
     progress: bool | None = None,
+    executor: str | None = None,
+    scheduler: str | None = None,
 ) -> list[dict]:
     """Design every structure in ``feedbacks`` (resuming from ``out_dir``); return all records.
 
@@ -181,10 +183,20 @@ def sweep(
         Worker processes (default: the number of cores); 1 runs in this process.
     progress : bool, optional
         A progress bar on standard error (default: when it is a terminal).
+    executor : {"process", "dask"}, optional
+        A local process pool (default) or a Dask distributed cluster: the one at
+        ``scheduler`` (its workers need mecc_nlp installed, and the scenario file
+        at the same path when a path is given), or, without an address, a local
+        cluster of ``jobs`` single-threaded worker processes started for the sweep.
     """
     jobs = (os.cpu_count() or 1) if jobs is None else int(jobs)
     if jobs < 1:
         raise OptionError(f"--jobs must be at least 1; got {jobs}")
+    executor = "process" if executor is None else executor
+    if executor not in ("process", "dask"):
+        raise OptionError(f"unknown executor {executor!r}; choose one of: process, dask")
+    if scheduler is not None and executor != "dask":
+        raise OptionError("--scheduler goes with --executor dask")
     scenario_options = dict(scenario_options or {})
     design_options = dict(design_options or {})
     out = Path(out_dir)
@@ -197,7 +209,7 @@ def sweep(
     started = time.perf_counter()
     total, finished = len(wanted), len(wanted) - len(todo)
     _progress(finished, total, started, show)
-    if jobs == 1:
+    if jobs == 1 and executor == "process":
         for _, fb in todo:
             rec = run_one(scenario, fb, scenario_options, design_options)
             _append(log, rec)
@@ -205,7 +217,8 @@ def sweep(
             finished += 1
             _progress(finished, total, started, show)
     elif todo:
-        pool = ProcessPoolExecutor(max_workers=jobs)
+        pool, closers = _executor(executor, jobs, scheduler)
+        pending: set = set()
         try:
             pending = {pool.submit(run_one, scenario, fb, scenario_options, design_options) for _, fb in todo}
             while pending:
@@ -217,10 +230,30 @@ def sweep(
                     finished += 1
                     _progress(finished, total, started, show)
         finally:  # on Ctrl-C: drop what has not started; what finished is on disk
-            pool.shutdown(wait=False, cancel_futures=True)
+            for fut in pending:
+                fut.cancel()
+            pool.shutdown(wait=False)
+            for close in closers:
+                close()
     records = [done[k] for k in wanted]
     write_table(records, out)
     return records
+
+
+def _executor(kind: str, jobs: int, scheduler: str | None):
+    """A concurrent.futures executor and what to close after it."""
+    if kind == "process":
+        return ProcessPoolExecutor(max_workers=jobs), []
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise OptionError("the dask executor needs the extra: pip install 'mecc-nlp[dask]'") from None
+    if scheduler:
+        client = Client(scheduler)
+        return client.get_executor(), [client.close]
+    cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None)
+    client = Client(cluster)
+    return client.get_executor(), [client.close, cluster.close]
 
 
 def write_table(records: list[dict], out: Path) -> None:

@@ -113,3 +113,19 @@ def test_interrupted_sweep_resumes_complete_and_without_duplicates(small, tmp_pa
     lines = [json.loads(x) for x in log.read_text().splitlines()]
     keys = [r["key"] for r in lines]
     assert len(keys) == len(set(keys)) == 7  # complete, no structure designed twice
+
+
+def test_dask_executor_on_a_local_cluster(small, tmp_path, capsys):
+    pytest.importorskip("distributed", reason="the dask extra is not installed (pip install 'mecc-nlp[dask]')")
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        out = tmp_path / "dask"
+        argv = ["sweep", small, "--states", "x1,x2,x3", "--executor", "dask", "--scheduler", cluster.scheduler_address]
+        assert main(argv + ["--out", str(out), "--json"]) == EXIT_OK
+    dask_records = sorted(read_records(out / "results.jsonl").values(), key=lambda r: r["structure"])
+    assert main(["sweep", small, "--states", "x1,x2,x3", "--jobs", "1", "--out", str(tmp_path / "one"), "--json"]) == 0
+    capsys.readouterr()
+    one = sorted(read_records(tmp_path / "one" / "results.jsonl").values(), key=lambda r: r["structure"])
+    strip = lambda r: {k: v for k, v in r.items() if k != "time_s"}  # noqa: E731
+    assert [strip(r) for r in dask_records] == [strip(r) for r in one]
