@@ -211,7 +211,8 @@ def _design(args) -> int:
     if args.refine:
         from .refine import refine
 
-        res = refine(problem, method=args.method, options=options, max_rounds=args.max_rounds)
+        show = sys.stderr.isatty() and not args.json
+        res = refine(problem, method=args.method, options=options, max_rounds=args.max_rounds, progress=show)
     else:
         res = run_design(problem, method=args.method, options=options)
     return _emit(res, notes, args.json)
@@ -272,7 +273,8 @@ def _convergence(args) -> int:
     if unknown:
         raise ProblemError(f"unknown rule(s) {', '.join(unknown)}; choose from: uniform, gauss, sobol")
     scen = {k: getattr(args, k) for k in ("feedback", "atmosphere", "density") if getattr(args, k) is not None}
-    rows = convergence.study(module, rules, Ns, method=args.method, **scen)
+    show = sys.stderr.isatty() and not args.json
+    rows = convergence.study(module, rules, Ns, method=args.method, progress=show, **scen)
     print(json.dumps(rows, indent=2) if args.json else convergence.terminal(rows))
     if args.out:
         written = convergence.write(rows, args.out, figures=not args.no_figures)

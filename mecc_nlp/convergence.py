@@ -19,16 +19,18 @@ import numpy as np
 
 from . import design
 from .errors import MeccWarning, ProblemError
-from .report import table
+from .report import progress_bar, table
 from .reproduce import _atomic_write
 from .scenario import build
 
 
-def study(module, rules, Ns, *, method: str | None = None, **scenario_options) -> list[dict]:
+def study(module, rules, Ns, *, method: str | None = None, progress: bool = False, **scenario_options) -> list[dict]:
     """Design for every rule and N; one record each (rules whose N does not fit are recorded as skipped)."""
     rows = []
+    started, total = time.perf_counter(), len(rules) * len(Ns)
     for rule in rules:
         for N in Ns:
+            progress_bar(len(rows), total, started, progress, "convergence ")
             t = time.perf_counter()
             try:
                 with warnings.catch_warnings():
@@ -52,6 +54,7 @@ def study(module, rules, Ns, *, method: str | None = None, **scenario_options) -
                     "time_s": time.perf_counter() - t,
                 }
             )
+    progress_bar(len(rows), total, started, progress, "convergence ")
     best = [r["envelope_cost"] for r in rows if r.get("envelope_cost") is not None and r["success"]]
     ref = min(best) if best else None
     for r in rows:

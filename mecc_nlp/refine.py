@@ -13,6 +13,8 @@ previous gain when it stabilizes the new points.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from . import design
@@ -20,6 +22,7 @@ from .analysis import Spec
 from .errors import OptionError, ProblemError
 from .points import PointSet
 from .problem import Problem
+from .report import progress_bar
 from .result import Result
 
 #: Grid points closer than this (fraction of each envelope side) to an already
@@ -55,6 +58,7 @@ def refine(
     start=None,
     max_rounds: int | None = None,
     add: int | None = None,
+    progress: bool = False,
 ) -> Result:
     """Design, post-check, add the worst envelope points, redesign, until the spec holds.
 
@@ -70,6 +74,8 @@ def refine(
         Designs at most (default 5).
     add : int, optional
         Grid points added per round at most (default 4).
+    progress : bool
+        A progress bar of the rounds on standard error.
 
     Returns
     -------
@@ -88,7 +94,9 @@ def refine(
     p = problem
     C_prev = start
     res = None
+    started = time.perf_counter()
     for k in range(max_rounds):
+        progress_bar(k, max_rounds, started, progress, "refinement rounds ")
         use_start = C_prev
         if use_start is not None and np.linalg.eigvals(p.closed_loop(np.asarray(use_start))).real.max() >= 0:
             use_start = None  # the new points are not stabilized by the last gain: search again
@@ -116,6 +124,8 @@ def refine(
         pts = PointSet(w, None, coords, p.points.coord_names, p.points.coord_units, rule=f"{p.points.rule} + refined")
         p = p.with_points(pts)
         C_prev = res.gain
+    if progress:
+        progress_bar(max_rounds, max_rounds, started, True, "refinement rounds ")
     res.refinement = history
     if not res.success and res.status == "postcheck_failed":
         res.message += f"; refinement stopped after {len(history)} round(s) without meeting the specification"

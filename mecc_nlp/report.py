@@ -24,6 +24,22 @@ def _eig_list(row: np.ndarray) -> str:
     return ", ".join(out)
 
 
+def progress_bar(done: int, total: int, started: float, enabled: bool, label: str = "") -> None:
+    """A one-line progress bar on standard error (sweeps, studies, refinement rounds)."""
+    if not enabled:
+        return
+    import sys
+    import time
+
+    width = 30
+    filled = int(width * done / max(total, 1))
+    elapsed = time.perf_counter() - started
+    sys.stderr.write(f"\r{label}[{'#' * filled}{'.' * (width - filled)}] {done}/{total}  {elapsed:6.1f} s")
+    sys.stderr.flush()
+    if done == total:
+        sys.stderr.write("\n")
+
+
 def table(headers: list[str], rows: list[list[str]]) -> str:
     """A left/right aligned text table (numbers right-aligned)."""
     widths = [max(len(h), *(len(r[j]) for r in rows)) if rows else len(h) for j, h in enumerate(headers)]

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MeccWarning, OptionError, ProblemError
-from .report import table
+from .report import progress_bar, table
 
 
 def structures(states: Sequence[str], explicit: Sequence[str] = ()) -> list[str]:
@@ -143,18 +143,6 @@ def table_rows(records: list[dict]) -> tuple[list[str], list[list[str]]]:
     return head, rows
 
 
-def _progress(done: int, total: int, started: float, enabled: bool) -> None:
-    if not enabled:
-        return
-    width = 30
-    filled = int(width * done / max(total, 1))
-    elapsed = time.perf_counter() - started
-    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total}  {elapsed:6.1f} s")
-    sys.stderr.flush()
-    if done == total:
-        sys.stderr.write("\n")
-
-
 def sweep(
     scenario: str,
     feedbacks: Sequence[str],
@@ -208,14 +196,14 @@ def sweep(
     show = sys.stderr.isatty() if progress is None else progress
     started = time.perf_counter()
     total, finished = len(wanted), len(wanted) - len(todo)
-    _progress(finished, total, started, show)
+    progress_bar(finished, total, started, show)
     if jobs == 1 and executor == "process":
         for _, fb in todo:
             rec = run_one(scenario, fb, scenario_options, design_options)
             _append(log, rec)
             done[rec["key"]] = rec
             finished += 1
-            _progress(finished, total, started, show)
+            progress_bar(finished, total, started, show)
     elif todo:
         pool, closers = _executor(executor, jobs, scheduler)
         pending: set = set()
@@ -228,7 +216,7 @@ def sweep(
                     _append(log, rec)
                     done[rec["key"]] = rec
                     finished += 1
-                    _progress(finished, total, started, show)
+                    progress_bar(finished, total, started, show)
         finally:  # on Ctrl-C: drop what has not started; what finished is on disk
             for fut in pending:
                 fut.cancel()

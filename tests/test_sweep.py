@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from mecc_nlp import design
+from mecc_nlp import Envelope, design
 from mecc_nlp.cli import EXIT_OK, main
 from mecc_nlp.scenario import build, load
 from mecc_nlp.sweep import read_records, structures
@@ -129,3 +129,17 @@ def test_dask_executor_on_a_local_cluster(small, tmp_path, capsys):
     one = sorted(read_records(tmp_path / "one" / "results.jsonl").values(), key=lambda r: r["structure"])
     strip = lambda r: {k: v for k, v in r.items() if k != "time_s"}  # noqa: E731
     assert [strip(r) for r in dask_records] == [strip(r) for r in one]
+
+
+def test_progress_bars_show_only_when_asked(small, tmp_path, capsys):
+    from mecc_nlp.refine import refine
+    from mecc_nlp.sweep import sweep
+
+    sweep(small, ["x1,x2,x3", "x3"], tmp_path / "p", jobs=1, progress=True)
+    assert "2/2" in capsys.readouterr().err
+    sweep(small, ["x2,x3"], tmp_path / "q", jobs=1, progress=False)
+    assert capsys.readouterr().err == ""
+    p = build(load(small))
+    p = p._replace(envelope=Envelope(("w1",), ("",), ((-0.5, 0.5),), lambda c: c))
+    refine(p, progress=True)
+    assert "refinement rounds [" in capsys.readouterr().err
