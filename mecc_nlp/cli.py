@@ -30,7 +30,7 @@ from .analysis import Spec
 from .errors import MeccError, MeccWarning, ProblemError
 from .lqr import nominal_lqr
 from .points import PointSet
-from .report import text_report
+from .report import table, text_report
 from .result import build_result
 from .scenario import ScenarioImportError, available, build, load
 
@@ -121,6 +121,16 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--scheduler", help="a Dask scheduler's address (default: a local cluster of --jobs workers)")
     w.add_argument("--out", default="sweep", help="results folder (default ./sweep); rerun to resume")
     w.add_argument("--json", action="store_true", help="print the records as JSON (no progress bar)")
+    t = sub.add_parser("response", help="closed-loop time responses at envelope points, for one or more gains")
+    t.add_argument("scenario", help="a bundled scenario's short name or a path to a .py file")
+    t.add_argument("--gain", action="append", required=True, help="'lqr', 'design', values or a JSON file; repeatable")
+    t.add_argument("--at", action="append", required=True, help="an envelope point, e.g. 290,36000; repeatable")
+    t.add_argument("--initial", required=True, help="initial state as name=value pairs, e.g. phi=0.1 (others zero)")
+    t.add_argument("--time", type=float, default=10.0, help="simulated time in s (default 10)")
+    t.add_argument("--points", type=int, help="design points (for --gain design and the problem)")
+    t.add_argument("--feedback", help="the gain structure (default all)")
+    t.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV)")
+    t.add_argument("--out", help="write response.png and response.json to this folder")
     sub.add_parser("scenarios", help="list the bundled scenarios")
     return ap
 
@@ -305,6 +315,58 @@ def _sweep(args) -> int:
     return EXIT_OK if all(r["status"] != "error" for r in records) else EXIT_FAILED
 
 
+def _response(args) -> int:
+    from .response import initial_state, simulate, summary
+
+    problem, notes = _problem(args)
+    env = problem.envelope
+    if env is None:
+        raise ProblemError("response needs a scenario with an envelope (its coordinates locate --at)")
+    try:
+        at = np.array([[float(v) for v in a.split(",")] for a in args.at])
+    except ValueError:
+        raise ProblemError(f"--at takes comma-separated coordinates ({', '.join(env.names)}); got {args.at}") from None
+    if at.shape[1] != len(env.names):
+        raise ProblemError(f"--at needs {len(env.names)} coordinates ({', '.join(env.names)}); got {at.shape[1]}")
+    outside = ~env.contains(at)
+    if outside.any():
+        raise ProblemError(f"--at point {env.label(at[np.argmax(outside)])} lies outside the envelope")
+    gains = []
+    for g in args.gain:
+        if g.strip().lower() == "lqr":
+            gains.append(("LQR", nominal_lqr(problem).gain))
+        elif g.strip().lower() == "design":
+            res = run_design(problem)
+            if not res.success:
+                raise ProblemError(f"the design for --gain design is not verified: {res.message}")
+            gains.append(("MDEC", res.gain))
+        else:
+            gains.append((Path(g).stem if g.endswith(".json") else "given", _parse_gain(g, problem)))
+    x0 = initial_state(problem, args.initial)
+    w = np.asarray(env.to_w(at), dtype=float)
+    cases, labels = [], []
+    for name, C in gains:
+        sim = simulate(problem, C, w, x0, t_final=args.time)
+        cases.append(sim)
+        labels += [f"{name} at {env.label(a)}" for a in at]
+    stacked = {
+        "t": cases[0]["t"],
+        "x": np.concatenate([c["x"] for c in cases]),
+        "u": np.concatenate([c["u"] for c in cases]),
+    }
+    print(table(*summary(problem, stacked, labels)))
+    if args.out:
+        from . import plots
+
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        png = plots.responses(stacked, labels, problem.state_names, problem.state_units, out / "response.png")
+        data = {"t": stacked["t"].tolist(), "cases": labels, "x": stacked["x"].tolist(), "u": stacked["u"].tolist()}
+        (out / "response.json").write_text(json.dumps(data))
+        print(f"wrote {png}, {out / 'response.json'}", file=sys.stderr)
+    return EXIT_OK
+
+
 def _reproduce(args) -> int:
     data = reproduce.compute(method=args.method, grid=args.grid, atmosphere=args.atmosphere)
     print(reproduce.terminal(data))
@@ -327,6 +389,7 @@ def main(argv: list[str] | None = None) -> int:
             "reproduce": _reproduce,
             "convergence": _convergence,
             "sweep": _sweep,
+            "response": _response,
         }
         return commands[args.command](args)
     except ScenarioImportError as exc:

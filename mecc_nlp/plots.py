@@ -597,3 +597,38 @@ def convergence(rows: Sequence[Mapping[str, Any]], path: PathLike) -> PathLike:
     bottom.grid(True, which="both", alpha=0.3)
     bottom.legend(fontsize=8)
     return _save(fig, path)
+
+
+def responses(
+    sim: Mapping[str, Any], labels: Sequence[str], names: Sequence[str], units: Sequence[str], path: PathLike
+):
+    """Closed-loop state histories, one panel per state, one line per (gain, flight condition).
+
+    Parameters
+    ----------
+    sim : mapping
+        :func:`mecc_nlp.response.simulate` output stacked over the cases (``t``, ``x``).
+    labels : sequence of str
+        One per case.
+    names, units : sequence of str
+        The states' names and units.
+    path : path-like
+        The PNG to write.
+    """
+    t, x = np.asarray(sim["t"]), np.asarray(sim["x"])
+    n = x.shape[2]
+    fig = _figure(8.0, 1.9 * n + 0.8)
+    axes = [fig.add_subplot(n, 1, j + 1) for j in range(n)]
+    styles = ["-", "--", ":", "-."]
+    for i, label in enumerate(labels):
+        for j, ax in enumerate(axes):
+            ax.plot(t, x[i, :, j], styles[(i // 10) % 4], color=f"C{i % 10}", lw=1.2, label=label if j == 0 else None)
+    for j, ax in enumerate(axes):
+        ax.set_ylabel(f"{names[j]} [{units[j]}]" if units[j] else names[j])
+        ax.grid(True, alpha=0.3)
+        if j < n - 1:
+            ax.tick_params(labelbottom=False)
+    axes[-1].set_xlabel("time [s]")
+    axes[0].set_title("Closed-loop response from the initial condition")
+    axes[0].legend(fontsize=7, ncol=2, loc="upper right")
+    return _save(fig, path)
