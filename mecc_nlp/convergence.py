@@ -19,8 +19,7 @@ import numpy as np
 
 from . import design
 from .errors import MeccWarning, ProblemError
-from .report import progress_bar, table
-from .reproduce import _atomic_write
+from .report import atomic_write, markdown_table, progress_bar, table
 from .scenario import build
 
 
@@ -88,10 +87,9 @@ def write(rows: list[dict], out_dir, *, figures: bool = True) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     head, body = text_rows(rows)
-    md = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + ["| " + " | ".join(r) + " |" for r in body]
     paths = [out / "convergence.md", out / "convergence.json"]
-    _atomic_write(paths[0], "# Convergence study\n\n" + "\n".join(md) + "\n")
-    _atomic_write(paths[1], json.dumps(rows, indent=2))
+    atomic_write(paths[0], "# Convergence study\n\n" + markdown_table(head, body) + "\n")
+    atomic_write(paths[1], json.dumps(rows, indent=2))
     if figures:
         from .plots import convergence
 

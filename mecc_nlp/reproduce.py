@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -26,7 +25,7 @@ from . import design
 from .analysis import closed_loop_eigenvalues_at
 from .errors import MeccWarning
 from .lqr import nominal_lqr
-from .report import table
+from .report import atomic_write, markdown_table, table
 
 #: A printed cost above our verified optimum by more than this (relative) marks the
 #: paper's optimizer as not converged. Model differences (the paper's atmosphere is
@@ -270,8 +269,7 @@ def markdown(data: dict) -> str:
         "",
     ]
     for title, (head, rows) in tables_text(data).items():
-        lines += [f"## {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        lines += ["| " + " | ".join(c.replace("|", "/") for c in r) + " |" for r in rows]
+        lines += [f"## {title}", "", markdown_table(head, rows)]
         lines.append("")
     lines += ["## Notes", ""] + [f"- {n}" for n in NOTES] + [""]
     return "\n".join(lines)
@@ -285,28 +283,14 @@ def terminal(data: dict) -> str:
     return "\n".join(parts)
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; give it a normal file's mode
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-
-
 def write(data: dict, out_dir: str | os.PathLike, *, figures: bool = True) -> list[Path]:
     """Write tables.md, tables.json and (with matplotlib) the figures to out_dir; return the paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     clean = {k: v for k, v in data.items() if not k.startswith("_")}
     written = [out / "tables.md", out / "tables.json"]
-    _atomic_write(written[0], markdown(data))
-    _atomic_write(written[1], json.dumps(clean, indent=2))
+    atomic_write(written[0], markdown(data))
+    atomic_write(written[1], json.dumps(clean, indent=2))
     if figures:
         written += _figures(data, out)
     return written

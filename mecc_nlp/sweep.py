@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MeccWarning, OptionError, ProblemError
-from .report import progress_bar, table
+from .report import atomic_write, markdown_table, progress_bar, table
 
 
 def structures(states: Sequence[str], explicit: Sequence[str] = ()) -> list[str]:
@@ -110,12 +110,6 @@ def _append(path: Path, rec: dict) -> None:
         f.write(json.dumps(rec, sort_keys=True) + "\n")
         f.flush()
         os.fsync(f.fileno())
-
-
-def _atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _order(rec: dict):
@@ -246,10 +240,7 @@ def _executor(kind: str, jobs: int, scheduler: str | None):
 
 def write_table(records: list[dict], out: Path) -> None:
     head, rows = table_rows(records)
-    md = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + [
-        "| " + " | ".join(c.replace("|", "/") for c in r) + " |" for r in rows
-    ]
-    _atomic(out / "table.md", "\n".join(md) + "\n")
+    atomic_write(out / "table.md", markdown_table(head, rows) + "\n")
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(["structure", "status", "success", "cost", "envelope_cost", "max_real_eig", "gain", "time_s", "message"])
@@ -267,7 +258,7 @@ def write_table(records: list[dict], out: Path) -> None:
                 r.get("message", ""),
             ]
         )
-    _atomic(out / "table.csv", buf.getvalue())
+    atomic_write(out / "table.csv", buf.getvalue())
 
 
 def terminal(records: list[dict]) -> str:
