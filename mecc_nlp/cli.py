@@ -30,20 +30,82 @@ from .analysis import Spec
 from .errors import MeccError, MeccWarning, ProblemError
 from .lqr import nominal_lqr
 from .points import PointSet
-from .report import table, text_report
+from .report import atomic_write, table, text_report
 from .result import build_result
 from .scenario import ScenarioImportError, available, build, load
 
-EXIT_OK, EXIT_FAILED, EXIT_INPUT = 0, 1, 2
+#: Exit codes (README): a verified design; a design (or given gain) that failed its
+#: independent check or the envelope post-check; bad input; no stabilizing gain
+#: found; the solver failed (iteration or time limit, infeasible, inaccurate, ...).
+EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_NOT_STABILIZING, EXIT_SOLVER = 0, 1, 2, 3, 4
+EXIT_INTERRUPTED = 130
+
+#: Statuses that mean the solution failed a check after the solver (exit 1).
+_CHECK_FAILED = ("verification_failed", "postcheck_failed")
+
+EXAMPLES = {
+    "design": "mecc-nlp design rpv_lateral --points 25 --feedback v,p,r --json > design.json",
+    "check": "mecc-nlp check rpv_lateral --gain lqr --grid 201",
+    "reproduce": "mecc-nlp reproduce --out reproduction",
+    "convergence": "mecc-nlp convergence rpv_lateral --rules uniform,gauss --points 4,9,16,25 --out conv",
+    "sweep": "mecc-nlp sweep rpv_lateral --states v,p,r,phi,delta_a --points 25 --jobs 2 --out sweep",
+    "response": "mecc-nlp response rpv_lateral --gain lqr --gain design --at 400,25000 --at 290,36000 "
+    "--step phi=0.1 --time 20 --out resp",
+    "scenarios": "mecc-nlp scenarios",
+}
+
+_QUIET = False
+
+
+def _note(message: str) -> None:
+    """An informative line on standard error (warnings, files written), silenced by --quiet."""
+    if not _QUIET:
+        print(message, file=sys.stderr)
+
+
+def _progress(args) -> bool:
+    """Progress bars only on a terminal, and not with --json or --quiet."""
+    return sys.stderr.isatty() and not getattr(args, "json", False) and not _QUIET
+
+
+def exit_code(res) -> int:
+    """The exit code of one result: 0 verified, 1 failed a check, 3 no stabilizing gain, 4 solver failure."""
+    if res.success:
+        return EXIT_OK
+    if res.status == "not_stabilizing":
+        return EXIT_NOT_STABILIZING
+    if res.status in _CHECK_FAILED:
+        return EXIT_FAILED
+    return EXIT_SOLVER
 
 
 def _parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     ap = argparse.ArgumentParser(
         prog="mecc-nlp",
         description="Minimum expected cost control: one constant gain for a family of plants.",
+        epilog="exit codes: 0 verified design, 1 failed its check or the envelope post-check, 2 bad input, "
+        "3 no stabilizing gain, 4 solver failure, 130 interrupted. 'mecc-nlp COMMAND --help' for each command.",
+    )
+    ap.add_argument("--version", action="version", version=f"mecc-nlp {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument(
+        "-q", "--quiet", action="store_true", help="no warnings, progress bars or 'wrote' lines (errors still print)"
     )
     sub = ap.add_subparsers(dest="command", required=True)
-    d = sub.add_parser("design", help="design a gain for a scenario and report it")
+
+    def add_parser(name: str, help: str) -> argparse.ArgumentParser:
+        return sub.add_parser(
+            name,
+            help=help,
+            description=help,
+            parents=[common],
+            epilog=f"example:\n  {EXAMPLES[name]}",
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+
+    d = add_parser("design", help="design a gain for a scenario and report it")
     d.add_argument("scenario", help="a bundled scenario's short name (e.g. rpv_lateral) or a path to a .py file")
     d.add_argument(
         "--points", type=int, help="number of design points (the scenario's default rule; RPV: a perfect square)"
@@ -76,7 +138,7 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--starts", type=int, default=1, help="solve from K starts (the default one and K-1 perturbed; NLP)")
     _postcheck_args(d)
 
-    c = sub.add_parser("check", help="post-check a given gain over a scenario's envelope")
+    c = add_parser("check", help="post-check a given gain over a scenario's envelope")
     c.add_argument("scenario", help="a bundled scenario's short name or a path to a .py file")
     c.add_argument(
         "--gain",
@@ -91,13 +153,13 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
     _postcheck_args(c)
 
-    r = sub.add_parser("reproduce", help="regenerate the paper's Tables 1-3 (RPV) with figures")
+    r = add_parser("reproduce", help="regenerate the paper's Tables 1-3 (RPV) with figures")
     r.add_argument("--out", default="reproduction", help="output folder (default ./reproduction)")
     r.add_argument("--method", choices=["nlp", "gradient"], default="nlp")
     r.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (default exponential)")
     r.add_argument("--no-figures", action="store_true", help="tables only (no matplotlib needed)")
     r.add_argument("--grid", type=int, help="post-check grid points per coordinate (default 101)")
-    v = sub.add_parser("convergence", help="design and envelope cost against N, per point rule")
+    v = add_parser("convergence", help="design and envelope cost against N, per point rule")
     v.add_argument("scenario", help="a bundled scenario's short name or a path to a .py file")
     v.add_argument("--rules", default="uniform,gauss,sobol", help="comma-separated rules (default uniform,gauss,sobol)")
     v.add_argument("--points", default="4,9,16,25,36,49,64,81,100", help="comma-separated N (default 4,...,100)")
@@ -108,7 +170,7 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--out", help="also write convergence.md, .json and .png to this folder")
     v.add_argument("--no-figures", action="store_true", help="tables only")
     v.add_argument("--json", action="store_true", help="print the records as JSON")
-    w = sub.add_parser("sweep", help="design every combination of measured states, in parallel, resumable")
+    w = add_parser("sweep", help="design every combination of measured states, in parallel, resumable")
     w.add_argument("scenario", help="a bundled scenario's short name or a path to a .py file")
     w.add_argument("--states", default="", help="states to combine, comma separated (every non-empty subset)")
     w.add_argument("--structures", default="", help="more structures, ';' separated (e.g. 'p,r;v,p,phi')")
@@ -121,17 +183,24 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--scheduler", help="a Dask scheduler's address (default: a local cluster of --jobs workers)")
     w.add_argument("--out", default="sweep", help="results folder (default ./sweep); rerun to resume")
     w.add_argument("--json", action="store_true", help="print the records as JSON (no progress bar)")
-    t = sub.add_parser("response", help="closed-loop time responses at envelope points, for one or more gains")
+    t = add_parser("response", help="closed-loop time responses at envelope points, for one or more gains")
     t.add_argument("scenario", help="a bundled scenario's short name or a path to a .py file")
     t.add_argument("--gain", action="append", required=True, help="'lqr', 'design', values or a JSON file; repeatable")
     t.add_argument("--at", action="append", required=True, help="an envelope point, e.g. 290,36000; repeatable")
-    t.add_argument("--initial", required=True, help="initial state as name=value pairs, e.g. phi=0.1 (others zero)")
+    t.add_argument("--initial", help="initial state as name=value pairs, e.g. phi=0.1 (others zero)")
+    t.add_argument("--step", help="a step command on an output the scenario lets you command, e.g. phi=0.1")
+    t.add_argument(
+        "--feedforward",
+        choices=["none", "trim"],
+        default="none",
+        help="how --step enters: through the gain only (none, default) or about the plant's trim (trim)",
+    )
     t.add_argument("--time", type=float, default=10.0, help="simulated time in s (default 10)")
     t.add_argument("--points", type=int, help="design points (for --gain design and the problem)")
     t.add_argument("--feedback", help="the gain structure (default all)")
     t.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV)")
     t.add_argument("--out", help="write response.png and response.json to this folder")
-    sub.add_parser("scenarios", help="list the bundled scenarios")
+    add_parser("scenarios", help="list the bundled scenarios")
     return ap
 
 
@@ -202,9 +271,9 @@ def _emit(res, notes: list[str], as_json: bool) -> int:
         print(json.dumps(out, indent=2))
     else:
         for n in notes:
-            print(f"warning: {n}", file=sys.stderr)
+            _note(f"warning: {n}")
         print(text_report(res))
-    return EXIT_OK if res.success else EXIT_FAILED
+    return exit_code(res)
 
 
 def _design(args) -> int:
@@ -221,8 +290,7 @@ def _design(args) -> int:
     if args.refine:
         from .refine import refine
 
-        show = sys.stderr.isatty() and not args.json
-        res = refine(problem, method=args.method, options=options, max_rounds=args.max_rounds, progress=show)
+        res = refine(problem, method=args.method, options=options, max_rounds=args.max_rounds, progress=_progress(args))
     else:
         res = run_design(problem, method=args.method, options=options)
     return _emit(res, notes, args.json)
@@ -267,7 +335,8 @@ def _check(args) -> int:
         )
         if not res.checks["stable"]:
             res.status, res.success = "not_stabilizing", False
-    return _emit(res, notes, args.json)
+    _emit(res, notes, args.json)
+    return EXIT_OK if res.success else EXIT_FAILED  # a given gain passes its check or fails it
 
 
 def _convergence(args) -> int:
@@ -283,12 +352,11 @@ def _convergence(args) -> int:
     if unknown:
         raise ProblemError(f"unknown rule(s) {', '.join(unknown)}; choose from: uniform, gauss, sobol")
     scen = {k: getattr(args, k) for k in ("feedback", "atmosphere", "density") if getattr(args, k) is not None}
-    show = sys.stderr.isatty() and not args.json
-    rows = convergence.study(module, rules, Ns, method=args.method, progress=show, **scen)
+    rows = convergence.study(module, rules, Ns, method=args.method, progress=_progress(args), **scen)
     print(json.dumps(rows, indent=2) if args.json else convergence.terminal(rows))
     if args.out:
         written = convergence.write(rows, args.out, figures=not args.no_figures)
-        print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
+        _note("wrote " + ", ".join(str(p) for p in written))
     done = [r for r in rows if "skipped" not in r]
     return EXIT_OK if done and all(r["success"] for r in done) else EXIT_FAILED
 
@@ -306,17 +374,17 @@ def _sweep(args) -> int:
         scenario_options=scen,
         design_options={"method": args.method},
         jobs=args.jobs,
-        progress=False if args.json else None,
+        progress=_progress(args),
         executor=args.executor,
         scheduler=args.scheduler,
     )
     print(json.dumps(records, indent=2) if args.json else sweep.terminal(records))
-    print(f"wrote {Path(args.out) / 'results.jsonl'}, table.md, table.csv", file=sys.stderr)
+    _note(f"wrote {Path(args.out) / 'results.jsonl'}, table.md, table.csv")
     return EXIT_OK if all(r["status"] != "error" for r in records) else EXIT_FAILED
 
 
 def _response(args) -> int:
-    from .response import initial_state, simulate, summary
+    from .response import command, initial_state, simulate, summary
 
     problem, notes = _problem(args)
     env = problem.envelope
@@ -342,28 +410,41 @@ def _response(args) -> int:
             gains.append(("MDEC", res.gain))
         else:
             gains.append((Path(g).stem if g.endswith(".json") else "given", _parse_gain(g, problem)))
-    x0 = initial_state(problem, args.initial)
+    x0 = None if args.initial is None else initial_state(problem, args.initial)
+    step = None
+    if args.step is not None:
+        commands = getattr(load(args.scenario), "COMMANDS", {})
+        step = command(problem, args.step)
+        bad = [problem.output_names[j] for j in np.flatnonzero(step) if problem.output_names[j] not in commands]
+        if bad:
+            raise ProblemError(
+                f"scenario {problem.name!r} defines no command on {', '.join(bad)}; "
+                + (f"it defines: {', '.join(commands)}" if commands else "it defines none (its COMMANDS is empty)")
+            )
+    if x0 is None and step is None:
+        raise ProblemError("response needs --initial (a nonzero initial state), --step (a command), or both")
     w = np.asarray(env.to_w(at), dtype=float)
     cases, labels = [], []
     for name, C in gains:
-        sim = simulate(problem, C, w, x0, t_final=args.time)
-        cases.append(sim)
+        cases.append(simulate(problem, C, w, x0, step=step, feedforward=args.feedforward, t_final=args.time))
         labels += [f"{name} at {env.label(a)}" for a in at]
-    stacked = {
-        "t": cases[0]["t"],
-        "x": np.concatenate([c["x"] for c in cases]),
-        "u": np.concatenate([c["u"] for c in cases]),
-    }
+    stacked = {k: np.concatenate([c[k] for c in cases]) for k in ("x", "y", "u", "x_steady", "y_steady")}
+    stacked |= {"t": cases[0]["t"], "command": step, "output_names": problem.output_names}
     print(table(*summary(problem, stacked, labels)))
     if args.out:
         from . import plots
 
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        png = plots.responses(stacked, labels, problem.state_names, problem.state_units, out / "response.png")
-        data = {"t": stacked["t"].tolist(), "cases": labels, "x": stacked["x"].tolist(), "u": stacked["u"].tolist()}
-        (out / "response.json").write_text(json.dumps(data))
-        print(f"wrote {png}, {out / 'response.json'}", file=sys.stderr)
+        groups = [(g, a) for g in range(len(gains)) for a in range(len(at))]
+        png = plots.responses(stacked, labels, problem.state_names, problem.state_units, out / "response.png", groups)
+        data = {"t": stacked["t"].tolist(), "cases": labels, "states": list(problem.state_names)}
+        data |= {k: stacked[k].tolist() for k in ("x", "y", "u")}
+        data["x_steady"] = [[None if np.isnan(v) else v for v in row] for row in stacked["x_steady"].tolist()]
+        data["command"] = None if step is None else dict(zip(problem.output_names, step.tolist()))
+        data["feedforward"] = args.feedforward
+        atomic_write(out / "response.json", json.dumps(data))
+        _note(f"wrote {png}, {out / 'response.json'}")
     return EXIT_OK
 
 
@@ -377,7 +458,9 @@ def _reproduce(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    global _QUIET
     args = _parser().parse_args(argv)
+    _QUIET = bool(getattr(args, "quiet", False))
     try:
         if args.command == "scenarios":
             for name in available():
@@ -407,7 +490,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INPUT
     except KeyboardInterrupt:  # a sweep's finished records are already on disk
         print("mecc-nlp: interrupted; rerun the same command to resume", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except BrokenPipeError:  # output piped into head & co: stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_FAILED

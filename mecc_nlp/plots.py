@@ -600,7 +600,12 @@ def convergence(rows: Sequence[Mapping[str, Any]], path: PathLike) -> PathLike:
 
 
 def responses(
-    sim: Mapping[str, Any], labels: Sequence[str], names: Sequence[str], units: Sequence[str], path: PathLike
+    sim: Mapping[str, Any],
+    labels: Sequence[str],
+    names: Sequence[str],
+    units: Sequence[str],
+    path: PathLike,
+    groups: Sequence[tuple[int, int]] | None = None,
 ):
     """Closed-loop state histories, one panel per state, one line per (gain, flight condition).
 
@@ -614,21 +619,30 @@ def responses(
         The states' names and units.
     path : path-like
         The PNG to write.
+    groups : sequence of (int, int), optional
+        Per case, the gain's and the flight condition's index: a line style per
+        gain, a colour per condition.
     """
     t, x = np.asarray(sim["t"]), np.asarray(sim["x"])
     n = x.shape[2]
+    step = sim.get("command")
+    step = {} if step is None else {k: v for k, v in zip(sim.get("output_names", names), step) if v}
     fig = _figure(8.0, 1.9 * n + 0.8)
     axes = [fig.add_subplot(n, 1, j + 1) for j in range(n)]
     styles = ["-", "--", ":", "-."]
     for i, label in enumerate(labels):
+        gain, cond = groups[i] if groups is not None else (i // 10, i % 10)
         for j, ax in enumerate(axes):
-            ax.plot(t, x[i, :, j], styles[(i // 10) % 4], color=f"C{i % 10}", lw=1.2, label=label if j == 0 else None)
+            ax.plot(t, x[i, :, j], styles[gain % 4], color=f"C{cond % 10}", lw=1.2, label=label if j == 0 else None)
     for j, ax in enumerate(axes):
+        if names[j] in step:
+            ax.axhline(step[names[j]], color="k", lw=0.8, ls="--", label="command")
+            ax.legend(handles=[ax.lines[-1]], fontsize=7, loc="lower right")
         ax.set_ylabel(f"{names[j]} [{units[j]}]" if units[j] else names[j])
         ax.grid(True, alpha=0.3)
         if j < n - 1:
             ax.tick_params(labelbottom=False)
     axes[-1].set_xlabel("time [s]")
-    axes[0].set_title("Closed-loop response from the initial condition")
+    axes[0].set_title(f"Closed-loop response {'to the step command' if step else 'from the initial condition'}")
     axes[0].legend(fontsize=7, ncol=2, loc="upper right")
     return _save(fig, path)

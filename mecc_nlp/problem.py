@@ -141,6 +141,50 @@ def _stack_spec(name: str, spec: MatrixSpec, W: np.ndarray) -> np.ndarray:
     return np.broadcast_to(M, (N,) + M.shape).copy()
 
 
+class _Joint:
+    """A function ``w -> (A, B[, H])`` behind :meth:`Plant.from_function`, evaluated once per point."""
+
+    def __init__(self, function: Callable[[np.ndarray], Any]):
+        self.function = function
+
+    def stack(self, W: np.ndarray) -> list[np.ndarray]:
+        parts: list[list[np.ndarray]] = [[], [], []]
+        for i in range(W.shape[0]):
+            try:
+                value = self.function(W[i].copy())
+            except Exception as exc:  # the user's function failed: say where
+                raise ProblemError(
+                    f"the plant function raised {type(exc).__name__} at point {i} (w = {W[i].tolist()}): {exc}"
+                ) from exc
+            if not isinstance(value, tuple | list) or len(value) not in (2, 3):
+                raise ProblemError(
+                    f"the plant function must return (A, B) or (A, B, H); at point {i} it returned "
+                    f"{type(value).__name__}"
+                )
+            for k, name in enumerate("ABH"[: len(value)]):
+                M = _matrix(name, value[k], f" at point {i}")
+                if parts[k] and M.shape != parts[k][0].shape:
+                    raise DimensionError(
+                        f"{name} at point {i} must be {_shape(parts[k][0])} like at point 0; got {_shape(M)}"
+                    )
+                parts[k].append(M)
+        if parts[2] and len(parts[2]) != W.shape[0]:
+            raise ProblemError("the plant function returned H at some points but not at others")
+        return [np.stack(p) if p else None for p in parts]
+
+
+class _Part:
+    """One matrix of a :class:`_Joint` function (callable on its own, stacked jointly)."""
+
+    def __init__(self, joint: _Joint, k: int):
+        self.joint, self.k = joint, k
+
+    def __call__(self, w: Any) -> np.ndarray:
+        A, B, H = self.joint.stack(np.atleast_2d(np.asarray(w, dtype=float)))
+        M = (A, B, H)[self.k]
+        return np.eye(A.shape[1]) if M is None else M[0]
+
+
 @dataclass(frozen=True)
 class Plant:
     """A plant family ``x' = A(w)x + B(w)u, y = H(w)x``.
@@ -161,25 +205,43 @@ class Plant:
             raise ProblemError("Plant.affine needs B0, the input matrix at w = 0")
         return cls(Affine(A0, *A_k), Affine(B0, *B_k), None if H0 is None else Affine(H0, *H_k))
 
+    @classmethod
+    def from_function(cls, function: Callable[[np.ndarray], Any]) -> Plant:
+        """A plant from one function ``w -> (A, B)`` or ``w -> (A, B, H)``, called once per point.
+
+        For models that produce all matrices together (a linearisation, a
+        python-control model, a table lookup).
+        """
+        if not callable(function):
+            raise ProblemError(f"Plant.from_function needs a callable w -> (A, B[, H]); got {type(function).__name__}")
+        joint = _Joint(function)
+        return cls(_Part(joint, 0), _Part(joint, 1), _Part(joint, 2))
+
     def stack(self, W: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A, B, H at every row of ``W``: arrays N x n x n, N x n x m, N x m' x n.
 
         Shapes are checked with messages that name the matrix and the point.
         """
         W = np.atleast_2d(np.asarray(W, dtype=float))
+        if isinstance(self.A, _Part):
+            A, B, H = self.A.joint.stack(W)
+            return self._checked(A, B, H, W.shape[0])
         A = _stack_spec("A", self.A, W)
-        N, n, n2 = A.shape
+        B = _stack_spec("B", self.B, W)
+        H = None if self.H is None else _stack_spec("H", self.H, W)
+        return self._checked(A, B, H, W.shape[0])
+
+    @staticmethod
+    def _checked(A: np.ndarray, B: np.ndarray, H: np.ndarray | None, N: int):
+        _, n, n2 = A.shape
         if n != n2:
             raise DimensionError(f"A at point 0 must be square (n x n); got {n}x{n2}")
-        B = _stack_spec("B", self.B, W)
         if B.shape[1] != n:
             raise DimensionError(f"B at point 0 must be {n}x{B.shape[2]} (n x m); got {B.shape[1]}x{B.shape[2]}")
-        if self.H is None:
+        if H is None:
             H = np.broadcast_to(np.eye(n), (N, n, n)).copy()
-        else:
-            H = _stack_spec("H", self.H, W)
-            if H.shape[2] != n:
-                raise DimensionError(f"H at point 0 must be {H.shape[1]}x{n} (m' x n); got {H.shape[1]}x{H.shape[2]}")
+        elif H.shape[2] != n:
+            raise DimensionError(f"H at point 0 must be {H.shape[1]}x{n} (m' x n); got {H.shape[1]}x{H.shape[2]}")
         return A, B, H
 
     def at(self, w: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

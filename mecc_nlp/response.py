@@ -1,9 +1,31 @@
-"""Closed-loop time responses from an initial condition at chosen envelope points.
+"""Closed-loop time responses: from an initial condition, or to a step command.
 
-For a gain C at a point w: ``x' = (A - B C H) x``, ``u = -C H x``, from ``x(0)``,
-computed exactly on a uniform time grid by the transition matrix
-``expm((A - B C H) dt)`` (scipy), so stiff modes (the RPV's aileron at -20/s) need
-no special care.
+For a gain C at a point w the control law is
+
+    u = u_ff - C (H x - y_c),
+
+with ``y_c`` a constant reference in output space and ``u_ff`` a constant
+feedforward (both zero for a pure initial-condition response), so that
+``x' = (A - B C H) x + B (C y_c + u_ff)``. Two ways of commanding an output
+(``feedforward``):
+
+``"none"``
+    The reference enters through the feedback gain only: ``y_c`` is the
+    command on the commanded outputs and zero elsewhere, ``u_ff = 0``. This is
+    what the constant-gain autopilot itself does; the steady state generally
+    differs from the command (the other fed-back outputs are regulated to zero
+    while a steady bank, for example, needs a yaw rate), and the summary
+    reports the ratio.
+``"trim"``
+    The reference is the equilibrium ``(x_s, u_s)`` of the plant at that point
+    with the commanded outputs at their commands (``A x_s + B u_s = 0``),
+    ``y_c = H x_s``, ``u_ff = u_s``: exact tracking, with a feedforward that
+    is scheduled on w (not a constant gain). It needs as many commanded
+    outputs as inputs.
+
+Histories are computed exactly on a uniform time grid by the transition
+matrix of the augmented system (scipy's ``expm``), so stiff modes (the RPV's
+aileron at -20/s) need no special care.
 """
 
 from __future__ import annotations
@@ -16,78 +38,199 @@ from scipy.linalg import expm
 from .errors import DimensionError, ProblemError
 from .problem import Problem
 
+FEEDFORWARDS = ("none", "trim")
+
+
+def _pairs(spec: str, what: str) -> dict[str, float]:
+    items = {}
+    for part in spec.split(","):
+        if not part.strip():
+            continue
+        name, eq, value = part.partition("=")
+        if not eq:
+            raise ProblemError(f"{what} takes name=value pairs (e.g. phi=0.1); got {part!r}")
+        try:
+            items[name.strip()] = float(value)
+        except ValueError:
+            raise ProblemError(f"{what} value for {name.strip()!r} is not a number: {value!r}") from None
+    return items
+
+
+def _named_vector(spec, names: Sequence[str], what: str, kind: str) -> np.ndarray:
+    if isinstance(spec, str):
+        spec = _pairs(spec, what)
+    if isinstance(spec, dict):
+        v = np.zeros(len(names))
+        for name, value in spec.items():
+            if name not in names:
+                raise ProblemError(f"unknown {kind} {name!r} in the {what}; the {kind}s are: {', '.join(names)}")
+            v[list(names).index(name)] = float(value)
+        return v
+    v = np.asarray(spec, dtype=float).reshape(-1)
+    if v.size != len(names):
+        raise DimensionError(f"the {what} must have {len(names)} entries (one per {kind}); got {v.size}")
+    return v
+
+
+def _gain(problem: Problem, C) -> np.ndarray:
+    """Any m x m' gain (the problem's structure does not restrict what may be simulated)."""
+    C = np.asarray(C, dtype=float)
+    shape = (problem.n_inputs, problem.n_outputs)
+    if C.shape != shape and not (problem.n_inputs == 1 and C.size == shape[1]):
+        raise DimensionError(f"the gain must be {shape[0]}x{shape[1]} (inputs x outputs); got shape {C.shape}")
+    return C.reshape(shape)
+
 
 def initial_state(problem: Problem, spec: str | Sequence[float] | dict) -> np.ndarray:
     """x(0) from ``"phi=0.1,v=5"`` (state names; others zero), a dict, or a full vector."""
-    n = problem.n_states
-    if isinstance(spec, str):
-        items = {}
-        for part in spec.split(","):
-            if not part.strip():
-                continue
-            name, eq, value = part.partition("=")
-            if not eq:
-                raise ProblemError(f"--initial takes name=value pairs (e.g. phi=0.1); got {part!r}")
-            try:
-                items[name.strip()] = float(value)
-            except ValueError:
-                raise ProblemError(f"--initial value for {name.strip()!r} is not a number: {value!r}") from None
-        spec = items
-    if isinstance(spec, dict):
-        x0 = np.zeros(n)
-        for name, value in spec.items():
-            if name not in problem.state_names:
-                raise ProblemError(f"unknown state {name!r} in the initial condition; the states are: "
-                                   f"{', '.join(problem.state_names)}")  # fmt: skip
-            x0[problem.state_names.index(name)] = float(value)
-        return x0
-    x0 = np.asarray(spec, dtype=float).reshape(-1)
-    if x0.size != n:
-        raise DimensionError(f"the initial state must have {n} entries (one per state); got {x0.size}")
-    return x0
+    return _named_vector(spec, problem.state_names, "initial condition", "state")
 
 
-def simulate(problem: Problem, C, w, x0, *, t_final: float = 10.0, steps: int = 1000) -> dict:
+def command(problem: Problem, spec: str | Sequence[float] | dict) -> np.ndarray:
+    """A step command in output space from ``"phi=0.1"`` (output names; others not commanded)."""
+    return _named_vector(spec, problem.output_names, "step command", "output")
+
+
+def trim(problem: Problem, w, commanded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's equilibria with the commanded outputs at their values, at each row of ``w``.
+
+    Solves ``A x + B u = 0``, ``(H x)_j = r_j`` for the outputs ``j`` with a
+    nonzero command. Returns ``x_s`` (M x n) and ``u_s`` (M x m).
+    """
+    r = np.asarray(commanded, dtype=float)
+    sel = np.flatnonzero(r)
+    n, m = problem.n_states, problem.n_inputs
+    if sel.size != m:
+        raise ProblemError(
+            f"a trimmed step needs as many commanded outputs as inputs ({m}); got {sel.size} "
+            f"({', '.join(problem.output_names[j] for j in sel) or 'none'}); use feedforward 'none' otherwise"
+        )
+    A, B, H = problem.plant.stack(np.atleast_2d(np.asarray(w, dtype=float)))
+    xs, us = np.empty((A.shape[0], n)), np.empty((A.shape[0], m))
+    rhs = np.concatenate([np.zeros(n), r[sel]])
+    for i in range(A.shape[0]):
+        K = np.block([[A[i], B[i]], [H[i][sel], np.zeros((m, m))]])
+        if np.linalg.cond(K) > 1e12:
+            raise ProblemError(
+                f"the plant has no unique equilibrium with {', '.join(problem.output_names[j] for j in sel)} "
+                f"commanded at point {i} (w = {np.atleast_2d(w)[i].tolist()}): the trim matrix is singular; "
+                f"use feedforward 'none'"
+            )
+        z = np.linalg.solve(K, rhs)
+        xs[i], us[i] = z[:n], z[n:]
+    return xs, us
+
+
+def simulate(
+    problem: Problem,
+    C,
+    w,
+    x0=None,
+    *,
+    step=None,
+    feedforward: str = "none",
+    t_final: float = 10.0,
+    steps: int = 1000,
+) -> dict:
     """States and inputs over time at parameter vectors ``w`` (M x k).
+
+    Parameters
+    ----------
+    x0 : array_like, optional
+        Initial state (default zero).
+    step : array_like, optional
+        A step command in output space applied at t = 0 (see :func:`command`);
+        zero entries are not commanded.
+    feedforward : {"none", "trim"}
+        How the command enters (module docstring).
 
     Returns
     -------
     dict
-        ``t`` (steps + 1,), ``x`` (M, steps + 1, n), ``u`` (M, steps + 1, m).
+        ``t`` (steps + 1,), ``x`` (M, steps + 1, n), ``y`` (M, steps + 1, m'),
+        ``u`` (M, steps + 1, m), ``x_steady`` (M, n) and ``y_steady`` (M, m'):
+        the closed loop's equilibrium (NaN where the loop is not asymptotically
+        stable), ``command`` (m',) or None.
     """
     if not (t_final > 0 and steps >= 1):
         raise ProblemError(f"the simulation needs t_final > 0 and at least one step; got {t_final}, {steps}")
-    C = np.asarray(C, dtype=float)
-    A, B, H = problem.plant.stack(np.atleast_2d(np.asarray(w, dtype=float)))
+    if feedforward not in FEEDFORWARDS:
+        raise ProblemError(f"feedforward must be one of {', '.join(FEEDFORWARDS)}; got {feedforward!r}")
+    n = problem.n_states
+    C = _gain(problem, C)
+    W = np.atleast_2d(np.asarray(w, dtype=float))
+    A, B, H = problem.plant.stack(W)
+    M = A.shape[0]
+    x0 = np.zeros(n) if x0 is None else initial_state(problem, x0)
+    r = None if step is None else command(problem, step)
+    yc = np.zeros((M, problem.n_outputs))
+    uff = np.zeros((M, problem.n_inputs))
+    if r is not None and r.any():
+        if feedforward == "trim":
+            xs, uff = trim(problem, W, r)
+            yc = np.einsum("ion,in->io", H, xs)
+        else:
+            dead = [problem.output_names[j] for j in np.flatnonzero(r) if not C[:, j].any()]
+            if dead:
+                raise ProblemError(
+                    f"the gain does not feed back {', '.join(dead)}, so a command on it cannot enter the loop "
+                    f"through the gain; feed it back, or use feedforward 'trim'"
+                )
+            yc = np.broadcast_to(r, yc.shape).copy()
     Acl = A - B @ C @ H
+    f = np.einsum("inm,im->in", B, np.einsum("mo,io->im", C, yc) + uff)
     dt = t_final / steps
     t = np.linspace(0.0, t_final, steps + 1)
-    x = np.empty((A.shape[0], steps + 1, problem.n_states))
-    for i in range(A.shape[0]):
-        Phi = expm(Acl[i] * dt)
+    x = np.empty((M, steps + 1, n))
+    x_steady = np.full((M, n), np.nan)
+    for i in range(M):
+        aug = np.zeros((n + 1, n + 1))
+        aug[:n, :n], aug[:n, n] = Acl[i], f[i]
+        Phi = expm(aug * dt)
+        T, g = Phi[:n, :n], Phi[:n, n]
         x[i, 0] = x0
         for k in range(steps):
-            x[i, k + 1] = Phi @ x[i, k]
-    u = -np.einsum("mo,ion,itn->itm", C, H, x)
-    return {"t": t, "x": x, "u": u}
+            x[i, k + 1] = T @ x[i, k] + g
+        if np.linalg.eigvals(Acl[i]).real.max() < 0:
+            x_steady[i] = np.linalg.solve(Acl[i], -f[i])
+    y = np.einsum("ion,itn->ito", H, x)
+    u = uff[:, None, :] - np.einsum("mo,ito->itm", C, y - yc[:, None, :])
+    y_steady = np.einsum("ion,in->io", H, x_steady)
+    return {"t": t, "x": x, "y": y, "u": u, "x_steady": x_steady, "y_steady": y_steady, "command": r}
 
 
 def summary(problem: Problem, sim: dict, labels: Sequence[str]) -> tuple[list[str], list[list[str]]]:
-    """Peak |state| and |input|, and the time after which every state stays within 2 % of its peak."""
+    """Peaks, the 2 % settling time and, for a step, each commanded output's steady state and overshoot.
+
+    Settling is measured about the closed loop's equilibrium: the time after
+    which every state stays within 2 % of its largest excursion from it.
+    """
     head = ["case"] + [f"peak |{s}|" for s in problem.state_names] + [f"peak |{u}|" for u in problem.input_names]
+    r = sim.get("command")
+    commanded = [] if r is None else list(np.flatnonzero(r))
+    for j in commanded:
+        name = problem.output_names[j]
+        head += [f"steady {name}/cmd", f"{name} overshoot %"]
     head.append("2 % settling s")
     rows = []
     for i, label in enumerate(labels):
         x, u = sim["x"][i], sim["u"][i]
-        peaks = np.abs(x).max(axis=0)
-        outside = np.abs(x) > 0.02 * np.where(peaks > 0, peaks, 1.0)
+        xs = sim["x_steady"][i]
+        stable = bool(np.isfinite(xs).all())
+        dev = x - (xs if stable else 0.0)
+        spread = np.abs(dev).max(axis=0)
+        outside = np.abs(dev) > 0.02 * np.where(spread > 0, spread, 1.0)
         last = np.flatnonzero(outside.any(axis=1))
         settle = sim["t"][last[-1]] if last.size else 0.0
-        settled = last.size == 0 or last[-1] < len(sim["t"]) - 1
-        rows.append(
-            [label]
-            + [f"{v:.4g}" for v in peaks]
-            + [f"{v:.4g}" for v in np.abs(u).max(axis=0)]
-            + [f"{settle:.2f}" if settled else f"> {sim['t'][-1]:g}"]
-        )
+        settled = stable and (last.size == 0 or last[-1] < len(sim["t"]) - 1)
+        row = [label] + [f"{v:.4g}" for v in np.abs(x).max(axis=0)] + [f"{v:.4g}" for v in np.abs(u).max(axis=0)]
+        for j in commanded:
+            y, ys = sim["y"][i, :, j], sim["y_steady"][i, j]
+            if not stable:
+                row += ["unstable", "-"]
+                continue
+            over = max(0.0, float((np.sign(ys) * (y - ys)).max())) / abs(ys) if ys else 0.0
+            row += [f"{ys / r[j]:.4g}", f"{100.0 * over:.3g}"]
+        row.append(f"{settle:.2f}" if settled else f"> {sim['t'][-1]:g}")
+        rows.append(row)
     return head, rows

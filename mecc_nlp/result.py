@@ -118,6 +118,17 @@ class Result:
             f"message={self.message!r}, method={self.method!r}, nit={self.nit})"
         )
 
+    def closed_loops(self, *, w=None, at=None) -> list:
+        """This gain's closed loops as ``control.StateSpace`` (python-control extra).
+
+        At parameter vectors ``w``, envelope points ``at`` (physical
+        coordinates), or by default the design points; see
+        :func:`mecc_nlp.interop.closed_loops`.
+        """
+        from .interop import closed_loops
+
+        return closed_loops(self.problem, self.gain, w=w, at=at)
+
     def gain_table(self) -> dict:
         """The gain as ``{input: {output: value}}``."""
         p = self.problem

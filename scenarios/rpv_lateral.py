@@ -33,6 +33,10 @@ STATE_UNITS = ("ft/s", "rad/s", "rad/s", "rad", "rad")
 INPUTS = ("delta_a_c",)
 INPUT_UNITS = ("rad",)
 
+#: Outputs a step command may be given on (``mecc-nlp response --step phi=0.1``):
+#: the roll-angle command phi_c, entering as u = -C (y - y_c) (or about the trim).
+COMMANDS = {"phi": "roll-angle command phi_c (rad)"}
+
 AIRSPEED_KT = (290.0, 425.0)
 ALTITUDE_FT = (20_000.0, 36_000.0)
 NOMINAL = (400.0, 25_000.0)  # kt, ft

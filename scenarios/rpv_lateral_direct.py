@@ -16,6 +16,8 @@ from mecc_nlp.analysis import Envelope
 from mecc_nlp.points import box_rule
 from mecc_nlp.scenarios import rpv_lateral as affine
 
+COMMANDS = affine.COMMANDS
+
 NAME = "rpv_lateral_direct"
 
 

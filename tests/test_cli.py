@@ -7,7 +7,7 @@ import textwrap
 
 import pytest
 
-from mecc_nlp.cli import EXIT_FAILED, EXIT_INPUT, EXIT_OK, main
+from mecc_nlp.cli import EXAMPLES, EXIT_FAILED, EXIT_INPUT, EXIT_NOT_STABILIZING, EXIT_OK, EXIT_SOLVER, exit_code, main
 
 # Table 3 of the paper, row "p, r": printed cost 13,320; our converged optimum 13,312.25
 # (both methods agree; tests/test_agreement.py).
@@ -108,11 +108,11 @@ def test_scenario_file_that_fails_shows_its_own_traceback(tmp_path, capsys):
     assert "broken.py" in err and "in helper" in err  # the user's frames, not ours
 
 
-def test_no_verified_design_exits_1(capsys):
+def test_no_stabilizing_gain_exits_3(capsys):
     # feedback on r alone cannot stabilize the 25 design points (FACTS: best abscissa about +0.08)
     code = main(["design", "rpv_lateral", "--feedback", "r", "--json"])
     obj = json.loads(capsys.readouterr().out)
-    assert code == EXIT_FAILED
+    assert code == EXIT_NOT_STABILIZING
     assert obj["success"] is False and obj["status"] == "not_stabilizing"
     assert "add measured states or shrink the envelope" in obj["message"]
 
@@ -173,3 +173,26 @@ def test_reproduce_end_to_end(tmp_path, capsys):
     pytest.importorskip("matplotlib")
     for name in ("stability_map.png", "table2_eigenvalues.png", "cost_vs_n.png"):
         assert (out / name).stat().st_size > 10_000
+
+
+def test_every_subcommand_has_help_with_an_example_and_the_common_options(capsys):
+    for name, example in EXAMPLES.items():
+        with pytest.raises(SystemExit) as stop:
+            main([name, "--help"])
+        assert stop.value.code == 0
+        out = capsys.readouterr().out
+        assert "example:" in out and example.split(" --")[0] in out and "--quiet" in out
+    with pytest.raises(SystemExit) as stop:
+        main(["--version"])
+    assert stop.value.code == 0 and capsys.readouterr().out.startswith("mecc-nlp 0.")
+
+
+def test_exit_codes_follow_the_status():
+    from types import SimpleNamespace as R
+
+    assert exit_code(R(success=True, status="optimal")) == EXIT_OK
+    assert exit_code(R(success=False, status="postcheck_failed")) == EXIT_FAILED
+    assert exit_code(R(success=False, status="verification_failed")) == EXIT_FAILED
+    assert exit_code(R(success=False, status="not_stabilizing")) == EXIT_NOT_STABILIZING
+    for status in ("iteration_limit", "time_limit", "infeasible", "inaccurate", "solver_error"):
+        assert exit_code(R(success=False, status=status)) == EXIT_SOLVER

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mecc_nlp import OptionError, design
-from mecc_nlp.cli import EXIT_FAILED, EXIT_OK, main
+from mecc_nlp.cli import EXIT_NOT_STABILIZING, EXIT_OK, main
 from mecc_nlp.refine import refine
 from mecc_nlp.scenarios import rpv_lateral
 
@@ -30,7 +30,7 @@ def test_v_p_is_designed_from_the_automatic_start():
 def test_single_state_structures_get_the_no_stabilizing_gain_verdict(state, capsys):
     code = main(["design", "rpv_lateral", "--feedback", state, "--grid", "21", "--json"])
     obj = json.loads(capsys.readouterr().out)
-    assert code == EXIT_FAILED
+    assert code == EXIT_NOT_STABILIZING
     assert obj["status"] == "not_stabilizing" and obj["success"] is False
     assert obj["gain"] is None  # no gain is offered as a design
     best = max(max(z[0] for z in row) for row in obj["eigenvalues"])
