@@ -168,10 +168,93 @@ class PostCheck:
         }
 
 
-def closed_loop_eigenvalues_at(problem, C: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Closed-loop eigenvalues at parameter vectors w (M x k): an M x n array, vectorised."""
-    A, B, H = problem.plant.stack(w)
-    return np.linalg.eigvals(A - B @ np.asarray(C, dtype=float) @ H)
+#: Points per batch of the dense-grid eigenvalue computation, and the largest grid
+#: whose plant matrices are kept for the next post-check of the same problem.
+EIG_CHUNK = 25_000
+GRID_CACHE_POINTS = 50_000
+
+
+def _stack_cached(problem, w: np.ndarray, key) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``problem.plant.stack(w)``, kept on the problem for a grid it is asked for again."""
+    if key is None or w.shape[0] > GRID_CACHE_POINTS:
+        return problem.plant.stack(w)
+    cache = problem.__dict__.setdefault("_grid_plants", {})
+    if key not in cache:
+        cache.clear()  # one grid at a time
+        cache[key] = problem.plant.stack(w)
+    return cache[key]
+
+
+def _pure_numpy(plant) -> bool:
+    """Whether evaluating the plant is numpy only (constant or affine: safe on worker threads)."""
+    from .problem import Affine
+
+    return all(M is None or isinstance(M, Affine | np.ndarray) for M in (plant.A, plant.B, plant.H))
+
+
+def _batched(problem, C: np.ndarray, w: np.ndarray, fn: Callable, cache_key=None) -> list:
+    """``fn(A_cl)`` over batches of the points ``w``, a thread per core, results in order.
+
+    ``A_cl`` are the closed loops of the gain C (:meth:`Plant.closed_loops`).
+    LAPACK and numpy's array operations release the GIL, so the batches run in
+    parallel. A plant given by Python callables is evaluated in the calling
+    thread (a user's function need not be thread-safe).
+    """
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    M = w.shape[0]
+    workers = max(1, min(os.cpu_count() or 1, 8))
+    cached = cache_key is not None and M <= GRID_CACHE_POINTS and not _pure_numpy(problem.plant)
+    full = _stack_cached(problem, w, cache_key) if cached else None
+
+    def closed(lo: int, hi: int) -> np.ndarray:
+        if full is not None:
+            return full[0][lo:hi] - full[1][lo:hi] @ C @ full[2][lo:hi]
+        return problem.plant.closed_loops(w[lo:hi], C)
+
+    if M <= EIG_CHUNK // 4 or workers == 1:
+        return [fn(closed(0, M))]
+    n_chunks = max(workers, -(-M // EIG_CHUNK))
+    bounds = np.linspace(0, M, n_chunks + 1).astype(int)
+    in_worker = full is not None or _pure_numpy(problem.plant)
+    results = []
+    with ThreadPoolExecutor(workers) as pool:
+        futures = []
+        for lo, hi in zip(bounds[:-1], bounds[1:]):
+            if in_worker:
+                futures.append(pool.submit(lambda lo=lo, hi=hi: fn(closed(lo, hi))))
+            else:
+                futures.append(pool.submit(fn, closed(lo, hi)))
+            if len(futures) > 2 * workers:  # bound the matrices alive at once
+                results.append(futures.pop(0).result())
+        results += [f.result() for f in futures]
+    return results
+
+
+def closed_loop_eigenvalues_at(problem, C: np.ndarray, w: np.ndarray, *, cache_key=None) -> np.ndarray:
+    """Closed-loop eigenvalues at parameter vectors w (M x k): an M x n array (batched, threaded)."""
+    C = np.asarray(C, dtype=float)
+    w = np.atleast_2d(np.asarray(w, dtype=float))
+    return np.concatenate(_batched(problem, C, w, np.linalg.eigvals, cache_key))
+
+
+def _abscissa_damping_at(problem, C: np.ndarray, w: np.ndarray, cache_key=None):
+    """Per point: spectral abscissa, smallest damping ratio, has an oscillatory mode; and all finite."""
+    C = np.asarray(C, dtype=float)
+
+    def fn(Acl):
+        ev = np.linalg.eigvals(Acl)
+        zeta, osc = damping_ratios(ev)
+        return ev.real.max(axis=1), zeta, osc, bool(np.isfinite(ev).all())
+
+    parts = _batched(problem, C, w, fn, cache_key)
+    return (
+        np.concatenate([p[0] for p in parts]),
+        np.concatenate([p[1] for p in parts]),
+        np.concatenate([p[2] for p in parts]),
+        all(p[3] for p in parts),
+    )
 
 
 def damping_ratios(ev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -218,11 +301,9 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
         shape = per_list
         where = "envelope"
         names, units = env.names, env.units
-    ev = closed_loop_eigenvalues_at(problem, C, w)
-    if not np.isfinite(ev).all():
+    absc, zeta, has_osc, finite = _abscissa_damping_at(problem, C, w, ("postcheck", tuple(shape), where))
+    if not finite:
         raise ProblemError("the closed loop has non-finite eigenvalues on the grid; check the plant and the gain")
-    absc = ev.real.max(axis=1)
-    zeta, has_osc = damping_ratios(ev)
     i_max = int(np.argmax(absc))
     at = {n: float(v) for n, v in zip(names, coords[i_max])}
 

@@ -111,7 +111,13 @@ def _parser() -> argparse.ArgumentParser:
         "--points", type=int, help="number of design points (the scenario's default rule; RPV: a perfect square)"
     )
     d.add_argument("--feedback", help="states fed back, comma separated (e.g. v,p,r); default all")
-    d.add_argument("--method", choices=["nlp", "gradient"], default="nlp", help="solver (default nlp)")
+    d.add_argument(
+        "--method",
+        choices=["auto", "nlp", "reduced", "gradient"],
+        default="auto",
+        help="solver: auto (default: reduced-space Newton, or the full-space NLP when constraints, another "
+        "objective or multi-start need it), nlp, reduced, or the paper's gradient method",
+    )
     d.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV; default exponential)")
     d.add_argument(
         "--q", choices=["printed", "psd"], help="Q as printed or its nearest PSD matrix (RPV; default printed)"
@@ -155,7 +161,7 @@ def _parser() -> argparse.ArgumentParser:
 
     r = add_parser("reproduce", help="regenerate the paper's Tables 1-3 (RPV) with figures")
     r.add_argument("--out", default="reproduction", help="output folder (default ./reproduction)")
-    r.add_argument("--method", choices=["nlp", "gradient"], default="nlp")
+    r.add_argument("--method", choices=["auto", "nlp", "reduced", "gradient"], default="auto")
     r.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (default exponential)")
     r.add_argument("--no-figures", action="store_true", help="tables only (no matplotlib needed)")
     r.add_argument("--grid", type=int, help="post-check grid points per coordinate (default 101)")
@@ -166,7 +172,7 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--feedback", help="the states fed back (default all)")
     v.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV)")
     v.add_argument("--density", help="operating-point density (a scenario's name or module:function)")
-    v.add_argument("--method", choices=["nlp", "gradient"], default="nlp")
+    v.add_argument("--method", choices=["auto", "nlp", "reduced", "gradient"], default="auto")
     v.add_argument("--out", help="also write convergence.md, .json and .png to this folder")
     v.add_argument("--no-figures", action="store_true", help="tables only")
     v.add_argument("--json", action="store_true", help="print the records as JSON")
@@ -177,7 +183,7 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--points", type=int, help="design points per structure")
     w.add_argument("--rule", choices=["uniform", "gauss", "sobol"], help="point rule (default the scenario's)")
     w.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV)")
-    w.add_argument("--method", choices=["nlp", "gradient"], default="nlp")
+    w.add_argument("--method", choices=["auto", "nlp", "reduced", "gradient"], default="auto")
     w.add_argument("--jobs", type=int, help="worker processes (default: the number of cores)")
     w.add_argument("--executor", choices=["process", "dask"], default="process", help="process pool or Dask cluster")
     w.add_argument("--scheduler", help="a Dask scheduler's address (default: a local cluster of --jobs workers)")

@@ -48,16 +48,25 @@ class CostEvaluation:
 
 
 def lq_costs(A, B, H, C, Q, R, X0) -> np.ndarray:
-    """Tr(S_i X0) at stacked plants (M x n x n, ...), inf where the closed loop is unstable."""
+    """Tr(S_i X0) at stacked plants (M x n x n, ...), inf where the closed loop is unstable.
+
+    Batched (one eigendecomposition per point, :mod:`mecc_nlp.lyapunov`, which
+    hands ill-conditioned points to scipy): for the thousands of quadrature
+    nodes of the envelope cost. The design-point verification keeps scipy's
+    solver point by point (:func:`evaluate`).
+    """
+    from .lyapunov import EigLyapunov
+
     C = np.asarray(C, dtype=float)
     Ac = A - B @ C @ H
     stable = np.linalg.eigvals(Ac).real.max(axis=1) < 0
     out = np.full(A.shape[0], np.inf)
-    RC = R @ C
-    for i in np.flatnonzero(stable):
-        M = Q + H[i].T @ C.T @ RC @ H[i]
-        S = solve_continuous_lyapunov(Ac[i].T, -M)
-        out[i] = float(np.sum(0.5 * (S + S.T) * X0))
+    idx = np.flatnonzero(stable)
+    if idx.size:
+        CH = C @ H[idx]
+        M = Q + np.swapaxes(CH, 1, 2) @ R @ CH
+        S = EigLyapunov(Ac[idx]).solve_transposed(M, symmetric=True)
+        out[idx] = np.einsum("ijk,jk->i", S, X0)
     return out
 
 

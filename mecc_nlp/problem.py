@@ -244,6 +244,39 @@ class Plant:
             raise DimensionError(f"H at point 0 must be {H.shape[1]}x{n} (m' x n); got {H.shape[1]}x{H.shape[2]}")
         return A, B, H
 
+    def closed_loops(self, W: Any, C: Any) -> np.ndarray:
+        """``A(w) - B(w) C H(w)`` at every row of ``W`` (N x n x n), without stacking what is constant.
+
+        When B and H do not depend on the parameters, ``B C H`` is formed once
+        and an affine A is evaluated by one tensor product: the dense-grid
+        post-check of a million points relies on this.
+        """
+        W = np.atleast_2d(np.asarray(W, dtype=float))
+        C = np.asarray(C, dtype=float)
+
+        def constant(M):
+            if M is None or isinstance(M, np.ndarray):
+                return True
+            return isinstance(M, Affine) and M.n_params == 0
+
+        if constant(self.B) and constant(self.H) and (isinstance(self.A, Affine) or constant(self.A)):
+            A0 = self.A.M0 if isinstance(self.A, Affine) else np.asarray(self.A, dtype=float)
+            B = self.B.M0 if isinstance(self.B, Affine) else np.asarray(self.B, dtype=float)
+            H = np.eye(A0.shape[0]) if self.H is None else (self.H.M0 if isinstance(self.H, Affine) else self.H)
+            if A0.ndim != 2 or B.shape[0] != A0.shape[0] or np.asarray(H).shape[1] != A0.shape[0]:
+                A, B_, H_ = self.stack(W)  # let the general path give the shape error
+                return A - B_ @ C @ H_
+            base = A0 - B @ C @ np.asarray(H, dtype=float)
+            if isinstance(self.A, Affine) and self.A.n_params:
+                if self.A.n_params != W.shape[1]:
+                    self.stack(W)  # raises the parameter-count error
+                out = np.tensordot(W, self.A.Mk, axes=(1, 0))
+                out += base
+                return out
+            return np.broadcast_to(base, (W.shape[0],) + base.shape).copy()
+        A, B, H = self.stack(W)
+        return A - B @ C @ H
+
     def at(self, w: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A, B, H at a single parameter vector ``w``."""
         A, B, H = self.stack(np.atleast_2d(np.asarray(w, dtype=float)))

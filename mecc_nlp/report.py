@@ -107,7 +107,7 @@ def text_report(res: Result) -> str:
         parts = [f"max Re(eig) {chk.get('max_real_eig', float('nan')):+.4g}"]
         if "max_lyapunov_residual" in chk:
             parts.append(f"Lyapunov residual {chk['max_lyapunov_residual']:.1e}")
-        if "gradient_norm" in chk and res.method in ("nlp", "gradient"):
+        if "gradient_norm" in chk and res.method in ("nlp", "reduced", "gradient"):
             parts.append(f"relative gradient {chk['gradient_norm']:.1e}")
         lines.append("  independent check: " + ", ".join(parts))
     if res.envelope_cost is not None:

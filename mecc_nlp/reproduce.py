@@ -79,7 +79,7 @@ def _design_row(res) -> dict:
     }
 
 
-def compute(*, method: str = "nlp", grid: int | None = None, atmosphere: str | None = None) -> dict:
+def compute(*, method: str = "auto", grid: int | None = None, atmosphere: str | None = None) -> dict:
     """Run every design of Tables 1-3 and return the tables as plain data."""
     from .scenarios import rpv_lateral as rpv
 

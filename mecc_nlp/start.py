@@ -2,7 +2,8 @@
 
 The paper's method needs a start C0 that stabilizes all N design points (its
 step 3). When the user gives none, candidates are tried first: the zero gain,
-the nominal LQR gain restricted to the structure and, for a partial structure,
+the nominal LQR gain restricted to the structure, the LQR gain of the design
+point where the nominal one is least stable and, for a partial structure,
 a (loose) design with every gain entry free, restricted to the structure. The
 stabilizing candidate of lowest cost is the start. The last candidate matters:
 on the RPV with feedback on v, p, phi the first two lead to a poor local
@@ -68,12 +69,25 @@ def candidates(problem: Problem, stage: StageSolver | None = None) -> list[tuple
 
     out = [("zero gain", np.zeros(problem.mask.shape))]
     k = problem.points.w.shape[1]
-    try:
-        A, B, H = problem.plant.at(np.zeros(k))
+
+    def lqr_at(A, B, H):
         K = lqr_gain(A, B, problem.Q, problem.R)
         C = K @ np.linalg.pinv(H)
         C[~problem.mask] = 0.0
+        return C
+
+    try:
+        C = lqr_at(*problem.plant.at(np.zeros(k)))
         out.append(("nominal LQR gain restricted to the structure", C))
+        # the LQR gain of the design point where the nominal one is least stable: often
+        # stabilizes the whole set at once (the RPV's 290 kt / 36,000 ft corner)
+        i = int(np.argmax(spectral_abscissa(problem, C)))
+        out.append(
+            (
+                f"LQR gain at design point {i} restricted to the structure",
+                lqr_at(problem.A[i], problem.B[i], problem.H[i]),
+            )
+        )
     except Exception:  # an LQR that cannot be formed is simply no candidate
         pass
     if stage is not None and not problem.mask.all():

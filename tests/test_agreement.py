@@ -102,6 +102,23 @@ def test_nlp_and_gradient_agree_table3(feedback):
     _assert_same_design(nlp, grad)
 
 
+@pytest.mark.parametrize("N", [4, 25, 100])
+def test_reduced_and_gradient_agree_full_state(N):
+    red, grad = rpv_design(N, method="reduced"), rpv_design(N, method="gradient")
+    _assert_optimal(red)
+    assert red.method == "reduced"
+    _assert_same_design(red, grad)
+    assert_allclose(red.fun, MEASURED_TABLE1[N], rtol=MEASURED_RTOL)
+
+
+@pytest.mark.parametrize("feedback", list(PAPER_TABLE3))
+def test_reduced_and_gradient_agree_table3(feedback):
+    red, grad = rpv_design(25, feedback, "reduced"), rpv_design(25, feedback, "gradient")
+    _assert_optimal(red)
+    _assert_same_design(red, grad)
+    assert_allclose(red.fun, MEASURED_TABLE3[feedback], rtol=MEASURED_RTOL)
+
+
 # ------------------------------------------------------------ Table 1
 
 

@@ -25,7 +25,9 @@ def test_design_json_has_the_documented_fields(capsys):
     assert code == EXIT_OK
     for key in ("success", "status", "message", "method", "cost", "gain", "per_point_cost", "iterations"):
         assert key in obj
-    assert obj["success"] is True and obj["status"] == "optimal" and obj["method"] == "nlp"
+    assert (
+        obj["success"] is True and obj["status"] == "optimal" and obj["method"] == "reduced"
+    )  # auto: the plain problem
     assert obj["cost"] == pytest.approx(P_R_COST, rel=1e-6)
     assert obj["gain_columns"] == ["v", "p", "r", "phi", "delta_a"]
     row = obj["gain"][0]

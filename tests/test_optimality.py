@@ -169,7 +169,7 @@ def test_S_cost_and_lyapunov_residual(case):
         (290.0, 36_000.0),  # open-loop unstable; the nominal LQR does not stabilize it
     ],
 )
-@pytest.mark.parametrize("method", ["nlp", "gradient"])
+@pytest.mark.parametrize("method", ["nlp", "reduced", "gradient"])
 def test_single_point_full_state_is_lqr(where, method):
     pts = 1 if where == "grid" else rpv_lateral.explicit_points([where])
     p = rpv_problem(points=pts)
@@ -185,7 +185,7 @@ def test_single_point_full_state_is_lqr(where, method):
 # ------------------------------------------------------- repeated points
 
 
-@pytest.mark.parametrize("method", ["nlp", "gradient"])
+@pytest.mark.parametrize("method", ["nlp", "reduced", "gradient"])
 def test_identical_points_give_the_single_point_answer(method):
     pts = rpv_lateral.explicit_points([[350.0, 30_000.0]])
     one = design(rpv_problem(points=pts), method=method)
@@ -209,7 +209,7 @@ def test_repeating_every_grid_point_changes_nothing():
 
 
 @pytest.mark.parametrize("feedback", ["p", "p,r", "v,p", "v,p,phi", "v,p,r,phi"])
-@pytest.mark.parametrize("method", ["nlp", "gradient"])
+@pytest.mark.parametrize("method", ["nlp", "reduced", "gradient"])
 def test_masked_entries_are_exactly_zero(feedback, method):
     res = rpv_design(25, feedback, method)
     mask = res.problem.mask
@@ -222,7 +222,7 @@ def test_masked_entries_are_exactly_zero(feedback, method):
 
 
 @pytest.mark.parametrize("factor", [7.5, 1e3, 1e-3])
-@pytest.mark.parametrize("method", ["nlp", "gradient"])
+@pytest.mark.parametrize("method", ["nlp", "reduced", "gradient"])
 def test_scaling_Q_and_R_scales_the_cost_only(factor, method):
     base = rpv_design(4, method=method)
     p = base.problem

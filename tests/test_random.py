@@ -79,16 +79,18 @@ def independent_check(p: Problem, res) -> None:
 def test_random_hurwitz_families(seed, dims):
     p = hurwitz_problem(seed, *dims)
     assert np.linalg.eigvals(p.A).real.max() < 0  # the zero gain is a start
-    nlp = design(p)
+    nlp = design(p, method="nlp")
+    red = design(p, method="reduced")
     grad = design(p, method="gradient")
-    for res in (nlp, grad):
+    for res in (nlp, red, grad):
         assert res.success, res.message
         assert res.status == "optimal"
         independent_check(p, res)
-    assert_allclose(nlp.fun, grad.fun, rtol=1e-6)
     # gains: measured agreement 2e-7 relative to the largest entry
     scale = np.abs(nlp.gain).max()
-    assert_allclose(nlp.gain, grad.gain, rtol=1e-4, atol=1e-4 * scale)
+    for other in (red, grad):
+        assert_allclose(nlp.fun, other.fun, rtol=1e-6)
+        assert_allclose(nlp.gain, other.gain, rtol=1e-4, atol=1e-4 * scale)
     # a design never costs more than its start
     start = np.asarray(nlp.start["gain"])
     assert nlp.fun <= _cost(p, start) * (1 + 1e-12)
@@ -99,26 +101,30 @@ def test_random_hurwitz_families(seed, dims):
 def test_random_unstable_families(seed, dims):
     p = random_problem(seed + 3, *dims, abscissa=0.3)
     assert np.linalg.eigvals(p.A).real.max() > 0  # the zero gain is no start
-    nlp = design(p)
+    nlp = design(p, method="nlp")
+    red = design(p, method="reduced")
     grad = design(p, method="gradient")
-    for res in (nlp, grad):
+    for res in (nlp, red, grad):
         assert res.success, res.message
         independent_check(p, res)
     assert_allclose(nlp.fun, grad.fun, rtol=1e-6)
+    assert_allclose(red.fun, grad.fun, rtol=1e-6)
 
 
 def test_unstable_family_needs_the_homotopy():
     # seed 3, (n, m, m') = (3, 2, 2): neither the zero gain nor the nominal LQR
     # gain (mapped through pinv(H)) stabilizes the three points
     p = random_problem(3, 3, 2, 2, abscissa=0.3)
-    nlp = design(p)
+    nlp = design(p, method="nlp")
+    red = design(p, method="reduced")
     grad = design(p, method="gradient")
-    for res in (nlp, grad):
+    for res in (nlp, red, grad):
         assert res.success, res.message
         assert res.start["how"].startswith("shift homotopy"), res.start
         assert res.start["stages"] >= 1
         independent_check(p, res)
     assert_allclose(nlp.fun, grad.fun, rtol=1e-6)
+    assert_allclose(red.fun, grad.fun, rtol=1e-6)
 
 
 def test_masked_random_family():
@@ -126,13 +132,15 @@ def test_masked_random_family():
     p0 = hurwitz_problem(7, 4, 2, 3)
     mask = np.array([[True, False, True], [False, True, True]])
     p = p0.with_mask(mask)
-    nlp = design(p)
+    nlp = design(p, method="nlp")
+    red = design(p, method="reduced")
     grad = design(p, method="gradient")
-    for res in (nlp, grad):
+    for res in (nlp, red, grad):
         assert res.success, res.message
         assert np.all(res.gain[~mask] == 0.0)
         independent_check(p, res)
     assert_allclose(nlp.fun, grad.fun, rtol=1e-6)
+    assert_allclose(red.fun, grad.fun, rtol=1e-6)
     assert nlp.fun >= design(p0).fun * (1 - 1e-9)  # fewer free entries cannot cost less
 
 

@@ -120,7 +120,10 @@ def test_user_start_from_a_result(method):
 def test_unknown_nlp_option_lists_valid_ones():
     valid = "blend, decay, grid, ipopt, min_damping, objective, prox, spec, stage_tol, starts, verbose"
     with pytest.raises(OptionError, match=f"unknown option 'tol' for the NLP; valid options are: {valid}"):
-        design(rpv_problem(points=4), options={"tol": 1e-6})
+        design(rpv_problem(points=4), method="nlp", options={"tol": 1e-6})
+    valid = "chunk, grid, max_iter, spec, tol"
+    with pytest.raises(OptionError, match=f"unknown option 'gtol' for the reduced method; valid options are: {valid}"):
+        design(rpv_problem(points=4), method="reduced", options={"gtol": 1e-6})
 
 
 def test_unknown_gradient_options_list_valid_ones():
@@ -132,7 +135,7 @@ def test_unknown_gradient_options_list_valid_ones():
 
 def test_unknown_method_and_bad_ipopt_options():
     p = rpv_problem(points=4)
-    with pytest.raises(OptionError, match="unknown method 'newton'; choose one of: nlp, gradient"):
+    with pytest.raises(OptionError, match="unknown method 'newton'; choose one of: auto, nlp, reduced, gradient"):
         design(p, method="newton")
     with pytest.raises(OptionError, match=r"options\['ipopt'\] must be a dict of Ipopt options; got list"):
         design(p, options={"ipopt": ["max_iter", 2]})
@@ -157,7 +160,7 @@ def test_ipopt_iteration_limit_from_a_user_start():
 def test_ipopt_iteration_limit_with_the_default_start():
     # the user's max_iter governs the final solve; the start-up stages run with their
     # own limit (500), so at N = 25 a start is found and the final solve is cut short
-    res = design(rpv_problem(points=25), options={"ipopt": {"max_iter": 2}, "prox": 0})
+    res = design(rpv_problem(points=25, feedback="v,p"), options={"ipopt": {"max_iter": 2}, "prox": 0})
     assert res.success is False
     assert res.status == "iteration_limit"
     assert res.start["how"].startswith("shift homotopy")
@@ -226,9 +229,10 @@ def test_unstabilizable_structure_is_diagnosed(method):
 
 def test_failed_start_search_reports_the_best_gain_seen():
     # A stage solver that always makes things worse: the search must give up and carry
-    # the best gain it saw (the nominal LQR candidate, abscissa +0.0105), not the last one.
-    p = rpv_problem(points=4)
-    best_candidate = min(spectral_abscissa(p, C).max() for _, C in candidates(p))  # +0.0105
+    # the best gain it saw (a candidate), not the last one.
+    p = rpv_problem(points=4, feedback="p")  # no candidate on p alone stabilizes the 4 points
+    best_candidate = min(spectral_abscissa(p, C).max() for _, C in candidates(p))
+    assert best_candidate > 0
     worse = np.array([[0.0, -1.0, 0.0, 0.0, 0.0]])  # destabilizing roll-rate feedback
     assert spectral_abscissa(p, worse).max() > best_candidate
     with pytest.raises(NoStabilizingStart) as info:

@@ -116,11 +116,12 @@ def test_start_search_stabilizes_points_of_small_or_zero_weight():
     res = design(rpv_problem(pts))
     assert res.success and res.postcheck.meets_spec
     zero = rpv_lateral.explicit_points([[400.0, 25_000.0], [290.0, 36_000.0]], weights=[1.0, 0.0])
-    res0 = design(rpv_problem(zero), options={"ipopt": {"max_iter": 200}})
-    assert res0.start["how"].startswith("shift homotopy")  # a start was found ...
-    assert res0.checks["stable"]  # ... and the gain reported stabilizes both points
-    # the infimum lies on the zero-weight point's stability boundary: not attained, never a success
-    assert not res0.success
+    for method, options in (("nlp", {"ipopt": {"max_iter": 200}}), ("reduced", {})):
+        res0 = design(rpv_problem(zero), method=method, options=options)
+        assert res0.start["how"] != "failed" and res0.start["stages"] >= 0  # a start was found ...
+        assert res0.checks["stable"]  # ... and the gain reported stabilizes both points
+        # the infimum lies on the zero-weight point's stability boundary: not attained, never a success
+        assert not res0.success, method
 
 
 def test_a_constraint_the_continuation_cannot_reach_is_no_success():

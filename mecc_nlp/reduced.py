@@ -1,0 +1,304 @@
+"""The reduced-space method: the S_i eliminated, Newton's method on the free gains alone.
+
+The full-space NLP (:mod:`mecc_nlp.nlp`) carries the N symmetric Lyapunov
+matrices as variables: N n(n+1)/2 of them, 1,500 at the paper's N = 100, and
+Ipopt factors a KKT system of that size at every iteration. Here the Lyapunov
+equations are solved instead, for all points at once by one eigendecomposition
+per point (:mod:`mecc_nlp.lyapunov`), and the expected cost is minimised over
+the p free gain entries only, with its exact gradient (eq. 13) and exact
+Hessian. For a direction D (a unit free entry) at each point:
+
+    dA = -B D H,   dM = H^T (D^T R C + C^T R D) H,
+    A^T dS + dS A + dA^T S + S dA + dM = 0,    A dL + dL A^T + dA L + L dA^T = 0,
+    dG = 2 [ (R D H - B^T dS) L H^T + (R C H - B^T S) dL H^T ],
+
+two more solves per direction and point. The step is Newton's, on the
+Hessian with its eigenvalues floored at a small positive fraction of the
+largest (a descent direction always), with a backtracking line search that
+accepts only gains stabilizing every design point: the cost is finite only
+there and grows without bound at the boundary, so the iterates stay inside.
+Near the optimum the convergence is quadratic; the stopping test is the
+Newton decrement ``g^T H^-1 g`` of the cost normalised by its value at the
+start.
+
+Everything runs in the scaled coordinates of :mod:`mecc_nlp.scaling`, like
+the other two methods, and the result is verified by the same independent
+scipy check. Plain expected-cost problems only (the mean objective, no decay or
+damping constraints): those stay with the full-space NLP.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .errors import OptionError, check_options
+from .lyapunov import EigLyapunov
+from .problem import Problem
+from .result import Result, build_result
+from .scaling import Scaling
+from .start import NoStabilizingStart, no_start_result, obtain_start
+
+DEFAULTS = {
+    "tol": 1e-18,  # on the Newton decrement of the normalised cost (about the cost error left)
+    "max_iter": 100,
+    "chunk": 20_000,  # points per batch (bounds the memory of the Hessian's solves)
+    "grid": None,  # post-check grid, points per envelope coordinate (default 101)
+    "spec": None,  # post-check specification (default: stable everywhere)
+}
+
+#: Eigenvalues of the Hessian are floored at this fraction of the largest.
+HESSIAN_FLOOR = 1e-10
+MAX_BACKTRACKS = 50
+#: The first step's length at most this fraction of max(1, |x0|) (scaled gains); the
+#: radius doubles after each full truncated step and shrinks to the step taken after a backtrack.
+TRUST_START = 0.25
+#: Intermediate gains checked for stability along each step.
+PATH_CHECKS = 3
+
+
+class ReducedCost:
+    """Expected cost, gradient and Hessian on the free scaled gain entries.
+
+    ``shift`` evaluates the plants ``A_i - shift I`` (the start-up homotopy).
+    """
+
+    def __init__(self, problem: Problem, shift: float = 0.0, chunk: int = DEFAULTS["chunk"]):
+        self.problem, self.shift, self.chunk = problem, float(shift), int(chunk)
+        self.sc = Scaling.for_problem(problem)
+        self.A, self.B, self.H = self.sc.plants(problem)
+        self.Q, self.R, self.X0 = self.sc.weights(problem)
+        self.w = problem.weights
+        self.free = np.argwhere(problem.mask)  # (p, 2): input, output of each free entry
+        self.nfev = 0
+        self._last: dict = {}  # the last point's factorisation and S, per chunk
+
+    @property
+    def n_free(self) -> int:
+        return int(self.free.shape[0])
+
+    def gain_scaled(self, x: np.ndarray) -> np.ndarray:
+        Cs = np.zeros(self.problem.mask.shape)
+        Cs[self.problem.mask] = x
+        return Cs
+
+    def gain(self, x: np.ndarray) -> np.ndarray:
+        """The physical gain of the free scaled entries ``x``."""
+        return self.sc.gain_from_scaled(self.gain_scaled(x))
+
+    def x_of(self, C: np.ndarray) -> np.ndarray:
+        return self.sc.gain_to_scaled(C)[self.problem.mask]
+
+    def __call__(self, x: np.ndarray, order: int = 0):
+        """``J`` (inf unless every point is stable), and with ``order`` 1 or 2 the gradient and Hessian."""
+        self.nfev += 1
+        Cs = self.gain_scaled(x)
+        p = self.n_free
+        J, g, Hm = 0.0, np.zeros(p), np.zeros((p, p))
+        for lo in range(0, self.problem.n_points, self.chunk):
+            part = self._chunk(slice(lo, lo + self.chunk), Cs, order)
+            if part is None:
+                return (np.inf, None, None) if order else np.inf
+            J += part[0]
+            if order >= 1:
+                g += part[1]
+            if order >= 2:
+                Hm += part[2]
+        if order == 0:
+            return J
+        return J, g, (0.5 * (Hm + Hm.T) if order >= 2 else None)
+
+    def _chunk(self, sl: slice, Cs: np.ndarray, order: int):
+        A, B, H, w = self.A[sl], self.B[sl], self.H[sl], self.w[sl]
+        n = A.shape[1]
+        Ac = A - B @ Cs @ H
+        if self.shift:
+            Ac = Ac - self.shift * np.eye(n)
+        key = (Cs.tobytes(), sl.start)
+        if key in self._last:  # the line search's accepted point, now asked for derivatives
+            E, RCH, S, J = self._last[key]
+        else:
+            E = EigLyapunov(Ac)
+            if not (E.lam.real.max() < 0):
+                return None
+            RCH = self.R @ Cs @ H  # (M, m, n)
+            M0 = self.Q + np.swapaxes(RCH, 1, 2) @ Cs @ H  # Q + H^T C^T R C H
+            S = E.solve_transposed(M0, symmetric=True)
+            J = float(w @ np.einsum("ijk,jk->i", S, self.X0))
+            if sl.start == 0:
+                self._last.clear()
+            self._last[key] = (E, RCH, S, J)
+        if order == 0:
+            return (J,)
+        L = E.solve(self.X0, symmetric=True)
+        Err = RCH - np.swapaxes(B, 1, 2) @ S  # R C H - B^T S, (M, m, n)
+        LHt = L @ np.swapaxes(H, 1, 2)  # (M, n, m')
+        G = 2.0 * np.einsum("i,iab->ab", w, Err @ LHt)
+        a, b = self.free[:, 0], self.free[:, 1]
+        g = G[a, b]
+        if order == 1:
+            return J, g, None
+        # directions D_k = e_a e_b^T for each free entry k: dA = -B[:, a] H[b, :]
+        Bk = np.moveaxis(B[:, :, a], 2, 0)  # (p, M, n)
+        Hk = np.moveaxis(H[:, b, :], 1, 0)  # (p, M, n)
+        dA = -Bk[..., :, None] * Hk[..., None, :]  # (p, M, n, n)
+        RCHa = np.moveaxis(RCH[:, a, :], 1, 0)  # (p, M, n): (R C H)[a, :]
+        R_ab = self.R[:, a].T  # (p, m): R[:, a] as rows
+        out = Hk[..., :, None] * RCHa[..., None, :]
+        dM = out + np.swapaxes(out, -1, -2)
+        dAt = np.swapaxes(dA, -1, -2)
+        dS = E.solve_transposed(dAt @ S + S @ dA + dM, symmetric=True)
+        dL = E.solve(dA @ L + L @ dAt, symmetric=True)
+        # (R D H)_k = R[:, a] H[b, :]: (p, M, m, n)
+        RDH = R_ab[:, None, :, None] * Hk[:, :, None, :]
+        Bt = np.swapaxes(B, 1, 2)
+        dG = (RDH - Bt @ dS) @ LHt + Err @ dL @ np.swapaxes(H, 1, 2)  # (p, M, m, m')
+        dG = 2.0 * np.einsum("i,kiab->kab", w, dG)
+        Hm = dG[:, a, b]  # Hm[k, l] = d g_l / d x_k
+        return J, g, Hm
+
+
+def newton(cost: ReducedCost, x0: np.ndarray, *, tol: float, max_iter: int) -> dict:
+    """Minimise ``cost`` from the stabilizing ``x0``; returns x, status, iterations, history.
+
+    A trust region on the step length keeps the early steps local (from a start
+    near the stability boundary a full Newton step can jump across an unstable
+    band into another, worse, component of the stabilizing set), and a step is
+    taken only if the closed loops stay stable along it, checked at
+    ``PATH_CHECKS`` intermediate gains.
+    """
+    J0 = cost(x0)
+    if not np.isfinite(J0):
+        raise ValueError("the start does not stabilize every design point")
+    scale = 1.0 / J0
+    x = np.array(x0, dtype=float)
+    radius = TRUST_START * max(1.0, float(np.linalg.norm(x)))
+    J, g, Hm = cost(x, 2)
+    status, message = "iteration_limit", f"{max_iter} Newton iterations without convergence"
+    it = 0
+    for it in range(1, max_iter + 1):
+        gs, Hs = g * scale, Hm * scale
+        lam, U = np.linalg.eigh(Hs)
+        floor = HESSIAN_FLOOR * max(float(np.abs(lam).max()), 1e-300)
+        step = -U @ ((U.T @ gs) / np.maximum(np.abs(lam), floor))
+        dec = float(-gs @ step)  # Newton decrement^2 of the normalised cost
+        if dec <= tol:
+            status, message = "optimal", f"Newton decrement {dec:.1e} <= {tol:.0e}"
+            it -= 1
+            break
+        length = float(np.linalg.norm(step))
+        truncated = length > radius
+        if truncated:
+            step *= radius / length
+        slope = float(gs @ step)
+        alpha, accepted = 1.0, False
+        for _ in range(MAX_BACKTRACKS):
+            xt = x + alpha * step
+            Jt = cost(xt)
+            if np.isfinite(Jt) and (Jt - J) * scale <= 1e-4 * alpha * slope and _path_stable(cost, x, xt):
+                accepted = True
+                break
+            alpha *= 0.5
+        if not accepted:
+            if dec <= 1e3 * tol + 1e-12:  # at the precision limit of the cost
+                status, message = "optimal", f"Newton decrement {dec:.1e}: no further decrease at double precision"
+            else:
+                status, message = "inaccurate", f"line search failed (Newton decrement {dec:.1e})"
+            break
+        if alpha < 1.0:
+            radius = alpha * min(length, radius)
+        elif truncated:
+            radius *= 2.0
+        x = xt
+        J, g, Hm = cost(x, 2)
+    return {"x": x, "J": J, "status": status, "message": message, "nit": it, "nfev": cost.nfev}
+
+
+def _path_stable(cost: ReducedCost, x: np.ndarray, xt: np.ndarray) -> bool:
+    """Every closed loop stable at the intermediate gains of the segment x -> xt.
+
+    Skipped for short steps (below 1e-3 of max(1, |x|)): the eigenvalues move
+    continuously and the end points are stable.
+    """
+    if np.linalg.norm(xt - x) <= 1e-3 * max(1.0, float(np.linalg.norm(x))):
+        return True
+    ts = np.linspace(0.0, 1.0, PATH_CHECKS + 2)[1:-1]
+    Cs = np.stack([cost.gain_scaled(x + t * (xt - x)) for t in ts])  # (T, m, m')
+    Ac = cost.A[None] - cost.B[None] @ Cs[:, None] @ cost.H[None]  # (T, N, n, n)
+    return bool(np.linalg.eigvals(Ac).real.max() < cost.shift)
+
+
+def _stage(problem: Problem, C0: np.ndarray, shift: float) -> np.ndarray:
+    """One homotopy stage for the start search: a loose reduced-space solve."""
+    cost = ReducedCost(problem, shift)
+    out = newton(cost, cost.x_of(C0), tol=1e-8, max_iter=30)
+    return cost.gain(out["x"])
+
+
+def solve_reduced(problem: Problem, *, start=None, options: dict | None = None) -> Result:
+    """Minimise the expected cost by Newton's method in the reduced space.
+
+    Parameters
+    ----------
+    problem : Problem
+    start : array_like or Result, optional
+        An m x m' gain stabilizing every design point (default: found
+        automatically, :mod:`mecc_nlp.start`, with reduced-space stages).
+    options : dict, optional
+        ``tol`` (Newton decrement of the normalised cost, default 1e-18),
+        ``max_iter`` (default 100), ``chunk`` (points per batch, default
+        20,000), ``grid`` and ``spec`` (the envelope post-check).
+
+    Returns
+    -------
+    Result
+        ``method = "reduced"``.
+    """
+    opts = dict(DEFAULTS)
+    if options and any(options.get(k) is not None for k in ("decay", "min_damping")):
+        raise OptionError("decay and damping constraints need the full-space NLP (method='nlp')")
+    if options and options.get("objective") not in (None, "mean"):
+        raise OptionError("the reduced method minimises the mean cost only; use method='nlp' for max or blend")
+    if options:
+        options = {
+            k: v for k, v in options.items() if not (k in ("objective", "decay", "min_damping") and v in (None, "mean"))
+        }
+        check_options(options, DEFAULTS, "the reduced method")
+        opts.update(options)
+    t0 = time.perf_counter()
+    try:
+        C0, start_info = obtain_start(problem, start, _stage)
+        start_info["time_s"] = time.perf_counter() - t0
+    except NoStabilizingStart as err:
+        return no_start_result(
+            problem, err, "reduced", {"start": time.perf_counter() - t0}, grid=opts["grid"], spec=opts["spec"]
+        )
+    t1 = time.perf_counter()
+    cost = ReducedCost(problem, chunk=opts["chunk"])
+    out = newton(cost, cost.x_of(C0), tol=opts["tol"], max_iter=opts["max_iter"])
+    t2 = time.perf_counter()
+    C = cost.gain(out["x"])
+    message = f"reduced-space Newton: {out['message']}"
+    if out["status"] != "optimal":
+        absc = np.linalg.eigvals(problem.closed_loop(C)).real.max(axis=1)
+        i = int(np.argmax(absc))
+        scale = float(np.abs(np.linalg.eigvals(problem.A)).max())
+        if absc[i] > -1e-6 * scale:
+            message += (
+                f"; the closed loop at design point {i} ({problem.points.label(i)}) is on its stability boundary "
+                f"(max Re {absc[i]:+.2e}, weight {problem.weights[i]:.3g}): the infimum is not attained there"
+            )
+    return build_result(
+        problem,
+        C,
+        status=out["status"],
+        message=message,
+        method="reduced",
+        nit=out["nit"],
+        timings={"start": t1 - t0, "solve": t2 - t1},
+        solver_stats={"nfev": out["nfev"]},
+        start=start_info,
+        grid=opts["grid"],
+        spec=opts["spec"],
+    )

@@ -1,0 +1,103 @@
+"""The reduced-space method: batched Lyapunov solves, exact derivatives, the Newton iteration,
+and when ``method="auto"`` picks it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.linalg import solve_continuous_lyapunov
+
+from mecc_nlp import choose_method, design
+from mecc_nlp.lyapunov import EigLyapunov
+from mecc_nlp.reduced import ReducedCost
+
+from .helpers import rpv_design, rpv_problem
+
+pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
+
+
+def stable_stack(seed: int, N: int, n: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((N, n, n))
+    shift = np.linalg.eigvals(A).real.max(axis=1) + rng.uniform(0.1, 2.0, N)
+    return A - shift[:, None, None] * np.eye(n)
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 12])
+def test_batched_lyapunov_solves_match_scipy(n):
+    A = stable_stack(n, 40, n)
+    rng = np.random.default_rng(n + 100)
+    M = rng.standard_normal((3, 40, n, n))
+    E = EigLyapunov(A)
+    X, Y = E.solve(M), E.solve_transposed(M)
+    for k in range(3):
+        for i in range(0, 40, 7):
+            ref = solve_continuous_lyapunov(A[i], -M[k, i])
+            assert_allclose(X[k, i], ref, rtol=1e-9, atol=1e-11 * np.abs(ref).max())
+            ref = solve_continuous_lyapunov(A[i].T, -M[k, i])
+            assert_allclose(Y[k, i], ref, rtol=1e-9, atol=1e-11 * np.abs(ref).max())
+
+
+def test_a_nearly_defective_closed_loop_falls_back_to_scipy():
+    A = stable_stack(3, 6, 3)
+    A[2] = np.array([[-1.0, 1e4, 0.0], [0.0, -1.0 - 1e-9, 1e4], [0.0, 0.0, -1.0 - 2e-9]])  # a Jordan-like block
+    E = EigLyapunov(A)
+    assert E.fallback >= 1 and 2 in E.bad
+    Q = np.eye(3)
+    S = E.solve_transposed(Q, symmetric=True)
+    for i in range(6):
+        res = A[i].T @ S[i] + S[i] @ A[i] + Q
+        assert np.abs(res).max() <= 1e-8 * max(1.0, np.abs(S[i]).max() * np.abs(A[i]).max())
+
+
+def test_gradient_and_hessian_are_exact():
+    p = rpv_problem(9, "v,p,r,phi")
+    cost = ReducedCost(p)
+    x = cost.x_of(rpv_design(9, "v,p,r,phi").gain) * 1.05  # off the optimum: a nonzero gradient
+    J, g, H = cost(x, 2)
+    h = 1e-6 * np.maximum(1.0, np.abs(x))
+    g_fd = np.array([(cost(x + h[k] * e) - cost(x - h[k] * e)) / (2 * h[k]) for k, e in enumerate(np.eye(x.size))])
+    H_fd = np.array(
+        [(cost(x + h[k] * e, 1)[1] - cost(x - h[k] * e, 1)[1]) / (2 * h[k]) for k, e in enumerate(np.eye(x.size))]
+    )
+    # central differences of a cost near 1e4 with steps near 1e-6: about 1e-7 of the largest entry
+    assert_allclose(g, g_fd, rtol=1e-5, atol=1e-6 * np.abs(g).max())
+    assert_allclose(H, H_fd, rtol=1e-5, atol=1e-6 * np.abs(H).max())
+    assert_allclose(H, H.T, rtol=1e-12, atol=1e-12 * np.abs(H).max())
+    assert np.isinf(cost(x * 0.0 + 50.0))  # a destabilizing gain has infinite cost
+
+
+def test_chunking_changes_nothing():
+    p = rpv_problem(25)
+    x = ReducedCost(p).x_of(rpv_design(25).gain)
+    whole = ReducedCost(p)(x, 2)
+    parts = ReducedCost(p, chunk=7)(x, 2)
+    assert_allclose(parts[0], whole[0], rtol=1e-13)
+    # at the optimum the gradient is a sum of large terms cancelling to ~1e-6: compare on the cost's scale
+    assert_allclose(parts[1], whole[1], rtol=0, atol=1e-12 * whole[0])
+    assert_allclose(parts[2], whole[2], rtol=1e-9, atol=1e-12 * np.abs(whole[2]).max())
+
+
+def test_newton_converges_quadratically_to_the_gradient_methods_optimum():
+    res = rpv_design(100, method="reduced")
+    assert res.success and res.method == "reduced" and res.nit <= 20
+    assert res.checks["gradient_norm"] < 1e-9  # far below the 1e-5 the check requires
+    assert_allclose(res.fun, rpv_design(100, method="gradient").fun, rtol=1e-9)
+
+
+def test_steps_do_not_jump_into_another_component_of_the_stabilizing_set():
+    # v,p: the start (from the shift homotopy) sits next to the stability boundary; an
+    # unrestricted Newton step lands in a far component with a local minimum of 22,688
+    res = rpv_design(25, "v,p", "reduced")
+    assert res.success
+    assert_allclose(res.fun, 19_353.72, rtol=1e-6)
+
+
+def test_auto_runs_the_reduced_method_unless_the_nlp_is_needed():
+    assert choose_method(None) == "reduced"
+    assert choose_method({"grid": 51, "objective": "mean", "starts": 1, "decay": None}) == "reduced"
+    for opts in ({"decay": 0.1}, {"min_damping": 0.2}, {"objective": "max"}, {"starts": 3}, {"ipopt": {}}):
+        assert choose_method(opts) == "nlp", opts
+    assert design(rpv_problem(4)).method == "reduced"
+    assert design(rpv_problem(4), options={"decay": 0.05}).method == "nlp"
