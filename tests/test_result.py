@@ -160,7 +160,7 @@ def test_ipopt_iteration_limit_from_a_user_start():
 def test_ipopt_iteration_limit_with_the_default_start():
     # the user's max_iter governs the final solve; the start-up stages run with their
     # own limit (500), so at N = 25 a start is found and the final solve is cut short
-    res = design(rpv_problem(points=25, feedback="v,p"), options={"ipopt": {"max_iter": 2}, "prox": 0})
+    res = design(rpv_problem(points=25, feedback="v,p"), options={"ipopt": {"max_iter": 2}})
     assert res.success is False
     assert res.status == "iteration_limit"
     assert res.start["how"].startswith("shift homotopy")
