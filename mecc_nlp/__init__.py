@@ -38,7 +38,7 @@ __all__ = [
 
 
 #: Options the reduced-space method takes; any other option selects the full-space NLP under "auto".
-_REDUCED_OPTIONS = {"grid", "spec", "tol", "max_iter", "chunk"}
+_REDUCED_OPTIONS = {"grid", "spec", "tol", "max_iter", "chunk", "hessian"}
 METHODS = ("auto", "nlp", "reduced", "gradient")
 
 

@@ -41,12 +41,23 @@ from .scaling import Scaling
 from .start import NoStabilizingStart, no_start_result, obtain_start
 
 DEFAULTS = {
+    "hessian": "auto",  # "exact" (Newton), "bfgs" (quasi-Newton on the same batched gradient), or "auto"
     "tol": 1e-18,  # on the Newton decrement of the normalised cost (about the cost error left)
     "max_iter": 100,
     "chunk": 20_000,  # points per batch (bounds the memory of the Hessian's solves)
     "grid": None,  # post-check grid, points per envelope coordinate (default 101)
     "spec": None,  # post-check specification (default: stable everywhere)
 }
+
+#: Under ``hessian="auto"``: exact Newton up to this many free gains p, BFGS above. The
+#: exact Hessian costs 2 + 2p Lyapunov solves per point and iteration against BFGS's 2
+#: and needs far fewer iterations (8-11 against 16-150). Measured on random families at
+#: N = 25: Newton faster for n = 5..40 with p = 6 (0.45 s against 0.66 s at n = 40) and
+#: for p = 24 (0.43 against 0.53 s); BFGS faster for p = 60 (0.48 against 0.72 s) and
+#: p = 96 (2.1 against 4.2 s).
+EXACT_HESSIAN_MAX_FREE = 40
+#: BFGS tolerance on the normalised gradient (inf-norm) of the scaled free gains.
+BFGS_GTOL = 1e-10
 
 #: Eigenvalues of the Hessian are floored at this fraction of the largest.
 HESSIAN_FLOOR = 1e-10
@@ -229,11 +240,47 @@ def _path_stable(cost: ReducedCost, x: np.ndarray, xt: np.ndarray) -> bool:
     return bool(np.linalg.eigvals(Ac).real.max() < cost.shift)
 
 
-def _stage(problem: Problem, C0: np.ndarray, shift: float) -> np.ndarray:
-    """One homotopy stage for the start search: a loose reduced-space solve."""
-    cost = ReducedCost(problem, shift)
-    out = newton(cost, cost.x_of(C0), tol=1e-8, max_iter=30)
-    return cost.gain(out["x"])
+def quasi_newton(cost: ReducedCost, x0: np.ndarray, *, gtol: float, max_iter: int) -> dict:
+    """BFGS (scipy) on the batched cost and gradient, normalised by the start's cost.
+
+    A gain that destabilizes a point has infinite cost, which the line search
+    backs away from (as in the paper's method, :mod:`mecc_nlp.gradient`).
+    """
+    from scipy.optimize import minimize
+
+    J0 = cost(x0)
+    if not np.isfinite(J0):
+        raise ValueError("the start does not stabilize every design point")
+
+    def f(x):
+        J, g, _ = cost(x, 1)
+        if not np.isfinite(J):
+            return np.inf, np.zeros_like(x)
+        return J / J0, g / J0
+
+    res = minimize(f, np.asarray(x0, dtype=float), jac=True, method="BFGS", options={"gtol": gtol, "maxiter": max_iter})
+    # BFGS often ends with "precision loss" at a converged point: the verification judges the gradient
+    status = "iteration_limit" if res.status == 1 else ("optimal" if np.isfinite(res.fun) else "invalid_number")
+    return {"x": res.x, "J": res.fun * J0, "status": status, "message": f"BFGS: {res.message}", "nit": res.nit,
+            "nfev": cost.nfev}  # fmt: skip
+
+
+def _hessian_mode(problem: Problem, mode: str) -> str:
+    if mode not in ("auto", "exact", "bfgs"):
+        raise OptionError(f"options['hessian'] must be 'auto', 'exact' or 'bfgs'; got {mode!r}")
+    if mode == "auto":
+        return "exact" if problem.n_free <= EXACT_HESSIAN_MAX_FREE else "bfgs"
+    return mode
+
+
+def _minimise(problem: Problem, C0: np.ndarray, shift: float, mode: str, loose: bool, opts: dict | None = None):
+    cost = ReducedCost(problem, shift, chunk=(opts or DEFAULTS)["chunk"])
+    x0 = cost.x_of(C0)
+    if mode == "exact":
+        tol, it = (1e-8, 30) if loose else (opts["tol"], opts["max_iter"])
+        return cost, newton(cost, x0, tol=tol, max_iter=it)
+    gtol, it = (1e-4, 200) if loose else (BFGS_GTOL, 10 * opts["max_iter"])
+    return cost, quasi_newton(cost, x0, gtol=gtol, max_iter=it)
 
 
 def solve_reduced(problem: Problem, *, start=None, options: dict | None = None) -> Result:
@@ -246,9 +293,12 @@ def solve_reduced(problem: Problem, *, start=None, options: dict | None = None) 
         An m x m' gain stabilizing every design point (default: found
         automatically, :mod:`mecc_nlp.start`, with reduced-space stages).
     options : dict, optional
-        ``tol`` (Newton decrement of the normalised cost, default 1e-18),
-        ``max_iter`` (default 100), ``chunk`` (points per batch, default
-        20,000), ``grid`` and ``spec`` (the envelope post-check).
+        ``hessian`` ("exact": Newton; "bfgs": quasi-Newton on the same batched
+        gradient; default "auto": exact up to ``EXACT_HESSIAN_MAX_FREE``
+        free gains), ``tol`` (Newton decrement of the normalised cost, default
+        1e-18), ``max_iter`` (Newton iterations, default 100; BFGS gets ten
+        times as many), ``chunk`` (points per batch, default 20,000), ``grid``
+        and ``spec`` (the envelope post-check).
 
     Returns
     -------
@@ -266,20 +316,25 @@ def solve_reduced(problem: Problem, *, start=None, options: dict | None = None) 
         }
         check_options(options, DEFAULTS, "the reduced method")
         opts.update(options)
+    mode = _hessian_mode(problem, opts["hessian"])
+
+    def stage(p: Problem, C: np.ndarray, shift: float) -> np.ndarray:  # a loose solve of the shifted plants
+        cost, out = _minimise(p, C, shift, mode, loose=True)
+        return cost.gain(out["x"])
+
     t0 = time.perf_counter()
     try:
-        C0, start_info = obtain_start(problem, start, _stage)
+        C0, start_info = obtain_start(problem, start, stage)
         start_info["time_s"] = time.perf_counter() - t0
     except NoStabilizingStart as err:
         return no_start_result(
             problem, err, "reduced", {"start": time.perf_counter() - t0}, grid=opts["grid"], spec=opts["spec"]
         )
     t1 = time.perf_counter()
-    cost = ReducedCost(problem, chunk=opts["chunk"])
-    out = newton(cost, cost.x_of(C0), tol=opts["tol"], max_iter=opts["max_iter"])
+    cost, out = _minimise(problem, C0, 0.0, mode, loose=False, opts=opts)
     t2 = time.perf_counter()
     C = cost.gain(out["x"])
-    message = f"reduced-space Newton: {out['message']}"
+    message = f"reduced space, {'Newton' if mode == 'exact' else 'quasi-Newton'}: {out['message']}"
     if out["status"] != "optimal":
         absc = np.linalg.eigvals(problem.closed_loop(C)).real.max(axis=1)
         i = int(np.argmax(absc))
@@ -297,7 +352,7 @@ def solve_reduced(problem: Problem, *, start=None, options: dict | None = None) 
         method="reduced",
         nit=out["nit"],
         timings={"start": t1 - t0, "solve": t2 - t1},
-        solver_stats={"nfev": out["nfev"]},
+        solver_stats={"nfev": out["nfev"], "hessian": mode},
         start=start_info,
         grid=opts["grid"],
         spec=opts["spec"],

@@ -24,7 +24,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .cost import evaluate, spectral_abscissa
+from .cost import lq_costs, spectral_abscissa
 from .errors import StartError
 from .points import PointSet
 from .problem import Problem
@@ -121,8 +121,9 @@ def find_start(problem: Problem, stage: StageSolver) -> tuple[np.ndarray, dict]:
     cands = candidates(problem, stage)
     for name, C in cands:
         absc = spectral_abscissa(problem, C)
-        if absc.max() < 0:
-            cost = evaluate(problem, C).cost
+        if absc.max() < 0:  # batched solves: only the ranking of the candidates matters here
+            per = lq_costs(problem.A, problem.B, problem.H, C, problem.Q, problem.R, problem.X0)
+            cost = float(problem.weights @ per)
             if best is None or cost < best[2]:
                 best = (name, C, cost)
     if best is not None:

@@ -8,7 +8,7 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.linalg import solve_continuous_lyapunov
 
-from mecc_nlp import choose_method, design
+from mecc_nlp import OptionError, choose_method, design
 from mecc_nlp.lyapunov import EigLyapunov
 from mecc_nlp.reduced import ReducedCost
 
@@ -101,3 +101,15 @@ def test_auto_runs_the_reduced_method_unless_the_nlp_is_needed():
         assert choose_method(opts) == "nlp", opts
     assert design(rpv_problem(4)).method == "reduced"
     assert design(rpv_problem(4), options={"decay": 0.05}).method == "nlp"
+
+
+def test_the_quasi_newton_variant_reaches_the_same_optimum():
+    p = rpv_problem(25, "v,p,r")
+    exact = design(p, method="reduced", options={"hessian": "exact"})
+    bfgs = design(p, method="reduced", options={"hessian": "bfgs"})
+    assert exact.success and bfgs.success
+    assert exact.solver_stats["hessian"] == "exact" and bfgs.solver_stats["hessian"] == "bfgs"
+    assert_allclose(bfgs.fun, exact.fun, rtol=1e-9)
+    assert bfgs.nit > exact.nit  # many more (cheaper) iterations
+    with pytest.raises(OptionError, match="options\\['hessian'\\] must be 'auto', 'exact' or 'bfgs'; got 'newton'"):
+        design(p, method="reduced", options={"hessian": "newton"})
