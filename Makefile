@@ -23,9 +23,11 @@ lint: $(BIN)/.installed
 	$(BIN)/ruff check mecc_nlp scenarios tests benchmarks
 	$(BIN)/ruff format --check mecc_nlp scenarios tests benchmarks
 
-## the paper's Table 1 and Table 3 rows, NLP beside the gradient method (not part of the tests)
+## performance (not part of the tests): the paper's rows by the three methods, then the
+## scaling benchmarks, which write benchmarks/RESULTS.md (about 40 minutes)
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/paper_tables.py
+	$(BIN)/python benchmarks/scaling.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -346,6 +346,9 @@ def main() -> None:
     if len(sys.argv) > 2 and sys.argv[1] == "--worker":
         print(json.dumps(worker(json.loads(sys.argv[2]))))
         return
+    if len(sys.argv) > 1 and sys.argv[1] == "--targets-only":  # re-judge an existing RESULTS.md
+        append_targets(Path(sys.argv[2]) if len(sys.argv) > 2 else HERE / "RESULTS.md")
+        return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a subset, one repeat (smoke test)")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per measurement before it is stopped")
@@ -378,7 +381,20 @@ def main() -> None:
     )
     Path(args.out).write_text(header + "\n" + "\n".join(parts))
     (Path(args.out).with_suffix(".json")).write_text(json.dumps(data, indent=1, default=str))
+    append_targets(Path(args.out))
     print(f"wrote {args.out}", file=sys.stderr)
+
+
+def append_targets(md: Path) -> None:
+    """Judge issue 7's targets from the JSON beside ``md`` and (re)write its Targets section."""
+    sys.path.insert(0, str(HERE))
+    import targets
+
+    data = json.loads(md.with_suffix(".json").read_text())
+    text = md.read_text().split("\n## Targets\n")[0].rstrip() + "\n"
+    section = "\n## Targets\n\n" + targets.table(data) + "\n"
+    md.write_text(text + section)
+    print(section)
 
 
 if __name__ == "__main__":

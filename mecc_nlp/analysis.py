@@ -245,8 +245,14 @@ def _abscissa_damping_at(problem, C: np.ndarray, w: np.ndarray, cache_key=None):
 
     def fn(Acl):
         ev = np.linalg.eigvals(Acl)
-        zeta, osc = damping_ratios(ev)
-        return ev.real.max(axis=1), zeta, osc, bool(np.isfinite(ev).all())
+        re, im = ev.real, ev.imag
+        absc = re.max(axis=1)
+        mag2 = re * re + im * im
+        osc = im * im > OSCILLATORY_TOL**2 * np.maximum(mag2, 1.0)  # as damping_ratios, fewer passes
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z = np.where(osc, -re / np.sqrt(mag2), np.inf).min(axis=1)
+        has = np.isfinite(z)
+        return absc, np.where(has, z, 1.0), has, bool(np.isfinite(absc).all() and np.isfinite(im).all())
 
     parts = _batched(problem, C, w, fn, cache_key)
     return (

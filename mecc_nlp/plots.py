@@ -48,10 +48,19 @@ def _figure(width: float, height: float) -> Any:
 
 
 def _save(fig: Any, path: PathLike) -> PathLike:
-    directory = os.path.dirname(os.fspath(path))
-    if directory:
-        os.makedirs(directory, exist_ok=True)
-    fig.savefig(path, dpi=DPI)
+    """Write the PNG atomically: readers see the old file or the whole new one, never a part."""
+    import tempfile
+
+    directory = os.path.dirname(os.fspath(path)) or "."
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".png", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fig.savefig(fh, dpi=DPI, format="png")
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
     return path
 
 

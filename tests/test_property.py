@@ -1,0 +1,97 @@
+"""Property test (hypothesis, derandomized): over 500 random problems across n, m, m', N,
+masks, stable and unstable families,
+
+- no result marked success fails the independent check (scipy Lyapunov solves and
+  numpy eigenvalues at the design points, recomputed here from the plant data);
+- a result that is not a success is never offered as a design (its status says why);
+- the full-space NLP, the reduced method and the gradient method, started from the
+  same stabilizing gain, reach the same cost whenever all succeed.
+
+Each example is cheap (n <= 4, N <= 4); the three solvers run on every example where a
+start exists. ``derandomize=True`` makes the 500 examples the same on every run.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.linalg import solve_continuous_lyapunov
+
+from mecc_nlp import Affine, Plant, PointSet, Problem, design
+
+EXAMPLES = 500
+
+
+@st.composite
+def problems(draw):
+    n = draw(st.integers(1, 4))
+    m = draw(st.integers(1, 2))
+    mp = draw(st.integers(1, 3))
+    N = draw(st.integers(1, 4))
+    abscissa = draw(st.sampled_from([-1.0, -0.2, 0.3]))
+    seed = draw(st.integers(0, 2**31 - 1))
+    rng = np.random.default_rng(seed)
+    mask = rng.random((m, mp)) < 0.7
+    if not mask.any():
+        mask[rng.integers(m), rng.integers(mp)] = True
+    A0 = rng.standard_normal((n, n))
+    A0 -= (np.linalg.eigvals(A0).real.max() - abscissa) * np.eye(n)
+    A1 = 0.2 * rng.standard_normal((n, n))
+    B0 = rng.standard_normal((n, m))
+    B1 = 0.1 * rng.standard_normal((n, m))
+    H = rng.standard_normal((mp, n))
+    G = rng.standard_normal((n, n))
+    Q = G @ G.T / n + 0.1 * np.eye(n)
+    F = rng.standard_normal((m, m))
+    R = F @ F.T + 0.5 * np.eye(m)
+    w = rng.uniform(-1.0, 1.0, (N, 1))
+    weights = rng.uniform(0.2, 1.0, N)
+    weights /= weights.sum()
+    return Problem(Plant(Affine(A0, A1), Affine(B0, B1), H), Q, R, np.eye(n), PointSet(w, weights), mask=mask)
+
+
+def check(p: Problem, res) -> None:
+    """What success means, recomputed from the plant data with scipy and numpy."""
+    C = res.gain
+    assert np.all(C[~p.mask] == 0.0)
+    costs = []
+    for i in range(p.n_points):
+        A, B, H = p.A[i], p.B[i], p.H[i]
+        Acl = A - B @ C @ H
+        assert np.linalg.eigvals(Acl).real.max() < 0, f"{res.method}: unstable at point {i}"
+        M = p.Q + H.T @ C.T @ p.R @ C @ H
+        S = solve_continuous_lyapunov(Acl.T, -M)
+        costs.append(np.trace(S @ p.X0))
+    assert np.isclose(p.weights @ np.array(costs), res.fun, rtol=1e-7), res.method
+    assert res.postcheck is not None and res.postcheck.meets_spec
+
+
+@settings(
+    max_examples=EXAMPLES,
+    derandomize=True,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+@given(problems())
+def test_no_unverified_success_and_the_methods_agree(p):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # ill-conditioned random points may make scipy warn
+        first = design(p, method="reduced")
+        if first.start.get("how") == "failed":  # no start: the verdict, and no gain offered
+            assert first.status == "not_stabilizing" and first.to_dict()["gain"] is None
+            return
+        C0 = np.asarray(first.start["gain"])
+        results = [first] + [design(p, method=m, start=C0) for m in ("nlp", "gradient")]
+    for res in results:
+        if res.success:
+            check(p, res)
+        else:  # a failure says so: never the converged status
+            assert res.status != "optimal", res.message
+    ok = [r for r in results if r.success]
+    if len(ok) == 3:
+        costs = np.array([r.fun for r in ok])
+        assert np.ptp(costs) <= 1e-6 * costs.max(), {r.method: r.fun for r in ok}
