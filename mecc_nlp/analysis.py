@@ -170,7 +170,9 @@ class PostCheck:
 
 #: Points per batch of the dense-grid eigenvalue computation, and the largest grid
 #: whose plant matrices are kept for the next post-check of the same problem.
-EIG_CHUNK = 25_000
+EIG_CHUNK = 100_000  # measured on 2 cores, 10^6 points: 2.4 s at 100,000, 3.4 s at 25,000
+#: Fewer points than this are computed in the calling thread (the pool costs more than it saves).
+THREAD_MIN_POINTS = 6_000
 GRID_CACHE_POINTS = 50_000
 
 
@@ -213,7 +215,7 @@ def _batched(problem, C: np.ndarray, w: np.ndarray, fn: Callable, cache_key=None
             return full[0][lo:hi] - full[1][lo:hi] @ C @ full[2][lo:hi]
         return problem.plant.closed_loops(w[lo:hi], C)
 
-    if M <= EIG_CHUNK // 4 or workers == 1:
+    if M < THREAD_MIN_POINTS or workers == 1:
         return [fn(closed(0, M))]
     n_chunks = max(workers, -(-M // EIG_CHUNK))
     bounds = np.linspace(0, M, n_chunks + 1).astype(int)

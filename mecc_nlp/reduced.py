@@ -35,6 +35,7 @@ import numpy as np
 
 from .errors import OptionError, check_options
 from .lyapunov import EigLyapunov
+from .points import PointSet
 from .problem import Problem
 from .result import Result, build_result
 from .scaling import Scaling
@@ -42,7 +43,7 @@ from .start import NoStabilizingStart, no_start_result, obtain_start
 
 DEFAULTS = {
     "hessian": "auto",  # "exact" (Newton), "bfgs" (quasi-Newton on the same batched gradient), or "auto"
-    "tol": 1e-18,  # on the Newton decrement of the normalised cost (about the cost error left)
+    "tol": 1e-16,  # on the Newton decrement of the normalised cost (about the cost error left)
     "max_iter": 100,
     "chunk": 20_000,  # points per batch (bounds the memory of the Hessian's solves)
     "grid": None,  # post-check grid, points per envelope coordinate (default 101)
@@ -65,6 +66,10 @@ MAX_BACKTRACKS = 50
 #: The first step's length at most this fraction of max(1, |x0|) (scaled gains); the
 #: radius doubles after each full truncated step and shrinks to the step taken after a backtrack.
 TRUST_START = 0.25
+#: Problems with at least COARSE_MIN_POINTS points are first solved on an evenly spread
+#: subset of COARSE_POINTS of them (:func:`_coarse_start`).
+COARSE_MIN_POINTS = 100
+COARSE_POINTS = 25
 #: Intermediate gains checked for stability along each step.
 PATH_CHECKS = 3
 
@@ -204,7 +209,8 @@ def newton(cost: ReducedCost, x0: np.ndarray, *, tol: float, max_iter: int) -> d
             step *= radius / length
         slope = float(gs @ step)
         alpha, accepted = 1.0, False
-        for _ in range(MAX_BACKTRACKS):
+        # near convergence the decrease sought is at the cost's rounding level: a few tries only
+        for _ in range(MAX_BACKTRACKS if dec > 1e-10 else 3):
             xt = x + alpha * step
             Jt = cost(xt)
             if np.isfinite(Jt) and (Jt - J) * scale <= 1e-4 * alpha * slope and _path_stable(cost, x, xt):
@@ -283,6 +289,34 @@ def _minimise(problem: Problem, C0: np.ndarray, shift: float, mode: str, loose: 
     return cost, quasi_newton(cost, x0, gtol=gtol, max_iter=it)
 
 
+def _coarse_start(problem: Problem, C0: np.ndarray, mode: str) -> tuple[np.ndarray, dict | None]:
+    """For many points, first solve on an evenly spread subset of about COARSE_POINTS of them.
+
+    Newton needs its 10-14 iterations mostly to get from the start into the region
+    of quadratic convergence; on the subset they cost N / COARSE_POINTS times less,
+    and the subset's optimum is close to the full one (the expected cost is a
+    smooth average over the points). Kept only if it stabilizes every point and
+    lowers the full cost; else the start is used as it was.
+    """
+    N = problem.n_points
+    if N < COARSE_MIN_POINTS:
+        return C0, None
+    idx = np.unique(np.linspace(0, N - 1, COARSE_POINTS).round().astype(int))
+    pts = problem.points
+    w = pts.weights[idx]
+    if not (w.sum() > 0):
+        return C0, None
+    sub = problem.with_points(
+        PointSet(pts.w[idx], w / w.sum(), pts.coords[idx], pts.coord_names, pts.coord_units, rule="subset")
+    )
+    cost_sub, out = _minimise(sub, C0, 0.0, mode, loose=True)
+    C1 = cost_sub.gain(out["x"])
+    full = ReducedCost(problem)
+    J0, J1 = full(full.x_of(C0)), full(full.x_of(C1))
+    info = {"points": int(idx.size), "iterations": int(out["nit"]), "used": bool(np.isfinite(J1) and J1 < J0)}
+    return (C1 if info["used"] else C0), info
+
+
 def solve_reduced(problem: Problem, *, start=None, options: dict | None = None) -> Result:
     """Minimise the expected cost by Newton's method in the reduced space.
 
@@ -296,7 +330,7 @@ def solve_reduced(problem: Problem, *, start=None, options: dict | None = None) 
         ``hessian`` ("exact": Newton; "bfgs": quasi-Newton on the same batched
         gradient; default "auto": exact up to ``EXACT_HESSIAN_MAX_FREE``
         free gains), ``tol`` (Newton decrement of the normalised cost, default
-        1e-18), ``max_iter`` (Newton iterations, default 100; BFGS gets ten
+        1e-16), ``max_iter`` (Newton iterations, default 100; BFGS gets ten
         times as many), ``chunk`` (points per batch, default 20,000), ``grid``
         and ``spec`` (the envelope post-check).
 
@@ -330,6 +364,8 @@ def solve_reduced(problem: Problem, *, start=None, options: dict | None = None) 
         return no_start_result(
             problem, err, "reduced", {"start": time.perf_counter() - t0}, grid=opts["grid"], spec=opts["spec"]
         )
+    if start is None:
+        C0, start_info["coarse"] = _coarse_start(problem, C0, mode)
     t1 = time.perf_counter()
     cost, out = _minimise(problem, C0, 0.0, mode, loose=False, opts=opts)
     t2 = time.perf_counter()

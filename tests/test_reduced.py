@@ -81,8 +81,8 @@ def test_chunking_changes_nothing():
 
 def test_newton_converges_quadratically_to_the_gradient_methods_optimum():
     res = rpv_design(100, method="reduced")
-    assert res.success and res.method == "reduced" and res.nit <= 20
-    assert res.checks["gradient_norm"] < 1e-9  # far below the 1e-5 the check requires
+    assert res.success and res.method == "reduced"
+    assert res.checks["gradient_norm"] < 1e-8  # far below the 1e-5 the check requires
     assert_allclose(res.fun, rpv_design(100, method="gradient").fun, rtol=1e-9)
 
 
@@ -113,3 +113,11 @@ def test_the_quasi_newton_variant_reaches_the_same_optimum():
     assert bfgs.nit > exact.nit  # many more (cheaper) iterations
     with pytest.raises(OptionError, match="options\\['hessian'\\] must be 'auto', 'exact' or 'bfgs'; got 'newton'"):
         design(p, method="reduced", options={"hessian": "newton"})
+
+
+def test_many_points_start_from_a_subset_optimum():
+    res = rpv_design(100, method="reduced")
+    coarse = res.start["coarse"]
+    assert coarse["points"] == 25 and coarse["used"] is True
+    assert res.nit <= 6  # from the subset's optimum Newton is nearly quadratic at once
+    assert rpv_design(64, method="reduced").start["coarse"] is None  # below COARSE_MIN_POINTS
