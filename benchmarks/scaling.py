@@ -17,9 +17,11 @@ Sections (issue 7):
 4. End to end: ``reproduce`` (Tables 1-3 with figures) and the 31-structure
    sweep with 1 and 2 jobs.
 5. The floor: the linear algebra one design needs at the reduced method's
-   iteration count (one batched eigendecomposition and the 2 + 2p batched
-   Lyapunov solves per Newton iteration), timed alone; and for the gradient
-   method its evaluations times 2N scipy Lyapunov solves.
+   iteration count on the full point set (one batched eigendecomposition and
+   the 2 + 2p batched Lyapunov solves per Newton iteration), timed alone; the
+   iterations of its first solve on a 25-point subset (N >= 100) are not
+   counted. For the gradient method: its evaluations times 2N scipy Lyapunov
+   solves.
 
 A measurement that exceeds ``--timeout`` seconds is stopped and reported as
 such. ``--quick`` runs a subset (N up to 400, n up to 20, one repeat) for a
