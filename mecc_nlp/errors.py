@@ -43,3 +43,19 @@ def check_options(given: dict, valid, where: str) -> None:
             f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
             f"for {where}; valid options are: {', '.join(sorted(valid))}"
         )
+
+
+def plain_options(options: dict | None, where: str) -> dict:
+    """The options of a method that minimises the plain mean cost (reduced, gradient).
+
+    Decay or damping constraints and the max/blend objectives are refused with the
+    method to use instead; their neutral values (None, "mean") are dropped, so that
+    the same options dict can be handed to any method.
+    """
+    options = dict(options or {})
+    if any(options.get(k) is not None for k in ("decay", "min_damping")):
+        raise OptionError(f"decay and damping constraints need the full-space NLP (method='nlp'), not {where}")
+    if options.get("objective") not in (None, "mean") or options.get("blend") is not None:
+        raise OptionError(f"{where} minimises the mean cost only; use method='nlp' for max or blend")
+    neutral = {"objective": (None, "mean"), "decay": (None,), "min_damping": (None,), "blend": (None,)}
+    return {k: v for k, v in options.items() if not (k in neutral and v in neutral[k])}

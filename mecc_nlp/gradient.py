@@ -19,7 +19,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from .cost import evaluate
-from .errors import OptionError, check_options
+from .errors import check_options, plain_options
 from .problem import Problem
 from .result import Result, build_result
 from .scaling import Scaling
@@ -90,10 +90,7 @@ def solve_gradient(problem: Problem, *, start=None, options: dict | None = None)
         ``method = "gradient"``.
     """
     opts = dict(DEFAULTS)
-    if options and any(options.get(k) is not None for k in ("decay", "min_damping")):
-        raise OptionError("decay and damping constraints are available with the NLP method only (method='nlp')")
-    if options and options.get("objective") not in (None, "mean"):
-        raise OptionError("the gradient method minimises the mean cost only; use method='nlp' for max or blend")
+    options = plain_options(options, "the gradient method")
     if options:
         check_options(options, DEFAULTS, "the gradient method")
         opts.update(options)

@@ -33,7 +33,7 @@ import time
 
 import numpy as np
 
-from .errors import OptionError, check_options
+from .errors import OptionError, check_options, plain_options
 from .lyapunov import EigLyapunov
 from .points import PointSet
 from .problem import Problem
@@ -340,14 +340,8 @@ def solve_reduced(problem: Problem, *, start=None, options: dict | None = None) 
         ``method = "reduced"``.
     """
     opts = dict(DEFAULTS)
-    if options and any(options.get(k) is not None for k in ("decay", "min_damping")):
-        raise OptionError("decay and damping constraints need the full-space NLP (method='nlp')")
-    if options and options.get("objective") not in (None, "mean"):
-        raise OptionError("the reduced method minimises the mean cost only; use method='nlp' for max or blend")
+    options = plain_options(options, "the reduced method")
     if options:
-        options = {
-            k: v for k, v in options.items() if not (k in ("objective", "decay", "min_damping") and v in (None, "mean"))
-        }
         check_options(options, DEFAULTS, "the reduced method")
         opts.update(options)
     mode = _hessian_mode(problem, opts["hessian"])

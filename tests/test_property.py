@@ -18,9 +18,10 @@ import warnings
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from scipy.linalg import solve_continuous_lyapunov
 
 from mecc_nlp import Affine, Plant, PointSet, Problem, design
+
+from .test_random import independent_check
 
 EXAMPLES = 500
 
@@ -54,18 +55,9 @@ def problems(draw):
 
 
 def check(p: Problem, res) -> None:
-    """What success means, recomputed from the plant data with scipy and numpy."""
-    C = res.gain
-    assert np.all(C[~p.mask] == 0.0)
-    costs = []
-    for i in range(p.n_points):
-        A, B, H = p.A[i], p.B[i], p.H[i]
-        Acl = A - B @ C @ H
-        assert np.linalg.eigvals(Acl).real.max() < 0, f"{res.method}: unstable at point {i}"
-        M = p.Q + H.T @ C.T @ p.R @ C @ H
-        S = solve_continuous_lyapunov(Acl.T, -M)
-        costs.append(np.trace(S @ p.X0))
-    assert np.isclose(p.weights @ np.array(costs), res.fun, rtol=1e-7), res.method
+    """What success means, recomputed from the plant data (test_random's check), and the post-check."""
+    independent_check(p, res)
+    assert np.all(res.gain[~p.mask] == 0.0)
     assert res.postcheck is not None and res.postcheck.meets_spec
 
 

@@ -98,10 +98,14 @@ def test_several_starts_report_the_optima_found():
 
 def test_options_only_the_nlp_has_and_bad_values():
     p = rpv_problem(4)
-    with pytest.raises(OptionError, match="decay and damping constraints are available with the NLP method only"):
-        design(p, method="gradient", options={"min_damping": 0.1})
-    with pytest.raises(OptionError, match="the gradient method minimises the mean cost only"):
-        design(p, method="gradient", options={"objective": "max"})
+    for method in ("gradient", "reduced"):
+        msg = f"decay and damping constraints need the full-space NLP \\(method='nlp'\\), not the {method} method"
+        with pytest.raises(OptionError, match=msg):
+            design(p, method=method, options={"min_damping": 0.1})
+        with pytest.raises(OptionError, match=f"the {method} method minimises the mean cost only"):
+            design(p, method=method, options={"objective": "max"})
+    # neutral values of the NLP's options are accepted by every method
+    assert design(p, method="gradient", options={"objective": "mean", "decay": None}).success
     with pytest.raises(OptionError, match=r"the blend objective needs blend = lambda in \[0, 1\]; got 2"):
         design(p, options={"objective": "blend", "blend": 2})
     with pytest.raises(OptionError, match="unknown objective 'worst'; choose one of: mean, max, blend"):
