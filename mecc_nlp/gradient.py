@@ -97,7 +97,6 @@ def solve_gradient(problem: Problem, *, start=None, options: dict | None = None)
     t0 = time.perf_counter()
     try:
         C0, start_info = obtain_start(problem, start, lambda p, C, s: _minimize(p, C, s, 1e-4, 200)[0])
-        start_info["time_s"] = time.perf_counter() - t0
     except NoStabilizingStart as err:
         return no_start_result(
             problem, err, "gradient", {"start": time.perf_counter() - t0}, grid=opts["grid"], spec=opts["spec"]

@@ -687,7 +687,6 @@ def solve_nlp(problem: Problem, *, start=None, options: dict | None = None) -> R
     try:
         C0, start_info = obtain_start(problem, start, stage)
         start_info["ipopt_iterations"] = spent["iterations"]
-        start_info["time_s"] = time.perf_counter() - t0 - t_build
     except NoStabilizingStart as err:
         return no_start_result(
             problem,

@@ -353,7 +353,6 @@ def solve_reduced(problem: Problem, *, start=None, options: dict | None = None) 
     t0 = time.perf_counter()
     try:
         C0, start_info = obtain_start(problem, start, stage)
-        start_info["time_s"] = time.perf_counter() - t0
     except NoStabilizingStart as err:
         return no_start_result(
             problem, err, "reduced", {"start": time.perf_counter() - t0}, grid=opts["grid"], spec=opts["spec"]

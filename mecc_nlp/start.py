@@ -190,9 +190,39 @@ def no_start_result(problem: Problem, err: NoStabilizingStart, method: str, timi
     )
 
 
+def blocking_modes(problem: Problem, i: int) -> list[str]:
+    """Open-loop modes with Re >= 0 at design point i that no gain on the structure can move.
+
+    PBH tests: a mode lambda is uncontrollable if rank [A - lambda I, B] < n, and
+    invisible to the outputs fed back if rank [A - lambda I; H_fed] < n (a static
+    gain on those outputs then leaves it where it is).
+    """
+    A, B, H = problem.A[i], problem.B[i], problem.H[i]
+    n = A.shape[0]
+    fed = problem.mask.any(axis=0)
+    out = []
+    for lam in np.linalg.eigvals(A):
+        if lam.real < 0 or (lam.imag < 0):
+            continue
+        M = A - lam * np.eye(n)
+        tol = 1e-9 * max(1.0, float(np.abs(A).max()))
+        if np.linalg.matrix_rank(np.hstack([M, B]), tol=tol) < n:
+            out.append(f"the mode {lam:.4g} is uncontrollable from the inputs")
+        elif np.linalg.matrix_rank(np.vstack([M, H[fed]]), tol=tol) < n:
+            out.append(f"the mode {lam:.4g} is not seen by the outputs fed back")
+    return out
+
+
 def no_start_message(problem: Problem, err: NoStabilizingStart) -> str:
     i = int(np.argmax(err.abscissa))
     fed = ", ".join(f"{problem.output_names[j]}" for j in range(problem.n_outputs) if problem.mask[:, j].any())
+    blocked = blocking_modes(problem, i)
+    if blocked:
+        return (
+            f"no gain with feedback on {fed} can stabilize design point {i} ({problem.points.label(i)}): "
+            f"{'; '.join(blocked)} (real part >= 0; best spectral abscissa {err.abscissa[i]:+.4g}); "
+            f"add measured states that see it, change the inputs, or leave that point out of the envelope"
+        )
     return (
         f"no gain with feedback on {fed} was found that stabilizes the {problem.n_points} design points "
         f"(best spectral abscissa {err.abscissa[i]:+.4g} at design point {i}, {problem.points.label(i)}); "

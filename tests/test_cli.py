@@ -198,3 +198,14 @@ def test_exit_codes_follow_the_status():
     assert exit_code(R(success=False, status="not_stabilizing")) == EXIT_NOT_STABILIZING
     for status in ("iteration_limit", "time_limit", "infeasible", "inaccurate", "solver_error"):
         assert exit_code(R(success=False, status=status)) == EXIT_SOLVER
+
+
+@pytest.mark.parametrize("method", ["reduced", "nlp", "gradient"])
+def test_design_json_is_byte_identical_across_runs_but_for_timings(method, capsys):
+    outs = []
+    for _ in range(2):
+        code, obj, _ = run_json(capsys, "design", "rpv_lateral", "--points", "4", "--method", method, "--json")
+        assert code == EXIT_OK and set(obj["timings"]) >= {"start", "solve", "postcheck"}
+        obj.pop("timings")  # wall times live there and only there
+        outs.append(json.dumps(obj, sort_keys=True))
+    assert outs[0] == outs[1]

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from mecc_nlp import OptionError, design
+from mecc_nlp import Affine, OptionError, Plant, PointSet, Problem, design
 from mecc_nlp.cli import EXIT_NOT_STABILIZING, EXIT_OK, main
 from mecc_nlp.refine import refine
 from mecc_nlp.scenarios import rpv_lateral
@@ -22,7 +22,7 @@ def test_v_p_is_designed_from_the_automatic_start():
     # Table 3, row v,p: the optimum sits near the stability boundary (FACTS.md)
     res = rpv_design(25, "v,p")
     assert res.success and res.start["how"].startswith("shift homotopy")
-    assert res.start["stages"] >= 1 and res.start["time_s"] > 0 and res.start["ipopt_iterations"] > 0
+    assert res.start["stages"] >= 1 and res.timings["start"] > 0 and res.start["ipopt_iterations"] > 0
     assert res.fun == pytest.approx(19353.72, rel=1e-6)  # paper: 19,344
 
 
@@ -35,11 +35,12 @@ def test_single_state_structures_get_the_no_stabilizing_gain_verdict(state, caps
     assert obj["gain"] is None  # no gain is offered as a design
     best = max(max(z[0] for z in row) for row in obj["eigenvalues"])
     assert np.isfinite(best) and 0 < best < 0.2  # FACTS.md: about +0.08
-    assert f"no gain with feedback on {state} was found that stabilizes the 25 design points" in obj["message"]
-    assert (
-        "best spectral abscissa +0.0" in obj["message"]
-        and "add measured states or shrink the envelope" in obj["message"]
-    )
+    assert "best spectral abscissa +0.0" in obj["message"]
+    if state == "delta_a":  # the aileron state sees nothing of the airframe: named as such
+        assert "the mode 0.08898+2.001j is not seen by the outputs fed back" in obj["message"]
+    else:
+        assert f"no gain with feedback on {state} was found that stabilizes the 25 design points" in obj["message"]
+        assert "add measured states or shrink the envelope" in obj["message"]
 
 
 def test_damping_constraint_with_refinement(capsys):
@@ -133,3 +134,25 @@ def test_a_constraint_the_continuation_cannot_reach_is_no_success():
     assert not res.success and res.status == "iteration_limit"
     assert "the continuation's last feasible gain (levels [None, 0.1" in res.message
     assert res.checks["stable"] and res.postcheck.meets_spec is False
+
+
+@pytest.mark.parametrize("method", ["reduced", "nlp", "gradient"])
+def test_an_uncontrollable_unstable_mode_is_named(method):
+    # two states; the second is unstable (+0.5) at point 1 and the input cannot reach it
+    A0 = np.array([[-1.0, 0.0], [0.0, -0.5]])
+    A1 = np.array([[0.0, 0.0], [0.0, 1.0]])  # w = 1: the second mode at +0.5
+    B = np.array([[1.0], [0.0]])
+    p = Problem(Plant(Affine(A0, A1), B), np.eye(2), np.eye(1), np.eye(2), PointSet([[0.0], [1.0]]))
+    res = design(p, method=method)
+    assert res.status == "not_stabilizing" and not res.success
+    assert "can stabilize design point 1" in res.message
+    assert "the mode 0.5 is uncontrollable from the inputs" in res.message
+
+
+def test_a_mode_the_fed_back_outputs_do_not_see_is_named():
+    A = np.array([[0.2, 0.0], [0.0, -1.0]])  # unstable first state
+    B = np.array([[1.0], [1.0]])
+    p = Problem(Plant(A, B, np.eye(2)), np.eye(2), np.eye(1), np.eye(2), PointSet([[0.0]]), mask=[[False, True]])
+    res = design(p)
+    assert res.status == "not_stabilizing"
+    assert "the mode 0.2 is not seen by the outputs fed back" in res.message
