@@ -375,7 +375,7 @@ def main() -> None:
 
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     header = (
-        f"# Benchmark results\n\nCommand: `python benchmarks/scaling.py{' --quick' if args.quick else ''}`; "
+        f"# Benchmark results\n\nCommand: `python benchmarks/scaling.py {' '.join(sys.argv[1:])}`; "
         f"{stamp}; mecc_nlp {mecc_nlp.__version__}, Python {platform.python_version()}, "
         f"{platform.machine()}, {__import__('os').cpu_count()} cores; took {time.perf_counter() - started:.0f} s.\n"
         "Times in seconds, medians where the status says so; 'checks' = post-check + envelope cost + "
