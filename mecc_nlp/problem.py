@@ -482,6 +482,34 @@ class Problem:
         default_out_units = self.state_units if identity_h else [""] * mp
         put("output_units", _names("output unit", self.output_units, mp, default_out_units, False))
         put("info", dict(self.info))
+        self._warn_if_gain_not_unique()
+
+    def _warn_if_gain_not_unique(self) -> None:
+        """Warn when the cost cannot tell some gains apart: it sees C only through C H_i.
+
+        For input a with free outputs F_a, a change D_a of those gains leaves every
+        C H_i unchanged iff D_a H_i[F_a, :] = 0 at every point, i.e. iff the rows
+        H_i[F_a, :], stacked over the points, are linearly dependent (for example
+        more outputs fed back than states). The optimum is then a flat set of equal
+        gains; the reduced and gradient methods return one of them, the full-space
+        NLP's Newton systems become singular.
+        """
+        for a in range(self.mask.shape[0]):
+            free = np.flatnonzero(self.mask[a])
+            if free.size < 2:
+                continue
+            stacked = np.concatenate(list(self.H[:, free, :]), axis=1)  # |F_a| x (N n)
+            sv = np.linalg.svd(stacked, compute_uv=False)
+            if int(np.sum(sv > 1e-10 * max(sv[0], 1e-300))) < free.size:
+                names = ", ".join(self.output_names[j] for j in free)
+                warnings.warn(
+                    f"the gain is not unique: the outputs {names} fed back to input {self.input_names[a]} are "
+                    f"linearly dependent at every design point (the cost sees C only through C H); many gains "
+                    f"give the same cost. Feed back fewer outputs (method='reduced' or 'gradient' still returns one "
+                    f"of them; the full-space NLP may fail)",
+                    MeccWarning,
+                    stacklevel=3,
+                )
 
     # ------------------------------------------------------------------ sizes
     @property

@@ -385,3 +385,15 @@ def test_check_gain_rejects_nonzero_structural_entry():
         p.check_gain([[1.0, 0.5]])
     with pytest.raises(DimensionError, match=re.escape("gain must be 1x2 (m x m'); got 2x2")):
         p.check_gain(np.zeros((2, 2)))
+
+
+def test_outputs_that_make_the_gain_non_unique_are_warned_about():
+    # one state, two outputs y = [x, 2x]: only c1 + 2 c2 matters
+    A, B, H = np.array([[-1.0]]), np.array([[1.0]]), np.array([[1.0], [2.0]])
+    with pytest.warns(MeccWarning, match="the gain is not unique: the outputs y1, y2 fed back to input u1"):
+        p = Problem(Plant(A, B, H), np.eye(1), np.eye(1), np.eye(1), PointSet([[0.0]]))
+    res = design(p)  # the reduced method still returns one of the equal optima
+    assert res.success
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MeccWarning)  # feeding back one of them: no warning
+        Problem(Plant(A, B, H), np.eye(1), np.eye(1), np.eye(1), PointSet([[0.0]]), mask=[[True, False]])

@@ -16,6 +16,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -24,6 +25,9 @@ from mecc_nlp import Affine, Plant, PointSet, Problem, design
 from .test_random import independent_check
 
 EXAMPLES = 500
+# random problems with more outputs than states are warned about (the gain is not unique):
+# expected here, and tested in test_problem.py
+pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 
 
 @st.composite
