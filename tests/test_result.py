@@ -239,3 +239,11 @@ def test_failed_start_search_reports_the_best_gain_seen():
         find_start(p, lambda prob, C, sigma: worse)
     assert info.value.abscissa.max() == pytest.approx(best_candidate, abs=1e-12)
     assert len(info.value.history) == 1 + MAX_FAILED_STAGES  # retried with wider margins, then stopped
+
+
+def test_ipopt_time_limit_is_a_result_with_its_own_status():
+    res = design(rpv_problem(points=4), method="nlp", start=rpv_design(9).gain,
+                 options={"ipopt": {"max_cpu_time": 1e-6}, "prox": 0})  # fmt: skip
+    assert res.success is False and res.status == "time_limit"
+    assert "the gain reported is the start gain (no round improved on it)" in res.message
+    assert res.checks["stable"]  # the best point known, labelled as such, still stabilizes
