@@ -247,14 +247,9 @@ def _abscissa_damping_at(problem, C: np.ndarray, w: np.ndarray, cache_key=None):
 
     def fn(Acl):
         ev = np.linalg.eigvals(Acl)
-        re, im = ev.real, ev.imag
-        absc = re.max(axis=1)
-        mag2 = re * re + im * im
-        osc = im * im > OSCILLATORY_TOL**2 * np.maximum(mag2, 1.0)  # as damping_ratios, fewer passes
-        with np.errstate(invalid="ignore", divide="ignore"):
-            z = np.where(osc, -re / np.sqrt(mag2), np.inf).min(axis=1)
-        has = np.isfinite(z)
-        return absc, np.where(has, z, 1.0), has, bool(np.isfinite(absc).all() and np.isfinite(im).all())
+        absc = ev.real.max(axis=1)
+        zeta, has = damping_ratios(ev)
+        return absc, zeta, has, bool(np.isfinite(absc).all() and np.isfinite(ev.imag).all())
 
     parts = _batched(problem, C, w, fn, cache_key)
     return (
@@ -268,12 +263,13 @@ def _abscissa_damping_at(problem, C: np.ndarray, w: np.ndarray, cache_key=None):
 def damping_ratios(ev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Smallest damping ratio of the oscillatory modes at each point (1 where none), and
     whether the point has an oscillatory mode; ``ev`` is M x n."""
-    mag = np.abs(ev)
-    osc = np.abs(ev.imag) > OSCILLATORY_TOL * np.maximum(mag, 1.0)
+    re, im = ev.real, ev.imag
+    mag2 = re * re + im * im
+    osc = im * im > OSCILLATORY_TOL**2 * np.maximum(mag2, 1.0)  # |Im| > tol max(|lambda|, 1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        zeta = np.where(osc, -ev.real / np.where(mag > 0, mag, 1.0), np.inf)
-    z = zeta.min(axis=1)
-    return np.where(np.isfinite(z), z, 1.0), osc.any(axis=1)
+        z = np.where(osc, -re / np.sqrt(mag2), np.inf).min(axis=1)
+    has = np.isfinite(z)
+    return np.where(has, z, 1.0), has
 
 
 def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec: Spec | None = None) -> PostCheck:

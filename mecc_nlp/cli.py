@@ -253,8 +253,8 @@ def _spec(args) -> Spec | None:
     return Spec(min_decay=args.check_decay, min_damping=args.check_damping)
 
 
-def _problem(args):
-    module = load(args.scenario)
+def _problem(args, module=None):
+    module = load(args.scenario) if module is None else module
     names = ("points", "feedback", "atmosphere", "q", "rule", "density")
     options = {k: getattr(args, k) for k in names if getattr(args, k, None) is not None}
     points_file = getattr(args, "points_file", None)
@@ -392,7 +392,8 @@ def _sweep(args) -> int:
 def _response(args) -> int:
     from .response import command, initial_state, simulate, summary
 
-    problem, notes = _problem(args)
+    module = load(args.scenario)
+    problem, notes = _problem(args, module)
     env = problem.envelope
     if env is None:
         raise ProblemError("response needs a scenario with an envelope (its coordinates locate --at)")
@@ -419,7 +420,7 @@ def _response(args) -> int:
     x0 = None if args.initial is None else initial_state(problem, args.initial)
     step = None
     if args.step is not None:
-        commands = getattr(load(args.scenario), "COMMANDS", {})
+        commands = getattr(module, "COMMANDS", {})
         step = command(problem, args.step)
         bad = [problem.output_names[j] for j in np.flatnonzero(step) if problem.output_names[j] not in commands]
         if bad:

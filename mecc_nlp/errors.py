@@ -45,12 +45,13 @@ def check_options(given: dict, valid, where: str) -> None:
         )
 
 
-def plain_options(options: dict | None, where: str) -> dict:
-    """The options of a method that minimises the plain mean cost (reduced, gradient).
+def plain_options(options: dict | None, defaults: dict, where: str) -> dict:
+    """The defaults updated by the options of a method that minimises the plain mean cost.
 
     Decay or damping constraints and the max/blend objectives are refused with the
     method to use instead; their neutral values (None, "mean") are dropped, so that
-    the same options dict can be handed to any method.
+    the same options dict can be handed to any method; other unknown names are
+    refused by :func:`check_options`.
     """
     options = dict(options or {})
     if any(options.get(k) is not None for k in ("decay", "min_damping")):
@@ -58,4 +59,6 @@ def plain_options(options: dict | None, where: str) -> dict:
     if options.get("objective") not in (None, "mean") or options.get("blend") is not None:
         raise OptionError(f"{where} minimises the mean cost only; use method='nlp' for max or blend")
     neutral = {"objective": (None, "mean"), "decay": (None,), "min_damping": (None,), "blend": (None,)}
-    return {k: v for k, v in options.items() if not (k in neutral and v in neutral[k])}
+    options = {k: v for k, v in options.items() if not (k in neutral and v in neutral[k])}
+    check_options(options, defaults, where)
+    return {**defaults, **options}

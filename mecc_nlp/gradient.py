@@ -19,7 +19,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from .cost import evaluate
-from .errors import check_options, plain_options
+from .errors import plain_options
 from .problem import Problem
 from .result import Result, build_result
 from .scaling import Scaling
@@ -89,11 +89,7 @@ def solve_gradient(problem: Problem, *, start=None, options: dict | None = None)
     Result
         ``method = "gradient"``.
     """
-    opts = dict(DEFAULTS)
-    options = plain_options(options, "the gradient method")
-    if options:
-        check_options(options, DEFAULTS, "the gradient method")
-        opts.update(options)
+    opts = plain_options(options, DEFAULTS, "the gradient method")
     t0 = time.perf_counter()
     try:
         C0, start_info = obtain_start(problem, start, lambda p, C, s: _minimize(p, C, s, 1e-4, 200)[0])

@@ -132,11 +132,7 @@ def closed_loops(problem: Problem, C: Any, *, w: Any = None, at: Any = None) -> 
     Default: the problem's design points.
     """
     control = _control()
-    C = np.asarray(C, dtype=float)
-    shape = (problem.n_inputs, problem.n_outputs)
-    if C.shape != shape and not (problem.n_inputs == 1 and C.size == shape[1]):
-        raise DimensionError(f"the gain must be {shape[0]}x{shape[1]} (inputs x outputs); got shape {C.shape}")
-    C = C.reshape(shape)
+    C = problem.gain_matrix(C)
     if w is not None and at is not None:
         raise ProblemError("give the points as parameters (w) or envelope coordinates (at), not both")
     labels: list[str]

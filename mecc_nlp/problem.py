@@ -546,16 +546,21 @@ class Problem:
         C[self.mask] = values
         return C
 
-    def check_gain(self, C: Any, name: str = "gain") -> np.ndarray:
-        """Validate a full gain against the structure; return it as a float array."""
+    def gain_matrix(self, C: Any, name: str = "gain") -> np.ndarray:
+        """Any m x m' gain as a float array (a single input's gain may be given flat); the
+        structure is not checked (see :meth:`check_gain`)."""
+        if np.ndim(C) == 1:  # a single input's gain given flat
+            C = np.reshape(C, (1, -1))
         C = _matrix(name, C)
         if C.shape != self.mask.shape:
             if self.n_inputs == 1 and C.size == self.mask.size:
-                C = C.reshape(self.mask.shape)
-            else:
-                raise DimensionError(
-                    f"{name} must be {self.mask.shape[0]}x{self.mask.shape[1]} (m x m'); got {_shape(C)}"
-                )
+                return C.reshape(self.mask.shape)
+            raise DimensionError(f"{name} must be {self.mask.shape[0]}x{self.mask.shape[1]} (m x m'); got {_shape(C)}")
+        return C
+
+    def check_gain(self, C: Any, name: str = "gain") -> np.ndarray:
+        """Validate a full gain against the structure; return it as a float array."""
+        C = self.gain_matrix(C, name)
         off = (~self.mask) & (C != 0)
         if off.any():
             i, j = np.argwhere(off)[0]

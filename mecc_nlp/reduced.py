@@ -33,7 +33,7 @@ import time
 
 import numpy as np
 
-from .errors import OptionError, check_options, plain_options
+from .errors import OptionError, plain_options
 from .lyapunov import EigLyapunov
 from .points import PointSet
 from .problem import Problem
@@ -279,8 +279,12 @@ def _hessian_mode(problem: Problem, mode: str) -> str:
     return mode
 
 
-def _minimise(problem: Problem, C0: np.ndarray, shift: float, mode: str, loose: bool, opts: dict | None = None):
-    cost = ReducedCost(problem, shift, chunk=(opts or DEFAULTS)["chunk"])
+def _minimise(
+    problem: Problem, C0: np.ndarray, shift: float, mode: str, loose: bool, opts: dict | None = None, cost=None
+):
+    """A loose (start-up) or full solve from C0; ``cost`` reuses a ReducedCost of ``problem`` and its cache."""
+    if cost is None:
+        cost = ReducedCost(problem, shift, chunk=(opts or DEFAULTS)["chunk"])
     x0 = cost.x_of(C0)
     if mode == "exact":
         tol, it = (1e-8, 30) if loose else (opts["tol"], opts["max_iter"])
@@ -289,15 +293,17 @@ def _minimise(problem: Problem, C0: np.ndarray, shift: float, mode: str, loose: 
     return cost, quasi_newton(cost, x0, gtol=gtol, max_iter=it)
 
 
-def _coarse_start(problem: Problem, C0: np.ndarray, mode: str) -> tuple[np.ndarray, dict | None]:
+def _coarse_start(full: ReducedCost, C0: np.ndarray, mode: str) -> tuple[np.ndarray, dict | None]:
     """For many points, first solve on an evenly spread subset of about COARSE_POINTS of them.
 
     Newton needs its 10-14 iterations mostly to get from the start into the region
     of quadratic convergence; on the subset they cost N / COARSE_POINTS times less,
     and the subset's optimum is close to the full one (the expected cost is a
     smooth average over the points). Kept only if it stabilizes every point and
-    lowers the full cost; else the start is used as it was.
+    lowers the full cost; else the start is used as it was. ``full`` is the cost on
+    every point (its cache then serves the full solve's first evaluations).
     """
+    problem = full.problem
     N = problem.n_points
     if N < COARSE_MIN_POINTS:
         return C0, None
@@ -311,7 +317,6 @@ def _coarse_start(problem: Problem, C0: np.ndarray, mode: str) -> tuple[np.ndarr
     )
     cost_sub, out = _minimise(sub, C0, 0.0, mode, loose=True)
     C1 = cost_sub.gain(out["x"])
-    full = ReducedCost(problem)
     J0, J1 = full(full.x_of(C0)), full(full.x_of(C1))
     info = {"points": int(idx.size), "iterations": int(out["nit"]), "used": bool(np.isfinite(J1) and J1 < J0)}
     return (C1 if info["used"] else C0), info
@@ -339,11 +344,7 @@ def solve_reduced(problem: Problem, *, start=None, options: dict | None = None) 
     Result
         ``method = "reduced"``.
     """
-    opts = dict(DEFAULTS)
-    options = plain_options(options, "the reduced method")
-    if options:
-        check_options(options, DEFAULTS, "the reduced method")
-        opts.update(options)
+    opts = plain_options(options, DEFAULTS, "the reduced method")
     mode = _hessian_mode(problem, opts["hessian"])
 
     def stage(p: Problem, C: np.ndarray, shift: float) -> np.ndarray:  # a loose solve of the shifted plants
@@ -357,10 +358,12 @@ def solve_reduced(problem: Problem, *, start=None, options: dict | None = None) 
         return no_start_result(
             problem, err, "reduced", {"start": time.perf_counter() - t0}, grid=opts["grid"], spec=opts["spec"]
         )
+    cost = ReducedCost(problem, chunk=opts["chunk"])
     if start is None:
-        C0, start_info["coarse"] = _coarse_start(problem, C0, mode)
+        C0, start_info["coarse"] = _coarse_start(cost, C0, mode)
+    cost.nfev = 0  # count the full solve's evaluations only
     t1 = time.perf_counter()
-    cost, out = _minimise(problem, C0, 0.0, mode, loose=False, opts=opts)
+    cost, out = _minimise(problem, C0, 0.0, mode, loose=False, opts=opts, cost=cost)
     t2 = time.perf_counter()
     C = cost.gain(out["x"])
     message = f"reduced space, {'Newton' if mode == 'exact' else 'quasi-Newton'}: {out['message']}"

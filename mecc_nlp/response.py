@@ -72,15 +72,6 @@ def _named_vector(spec, names: Sequence[str], what: str, kind: str) -> np.ndarra
     return v
 
 
-def _gain(problem: Problem, C) -> np.ndarray:
-    """Any m x m' gain (the problem's structure does not restrict what may be simulated)."""
-    C = np.asarray(C, dtype=float)
-    shape = (problem.n_inputs, problem.n_outputs)
-    if C.shape != shape and not (problem.n_inputs == 1 and C.size == shape[1]):
-        raise DimensionError(f"the gain must be {shape[0]}x{shape[1]} (inputs x outputs); got shape {C.shape}")
-    return C.reshape(shape)
-
-
 def initial_state(problem: Problem, spec: str | Sequence[float] | dict) -> np.ndarray:
     """x(0) from ``"phi=0.1,v=5"`` (state names; others zero), a dict, or a full vector."""
     return _named_vector(spec, problem.state_names, "initial condition", "state")
@@ -157,7 +148,7 @@ def simulate(
     if feedforward not in FEEDFORWARDS:
         raise ProblemError(f"feedforward must be one of {', '.join(FEEDFORWARDS)}; got {feedforward!r}")
     n = problem.n_states
-    C = _gain(problem, C)
+    C = problem.gain_matrix(C)  # any gain: the structure does not restrict what may be simulated
     W = np.atleast_2d(np.asarray(w, dtype=float))
     A, B, H = problem.plant.stack(W)
     M = A.shape[0]
