@@ -24,10 +24,12 @@ lint: $(BIN)/.installed
 	$(BIN)/ruff format --check mecc_nlp scenarios tests benchmarks
 
 ## performance (not part of the tests): the paper's rows by the three methods, then the
-## scaling benchmarks, which write benchmarks/RESULTS.md (about 40 minutes)
+## scaling benchmarks, which write benchmarks/RESULTS.md, then the NLP's memory against its
+## estimate (about 50 minutes)
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/paper_tables.py
 	$(BIN)/python benchmarks/scaling.py
+	$(BIN)/python benchmarks/memory.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -6,7 +6,16 @@ minimising the weighted mean of the LQ costs Tr(S_i X0).
 """
 
 from .analysis import Envelope, PostCheck, Spec, postcheck
-from .errors import DimensionError, MeccError, MeccWarning, OptionError, ProblemError, ScenarioError, StartError
+from .errors import (
+    DimensionError,
+    MeccError,
+    MeccWarning,
+    OptionError,
+    ProblemError,
+    ResourceError,
+    ScenarioError,
+    StartError,
+)
 from .points import PointSet, uniform_grid
 from .problem import Affine, Plant, Problem, nearest_psd
 from .result import Result
@@ -25,6 +34,7 @@ __all__ = [
     "PostCheck",
     "Problem",
     "ProblemError",
+    "ResourceError",
     "Result",
     "ScenarioError",
     "Spec",

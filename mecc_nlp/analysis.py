@@ -174,6 +174,11 @@ EIG_CHUNK = 100_000  # measured on 2 cores, 10^6 points: 2.4 s at 100,000, 3.4 s
 #: Fewer points than this are computed in the calling thread (the pool costs more than it saves).
 THREAD_MIN_POINTS = 6_000
 GRID_CACHE_POINTS = 50_000
+#: Memory of one batch: closed loops and eigenvalue workspace take about
+#: EIG_BYTES_PER_ENTRY bytes per matrix entry, so large plants get smaller batches
+#: (n = 5: 100,000 points; n = 40: 5,242).
+EIG_BATCH_BYTES = 2**28
+EIG_BYTES_PER_ENTRY = 32
 
 
 def _stack_cached(problem, w: np.ndarray, key) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -215,9 +220,11 @@ def _batched(problem, C: np.ndarray, w: np.ndarray, fn: Callable, cache_key=None
             return full[0][lo:hi] - full[1][lo:hi] @ C @ full[2][lo:hi]
         return problem.plant.closed_loops(w[lo:hi], C)
 
-    if M < THREAD_MIN_POINTS or workers == 1:
+    n = problem.n_states
+    chunk = max(1, min(EIG_CHUNK, EIG_BATCH_BYTES // (EIG_BYTES_PER_ENTRY * n * n)))
+    if (M < THREAD_MIN_POINTS or workers == 1) and M <= chunk:
         return [fn(closed(0, M))]
-    n_chunks = max(workers, -(-M // EIG_CHUNK))
+    n_chunks = max(workers, -(-M // chunk))
     bounds = np.linspace(0, M, n_chunks + 1).astype(int)
     in_worker = full is not None or _pure_numpy(problem.plant)
     results = []

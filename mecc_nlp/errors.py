@@ -31,8 +31,20 @@ class ScenarioError(MeccError, LookupError):
     """A scenario could not be found or loaded."""
 
 
+class ResourceError(MeccError, MemoryError):
+    """A problem too large for this machine, refused before any work (with an estimate)."""
+
+
 class MeccWarning(UserWarning):
     """Warnings about inputs that are accepted but questionable."""
+
+
+def did_you_mean(names, valid) -> str:
+    """`` (did you mean 'feedback'?)`` for a misspelt name, or ``""``."""
+    import difflib
+
+    close = [m for name in names for m in difflib.get_close_matches(str(name), [str(v) for v in valid], n=1)]
+    return f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
 
 
 def check_options(given: dict, valid, where: str) -> None:
@@ -41,7 +53,7 @@ def check_options(given: dict, valid, where: str) -> None:
     if unknown:
         raise OptionError(
             f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
-            f"for {where}; valid options are: {', '.join(sorted(valid))}"
+            f"for {where}{did_you_mean(unknown, valid)}; valid options are: {', '.join(sorted(valid))}"
         )
 
 

@@ -49,6 +49,7 @@ from scipy.linalg import cholesky, solve_continuous_lyapunov
 from .analysis import Spec, damping_ratios
 from .cost import evaluate
 from .errors import OptionError, check_options
+from .limits import check_nlp_memory
 from .problem import Problem
 from .result import Result, build_result, ipopt_status
 from .scaling import Scaling
@@ -80,6 +81,7 @@ DEFAULTS: dict[str, Any] = {
     "min_damping": None,  # constraint: every oscillatory mode at every design point has damping >= this
     "grid": None,  # post-check grid, points per envelope coordinate (default 101)
     "spec": None,  # post-check specification, a mecc_nlp.analysis.Spec (default: stable everywhere)
+    "max_memory_mb": None,  # refuse up front above this estimate (default: the memory available)
 }
 
 #: Proximal rounds. The expected cost is very flat along some gain directions
@@ -471,8 +473,6 @@ class _Session:
         stats["iter_count"] = iters
         stats["rounds"] = rounds
         elapsed = time.perf_counter() - t
-        Ss = Ls @ Ls.transpose(0, 2, 1)
-        S = np.stack([self.sc.S_from_scaled(Si) for Si in Ss])
         if stats.get("return_status") != "Solve_Succeeded":
             # the exact solve failed: report the last gain known to stabilize, labelled as such
             stats["best_point"] = (
@@ -481,6 +481,8 @@ class _Session:
                 else "the start gain (no round improved on it)"
             )
             return C, None, None, stats, elapsed, J_ref
+        Ss = Ls @ Ls.transpose(0, 2, 1)
+        S = np.stack([self.sc.S_from_scaled(Si) for Si in Ss])
         C = C_exact
         Lam = self.nlp.multipliers(sol["lam_g"].full())
         L_mult = np.stack([self.sc.L_from_scaled(Li) for Li in Lam]) * J_ref
@@ -662,8 +664,14 @@ def solve_nlp(problem: Problem, *, start=None, options: dict | None = None) -> R
         opts.update(options)
     if opts["ipopt"] is not None and not isinstance(opts["ipopt"], dict):
         raise OptionError(f"options['ipopt'] must be a dict of Ipopt options; got {type(opts['ipopt']).__name__}")
+    starts = opts["starts"]
+    if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
+        raise OptionError(f"options['starts'] must be a whole number of starts >= 1; got {starts!r}")
     levels = _levels(opts)
     kind, blend = _objective(opts)
+    # a second graph for the unconstrained start search when constraints or another objective are set
+    graphs = 1 if levels == (None, None) and blend is None else 2
+    check_nlp_memory(problem.n_states, problem.n_free, problem.n_points, opts["max_memory_mb"], graphs=graphs)
     spec = opts["spec"]
     if spec is None and levels != (None, None):  # verify what was imposed
         spec = Spec(min_decay=levels[0], min_damping=levels[1])

@@ -57,6 +57,12 @@ DEFAULTS = {
 #: for p = 24 (0.43 against 0.53 s); BFGS faster for p = 60 (0.48 against 0.72 s) and
 #: p = 96 (2.1 against 4.2 s).
 EXACT_HESSIAN_MAX_FREE = 40
+#: Memory one batch of points may take. The exact Hessian holds about
+#: HESSIAN_BYTES_PER_POINT * p * n^2 bytes per point (the p sensitivities dA, dS,
+#: dL, ... of n x n matrices; 201 MB measured at n = 5, p = 5, N = 10,000 in one
+#: batch), so the ``chunk`` option is cut to fit: at n = 40, p = 6 to 349 points.
+HESSIAN_BATCH_BYTES = 2**29
+HESSIAN_BYTES_PER_POINT = 160
 #: BFGS tolerance on the normalised gradient (inf-norm) of the scaled free gains.
 BFGS_GTOL = 1e-10
 
@@ -87,6 +93,8 @@ class ReducedCost:
         self.Q, self.R, self.X0 = self.sc.weights(problem)
         self.w = problem.weights
         self.free = np.argwhere(problem.mask)  # (p, 2): input, output of each free entry
+        per_point = HESSIAN_BYTES_PER_POINT * max(self.n_free, 1) * problem.n_states**2
+        self.chunk = max(1, min(self.chunk, HESSIAN_BATCH_BYTES // per_point))
         self.nfev = 0
         self._last: dict = {}  # the last point's factorisation and S, per chunk
 

@@ -102,3 +102,14 @@ def test_problem_without_envelope_is_checked_at_its_points():
                 np.eye(2), np.eye(1), np.eye(2), PointSet(np.zeros((1, 1))))  # fmt: skip
     res = design(p)
     assert res.success and res.postcheck.where == "design points" and res.postcheck.n_points == 1
+
+
+def test_postcheck_batches_shrink_for_large_plants_without_changing_the_answer(monkeypatch):
+    import mecc_nlp.analysis as an
+
+    res = rpv_design(4)
+    whole = postcheck(res.problem, res.gain, grid=81)  # 6,561 points: threaded batches
+    monkeypatch.setattr(an, "EIG_BATCH_BYTES", 32 * 25 * 500)  # as if the plant were large: 500 points a batch
+    monkeypatch.setattr(an, "GRID_CACHE_POINTS", 0)
+    cut = postcheck(res.problem, res.gain, grid=81)
+    assert cut.max_real_eig == whole.max_real_eig and cut.max_real_eig_at == whole.max_real_eig_at

@@ -121,3 +121,14 @@ def test_many_points_start_from_a_subset_optimum():
     assert coarse["points"] == 25 and coarse["used"] is True
     assert res.nit <= 6  # from the subset's optimum Newton is nearly quadratic at once
     assert rpv_design(64, method="reduced").start["coarse"] is None  # below COARSE_MIN_POINTS
+
+
+def test_batches_are_cut_to_fit_memory_and_do_not_change_the_answer():
+    import mecc_nlp.reduced as red
+
+    p = rpv_problem(points=9)
+    assert ReducedCost(p).chunk == 20_000  # the RPV: 160 p n^2 bytes a point, the option's 20,000 fit
+    big = red.HESSIAN_BATCH_BYTES // (red.HESSIAN_BYTES_PER_POINT * 6 * 40**2)
+    assert big == 349  # n = 40, p = 6: what 512 MiB holds
+    one = design(p, method="reduced", options={"chunk": 2})
+    assert one.success and one.fun == pytest.approx(rpv_design(9, method="reduced").fun, rel=1e-12)
