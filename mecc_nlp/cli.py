@@ -27,7 +27,7 @@ import numpy as np
 from . import design as run_design
 from . import reproduce
 from .analysis import Spec
-from .errors import MeccError, MeccWarning, ProblemError
+from .errors import MeccError, MeccWarning, OptionError, ProblemError
 from .lqr import nominal_lqr
 from .points import PointSet
 from .report import atomic_write, table, text_report
@@ -142,6 +142,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     d.add_argument("--blend", type=float, metavar="LAMBDA", help="the weight of the worst point in --objective blend")
     d.add_argument("--starts", type=int, default=1, help="solve from K starts (the default one and K-1 perturbed; NLP)")
+    d.add_argument(
+        "--ipopt",
+        action="append",
+        metavar="KEY=VALUE",
+        help="an Ipopt option for the final solve, e.g. max_iter=50 or max_cpu_time=60; repeatable (NLP)",
+    )
     _postcheck_args(d)
 
     c = add_parser("check", help="post-check a given gain over a scenario's envelope")
@@ -216,7 +222,10 @@ def _rule_args(p: argparse.ArgumentParser) -> None:
         choices=["uniform", "gauss", "sobol", "file"],
         help="design points: the paper's uniform grid (default), Gauss-Legendre, Sobol, or --points-file",
     )
-    p.add_argument("--points-file", help="CSV of design points in envelope coordinates, optional last column weight")
+    p.add_argument(
+        "--points-file",
+        help="CSV of design points in envelope coordinates, optional last column a relative weight (# comments)",
+    )
     p.add_argument("--density", help="operating-point density over the envelope: a scenario's name or module:function")
 
 
@@ -227,7 +236,8 @@ def _points_from_file(problem, path: str):
     try:
         data = np.atleast_2d(np.loadtxt(path, delimiter=",", comments="#", dtype=float))
     except (OSError, ValueError) as exc:
-        raise ProblemError(f"points file {path!r} could not be read as comma-separated numbers: {exc}") from None
+        hint = " (start a header line with #)" if isinstance(exc, ValueError) else ""
+        raise ProblemError(f"points file {path!r} could not be read as comma-separated numbers: {exc}{hint}") from None
     d = len(env.names)
     if data.shape[1] not in (d, d + 1):
         raise ProblemError(
@@ -235,7 +245,18 @@ def _points_from_file(problem, path: str):
             f"got {data.shape[1]}"
         )
     coords = data[:, :d]
-    weights = data[:, d] / data[:, d].sum() if data.shape[1] == d + 1 else None
+    weights = None
+    if data.shape[1] == d + 1:  # relative weights, normalised to sum to one
+        raw = data[:, d]
+        bad = np.flatnonzero(~np.isfinite(raw) | (raw < 0))
+        if bad.size:
+            raise ProblemError(
+                f"points file {path!r}: the weight of point {bad[0]} is {raw[bad[0]]:g}; "
+                "weights must be finite and >= 0"
+            )
+        if raw.sum() <= 0:
+            raise ProblemError(f"points file {path!r}: the weights sum to zero; give at least one positive weight")
+        weights = raw / raw.sum()
     w = np.asarray(env.to_w(coords), dtype=float)
     pts = PointSet(w, weights, coords, env.names, env.units, rule=f"file {path}")
     return problem._replace(points=pts, info={**problem.info, "rule": "file"})
@@ -287,6 +308,8 @@ def _design(args) -> int:
     options = {"grid": args.grid, "spec": _spec(args)}
     if args.starts != 1:
         options["starts"] = args.starts
+    if args.ipopt:
+        options["ipopt"] = _ipopt_options(args.ipopt)
     if args.objective != "mean" or args.blend is not None:
         options.update(objective=args.objective, blend=args.blend)
     if args.decay is not None or args.min_damping is not None:
@@ -300,6 +323,26 @@ def _design(args) -> int:
     else:
         res = run_design(problem, method=args.method, options=options)
     return _emit(res, notes, args.json)
+
+
+def _ipopt_options(pairs: list[str]) -> dict:
+    """``["max_iter=50", "mu_strategy=monotone"]`` -> ``{"max_iter": 50, "mu_strategy": "monotone"}``."""
+    out: dict = {}
+    for pair in pairs:
+        key, eq, text = pair.partition("=")
+        key, text = key.strip(), text.strip()
+        if not eq or not key or not text:
+            raise OptionError(f"--ipopt takes KEY=VALUE (e.g. max_iter=50); got {pair!r}")
+        value: int | float | str
+        try:
+            value = int(text)
+        except ValueError:
+            try:
+                value = float(text)
+            except ValueError:
+                value = text
+        out[key] = value
+    return out
 
 
 def _parse_gain(text: str, problem) -> np.ndarray:

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from types import ModuleType
 
-from .errors import OptionError, ScenarioError
+from .errors import OptionError, ScenarioError, did_you_mean
 
 
 class ScenarioImportError(ScenarioError):
@@ -49,7 +49,8 @@ def load(name: str) -> ModuleType:
     else:
         if name not in available():
             raise ScenarioError(
-                f"unknown scenario {name!r}; available: {', '.join(available())} (or give a path to a .py file)"
+                f"unknown scenario {name!r}{did_you_mean([name], available())}; available: "
+                f"{', '.join(available())} (or give a path to a .py file)"
             )
         try:
             module = importlib.import_module(f"mecc_nlp.scenarios.{name}")
@@ -70,6 +71,6 @@ def build(module: ModuleType, **options):
         name = getattr(module, "NAME", module.__name__)
         raise OptionError(
             f"scenario {name!r} does not take option{'s' if len(unknown) > 1 else ''} "
-            f"{', '.join(unknown)}; it takes: {', '.join(valid) or 'none'}"
+            f"{', '.join(unknown)}{did_you_mean(unknown, valid)}; it takes: {', '.join(valid) or 'none'}"
         )
     return module.problem(**options)

@@ -118,11 +118,14 @@ def test_user_start_from_a_result(method):
 
 
 def test_unknown_nlp_option_lists_valid_ones():
-    valid = "blend, decay, grid, ipopt, min_damping, objective, prox, spec, stage_tol, starts, verbose"
+    valid = "blend, decay, grid, ipopt, max_memory_mb, min_damping, objective, prox, spec, stage_tol, starts, verbose"
     with pytest.raises(OptionError, match=f"unknown option 'tol' for the NLP; valid options are: {valid}"):
         design(rpv_problem(points=4), method="nlp", options={"tol": 1e-6})
     valid = "chunk, grid, hessian, max_iter, spec, tol"
-    with pytest.raises(OptionError, match=f"unknown option 'gtol' for the reduced method; valid options are: {valid}"):
+    with pytest.raises(
+        OptionError,
+        match=f"unknown option 'gtol' for the reduced method \\(did you mean 'tol'\\?\\); valid options are: {valid}",
+    ):
         design(rpv_problem(points=4), method="reduced", options={"gtol": 1e-6})
 
 
