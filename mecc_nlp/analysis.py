@@ -398,7 +398,7 @@ def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: P
             w = w * np.asarray(env.density(coords), dtype=float).reshape(-1)
             w = w / w.sum()
         A, B, H = problem.plant.stack(np.asarray(env.to_w(coords), dtype=float))
-        per = lq_costs(A, B, H, C, problem.Q, problem.R, problem.X0)
+        per = lq_costs(A, B, H, C, problem.Q, problem.R, problem.X0, problem.cross)
         n_nodes += coords.shape[0]
         vals.append(float(w @ per) if np.isfinite(per[w > 0]).all() else np.inf)
     if pc is not None and pc.unstable_fraction > 0:

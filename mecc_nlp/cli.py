@@ -124,6 +124,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     d.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
     _rule_args(d)
+    _set_arg(d)
     d.add_argument(
         "--decay", type=float, metavar="ALPHA", help="constrain Re(eig) <= -ALPHA at every design point (NLP)"
     )
@@ -163,6 +164,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV)")
     c.add_argument("--q", choices=["printed", "psd"], help="Q as printed or nearest PSD (RPV)")
     c.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
+    _set_arg(c)
     _postcheck_args(c)
 
     r = add_parser("reproduce", help="regenerate the paper's Tables 1-3 (RPV) with figures")
@@ -195,6 +197,7 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--scheduler", help="a Dask scheduler's address (default: a local cluster of --jobs workers)")
     w.add_argument("--out", default="sweep", help="results folder (default ./sweep); rerun to resume")
     w.add_argument("--json", action="store_true", help="print the records as JSON (no progress bar)")
+    _set_arg(w)
     t = add_parser("response", help="closed-loop time responses at envelope points, for one or more gains")
     t.add_argument("scenario", help="a bundled scenario's short name or a path to a .py file")
     t.add_argument("--gain", action="append", required=True, help="'lqr', 'design', values or a JSON file; repeatable")
@@ -214,6 +217,27 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--out", help="write response.png and response.json to this folder")
     add_parser("scenarios", help="list the bundled scenarios")
     return ap
+
+
+def _set_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="a scenario option, e.g. model=WEC for compleib; repeatable",
+    )
+
+
+def _scenario_sets(args) -> dict:
+    """``--set model=AC15`` -> ``{"model": "AC15"}`` (values stay strings: the scenario parses them)."""
+    out: dict = {}
+    for pair in getattr(args, "set", None) or []:
+        key, eq, value = pair.partition("=")
+        key = key.strip().replace("-", "_")
+        if not eq or not key:
+            raise OptionError(f"--set takes KEY=VALUE (e.g. model=AC15); got {pair!r}")
+        out[key] = value.strip()
+    return out
 
 
 def _rule_args(p: argparse.ArgumentParser) -> None:
@@ -278,6 +302,10 @@ def _problem(args, module=None):
     module = load(args.scenario) if module is None else module
     names = ("points", "feedback", "atmosphere", "q", "rule", "density")
     options = {k: getattr(args, k) for k in names if getattr(args, k, None) is not None}
+    for key, value in _scenario_sets(args).items():
+        if key in options:
+            raise OptionError(f"--set {key}=... repeats the option --{key.replace('_', '-')}; give it once")
+        options[key] = value
     points_file = getattr(args, "points_file", None)
     if (options.get("rule") == "file") != (points_file is not None):
         raise ProblemError("--rule file and --points-file PATH go together")
@@ -416,6 +444,7 @@ def _sweep(args) -> int:
     load(args.scenario)  # a bad name or a broken file fails here, once, with its own message
     feedbacks = sweep.structures(args.states.split(","), [x for x in args.structures.split(";") if x.strip()])
     scen = {k: getattr(args, k) for k in ("points", "rule", "atmosphere") if getattr(args, k) is not None}
+    scen.update(_scenario_sets(args))
     records = sweep.sweep(
         args.scenario,
         feedbacks,

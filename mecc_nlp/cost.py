@@ -2,10 +2,13 @@
 
 For a gain C, at design point i with closed loop ``Ac_i = A_i - B_i C H_i``:
 
-    S_i Ac_i + Ac_i^T S_i + Q + H_i^T C^T R C H_i = 0        (eq. 7)
+    S_i Ac_i + Ac_i^T S_i + M_i(C) = 0                        (eq. 7)
     L_i Ac_i^T + Ac_i L_i + X0 = 0                            (eq. 14)
     J(C) = sum_i p_i Tr(S_i X0)                               (eq. 10, discrete)
-    dJ/dC = 2 sum_i p_i (R C H_i L_i H_i^T - B_i^T S_i L_i H_i^T)   (eq. 13)
+    dJ/dC = 2 sum_i p_i (E_i L_i H_i^T - B_i^T S_i L_i H_i^T)       (eq. 13)
+
+with the closed-loop weight ``M_i = Q + H_i^T C^T R C H_i - N C H_i - H_i^T C^T N^T``
+and ``E_i = R C H_i - N^T`` (the paper has no cross weight, N = 0: ``E_i = R C H_i``).
 
 The Lyapunov equations are solved by scipy's Bartels-Stewart solver. Nothing
 here uses CasADi: these functions are the gradient method's engine and the
@@ -19,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_continuous_lyapunov
 
-from .problem import Problem
+from .problem import Problem, gain_weight, loop_weight
 
 
 def closed_loop_eigenvalues(problem: Problem, C: np.ndarray) -> np.ndarray:
@@ -47,7 +50,7 @@ class CostEvaluation:
     gradient: np.ndarray | None  # (m, m'), full matrix (free and fixed entries)
 
 
-def lq_costs(A, B, H, C, Q, R, X0) -> np.ndarray:
+def lq_costs(A, B, H, C, Q, R, X0, N=None) -> np.ndarray:
     """Tr(S_i X0) at stacked plants (M x n x n, ...), inf where the closed loop is unstable.
 
     Batched (one eigendecomposition per point, :mod:`mecc_nlp.lyapunov`, which
@@ -63,8 +66,7 @@ def lq_costs(A, B, H, C, Q, R, X0) -> np.ndarray:
     out = np.full(A.shape[0], np.inf)
     idx = np.flatnonzero(stable)
     if idx.size:
-        CH = C @ H[idx]
-        M = Q + np.swapaxes(CH, 1, 2) @ R @ CH
+        M = loop_weight(Q, R, N, C @ H[idx])
         S = EigLyapunov(Ac[idx]).solve_transposed(M, symmetric=True)
         out[idx] = np.einsum("ijk,jk->i", S, X0)
     return out
@@ -92,11 +94,9 @@ def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: 
     per = np.full(N, np.inf)
     S = np.full((N, n, n), np.nan)
     L = np.full((N, n, n), np.nan) if gradient else None
-    RC = problem.R @ C
+    Mw = problem.closed_loop_weight(C)
     for i in np.flatnonzero(stable):
-        Hi = problem.H[i]
-        M = problem.Q + Hi.T @ C.T @ RC @ Hi
-        Si = solve_continuous_lyapunov(Ac[i].T, -M)
+        Si = solve_continuous_lyapunov(Ac[i].T, -Mw[i])
         S[i] = 0.5 * (Si + Si.T)
         per[i] = float(np.sum(S[i] * problem.X0))
         if gradient:
@@ -111,10 +111,11 @@ def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: 
     G = None
     if gradient and stable.all():
         G = np.zeros_like(C)
+        E = gain_weight(problem.R, problem.cross, C @ problem.H)
         for i in range(N):
             Hi, Bi = problem.H[i], problem.B[i]
             LH = L[i] @ Hi.T
-            G += w[i] * (RC @ Hi @ LH - Bi.T @ S[i] @ LH)
+            G += w[i] * (E[i] @ LH - Bi.T @ S[i] @ LH)
         G *= 2.0
     return CostEvaluation(cost, per, stable, absc, S, L, G)
 
@@ -122,17 +123,16 @@ def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: 
 def lyapunov_residuals(problem: Problem, C: np.ndarray, S: np.ndarray) -> np.ndarray:
     """Relative residual of eq. (7) for given S_i, per point.
 
-    ``|| S Ac + Ac^T S + Q + H^T C^T R C H ||_F / (2 ||S||_F ||Ac||_F + ||Q + H^T C^T R C H||_F)``,
+    ``|| S Ac + Ac^T S + M ||_F / (2 ||S||_F ||Ac||_F + ||M||_F)`` (M the closed-loop weight),
     a backward-error measure that is small (near machine precision) for a
     backward-stable solve whatever the scaling of the problem.
     """
     C = np.asarray(C, dtype=float)
     Ac = problem.closed_loop(C)
     out = np.empty(problem.n_points)
-    RC = problem.R @ C
+    Mw = problem.closed_loop_weight(C)
     for i in range(problem.n_points):
-        Hi = problem.H[i]
-        M = problem.Q + Hi.T @ C.T @ RC @ Hi
+        M = Mw[i]
         res = S[i] @ Ac[i] + Ac[i].T @ S[i] + M
         den = 2 * np.linalg.norm(S[i]) * np.linalg.norm(Ac[i]) + np.linalg.norm(M)
         out[i] = np.linalg.norm(res) / den if den > 0 else np.linalg.norm(res)

@@ -50,7 +50,7 @@ from .analysis import Spec, damping_ratios
 from .cost import evaluate
 from .errors import OptionError, check_options
 from .limits import check_nlp_memory
-from .problem import Problem
+from .problem import Problem, gain_weight, loop_weight
 from .result import Result, build_result, ipopt_status
 from .scaling import Scaling
 from .start import NoStabilizingStart, no_start_result, obtain_start
@@ -128,9 +128,19 @@ class _NLP:
     """The CasADi NLP for one problem structure (sizes, mask, N, region constraints)."""
 
     def __init__(
-        self, n: int, m: int, mp: int, mask: np.ndarray, N: int, ipopt: dict, region=(False, False), epigraph=False
+        self,
+        n: int,
+        m: int,
+        mp: int,
+        mask: np.ndarray,
+        N: int,
+        ipopt: dict,
+        region=(False, False),
+        epigraph=False,
+        cross=False,
     ):
         self.n, self.m, self.mp, self.N, self.mask = n, m, mp, N, mask
+        self.cross = bool(cross)  # a state-input cross weight (its n x m entries follow X0 in qrx)
         self.decay, self.damping = bool(region[0]), bool(region[1])
         self.epigraph = bool(epigraph)
         nf = int(mask.sum())
@@ -149,7 +159,8 @@ class _NLP:
         a = ca.SX.sym("a", n * n)
         b = ca.SX.sym("b", n * m)
         h = ca.SX.sym("h", mp * n)
-        qrx = ca.SX.sym("qrx", n * n + m * m + n * n)  # Q, R, X0 (scaled), column-major
+        nq = n * n + m * m + n * n + (n * m if self.cross else 0)
+        qrx = ca.SX.sym("qrx", nq)  # Q, R, X0 (and N), scaled, column-major
         sigma = ca.SX.sym("sigma")
         lev = ca.SX.sym("levels", 2)  # decay rate alpha, damping ratio zeta
         Cm = ca.SX.zeros(m, mp)
@@ -160,11 +171,14 @@ class _NLP:
         H = ca.reshape(h, mp, n)
         Q = ca.reshape(qrx[: n * n], n, n)
         R = ca.reshape(qrx[n * n : n * n + m * m], m, m)
-        X0 = ca.reshape(qrx[n * n + m * m :], n, n)
+        X0 = ca.reshape(qrx[n * n + m * m : 2 * n * n + m * m], n, n)
         S = _lower_product(l[:nt], n)
         Ac = A - ca.mtimes([B, Cm, H]) - sigma * ca.SX.eye(n)
         CH = ca.mtimes(Cm, H)
         Res = ca.mtimes(S, Ac) + ca.mtimes(Ac.T, S) + Q + ca.mtimes([CH.T, R, CH])
+        if self.cross:  # - N C H - H^T C^T N^T
+            NCH = ca.mtimes(ca.reshape(qrx[2 * n * n + m * m :], n, m), CH)
+            Res = Res - NCH - NCH.T
         res = [_upper(Res)]
         traces = []
         k0 = nt
@@ -195,7 +209,7 @@ class _NLP:
         pa = ca.MX.sym("A", n * n, N)
         pb = ca.MX.sym("B", n * m, N)
         ph = ca.MX.sym("H", mp * n, N)
-        pq = ca.MX.sym("QRX", n * n + m * m + n * n)
+        pq = ca.MX.sym("QRX", nq)
         pw = ca.MX.sym("w", N)
         ps = ca.MX.sym("sigma")
         pj = ca.MX.sym("J_ref")
@@ -246,12 +260,14 @@ class _NLP:
         return self._solvers[key]
 
     def params(
-        self, As, Bs, Hs, Qs, Rs, X0s, w, sigma, J_ref, rho=0.0, c_ref=None, levels=(0.0, 0.0), blend=0.0
+        self, As, Bs, Hs, Qs, Rs, X0s, w, sigma, J_ref, rho=0.0, c_ref=None, levels=(0.0, 0.0), blend=0.0, Ns=None
     ) -> np.ndarray:
         def cols(M):  # N x r x c -> (r*c) x N, each column a column-major vec
             return M.transpose(0, 2, 1).reshape(M.shape[0], -1).T
 
         qrx = np.concatenate([Qs.reshape(-1, order="F"), Rs.reshape(-1, order="F"), X0s.reshape(-1, order="F")])
+        if self.cross:
+            qrx = np.concatenate([qrx, Ns.reshape(-1, order="F")])
         return np.concatenate(
             [
                 cols(As).reshape(-1, order="F"),
@@ -314,6 +330,7 @@ class _Session:
         self.sc = Scaling.for_problem(problem)
         self.As, self.Bs, self.Hs = self.sc.plants(problem)
         self.Qs, self.Rs, self.X0s = self.sc.weights(problem)
+        self.Ns = self.sc.cross(problem)
         ip = dict(IPOPT_DEFAULTS)
         if opts["verbose"]:
             ip.update({"print_level": 5, "sb": "no"})
@@ -328,6 +345,7 @@ class _Session:
             ip,
             region=(levels[0] is not None, levels[1] is not None),
             epigraph=blend is not None,
+            cross=self.Ns is not None,
         )
 
     def start_point(self, C0: np.ndarray, sigma: float):
@@ -347,8 +365,7 @@ class _Session:
         Lam = np.empty_like(Ac)
         for i in range(Ac.shape[0]):
             Lam[i] = solve_continuous_lyapunov(Ac[i], -self.X0s)
-            CH = Cs @ self.Hs[i]
-            M = self.Qs + CH.T @ self.Rs @ CH
+            M = loop_weight(self.Qs, self.Rs, self.Ns, Cs @ self.Hs[i])
             S = solve_continuous_lyapunov(Ac[i].T, -M)
             S = 0.5 * (S + S.T)
             try:
@@ -401,7 +418,8 @@ class _Session:
         # gradient of Tr(Lam_i Res_i) in C, eq. (13)'s form with Lam_i for L_i
         Cs = self.sc.gain_to_scaled(C0)
         Ls_ = Ls0 @ np.swapaxes(Ls0, 1, 2)
-        G = 2.0 * (self.Rs @ Cs @ self.Hs - np.swapaxes(self.Bs, 1, 2) @ Ls_) @ Lam @ np.swapaxes(self.Hs, 1, 2)
+        E = gain_weight(self.Rs, self.Ns, Cs @ self.Hs)
+        G = 2.0 * (E - np.swapaxes(self.Bs, 1, 2) @ Ls_) @ Lam @ np.swapaxes(self.Hs, 1, 2)
         lam_g0 = self.nlp.lam_g(Lam, -G[:, p.mask])
         params = self.nlp.params(
             self.As,
@@ -417,6 +435,7 @@ class _Session:
             cs0 if c_ref is None else c_ref,
             tuple(0.0 if v is None else float(v) for v in self.levels),
             0.0 if self.blend is None else self.blend,
+            self.Ns,
         )
         t0 = 1.01 * at_start.per_point.max() / J_ref
         x0 = self.nlp.x0(cs0, Ls0, self.certificate_start(C0, sigma), t0)

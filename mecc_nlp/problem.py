@@ -38,6 +38,8 @@ from .points import PointSet
 #: to three or four significant digits lands inside this band, a genuinely
 #: indefinite weight does not.
 Q_ROUNDING_TOL = 1e-3
+#: X0's eigenvalues below this fraction of its largest count as zero (a singular X0 is warned about).
+SINGULAR_TOL = 1e-12
 #: Relative asymmetry accepted (and removed) in Q, R and X0.
 SYMMETRY_TOL = 1e-9
 
@@ -294,6 +296,22 @@ def nearest_psd(M: np.ndarray) -> np.ndarray:
     return 0.5 * (out + out.T)
 
 
+def loop_weight(Q, R, N, CH) -> np.ndarray:
+    """``Q + (CH)'R CH - N CH - (N CH)'`` for CH of shape (..., m, n); N (n x m) may be None."""
+    CHt = np.swapaxes(CH, -1, -2)
+    M = Q + CHt @ R @ CH
+    if N is not None:
+        NCH = N @ CH
+        M = M - NCH - np.swapaxes(NCH, -1, -2)
+    return M
+
+
+def gain_weight(R, N, CH) -> np.ndarray:
+    """``R C H - N'`` (..., m x n): the factor of the closed-loop weight's derivative in C (eq. 13's R C H)."""
+    E = R @ CH
+    return E if N is None else E - N.T
+
+
 def _symmetric(name: str, M: np.ndarray) -> np.ndarray:
     scale = max(np.abs(M).max(), np.finfo(float).tiny)
     asym = np.abs(M - M.T)
@@ -353,6 +371,11 @@ class Problem:
         The region in physical coordinates the design must work over; every
         design is post-checked on a dense grid of it (:mod:`mecc_nlp.analysis`).
         Design points given in the same coordinates must lie inside it.
+    cross : array_like, optional
+        The state-input cross weight N (n x m) of the cost
+        ``x'Q x + 2 x'N u + u'R u`` (MATLAB's ``lqr(A, B, Q, R, N)``); the
+        joint weight ``[[Q, N], [N', R]]`` must be positive semidefinite.
+        Default: none. The H2 form sets it (:func:`mecc_nlp.h2.h2_problem`).
     """
 
     plant: Plant
@@ -371,6 +394,7 @@ class Problem:
     name: str = "problem"
     info: dict = field(default_factory=dict)
     envelope: Envelope | None = None
+    cross: Any = None
     # derived, set in __post_init__
     A: np.ndarray = field(init=False, repr=False)
     B: np.ndarray = field(init=False, repr=False)
@@ -418,13 +442,29 @@ class Problem:
             raise ProblemError(
                 f"R must be positive definite; its smallest eigenvalue is {np.linalg.eigvalsh(R)[0]:.6g}"
             ) from None
-        try:
-            np.linalg.cholesky(X0)
-        except np.linalg.LinAlgError:
+        lam_x = np.linalg.eigvalsh(X0)
+        if not lam_x[-1] > 0 or lam_x[0] < -Q_ROUNDING_TOL * lam_x[-1]:
             raise ProblemError(
-                f"X0 must be positive definite; its smallest eigenvalue is {np.linalg.eigvalsh(X0)[0]:.6g} "
+                f"X0 must be positive semidefinite and non-zero; its smallest eigenvalue is {lam_x[0]:.6g} "
                 f"(use the identity when nothing is known about the initial state)"
-            ) from None
+            )
+        if lam_x[0] <= SINGULAR_TOL * lam_x[-1]:
+            rank = int((lam_x > SINGULAR_TOL * lam_x[-1]).sum())
+            warnings.warn(
+                f"X0 is singular (rank {rank} of {n}, as X0 = B1 B1' with fewer disturbances than states): "
+                "the modes it does not excite do not enter the cost, so the optimal gain may not be unique; "
+                "stability is still required at every design point",
+                MeccWarning,
+                stacklevel=3,
+            )
+            X0 = nearest_psd(X0)
+        cross = None
+        if self.cross is not None:
+            cross = _matrix("cross", self.cross)
+            if cross.shape != (n, m):
+                raise DimensionError(f"cross (N) must be {n}x{m} (n x m); got {_shape(cross)}")
+            if not np.any(cross):
+                cross = None
 
         repair = "keep" if self.q_repair is None else self.q_repair
         if repair not in Q_REPAIRS:
@@ -449,6 +489,19 @@ class Problem:
                     MeccWarning,
                     stacklevel=3,
                 )
+        if cross is not None:
+            # every closed-loop weight Q - N C H - H'C'N' + H'C'R C H is PSD iff the joint weight is
+            schur = Q - cross @ np.linalg.solve(R, cross.T)
+            lam_s = np.linalg.eigvalsh(0.5 * (schur + schur.T))
+            top_j = max(abs(lam[-1]), float(np.abs(np.linalg.eigvalsh(R)).max()), np.finfo(float).tiny)
+            if lam_s[0] < -Q_ROUNDING_TOL * top_j:
+                raise ProblemError(
+                    "the joint weight [[Q, N], [N', R]] must be positive semidefinite; Q - N R^-1 N' has "
+                    f"smallest eigenvalue {lam_s[0]:.6g} (threshold {Q_ROUNDING_TOL:g} x {top_j:.6g})"
+                )
+            put("cross", _readonly(cross))
+        else:
+            put("cross", None)
         put("Q", _readonly(Q))
         put("R", _readonly(R))
         put("X0", _readonly(X0))
@@ -570,6 +623,11 @@ class Problem:
             )
         return C
 
+    def closed_loop_weight(self, C: Any) -> np.ndarray:
+        """The state weight of the closed loop at every design point (N x n x n):
+        ``Q + H'C'R C H - N C H - H'C'N'`` (N the cross weight, if any)."""
+        return loop_weight(self.Q, self.R, self.cross, np.asarray(C, dtype=float) @ self.H)
+
     def closed_loop(self, C: Any) -> np.ndarray:
         """Closed-loop matrices ``A_i - B_i C H_i`` at every design point (N x n x n)."""
         C = np.asarray(C, dtype=float)
@@ -603,5 +661,6 @@ class Problem:
             "mask": self.mask.astype(int).tolist(),
             "q_repair": self.q_repair,
             "q_min_eig": self.q_min_eig,
+            "cross_weight": self.cross is not None,
             **self.info,
         }

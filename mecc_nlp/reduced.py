@@ -36,7 +36,7 @@ import numpy as np
 from .errors import OptionError, plain_options
 from .lyapunov import EigLyapunov
 from .points import PointSet
-from .problem import Problem
+from .problem import Problem, gain_weight, loop_weight
 from .result import Result, build_result
 from .scaling import Scaling
 from .start import NoStabilizingStart, no_start_result, obtain_start
@@ -91,6 +91,7 @@ class ReducedCost:
         self.sc = Scaling.for_problem(problem)
         self.A, self.B, self.H = self.sc.plants(problem)
         self.Q, self.R, self.X0 = self.sc.weights(problem)
+        self.N = self.sc.cross(problem)
         self.w = problem.weights
         self.free = np.argwhere(problem.mask)  # (p, 2): input, output of each free entry
         per_point = HESSIAN_BYTES_PER_POINT * max(self.n_free, 1) * problem.n_states**2
@@ -146,8 +147,9 @@ class ReducedCost:
             E = EigLyapunov(Ac)
             if not (E.lam.real.max() < 0):
                 return None
-            RCH = self.R @ Cs @ H  # (M, m, n)
-            M0 = self.Q + np.swapaxes(RCH, 1, 2) @ Cs @ H  # Q + H^T C^T R C H
+            CH = Cs @ H
+            RCH = gain_weight(self.R, self.N, CH)  # R C H - N^T, (M, m, n)
+            M0 = loop_weight(self.Q, self.R, self.N, CH)  # Q + H^T C^T R C H - N C H - H^T C^T N^T
             S = E.solve_transposed(M0, symmetric=True)
             J = float(w @ np.einsum("ijk,jk->i", S, self.X0))
             if sl.start == 0:
@@ -156,7 +158,7 @@ class ReducedCost:
         if order == 0:
             return (J,)
         L = E.solve(self.X0, symmetric=True)
-        Err = RCH - np.swapaxes(B, 1, 2) @ S  # R C H - B^T S, (M, m, n)
+        Err = RCH - np.swapaxes(B, 1, 2) @ S  # R C H - N^T - B^T S, (M, m, n)
         LHt = L @ np.swapaxes(H, 1, 2)  # (M, n, m')
         G = 2.0 * np.einsum("i,iab->ab", w, Err @ LHt)
         a, b = self.free[:, 0], self.free[:, 1]
@@ -167,7 +169,7 @@ class ReducedCost:
         Bk = np.moveaxis(B[:, :, a], 2, 0)  # (p, M, n)
         Hk = np.moveaxis(H[:, b, :], 1, 0)  # (p, M, n)
         dA = -Bk[..., :, None] * Hk[..., None, :]  # (p, M, n, n)
-        RCHa = np.moveaxis(RCH[:, a, :], 1, 0)  # (p, M, n): (R C H)[a, :]
+        RCHa = np.moveaxis(RCH[:, a, :], 1, 0)  # (p, M, n): (R C H - N^T)[a, :]
         R_ab = self.R[:, a].T  # (p, m): R[:, a] as rows
         out = Hk[..., :, None] * RCHa[..., None, :]
         dM = out + np.swapaxes(out, -1, -2)

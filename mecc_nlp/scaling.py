@@ -11,7 +11,7 @@ chosen so that Q and R have unit diagonals (``Tx = diag(Q)^-1/2``,
 (``Ty = diag`` of the row norms of ``H Tx``). Then
 
     As = Tx^-1 A Tx,  Bs = Tx^-1 B Tu,  Hs = Ty^-1 H Tx,
-    Qs = Tx Q Tx,     Rs = Tu R Tu,     X0s = Tx^-1 X0 Tx^-1,
+    Qs = Tx Q Tx,     Rs = Tu R Tu,     X0s = Tx^-1 X0 Tx^-1,   Ns = Tx N Tu,
     Cs = Tu^-1 C Ty,  Ss = Tx S Tx,     Ls = Tx^-1 L Tx^-1,
 
 and every cost ``Tr(S X0) = Tr(Ss X0s)`` is unchanged. The structural zeros of
@@ -72,6 +72,12 @@ class Scaling:
         Rs = problem.R * np.outer(tu, tu)
         X0s = problem.X0 / np.outer(tx, tx)
         return Qs, Rs, X0s
+
+    def cross(self, problem: Problem) -> np.ndarray | None:
+        """The scaled cross weight ``Ns = Tx N Tu`` (None without one)."""
+        if problem.cross is None:
+            return None
+        return problem.cross * np.outer(self.tx, self.tu)
 
     # -------------------------------------------------------------- gains
     def gain_to_scaled(self, C: np.ndarray) -> np.ndarray:

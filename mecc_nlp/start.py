@@ -71,7 +71,7 @@ def candidates(problem: Problem, stage: StageSolver | None = None) -> list[tuple
     k = problem.points.w.shape[1]
 
     def lqr_at(A, B, H):
-        K = lqr_gain(A, B, problem.Q, problem.R)
+        K = lqr_gain(A, B, problem.Q, problem.R, problem.cross)
         C = K @ np.linalg.pinv(H)
         C[~problem.mask] = 0.0
         return C
@@ -122,7 +122,7 @@ def find_start(problem: Problem, stage: StageSolver) -> tuple[np.ndarray, dict]:
     for name, C in cands:
         absc = spectral_abscissa(problem, C)
         if absc.max() < 0:  # batched solves: only the ranking of the candidates matters here
-            per = lq_costs(problem.A, problem.B, problem.H, C, problem.Q, problem.R, problem.X0)
+            per = lq_costs(problem.A, problem.B, problem.H, C, problem.Q, problem.R, problem.X0, problem.cross)
             cost = float(problem.weights @ per)
             if best is None or cost < best[2]:
                 best = (name, C, cost)

@@ -50,7 +50,14 @@ CATALOGUE = [
     ("Q indefinite by rounding (warning)", ["test_problem::test_Q_indefinite_by_rounding_warns_and_is_kept"]),
     ("an unknown Q repair", ["test_problem::test_unknown_q_repair"]),
     ("R not positive definite", ["test_problem::test_R_not_positive_definite"]),
-    ("X0 not positive definite", ["test_problem::test_X0_not_positive_definite"]),
+    (
+        "X0 indefinite (error) or singular (warning)",
+        ["test_problem::test_X0_indefinite_is_an_error_and_singular_a_warning"],
+    ),  # fmt: skip
+    (
+        "a cross weight of the wrong shape or joint weight indefinite",
+        ["test_problem::test_cross_weight_shape_and_joint_definiteness"],
+    ),  # fmt: skip
     ("a gain mask of the wrong shape", ["test_problem::test_mask_wrong_shape"]),
     ("an empty gain mask", ["test_problem::test_empty_mask"]),
     ("a gain mask that is not boolean", ["test_problem::test_mask_not_boolean"]),
@@ -123,7 +130,21 @@ CATALOGUE = [
         "a scenario file that fails to import (its traceback)",
         ["test_cli::test_scenario_file_that_fails_shows_its_own_traceback"],
     ),  # fmt: skip
-    ("an option the scenario does not take", ["test_cli::test_option_the_scenario_does_not_take_is_an_error"]),
+    (
+        "an option the scenario does not take",
+        [
+            "test_cli::test_option_the_scenario_does_not_take_is_an_error",
+            "cli:set an option the scenario lacks",
+            "cli:set repeating an option",
+        ],
+    ),  # fmt: skip
+    (
+        "a COMPleib model the method cannot treat (D11, D21, discrete, singular R)",
+        [
+            "test_h2::test_compleib_models_the_method_cannot_treat_are_refused_with_the_reason",
+            "test_h2::test_h2_problem_input_errors",
+        ],
+    ),  # fmt: skip
     ("a user start that is not stabilizing", ["test_result::test_non_stabilizing_user_start"]),
     ("a user start of the wrong shape or structure", ["test_result::test_user_start_wrong_shape_and_structure"]),
     ("a gain on the command line of the wrong shape", ["test_cli::test_check_a_given_gain_and_a_gain_file"]),
@@ -190,6 +211,8 @@ CLI_CASES = [
         "unknown option 'ipopt' for the reduced method",
     ),
     ("rule file alone", ["--rule", "file"], "--rule file and --points-file PATH go together"),
+    ("set an option the scenario lacks", ["--set", "modle=AC15"], "does not take option modle; it takes: points"),
+    ("set repeating an option", ["--set", "points=9"], "--set points=... repeats the option --points; give it once"),
     (
         "points file header",
         lambda d: ["--rule", "file", "--points-file", _csv(d, "h.csv", "airspeed,altitude\n300,25000\n")],

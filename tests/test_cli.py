@@ -56,7 +56,7 @@ def test_isa_atmosphere_is_named_in_the_result(capsys):
     [
         (["design", "rpv_lateral", "--feedback", "v,x"], "unknown state 'x' in feedback; the states are: v, p, r"),
         (["design", "rpv_lateral", "--points", "10"], "perfect square"),
-        (["design", "no_such_scenario"], "unknown scenario 'no_such_scenario'; available: rpv_lateral"),
+        (["design", "no_such_scenario"], "unknown scenario 'no_such_scenario'; available: compleib, rpv_lateral"),
         (["design", "missing_file.py"], "does not exist"),
     ],
 )

@@ -237,9 +237,28 @@ def test_R_not_positive_definite():
         make(R=np.zeros((1, 1)))
 
 
-def test_X0_not_positive_definite():
-    with pytest.raises(ProblemError, match="X0 must be positive definite; its smallest eigenvalue is -1"):
+def test_X0_indefinite_is_an_error_and_singular_a_warning():
+    msg = "X0 must be positive semidefinite and non-zero; its smallest eigenvalue is -1"
+    with pytest.raises(ProblemError, match=msg):
         make(X0=np.diag([1.0, -1.0]))
+    with pytest.raises(ProblemError, match="X0 must be positive semidefinite and non-zero"):
+        make(X0=np.zeros((2, 2)))
+    with pytest.warns(MeccWarning, match=r"X0 is singular \(rank 1 of 2, as X0 = B1 B1' with fewer disturbances"):
+        p = make(X0=np.outer([1.0, 0.5], [1.0, 0.5]))
+    assert np.linalg.matrix_rank(p.X0) == 1
+
+
+def test_cross_weight_shape_and_joint_definiteness():
+    with pytest.raises(DimensionError, match=re.escape("cross (N) must be 2x1 (n x m); got 1x2")):
+        make(cross=np.ones((1, 2)))
+    with pytest.raises(ProblemError, match=r"the joint weight \[\[Q, N\], \[N', R\]\] must be positive semidefinite"):
+        make(cross=np.array([[2.0], [0.0]]))  # Q - N R^-1 N' = diag(-3, 1)
+    assert make(cross=np.zeros((2, 1))).cross is None  # a zero cross weight is none
+    p = make(cross=np.array([[0.5], [0.0]]))
+    C = np.array([[0.3, -0.2]])
+    CH = C @ p.H[0]
+    M = p.Q + CH.T @ p.R @ CH - p.cross @ CH - CH.T @ p.cross.T
+    assert_allclose(p.closed_loop_weight(C)[0], M)
 
 
 # ------------------------------------------------------------------ mask

@@ -1,0 +1,160 @@
+"""The H2 form: a plant with disturbance and performance channels as an expected-cost problem.
+
+For the plant (COMPleib's notation)
+
+    x' = A x + B1 w + B u,    z = C1 x + D11 w + D12 u,    y = C x + D21 w,
+
+and the static gain u = -K y, the closed loop from w to z is
+``(A - B K C, B1, C1 - D12 K C, D11 - D12 K D21)``. With D11 = 0 and D21 = 0 its
+squared H2 norm is ``Tr(S B1 B1')`` with S the observability Gramian of
+``(A - B K C, C1 - D12 K C)``, i.e. the LQ cost of the paper with
+
+    Q = C1'C1,   R = D12'D12,   N = C1'D12 (the cross weight),   X0 = B1 B1',
+
+so the expected cost over the design points is the mean squared H2 norm.
+
+Not treated, refused with the reason: D11 != 0 (the closed loop has the
+feedthrough D11 from w to z, so its H2 norm is infinite for every gain) and
+D21 != 0 (the disturbance reaches u through the measurement, the closed loop's
+input matrix ``B1 - B K D21`` depends on the gain, and X0 = B1 B1' is no longer
+fixed; the paper's cost, eq. 10, has a fixed X0).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.linalg import solve_continuous_lyapunov
+
+from .errors import DimensionError, ProblemError
+from .points import PointSet
+from .problem import Plant, Problem
+
+
+def _mat(name: str, M: Any) -> np.ndarray:
+    M = np.atleast_2d(np.asarray(M, dtype=float))
+    if M.ndim != 2:
+        raise DimensionError(f"{name} must be a matrix; got an array of shape {M.shape}")
+    return M
+
+
+def _zero_or_refuse(name: str, M: Any, rows: int, cols: int, why: str) -> None:
+    if M is None:
+        return
+    M = np.asarray(M, dtype=float)
+    if M.size == 0:
+        return
+    M = np.atleast_2d(M)
+    if M.shape != (rows, cols):
+        raise DimensionError(f"{name} must be {rows}x{cols}; got {M.shape[0]}x{M.shape[1]}")
+    if np.any(M != 0):
+        raise ProblemError(f"{name} != 0 (largest |{name}| = {np.abs(M).max():.3g}): {why}")
+
+
+def h2_weights(B1: Any, C1: Any, D12: Any, *, D11: Any = None, D21: Any = None, ny: int | None = None) -> dict:
+    """``Q = C1'C1, R = D12'D12, cross = C1'D12, X0 = B1 B1'`` after checking D11 = D21 = 0."""
+    B1, C1, D12 = _mat("B1", B1), _mat("C1", C1), _mat("D12", D12)
+    n, nw = B1.shape
+    nz = C1.shape[0]
+    if C1.shape[1] != n:
+        raise DimensionError(f"C1 must be {nz}x{n} (nz x n, like B1's n = {n} rows); got {C1.shape[0]}x{C1.shape[1]}")
+    if D12.shape[0] != nz:
+        raise DimensionError(f"D12 must have nz = {nz} rows (like C1); got {D12.shape[0]}x{D12.shape[1]}")
+    m = D12.shape[1]
+    _zero_or_refuse(
+        "D11",
+        D11,
+        nz,
+        nw,
+        "the closed loop then feeds w straight through to z, so its H2 norm is infinite for "
+        "every gain; the H2 design needs D11 = 0",
+    )
+    if ny is not None:
+        _zero_or_refuse(
+            "D21",
+            D21,
+            ny,
+            nw,
+            "the disturbance then reaches u through the measurement, the closed loop's input "
+            "matrix B1 - B K D21 depends on the gain and X0 = B1 B1' is not fixed; mecc_nlp's expected cost "
+            "(the paper's eq. 10) needs D21 = 0",
+        )
+    R = D12.T @ D12
+    rank = np.linalg.matrix_rank(R)
+    if rank < m:
+        raise ProblemError(
+            f"R = D12'D12 is singular (rank {rank} of {m} inputs): some input combination is not weighted in z, "
+            "so the H2 problem is singular; add a weight on every input to C1/D12"
+        )
+    return {"Q": C1.T @ C1, "R": R, "cross": C1.T @ D12, "X0": B1 @ B1.T}
+
+
+def h2_problem(
+    A: Any,
+    B1: Any,
+    B: Any,
+    C1: Any,
+    C: Any,
+    D12: Any,
+    *,
+    D11: Any = None,
+    D21: Any = None,
+    points: PointSet | None = None,
+    weights: Any = None,
+    mask: Any = None,
+    name: str = "h2",
+    **kwargs: Any,
+) -> Problem:
+    """The mean squared H2 norm over design points, as a :class:`Problem`.
+
+    ``A``, ``B`` and ``C`` are each a matrix (the same at every point), a
+    sequence of matrices (one per model: a multi-model problem whose points
+    are numbered 0..K-1, equal weights unless ``weights`` is given), or,
+    with ``points``, anything :class:`Plant` takes (an :class:`Affine`, a
+    callable of w). ``B1``, ``C1``, ``D11``, ``D12`` and ``D21`` are constant.
+    Other keyword arguments go to :class:`Problem`.
+    """
+    parts = {"A": A, "B": B, "C": C}
+    counts = {k: len(v) for k, v in parts.items() if isinstance(v, (list, tuple)) or np.ndim(v) == 3}
+    if counts:
+        if points is not None:
+            raise ProblemError("give either per-model matrices (sequences) or points, not both")
+        sizes = set(counts.values())
+        if len(sizes) > 1:
+            raise DimensionError(f"the per-model sequences must have the same length; got {counts}")
+        K = sizes.pop()
+        if K == 0:
+            raise ProblemError("the per-model sequences are empty: give at least one model")
+        stacks = {k: [_mat(f"{k} of model {i}", M) for i, M in enumerate(v)] for k, v in parts.items() if k in counts}
+
+        def pick(k: str):
+            if k not in stacks:
+                M = _mat(k, parts[k])
+                return M
+            return lambda w, k=k: stacks[k][int(round(float(w[0])))]
+
+        plant = Plant(pick("A"), pick("B"), pick("C"))
+        points = PointSet(np.arange(K, dtype=float), weights, coord_names=("model",), rule="models")
+    else:
+        plant = Plant(parts["A"], parts["B"], parts["C"])
+        if points is None:
+            points = PointSet(np.zeros((1, 1)), weights, coord_names=("model",), rule="single model")
+    Hs = plant.stack(points.w)[2]
+    wts = h2_weights(B1, C1, D12, D11=D11, D21=D21, ny=Hs.shape[1])
+    info = dict(kwargs.pop("info", {}), cost="mean squared H2 norm")
+    return Problem(plant, wts["Q"], wts["R"], wts["X0"], points, mask=mask, cross=wts["cross"], name=name,
+                   info=info, **kwargs)  # fmt: skip
+
+
+def h2_norm_squared(A, B1, B, C1, C, D12, K) -> float:
+    """``||T_zw||_2^2`` of the loop closed by ``u = -K y`` (D11 = D21 = 0), by scipy, independently of
+    the design code: the controllability Gramian P of ``(A - B K C, B1)`` and ``Tr(Cz P Cz')`` with
+    ``Cz = C1 - D12 K C``; inf if the loop is unstable."""
+    A, B1, B, C1, C, D12, K = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B1, B, C1, C, D12, K))
+    Acl = A - B @ K @ C
+    if np.linalg.eigvals(Acl).real.max() >= 0:
+        return float("inf")
+    P = solve_continuous_lyapunov(Acl, -B1 @ B1.T)
+    Cz = C1 - D12 @ K @ C
+    return float(np.trace(Cz @ P @ Cz.T))

@@ -1,0 +1,173 @@
+"""COMPleib: benchmark plants from outside this project, as H2 design problems.
+
+F. Leibfritz, "COMPleib: COnstrained Matrix-optimization Problem library - a
+collection of test examples for nonlinear semidefinite programs, control
+system design and related problems", Tech. report, Univ. Trier, 2004; version
+1.1 (09.03.2005). The 60 problems in ``data/compleib_v1_1_subset.json`` were
+transcribed from ``COMPleib.m`` (its ``_meta`` names the source repository,
+commit and the file's SHA-256); they are data, kept as transcribed.
+
+Each model is ``x' = A x + B1 w + B u, z = C1 x + D11 w + D12 u,
+y = C x + D21 w`` and is designed for the H2 norm of the closed loop
+(:mod:`mecc_nlp.h2`: ``Q = C1'C1, R = D12'D12, N = C1'D12, X0 = B1 B1'``).
+COMPleib writes the feedback ``u = +K y``; mecc_nlp's gain is ``C = -K``
+(:func:`compleib_gain` converts).
+
+Several models at once (``model="WEC1,WEC2,WEC3"``: the wind-energy converter
+at three operating points, which share every matrix except A) are a
+multi-model problem: one gain for the mean squared H2 norm of the three.
+
+Refused with the reason: the discrete-time models (AC5, REA4, DIS5),
+non-zero D11 or D21, singular D12'D12 (see :func:`status`).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from mecc_nlp.errors import ProblemError, ScenarioError, did_you_mean
+from mecc_nlp.h2 import h2_problem, h2_weights
+from mecc_nlp.problem import Problem
+
+NAME = "compleib"
+DATA = Path(__file__).with_name("data") / "compleib_v1_1_subset.json"
+#: The multi-model sets the library suggests (every matrix but A shared).
+SETS = {"WEC": ("WEC1", "WEC2", "WEC3")}
+
+
+@functools.cache
+def _library() -> dict:
+    with open(DATA) as f:
+        return json.load(f)
+
+
+def meta() -> dict:
+    """The data's source note (repository, commit, SHA-256, conventions)."""
+    return dict(_library()["_meta"])
+
+
+def names() -> list[str]:
+    """Every model in the bundled data, in COMPleib's order."""
+    return list(_library()["_meta"]["problems"])
+
+
+def model(name: str) -> dict:
+    """One model's matrices as numpy arrays (empty blocks as n x 0 or 0 x n arrays)."""
+    lib = _library()
+    if name not in lib or name == "_meta":
+        raise ScenarioError(
+            f"unknown COMPleib model {name!r}{did_you_mean([name], names())}; the bundled ones are: "
+            f"{', '.join(names())}"
+        )
+    P = lib[name]
+    d = P["dims"]
+    shapes = {
+        "A": (d["nx"], d["nx"]),
+        "B1": (d["nx"], d["nw"]),
+        "B": (d["nx"], d["nu"]),
+        "C1": (d["nz"], d["nx"]),
+        "C": (d["ny"], d["nx"]),
+        "D11": (d["nz"], d["nw"]),
+        "D12": (d["nz"], d["nu"]),
+        "D21": (d["ny"], d["nw"]),
+    }
+    out = {k: np.asarray(P[k], dtype=float).reshape(shape) for k, shape in shapes.items()}
+    out["time_domain"] = P["time_domain"]
+    out["dims"] = dict(d)
+    return out
+
+
+def status(name: str) -> str:
+    """``"ok"`` if mecc_nlp can design ``name`` (a model or a comma-separated set), else the reason."""
+    try:
+        problem(model=name)
+    except (ProblemError, ScenarioError) as exc:
+        return str(exc)
+    return "ok"
+
+
+def _members(spec: str | Sequence[str]) -> list[str]:
+    if isinstance(spec, str):
+        spec = SETS.get(spec.strip().upper(), [s.strip() for s in spec.split(",") if s.strip()])
+    members = list(spec)
+    if not members:
+        raise ScenarioError("model names no COMPleib model; give one (e.g. AC15) or several separated by commas")
+    return members
+
+
+def problem(*, model: str | Sequence[str] = "AC15", feedback: str | Sequence[str] | None = None) -> Problem:
+    """The H2 design problem of one COMPleib model or of a multi-model set.
+
+    Parameters
+    ----------
+    model : str or sequence of str
+        A model name (``"AC15"``), several separated by commas
+        (``"WEC1,WEC2,WEC3"``) or ``"WEC"``; several must share every
+        matrix except A (they are the design points, equally weighted).
+    feedback : str or sequence of str, optional
+        The measured outputs fed back (``"y1,y3"``); default all.
+    """
+    members = _members(model)
+    mats = [globals()["model"](name) for name in members]
+    first = mats[0]
+    for name, M in zip(members, mats):
+        if M["time_domain"] != "continuous":
+            raise ProblemError(
+                f"COMPleib model {name} is a discrete-time model ({M['time_domain']}); its continuous-time "
+                "H2 design does not apply"
+            )
+    for name, M in zip(members[1:], mats[1:]):
+        for k in ("B1", "B", "C1", "C", "D11", "D12", "D21"):
+            if M[k].shape != first[k].shape or not np.array_equal(M[k], first[k]):
+                raise ProblemError(
+                    f"COMPleib models {members[0]} and {name} differ in {k}: a multi-model set must share every "
+                    "matrix except A"
+                )
+    label = ",".join(members)
+    try:
+        h2_weights(first["B1"], first["C1"], first["D12"], D11=first["D11"], D21=first["D21"], ny=first["C"].shape[0])
+    except ProblemError as exc:
+        raise ProblemError(f"COMPleib model {label}: {exc}") from None
+    d = first["dims"]
+    outputs = [f"y{i + 1}" for i in range(d["ny"])]
+    mask = None
+    if feedback is not None:
+        chosen = [s.strip() for s in feedback.split(",")] if isinstance(feedback, str) else list(feedback)
+        chosen = [s for s in chosen if s]
+        if not chosen:
+            raise ProblemError(f"feedback names no output; give some of: {', '.join(outputs)}")
+        unknown = [s for s in chosen if s not in outputs]
+        if unknown:
+            raise ProblemError(
+                f"unknown output {unknown[0]!r} in feedback{did_you_mean(unknown, outputs)}; the outputs are: "
+                f"{', '.join(outputs)}"
+            )
+        mask = np.zeros((d["nu"], d["ny"]), dtype=bool)
+        mask[:, [outputs.index(s) for s in chosen]] = True
+    As = [M["A"] for M in mats]
+    return h2_problem(
+        As if len(mats) > 1 else As[0],
+        first["B1"],
+        first["B"],
+        first["C1"],
+        first["C"],
+        first["D12"],
+        D11=first["D11"],
+        D21=first["D21"],
+        mask=mask,
+        name=f"COMPleib {label}",
+        state_names=[f"x{i + 1}" for i in range(d["nx"])],
+        input_names=[f"u{i + 1}" for i in range(d["nu"])],
+        output_names=outputs,
+        info={"scenario": NAME, "model": label, **({"feedback": ",".join(chosen)} if mask is not None else {})},
+    )
+
+
+def compleib_gain(C: np.ndarray) -> np.ndarray:
+    """COMPleib's ``K`` (u = +K y) of mecc_nlp's gain ``C`` (u = -C y)."""
+    return -np.asarray(C, dtype=float)

@@ -1,0 +1,182 @@
+"""The cross weight, the H2 form, and COMPleib's plants (issue 9, items 1 and 2)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.linalg import solve_continuous_are
+
+from mecc_nlp import MeccWarning, ProblemError, ScenarioError, design
+from mecc_nlp.cost import evaluate
+from mecc_nlp.h2 import h2_norm_squared, h2_problem
+from mecc_nlp.scenarios import compleib
+
+METHODS = ("reduced", "nlp", "gradient")
+
+
+def cl_problem(model, **kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeccWarning)  # singular X0 = B1 B1' is expected here
+        return compleib.problem(model=model, **kw)
+
+
+def random_h2(seed: int, n=4, m=2, ny=3, nw=2):
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((n, n)) - 2.5 * np.eye(n)
+    B, C = rng.standard_normal((n, m)), rng.standard_normal((ny, n))
+    B1 = rng.standard_normal((n, nw))
+    C1 = np.vstack([rng.standard_normal((n, n)), np.zeros((m, n))])
+    D12 = np.vstack([0.5 * rng.standard_normal((n, m)), np.eye(m)])  # C1'D12 != 0: a cross weight
+    return A, B1, B, C1, C, D12
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_h2_form_is_the_closed_loop_h2_norm(seed):
+    A, B1, B, C1, C, D12 = random_h2(seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeccWarning)  # nw = 2 < n: X0 singular
+        p = h2_problem(A, B1, B, C1, C, D12)
+    assert p.cross is not None and np.linalg.matrix_rank(p.X0) == 2
+    rng = np.random.default_rng(100 + seed)
+    for _ in range(5):
+        K = 0.2 * rng.standard_normal((2, 3))
+        assert evaluate(p, K).cost == pytest.approx(h2_norm_squared(A, B1, B, C1, C, D12, K), rel=1e-10)
+
+
+def test_the_three_methods_agree_with_a_cross_weight():
+    A, B1, B, C1, C, D12 = random_h2(7, nw=4)
+    p = h2_problem(A, B1, B, C1, C, D12)
+    res = {m: design(p, method=m) for m in METHODS}
+    assert all(r.success for r in res.values()), {m: r.message for m, r in res.items()}
+    ref = res["gradient"]
+    for m in ("reduced", "nlp"):
+        assert res[m].fun == pytest.approx(ref.fun, rel=1e-8)
+        assert_allclose(res[m].gain, ref.gain, rtol=1e-4, atol=1e-6)
+    assert ref.fun == pytest.approx(h2_norm_squared(A, B1, B, C1, C, D12, ref.gain), rel=1e-10)
+
+
+@pytest.mark.parametrize("model", ["AC16", "DIS4"])
+@pytest.mark.parametrize("method", METHODS)
+def test_full_state_compleib_designs_are_the_riccati_optimum(model, method):
+    # C = I in these two: static output feedback is state feedback, and the optimum is
+    # the LQR gain of (A, B, Q, R, N), K = R^-1 (B'P + N'), with cost Tr(P X0)
+    p = cl_problem(model)
+    assert np.array_equal(p.H[0], np.eye(p.n_states))
+    assert (p.cross is not None) == (model == "DIS4")  # DIS4's default weights have a cross term
+    A, B = p.A[0], p.B[0]
+    N = np.zeros((p.n_states, p.n_inputs)) if p.cross is None else p.cross
+    P = solve_continuous_are(A, B, p.Q, p.R, s=N)
+    K = np.linalg.solve(p.R, B.T @ P + N.T)
+    res = design(p, method=method)
+    assert res.success
+    assert res.fun == pytest.approx(np.trace(P @ p.X0), rel=1e-9)
+    assert_allclose(res.gain, K, rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_levine_athans_example_has_its_analytic_optimum(method):
+    # NN2 (Levine and Athans, IEEE TAC 15(1), 1970, 44-48): x1' = x2, x2' = -x1 + u, y = x2,
+    # z = (x1, u), X0 = I. With u = -k y the closed loop is [[0, 1], [-1, -k]] (stable for
+    # k > 0) and eq. (7) with M = diag(1, k^2) gives S = [[a, 1/2], [1/2, c]],
+    # c = (1 + k^2) / (2k), a = c + k/2, so J(k) = Tr S = 1/k + 3k/2: minimal at
+    # k = sqrt(2/3), J = 2 sqrt(3/2) = sqrt(6). COMPleib's K = -k.
+    p = cl_problem("NN2")
+    res = design(p, method=method)
+    assert res.success
+    assert res.fun == pytest.approx(np.sqrt(6.0), rel=1e-10)
+    assert res.gain[0, 0] == pytest.approx(np.sqrt(2.0 / 3.0), rel=1e-7)
+    assert compleib.compleib_gain(res.gain)[0, 0] == pytest.approx(-np.sqrt(2.0 / 3.0), rel=1e-7)
+
+
+AGREE = ["AC15", "AC17", "HE1", "NN8", "REA2", "DIS2", "NN4"]
+
+
+@pytest.mark.parametrize("model", AGREE)
+def test_nlp_and_gradient_agree_on_compleib(model):
+    p = cl_problem(model)
+    g = design(p, method="gradient")
+    n = design(p, method="nlp", start=np.array(g.start["gain"]))  # from the same start
+    assert g.success and n.success, (g.message, n.message)
+    assert n.fun == pytest.approx(g.fun, rel=1e-7)
+
+
+def test_the_wec_multi_model_set_is_one_gain_for_three_operating_points():
+    p = cl_problem("WEC")
+    assert p.n_points == 3 and p.name == "COMPleib WEC1,WEC2,WEC3"
+    res = {m: design(p, method=m) for m in METHODS}
+    assert all(r.success for r in res.values())
+    J = res["gradient"].fun
+    for m in ("reduced", "nlp"):
+        assert res[m].fun == pytest.approx(J, rel=1e-8)
+    # the mean squared H2 norm of the three loops, each checked independently
+    per = [h2_norm_squared(A, compleib.model("WEC1")["B1"], p.B[0], compleib.model("WEC1")["C1"], p.H[0],
+                           compleib.model("WEC1")["D12"], res["reduced"].gain) for A in p.A]  # fmt: skip
+    assert np.mean(per) == pytest.approx(J, rel=1e-9)
+    # one gain for three plants costs more than each plant's own optimum
+    own = [design(cl_problem(w), method="reduced").fun for w in ("WEC1", "WEC2", "WEC3")]
+    assert J > np.mean(own)
+    assert all(pc < jc for pc, jc in zip(own, res["reduced"].per_point_cost))
+
+
+def test_compleib_models_the_method_cannot_treat_are_refused_with_the_reason():
+    with pytest.raises(ProblemError, match=r"COMPleib model AC4: D11 != 0 \(largest \|D11\| = 0.25\)"):
+        compleib.problem(model="AC4")
+    with pytest.raises(ProblemError, match=r"COMPleib model AC12: D21 != 0.*X0 = B1 B1' is not fixed"):
+        compleib.problem(model="AC12")
+    with pytest.raises(ProblemError, match="COMPleib model AC5 is a discrete-time model"):
+        compleib.problem(model="AC5")
+    with pytest.raises(ProblemError, match=r"AC1: R = D12'D12 is singular \(rank 2 of 3 inputs\)"):
+        compleib.problem(model="AC1")
+    with pytest.raises(ProblemError, match="COMPleib models WEC1 and AC15 differ in B1"):
+        compleib.problem(model="WEC1,AC15")
+    with pytest.raises(ScenarioError, match=r"unknown COMPleib model 'AC151' \(did you mean 'AC15'"):
+        compleib.problem(model="AC151")
+    with pytest.raises(ProblemError, match="unknown output 'y9' in feedback; the outputs are: y1, y2, y3"):
+        compleib.problem(model="AC15", feedback="y1,y9")
+    assert compleib.status("AC4").startswith("COMPleib model AC4: D11 != 0")
+    assert compleib.status("AC15") == "ok"
+
+
+def test_h2_problem_input_errors():
+    A, B1, B, C1, C, D12 = random_h2(0)
+    with pytest.raises(ProblemError, match="the closed loop then feeds w straight through to z"):
+        h2_problem(A, B1, B, C1, C, D12, D11=np.ones((C1.shape[0], B1.shape[1])))
+    with pytest.raises(ProblemError, match="D21 != 0"):
+        h2_problem(A, B1, B, C1, C, D12, D21=np.ones((3, 2)))
+    with pytest.raises(ProblemError, match="give either per-model matrices"):
+        h2_problem([A, A], B1, B, C1, C, D12, points=object())
+    with pytest.raises(ProblemError, match="R = D12'D12 is singular"):
+        h2_problem(A, B1, B, C1, C, np.zeros_like(D12))
+
+
+def test_compleib_data_keeps_its_source_note():
+    meta = compleib.meta()
+    assert meta["compleib_version"].startswith("1.1")
+    assert meta["source_commit"] and meta["sha256_of_source_file"]
+    assert "u = +K y" in meta["sign_convention"]
+    assert len(compleib.names()) == 60
+
+
+def test_partial_output_feedback_on_a_compleib_model():
+    p = cl_problem("AC15", feedback="y1,y3")
+    assert p.mask.tolist() == [[True, False, True], [True, False, True]]
+    res = design(p)
+    assert res.success and np.all(res.gain[:, 1] == 0)
+    assert res.fun > design(cl_problem("AC15")).fun
+
+
+def test_compleib_from_the_command_line(capsys):
+    import json
+
+    from mecc_nlp.cli import EXIT_INPUT, main
+
+    assert main(["design", "compleib", "--set", "model=NN2", "--json", "-q"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["cost"] == pytest.approx(np.sqrt(6.0), rel=1e-10) and obj["problem"]["model"] == "NN2"
+    assert main(["design", "compleib", "--set", "model=AC4", "-q"]) == EXIT_INPUT
+    assert "COMPleib model AC4: D11 != 0" in capsys.readouterr().err
+    assert main(["design", "compleib", "--set", "model"]) == EXIT_INPUT
+    assert "--set takes KEY=VALUE (e.g. model=AC15); got 'model'" in capsys.readouterr().err
