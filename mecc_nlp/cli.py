@@ -144,6 +144,12 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--blend", type=float, metavar="LAMBDA", help="the weight of the worst point in --objective blend")
     d.add_argument("--starts", type=int, default=1, help="solve from K starts (the default one and K-1 perturbed; NLP)")
     d.add_argument(
+        "--order",
+        type=int,
+        default=0,
+        help="design a dynamic compensator of this order fed by the --feedback outputs (default 0: static gain)",
+    )
+    d.add_argument(
         "--ipopt",
         action="append",
         metavar="KEY=VALUE",
@@ -320,14 +326,22 @@ def _problem(args, module=None):
 
 
 def _emit(res, notes: list[str], as_json: bool) -> int:
+    comp = getattr(res, "compensator", None)
     if as_json:
         out = res.to_dict()
         out["warnings"] = notes
+        if comp is not None:
+            out["compensator"] = comp.to_dict()
         print(json.dumps(out, indent=2))
     else:
         for n in notes:
             _note(f"warning: {n}")
         print(text_report(res))
+        if comp is not None:
+            print(f"\nCompensator of order {comp.order}: xc' = Ac xc + Bc y, u = -(Dc y + Cc xc) "
+                  "(the gain above is [[Dc, Cc], [-Bc, -Ac]])")  # fmt: skip
+            for k in ("Ac", "Bc", "Cc", "Dc"):
+                print(f"  {k} = {np.array2string(getattr(comp, k), precision=6, suppress_small=True)}")
     return exit_code(res)
 
 
@@ -344,7 +358,14 @@ def _design(args) -> int:
         options.update(decay=args.decay, min_damping=args.min_damping)
         if options["spec"] is None:  # verify on the dense grid what was imposed at the points
             options["spec"] = Spec(min_decay=args.decay, min_damping=args.min_damping)
-    if args.refine:
+    if args.order:
+        from .compensator import compensator_of, design_compensator
+
+        if args.refine:
+            raise OptionError("--refine and --order do not go together yet; refine the static design first")
+        res = design_compensator(problem, args.order, method=args.method, options=options)
+        res.compensator = compensator_of(res.problem, res.gain)
+    elif args.refine:
         from .refine import refine
 
         res = refine(problem, method=args.method, options=options, max_rounds=args.max_rounds, progress=_progress(args))

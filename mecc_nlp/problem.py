@@ -376,6 +376,10 @@ class Problem:
         ``x'Q x + 2 x'N u + u'R u`` (MATLAB's ``lqr(A, B, Q, R, N)``); the
         joint weight ``[[Q, N], [N', R]]`` must be positive semidefinite.
         Default: none. The H2 form sets it (:func:`mecc_nlp.h2.h2_problem`).
+    unweighted_inputs : sequence of int, optional
+        Inputs with no weight in R (their rows and columns zero; R positive
+        definite on the others): the compensator's state derivatives in the
+        augmented problem of :mod:`mecc_nlp.compensator`. Default: none.
     """
 
     plant: Plant
@@ -395,6 +399,7 @@ class Problem:
     info: dict = field(default_factory=dict)
     envelope: Envelope | None = None
     cross: Any = None
+    unweighted_inputs: Sequence[int] | None = None
     # derived, set in __post_init__
     A: np.ndarray = field(init=False, repr=False)
     B: np.ndarray = field(init=False, repr=False)
@@ -436,12 +441,19 @@ class Problem:
         for name, M, k, what in (("Q", Q, n, "n x n"), ("R", R, m, "m x m"), ("X0", X0, n, "n x n")):
             if M.shape != (k, k):
                 raise DimensionError(f"{name} must be {k}x{k} ({what}); got {_shape(M)}")
+        free_u = sorted({int(i) for i in (self.unweighted_inputs or ())})
+        if any(not 0 <= i < m for i in free_u):
+            raise DimensionError(f"unweighted_inputs must be input indices in 0..{m - 1}; got {free_u}")
+        keep = [i for i in range(m) if i not in free_u]
+        if free_u and np.any(R[free_u, :] != 0):
+            raise ProblemError(f"R must be zero in the rows and columns of the unweighted inputs {free_u}")
         try:
-            np.linalg.cholesky(R)
+            np.linalg.cholesky(R[np.ix_(keep, keep)])
         except np.linalg.LinAlgError:
             raise ProblemError(
                 f"R must be positive definite; its smallest eigenvalue is {np.linalg.eigvalsh(R)[0]:.6g}"
             ) from None
+        put("unweighted_inputs", tuple(free_u))
         lam_x = np.linalg.eigvalsh(X0)
         if not lam_x[-1] > 0 or lam_x[0] < -Q_ROUNDING_TOL * lam_x[-1]:
             raise ProblemError(
@@ -489,9 +501,11 @@ class Problem:
                     MeccWarning,
                     stacklevel=3,
                 )
+        if cross is not None and self.unweighted_inputs and np.any(cross[:, list(self.unweighted_inputs)] != 0):
+            raise ProblemError("the cross weight N must be zero in the columns of the unweighted inputs")
         if cross is not None:
             # every closed-loop weight Q - N C H - H'C'N' + H'C'R C H is PSD iff the joint weight is
-            schur = Q - cross @ np.linalg.solve(R, cross.T)
+            schur = Q - cross @ np.linalg.pinv(R) @ cross.T
             lam_s = np.linalg.eigvalsh(0.5 * (schur + schur.T))
             top_j = max(abs(lam[-1]), float(np.abs(np.linalg.eigvalsh(R)).max()), np.finfo(float).tiny)
             if lam_s[0] < -Q_ROUNDING_TOL * top_j:

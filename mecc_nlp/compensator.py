@@ -1,0 +1,208 @@
+"""Fixed-order dynamic compensators, as static output feedback on an augmented plant.
+
+The paper's conclusion: the same method designs a controller with dynamics.
+A compensator of order n_c,
+
+    xc' = Ac xc + Bc y,        u = -(Dc y + Cc xc),
+
+is a static gain on the plant augmented with the compensator's state, whose
+derivative v = xc' becomes an extra input and whose state an extra output:
+
+    [x; xc]' = [[A, 0], [0, 0]] [x; xc] + [[B, 0], [0, I]] [u; v],
+    [y; xc]  = [[H, 0], [0, I]] [x; xc],
+    [u; v]   = -Ca [y; xc],     Ca = [[Dc, Cc], [-Bc, -Ac]].
+
+The cost is the plant's: Q and R act on x and u only (v is unweighted, R is
+zero there), and the compensator starts at rest (X0 = blkdiag(X0, X0c),
+X0c = 0 by default), so the expected cost is directly comparable with the
+static designs': order 0 is the static problem itself, and any compensator
+with Cc = 0 reproduces a static gain. The structural zeros of Ca encode the
+compensator's structure (which outputs feed its state, which of its entries
+are free).
+
+The compensator's realisation is not unique: (T Ac T^-1, T Bc, Cc T^-1, Dc)
+gives the same closed loop and the same cost for any invertible T, so the
+optimal Ac, Bc, Cc are one of a family (the cost and the closed loop are
+unique; compare those).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.linalg import block_diag
+
+from .errors import DimensionError, MeccWarning, ProblemError
+from .problem import Affine, Plant, Problem
+
+
+def _pad(spec, n_extra_rows: int, n_extra_cols: int, corner: np.ndarray | None):
+    """``blkdiag(M(w), corner)`` for a constant, affine or callable M (corner None: zeros)."""
+    if corner is None:
+        corner = np.zeros((n_extra_rows, n_extra_cols))
+
+    def pad(M, c):
+        return block_diag(np.asarray(M, dtype=float), c)
+
+    if isinstance(spec, Affine):
+        zero = np.zeros_like(corner)
+        return Affine(pad(spec.M0, corner), *[pad(Mk, zero) for Mk in spec.Mk])
+    if callable(spec):
+        return lambda w: pad(spec(w), corner)
+    return pad(spec, corner)
+
+
+@dataclass(frozen=True)
+class Compensator:
+    """``xc' = Ac xc + Bc y, u = -(Dc y + Cc xc)`` (order n_c = Ac's size)."""
+
+    Ac: np.ndarray
+    Bc: np.ndarray
+    Cc: np.ndarray
+    Dc: np.ndarray
+
+    @property
+    def order(self) -> int:
+        return self.Ac.shape[0]
+
+    def to_dict(self) -> dict:
+        return {k: np.asarray(getattr(self, k)).tolist() for k in ("Ac", "Bc", "Cc", "Dc")}
+
+
+def compensator_problem(
+    problem: Problem,
+    order: int,
+    *,
+    Dc_mask: Any = None,
+    Cc_mask: Any = None,
+    Bc_mask: Any = None,
+    Ac_mask: Any = None,
+    X0c: Any = None,
+) -> Problem:
+    """The static output feedback problem whose gain is a compensator of the given order.
+
+    Parameters
+    ----------
+    problem : Problem
+        The plant, weights, design points and envelope; its gain mask is the
+        default structure of Dc.
+    order : int
+        n_c >= 0; 0 gives the static problem back (with the same structure).
+    Dc_mask, Cc_mask, Bc_mask, Ac_mask : array_like of bool, optional
+        Free entries of Dc (m x m'), Cc (m x n_c), Bc (n_c x m'), Ac
+        (n_c x n_c). Defaults: Dc as the problem's mask; Cc and Ac free;
+        Bc free in the columns of the outputs the problem feeds back (the
+        compensator sees what the static gain sees).
+    X0c : array_like, optional
+        Covariance of the compensator's initial state; default 0 (at rest).
+    """
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 0:
+        raise ProblemError(f"the compensator order must be a whole number >= 0; got {order!r}")
+    nc = int(order)
+    n, m, mp = problem.n_states, problem.n_inputs, problem.n_outputs
+    fed = problem.mask.any(axis=0)
+
+    def mask(name, given, shape, default):
+        M = default if given is None else np.asarray(given, dtype=bool)
+        if M.shape != shape:
+            raise DimensionError(f"{name} must be {shape[0]}x{shape[1]}; got {M.shape[0]}x{M.shape[1]}")
+        return M
+
+    Dm = mask("Dc_mask", Dc_mask, (m, mp), problem.mask)
+    Cm = mask("Cc_mask", Cc_mask, (m, nc), np.ones((m, nc), dtype=bool))
+    Bm = mask("Bc_mask", Bc_mask, (nc, mp), np.broadcast_to(fed, (nc, mp)).copy())
+    Am = mask("Ac_mask", Ac_mask, (nc, nc), np.ones((nc, nc), dtype=bool))
+    full_mask = np.block([[Dm, Cm], [Bm, Am]])
+    X0c = np.zeros((nc, nc)) if X0c is None else np.asarray(X0c, dtype=float)
+    if X0c.shape != (nc, nc):
+        raise DimensionError(f"X0c must be {nc}x{nc} (n_c x n_c); got {X0c.shape}")
+
+    plant = problem.plant
+    H = np.eye(n) if plant.H is None else plant.H
+    aug = Plant(_pad(plant.A, nc, nc, None), _pad(plant.B, nc, nc, np.eye(nc)), _pad(H, nc, nc, np.eye(nc)))
+    xc = [f"xc{i + 1}" for i in range(nc)]
+    with warnings.catch_warnings():  # X0 is singular by construction (the compensator at rest)
+        warnings.filterwarnings("ignore", message="X0 is singular", category=MeccWarning)
+        warnings.filterwarnings("ignore", message="Q is indefinite by rounding", category=MeccWarning)  # said once
+        return Problem(
+            aug,
+            block_diag(problem.Q, np.zeros((nc, nc))),
+            block_diag(problem.R, np.zeros((nc, nc))),
+            block_diag(problem.X0, X0c),
+            problem.points,
+            mask=full_mask,
+            state_names=list(problem.state_names) + xc,
+            input_names=list(problem.input_names) + [f"{s}'" for s in xc],
+            output_names=list(problem.output_names) + xc,
+            state_units=list(problem.state_units) + [""] * nc,
+            input_units=list(problem.input_units) + [""] * nc,
+            output_units=list(problem.output_units) + [""] * nc,
+            q_repair="keep",
+            name=f"{problem.name}, order-{nc} compensator",
+            info={**problem.info, "compensator_order": nc},
+            envelope=problem.envelope,
+            cross=None if problem.cross is None else block_diag(problem.cross, np.zeros((nc, nc))),
+            unweighted_inputs=list(range(m, m + nc)),
+        )
+
+
+def compensator_of(problem: Problem, gain: Any) -> Compensator:
+    """Split the augmented gain ``Ca = [[Dc, Cc], [-Bc, -Ac]]`` of :func:`compensator_problem`."""
+    nc = int(problem.info.get("compensator_order", 0))
+    Ca = np.asarray(gain, dtype=float)
+    m, mp = Ca.shape[0] - nc, Ca.shape[1] - nc
+    return Compensator(Ac=-Ca[m:, mp:], Bc=-Ca[m:, :mp], Cc=Ca[:m, mp:], Dc=Ca[:m, :mp])
+
+
+def augmented_gain(comp: Compensator) -> np.ndarray:
+    """``[[Dc, Cc], [-Bc, -Ac]]``, the static gain of the augmented plant."""
+    return np.block([[comp.Dc, comp.Cc], [-comp.Bc, -comp.Ac]])
+
+
+def static_start(problem: Problem, static_gain: Any, pole: float = -1.0, coupling: float = 0.01) -> np.ndarray:
+    """A start for the compensator problem from a static gain: Dc = the gain, Ac = pole * I and a
+    weak coupling ``Bc = coupling``, ``Cc = coupling * max|Dc|`` on their free entries.
+
+    With Bc = Cc = 0 (the static gain exactly) the compensator is neither excited nor
+    seen, the gradient in Bc and Cc vanishes and every method stops there at once: a
+    saddle of the cost. The weak coupling leaves it; it keeps the loop stable wherever
+    the static gain stabilizes it for small enough ``coupling`` (the loop is then a small
+    perturbation of a block-triangular one).
+    """
+    nc = int(problem.info.get("compensator_order", 0))
+    if pole >= 0:
+        raise ProblemError(f"the start's compensator pole must be negative; got {pole}")
+    m, mp = problem.n_inputs - nc, problem.n_outputs - nc
+    Dc = np.asarray(static_gain, dtype=float)
+    if Dc.shape != (m, mp):
+        raise DimensionError(f"the static gain must be {m}x{mp} (m x m'); got {Dc.shape[0]}x{Dc.shape[1]}")
+    scale = max(float(np.abs(Dc).max()), 1.0)
+    comp = Compensator(pole * np.eye(nc), np.full((nc, mp), coupling), np.full((m, nc), coupling * scale), Dc)
+    return np.where(problem.mask, augmented_gain(comp), 0.0)
+
+
+def design_compensator(problem: Problem, order: int, *, method: str | None = None, options=None, **masks):
+    """Design an order-``order`` compensator for ``problem`` (see :func:`compensator_problem`).
+
+    Starts from the static design on the problem's structure (the reduced
+    method) with a weak coupling (:func:`static_start`); if no static gain on
+    that structure stabilizes, from the augmented problem's own start search.
+    Returns the :class:`~mecc_nlp.Result` of the augmented problem; its
+    compensator is ``compensator_of(res.problem, res.gain)``.
+    """
+    from . import design
+
+    aug = compensator_problem(problem, order, **masks)
+    if order == 0:
+        return design(aug, method=method, options=options)
+    static = design(problem, method="reduced")
+    start = static_start(aug, static.gain) if static.status != "not_stabilizing" else None
+    if start is not None and np.linalg.eigvals(aug.closed_loop(start)).real.max() >= 0:
+        start = None  # the coupling destabilized a marginal static design: search instead
+    res = design(aug, method=method, start=start, options=options)
+    if start is not None and isinstance(res.start, dict):
+        res.start["how"] = "the static design on the same structure, weakly coupled (compensator.static_start)"
+    return res
