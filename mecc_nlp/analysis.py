@@ -253,7 +253,7 @@ def _abscissa_damping_at(problem, C: np.ndarray, w: np.ndarray, cache_key=None):
     C = np.asarray(C, dtype=float)
 
     def fn(Acl):
-        ev = np.linalg.eigvals(Acl)
+        ev = problem.loop_eigvals(Acl)  # discrete time: ln(z) / dt
         absc = ev.real.max(axis=1)
         zeta, has = damping_ratios(ev)
         return absc, zeta, has, bool(np.isfinite(absc).all() and np.isfinite(ev.imag).all())
@@ -398,7 +398,7 @@ def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: P
             w = w * np.asarray(env.density(coords), dtype=float).reshape(-1)
             w = w / w.sum()
         A, B, H = problem.plant.stack(np.asarray(env.to_w(coords), dtype=float))
-        per = lq_costs(A, B, H, C, problem.Q, problem.R, problem.X0, problem.cross)
+        per = lq_costs(A, B, H, C, problem.Q, problem.R, problem.X0, problem.cross, problem.dt)
         n_nodes += coords.shape[0]
         vals.append(float(w @ per) if np.isfinite(per[w > 0]).all() else np.inf)
     if pc is not None and pc.unstable_fraction > 0:

@@ -200,7 +200,7 @@ def design_compensator(problem: Problem, order: int, *, method: str | None = Non
         return design(aug, method=method, options=options)
     static = design(problem, method="reduced")
     start = static_start(aug, static.gain) if static.status != "not_stabilizing" else None
-    if start is not None and np.linalg.eigvals(aug.closed_loop(start)).real.max() >= 0:
+    if start is not None and aug.loop_eigvals(aug.closed_loop(start)).real.max() >= 0:
         start = None  # the coupling destabilized a marginal static design: search instead
     res = design(aug, method=method, start=start, options=options)
     if start is not None and isinstance(res.start, dict):

@@ -10,6 +10,11 @@ For a gain C, at design point i with closed loop ``Ac_i = A_i - B_i C H_i``:
 with the closed-loop weight ``M_i = Q + H_i^T C^T R C H_i - N C H_i - H_i^T C^T N^T``
 and ``E_i = R C H_i - N^T`` (the paper has no cross weight, N = 0: ``E_i = R C H_i``).
 
+For a discrete-time problem (``problem.dt``), with ``Ac_i`` the one-step map,
+eq. (7) is the Stein equation ``Ac_i^T S_i Ac_i - S_i + M_i = 0``, eq. (14)
+``Ac_i L_i Ac_i^T - L_i + X0 = 0``, and the gradient's ``B_i^T S_i`` becomes
+``B_i^T S_i Ac_i``.
+
 The Lyapunov equations are solved by scipy's Bartels-Stewart solver. Nothing
 here uses CasADi: these functions are the gradient method's engine and the
 independent verification of every NLP result.
@@ -20,21 +25,35 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_continuous_lyapunov
+from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from .problem import Problem, gain_weight, loop_weight
 
 
 def closed_loop_eigenvalues(problem: Problem, C: np.ndarray) -> np.ndarray:
-    """Closed-loop eigenvalues at every design point, N x n, each row sorted by real part."""
+    """Closed-loop eigenvalues at every design point, N x n, each row sorted by real part
+    (discrete time: the z-plane eigenvalues, sorted by the real part of ln(z) / dt)."""
     ev = np.linalg.eigvals(problem.closed_loop(C))
-    order = np.argsort(ev.real, axis=1, kind="stable")
+    order = np.argsort(problem.s_plane(ev).real, axis=1, kind="stable")
     return np.take_along_axis(ev, order, axis=1)
 
 
 def spectral_abscissa(problem: Problem, C: np.ndarray) -> np.ndarray:
-    """Largest real part of the closed-loop eigenvalues at every design point (N,)."""
-    return np.linalg.eigvals(problem.closed_loop(C)).real.max(axis=1)
+    """Largest real part of the closed-loop eigenvalues at every design point (N,); in discrete
+    time of their continuous equivalents ln(z) / dt (negative: inside the unit circle)."""
+    return problem.loop_eigvals(problem.closed_loop(C)).real.max(axis=1)
+
+
+def solve_S(Ac: np.ndarray, M: np.ndarray, discrete: bool) -> np.ndarray:
+    """S of eq. (7) for one closed loop: ``Ac' S + S Ac + M = 0`` or ``Ac' S Ac - S + M = 0``."""
+    S = solve_discrete_lyapunov(Ac.T, M) if discrete else solve_continuous_lyapunov(Ac.T, -M)
+    return 0.5 * (S + S.T)
+
+
+def solve_L(Ac: np.ndarray, X0: np.ndarray, discrete: bool) -> np.ndarray:
+    """L of eq. (14) for one closed loop: ``Ac L + L Ac' + X0 = 0`` or ``Ac L Ac' - L + X0 = 0``."""
+    L = solve_discrete_lyapunov(Ac, X0) if discrete else solve_continuous_lyapunov(Ac, -X0)
+    return 0.5 * (L + L.T)
 
 
 @dataclass
@@ -50,7 +69,7 @@ class CostEvaluation:
     gradient: np.ndarray | None  # (m, m'), full matrix (free and fixed entries)
 
 
-def lq_costs(A, B, H, C, Q, R, X0, N=None) -> np.ndarray:
+def lq_costs(A, B, H, C, Q, R, X0, N=None, dt=None) -> np.ndarray:
     """Tr(S_i X0) at stacked plants (M x n x n, ...), inf where the closed loop is unstable.
 
     Batched (one eigendecomposition per point, :mod:`mecc_nlp.lyapunov`, which
@@ -62,12 +81,13 @@ def lq_costs(A, B, H, C, Q, R, X0, N=None) -> np.ndarray:
 
     C = np.asarray(C, dtype=float)
     Ac = A - B @ C @ H
-    stable = np.linalg.eigvals(Ac).real.max(axis=1) < 0
+    ev = np.linalg.eigvals(Ac)
+    stable = np.abs(ev).max(axis=1) < 1 if dt is not None else ev.real.max(axis=1) < 0
     out = np.full(A.shape[0], np.inf)
     idx = np.flatnonzero(stable)
     if idx.size:
         M = loop_weight(Q, R, N, C @ H[idx])
-        S = EigLyapunov(Ac[idx]).solve_transposed(M, symmetric=True)
+        S = EigLyapunov(Ac[idx], discrete=dt is not None).solve_transposed(M, symmetric=True)
         out[idx] = np.einsum("ijk,jk->i", S, X0)
     return out
 
@@ -88,20 +108,19 @@ def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: 
     """
     C = np.asarray(C, dtype=float)
     N, n = problem.n_points, problem.n_states
-    Ac = problem.closed_loop(C) - shift * np.eye(n)
-    absc = np.linalg.eigvals(Ac).real.max(axis=1)
+    Ac = problem.shift_loop(problem.closed_loop(C), shift)
+    absc = problem.loop_eigvals(Ac).real.max(axis=1)
+    disc = problem.discrete
     stable = absc < 0
     per = np.full(N, np.inf)
     S = np.full((N, n, n), np.nan)
     L = np.full((N, n, n), np.nan) if gradient else None
     Mw = problem.closed_loop_weight(C)
     for i in np.flatnonzero(stable):
-        Si = solve_continuous_lyapunov(Ac[i].T, -Mw[i])
-        S[i] = 0.5 * (Si + Si.T)
+        S[i] = solve_S(Ac[i], Mw[i], disc)
         per[i] = float(np.sum(S[i] * problem.X0))
         if gradient:
-            Li = solve_continuous_lyapunov(Ac[i], -problem.X0)
-            L[i] = 0.5 * (Li + Li.T)
+            L[i] = solve_L(Ac[i], problem.X0, disc)
     w = problem.weights
     if stable.all():
         cost = float(w @ per)
@@ -112,10 +131,13 @@ def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: 
     if gradient and stable.all():
         G = np.zeros_like(C)
         E = gain_weight(problem.R, problem.cross, C @ problem.H)
+        # discrete: d(Ac)/dC = -exp(-shift dt) B (.) H, and B'S becomes B'S Ac
+        factor = np.exp(-shift * problem.dt) if disc else 1.0
         for i in range(N):
             Hi, Bi = problem.H[i], problem.B[i]
             LH = L[i] @ Hi.T
-            G += w[i] * (E[i] @ LH - Bi.T @ S[i] @ LH)
+            BS = factor * Bi.T @ S[i] @ Ac[i] if disc else Bi.T @ S[i]
+            G += w[i] * (E[i] @ LH - BS @ LH)
         G *= 2.0
     return CostEvaluation(cost, per, stable, absc, S, L, G)
 
@@ -133,7 +155,11 @@ def lyapunov_residuals(problem: Problem, C: np.ndarray, S: np.ndarray) -> np.nda
     Mw = problem.closed_loop_weight(C)
     for i in range(problem.n_points):
         M = Mw[i]
-        res = S[i] @ Ac[i] + Ac[i].T @ S[i] + M
-        den = 2 * np.linalg.norm(S[i]) * np.linalg.norm(Ac[i]) + np.linalg.norm(M)
+        if problem.discrete:  # Stein: Ac' S Ac - S + M
+            res = Ac[i].T @ S[i] @ Ac[i] - S[i] + M
+            den = np.linalg.norm(S[i]) * (np.linalg.norm(Ac[i]) ** 2 + 1) + np.linalg.norm(M)
+        else:
+            res = S[i] @ Ac[i] + Ac[i].T @ S[i] + M
+            den = 2 * np.linalg.norm(S[i]) * np.linalg.norm(Ac[i]) + np.linalg.norm(M)
         out[i] = np.linalg.norm(res) / den if den > 0 else np.linalg.norm(res)
     return out

@@ -13,6 +13,9 @@ squared H2 norm is ``Tr(S B1 B1')`` with S the observability Gramian of
 
 so the expected cost over the design points is the mean squared H2 norm.
 
+A discrete-time plant (``dt=...`` passed on to :class:`Problem`) gets the
+discrete H2 norm, ``Tr(S B1 B1')`` with S from the Stein equation.
+
 Not treated, refused with the reason: D11 != 0 (the closed loop has the
 feedthrough D11 from w to z, so its H2 norm is infinite for every gain) and
 D21 != 0 (the disturbance reaches u through the measurement, the closed loop's
@@ -25,7 +28,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.linalg import solve_continuous_lyapunov
+from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from .errors import DimensionError, ProblemError
 from .points import PointSet
@@ -147,14 +150,16 @@ def h2_problem(
                    info=info, **kwargs)  # fmt: skip
 
 
-def h2_norm_squared(A, B1, B, C1, C, D12, K) -> float:
+def h2_norm_squared(A, B1, B, C1, C, D12, K, *, discrete: bool = False) -> float:
     """``||T_zw||_2^2`` of the loop closed by ``u = -K y`` (D11 = D21 = 0), by scipy, independently of
     the design code: the controllability Gramian P of ``(A - B K C, B1)`` and ``Tr(Cz P Cz')`` with
-    ``Cz = C1 - D12 K C``; inf if the loop is unstable."""
+    ``Cz = C1 - D12 K C``; inf if the loop is unstable. ``discrete``: the Gramian of the sampled loop
+    (``P = Acl P Acl' + B1 B1'``)."""
     A, B1, B, C1, C, D12, K = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B1, B, C1, C, D12, K))
     Acl = A - B @ K @ C
-    if np.linalg.eigvals(Acl).real.max() >= 0:
+    ev = np.linalg.eigvals(Acl)
+    if (np.abs(ev).max() >= 1) if discrete else (ev.real.max() >= 0):
         return float("inf")
-    P = solve_continuous_lyapunov(Acl, -B1 @ B1.T)
+    P = solve_discrete_lyapunov(Acl, B1 @ B1.T) if discrete else solve_continuous_lyapunov(Acl, -B1 @ B1.T)
     Cz = C1 - D12 @ K @ C
     return float(np.trace(Cz @ P @ Cz.T))

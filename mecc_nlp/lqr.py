@@ -10,24 +10,28 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.linalg import solve_continuous_are
+from scipy.linalg import solve_continuous_are, solve_discrete_are
 
 from .errors import ProblemError
 from .problem import Problem
 from .result import Result, build_result
 
 
-def lqr_gain(A, B, Q, R, N=None) -> np.ndarray:
-    """The LQR gain ``K = R^-1 (B^T P + N^T)`` (u = -K x) by scipy's Riccati solver (N: cross weight)."""
+def lqr_gain(A, B, Q, R, N=None, discrete: bool = False) -> np.ndarray:
+    """The LQR gain (u = -K x) by scipy's Riccati solvers (N: cross weight):
+    ``K = R^-1 (B^T P + N^T)``, or in discrete time ``K = (R + B^T P B)^-1 (B^T P A + N^T)``."""
     A, B, Q, R = (np.asarray(M, dtype=float) for M in (A, B, Q, R))
     try:
-        P = solve_continuous_are(A, B, Q, R, s=N)
+        P = solve_discrete_are(A, B, Q, R, s=N) if discrete else solve_continuous_are(A, B, Q, R, s=N)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise ProblemError(
             f"the Riccati equation has no stabilizing solution ({exc}); "
             f"check that (A, B) is stabilizable and (A, Q^1/2) detectable at this point"
         ) from None
-    return np.linalg.solve(R, B.T @ P if N is None else B.T @ P + np.asarray(N, dtype=float).T)
+    Nt = 0.0 if N is None else np.asarray(N, dtype=float).T
+    if discrete:
+        return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A + Nt)
+    return np.linalg.solve(R, B.T @ P + Nt)
 
 
 def nominal_lqr(problem: Problem, at=None, *, grid=None, spec=None) -> Result:
@@ -58,7 +62,7 @@ def nominal_lqr(problem: Problem, at=None, *, grid=None, spec=None) -> Result:
     w = np.zeros(problem.points.w.shape[1]) if at is None else np.asarray(at, dtype=float).reshape(-1)
     t0 = time.perf_counter()
     A, B, _ = problem.plant.at(w)
-    K = lqr_gain(A, B, problem.Q, problem.R, problem.cross)
+    K = lqr_gain(A, B, problem.Q, problem.R, problem.cross, problem.discrete)
     t1 = time.perf_counter()
     full = problem.with_mask(np.ones_like(problem.mask))
     res = build_result(

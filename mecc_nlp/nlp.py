@@ -47,7 +47,7 @@ import numpy as np
 from scipy.linalg import cholesky, solve_continuous_lyapunov
 
 from .analysis import Spec, damping_ratios
-from .cost import evaluate
+from .cost import evaluate, solve_L, solve_S
 from .errors import OptionError, check_options
 from .limits import check_nlp_memory
 from .problem import Problem, gain_weight, loop_weight
@@ -138,8 +138,10 @@ class _NLP:
         region=(False, False),
         epigraph=False,
         cross=False,
+        dt=None,
     ):
         self.n, self.m, self.mp, self.N, self.mask = n, m, mp, N, mask
+        self.dt = dt  # discrete time: the Stein equation, the shift a factor exp(-sigma dt)
         self.cross = bool(cross)  # a state-input cross weight (its n x m entries follow X0 in qrx)
         self.decay, self.damping = bool(region[0]), bool(region[1])
         self.epigraph = bool(epigraph)
@@ -173,9 +175,13 @@ class _NLP:
         R = ca.reshape(qrx[n * n : n * n + m * m], m, m)
         X0 = ca.reshape(qrx[n * n + m * m : 2 * n * n + m * m], n, n)
         S = _lower_product(l[:nt], n)
-        Ac = A - ca.mtimes([B, Cm, H]) - sigma * ca.SX.eye(n)
         CH = ca.mtimes(Cm, H)
-        Res = ca.mtimes(S, Ac) + ca.mtimes(Ac.T, S) + Q + ca.mtimes([CH.T, R, CH])
+        if dt is None:
+            Ac = A - ca.mtimes([B, Cm, H]) - sigma * ca.SX.eye(n)
+            Res = ca.mtimes(S, Ac) + ca.mtimes(Ac.T, S) + Q + ca.mtimes([CH.T, R, CH])
+        else:  # Stein: Ac' S Ac - S + M, Ac the shifted one-step map
+            Ac = (A - ca.mtimes([B, Cm, H])) * ca.exp(-sigma * dt)
+            Res = ca.mtimes([Ac.T, S, Ac]) - S + Q + ca.mtimes([CH.T, R, CH])
         if self.cross:  # - N C H - H^T C^T N^T
             NCH = ca.mtimes(ca.reshape(qrx[2 * n * n + m * m :], n, m), CH)
             Res = Res - NCH - NCH.T
@@ -346,6 +352,7 @@ class _Session:
             region=(levels[0] is not None, levels[1] is not None),
             epigraph=blend is not None,
             cross=self.Ns is not None,
+            dt=problem.dt,
         )
 
     def start_point(self, C0: np.ndarray, sigma: float):
@@ -360,14 +367,14 @@ class _Session:
         """
         Cs = self.sc.gain_to_scaled(C0)
         n = self.problem.n_states
-        Ac = self.As - self.Bs @ Cs @ self.Hs - sigma * np.eye(n)
+        disc = self.problem.discrete
+        Ac = self.problem.shift_loop(self.As - self.Bs @ Cs @ self.Hs, sigma)
         Ls = np.empty_like(Ac)
         Lam = np.empty_like(Ac)
         for i in range(Ac.shape[0]):
-            Lam[i] = solve_continuous_lyapunov(Ac[i], -self.X0s)
+            Lam[i] = solve_L(Ac[i], self.X0s, disc)
             M = loop_weight(self.Qs, self.Rs, self.Ns, Cs @ self.Hs[i])
-            S = solve_continuous_lyapunov(Ac[i].T, -M)
-            S = 0.5 * (S + S.T)
+            S = solve_S(Ac[i], M, disc)
             try:
                 Ls[i] = cholesky(S, lower=True)
             except np.linalg.LinAlgError:  # semidefinite S (Q singular): nudge it
@@ -419,7 +426,10 @@ class _Session:
         Cs = self.sc.gain_to_scaled(C0)
         Ls_ = Ls0 @ np.swapaxes(Ls0, 1, 2)
         E = gain_weight(self.Rs, self.Ns, Cs @ self.Hs)
-        G = 2.0 * (E - np.swapaxes(self.Bs, 1, 2) @ Ls_) @ Lam @ np.swapaxes(self.Hs, 1, 2)
+        BtS = np.swapaxes(self.Bs, 1, 2) @ Ls_
+        if p.discrete:  # B'S becomes B'S Ac (Ac the shifted one-step map, times its factor)
+            BtS = np.exp(-sigma * p.dt) * BtS @ p.shift_loop(self.As - self.Bs @ Cs @ self.Hs, sigma)
+        G = 2.0 * (E - BtS) @ Lam @ np.swapaxes(self.Hs, 1, 2)
         lam_g0 = self.nlp.lam_g(Lam, -G[:, p.mask])
         params = self.nlp.params(
             self.As,
@@ -469,7 +479,7 @@ class _Session:
             C_new, _, _, st, _ = self._round(prox_solver, C, sigma, rho, None)
             iters += st.get("iter_count", 0)
             ok = st.get("return_status") == "Solve_Succeeded" and (
-                np.linalg.eigvals(p.closed_loop(C_new)).real.max() < sigma
+                p.loop_eigvals(p.closed_loop(C_new)).real.max() < sigma
             )
             sc_step = np.linalg.norm(self.sc.gain_to_scaled(C_new - C)[p.mask])
             rounds.append(
@@ -512,7 +522,7 @@ class _Session:
 
 def achieved_levels(problem: Problem, C: np.ndarray) -> tuple[float, float]:
     """Decay rate (-max Re) and smallest damping ratio over the design points."""
-    ev = np.linalg.eigvals(problem.closed_loop(C))
+    ev = problem.loop_eigvals(problem.closed_loop(C))
     zeta, has = damping_ratios(ev)
     return float(-ev.real.max()), float(zeta[has].min()) if has.any() else 1.0
 
@@ -602,7 +612,7 @@ def _multistart(problem, session, C0, starts: int, solve_from, first, blend):
         for _ in range(6):
             cs = cs0 + delta * rng.standard_normal(cs0.shape) * problem.mask
             C = sc.gain_from_scaled(cs)
-            if np.linalg.eigvals(problem.closed_loop(C)).real.max() < 0:
+            if problem.loop_eigvals(problem.closed_loop(C)).real.max() < 0:
                 runs.append(solve_from(C))
                 break
             delta /= 2
@@ -687,6 +697,11 @@ def solve_nlp(problem: Problem, *, start=None, options: dict | None = None) -> R
     if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
         raise OptionError(f"options['starts'] must be a whole number of starts >= 1; got {starts!r}")
     levels = _levels(opts)
+    if problem.discrete and levels != (None, None):
+        raise OptionError(
+            "decay and damping constraints are continuous-time only for now; for a discrete-time problem "
+            "check them after the design (the post-check's spec reads ln(z) / dt)"
+        )
     kind, blend = _objective(opts)
     # a second graph for the unconstrained start search when constraints or another objective are set
     graphs = 1 if levels == (None, None) and blend is None else 2

@@ -380,6 +380,13 @@ class Problem:
         Inputs with no weight in R (their rows and columns zero; R positive
         definite on the others): the compensator's state derivatives in the
         augmented problem of :mod:`mecc_nlp.compensator`. Default: none.
+    dt : float, optional
+        Sample time (s) of a discrete-time plant ``x[k+1] = A x[k] + B u[k]``:
+        the cost is then ``sum_k x'Q x + 2 x'N u + u'R u`` and eq. (7)
+        becomes the Stein equation ``Ac' S Ac - S + M = 0``. Stability means
+        every closed-loop eigenvalue inside the unit circle; margins and
+        damping are read from the equivalent continuous eigenvalues
+        ``ln(z) / dt`` (:meth:`s_plane`). Default: continuous time.
     """
 
     plant: Plant
@@ -400,6 +407,7 @@ class Problem:
     envelope: Envelope | None = None
     cross: Any = None
     unweighted_inputs: Sequence[int] | None = None
+    dt: float | None = None
     # derived, set in __post_init__
     A: np.ndarray = field(init=False, repr=False)
     B: np.ndarray = field(init=False, repr=False)
@@ -410,6 +418,12 @@ class Problem:
         def put(name, value):
             object.__setattr__(self, name, value)
 
+        if self.dt is not None:
+            numeric = isinstance(self.dt, (int, float, np.number)) and not isinstance(self.dt, bool)
+            dt = float(self.dt) if numeric else None
+            if dt is None or not np.isfinite(dt) or dt <= 0:
+                raise ProblemError(f"dt must be a sample time > 0 in seconds (None: continuous time); got {self.dt!r}")
+            put("dt", dt)
         if not isinstance(self.plant, Plant):
             raise ProblemError(f"plant must be a mecc_nlp.Plant; got {type(self.plant).__name__}")
         if not isinstance(self.points, PointSet):
@@ -637,6 +651,32 @@ class Problem:
             )
         return C
 
+    @property
+    def discrete(self) -> bool:
+        return self.dt is not None
+
+    def s_plane(self, ev: Any) -> np.ndarray:
+        """Continuous-equivalent eigenvalues: ``ev`` itself in continuous time, ``ln(z) / dt`` in
+        discrete time (so Re < 0 means |z| < 1, and decay rates and damping read as usual)."""
+        ev = np.asarray(ev)
+        if self.dt is None:
+            return ev
+        with np.errstate(divide="ignore"):
+            return np.log(ev.astype(complex)) / self.dt
+
+    def loop_eigvals(self, Acl: Any) -> np.ndarray:
+        """The continuous-equivalent eigenvalues (:meth:`s_plane`) of closed-loop matrices."""
+        return self.s_plane(np.linalg.eigvals(Acl))
+
+    def shift_loop(self, Acl: np.ndarray, sigma: float) -> np.ndarray:
+        """Closed loops whose eigenvalues move by ``-sigma`` in the s-plane: ``Acl - sigma I``
+        (continuous) or ``exp(-sigma dt) Acl`` (discrete); used by the start-up homotopy."""
+        if not sigma:
+            return Acl
+        if self.dt is None:
+            return Acl - sigma * np.eye(Acl.shape[-1])
+        return Acl * np.exp(-sigma * self.dt)
+
     def closed_loop_weight(self, C: Any) -> np.ndarray:
         """The state weight of the closed loop at every design point (N x n x n):
         ``Q + H'C'R C H - N C H - H'C'N'`` (N the cross weight, if any)."""
@@ -676,5 +716,6 @@ class Problem:
             "q_repair": self.q_repair,
             "q_min_eig": self.q_min_eig,
             "cross_weight": self.cross is not None,
+            "dt": self.dt,
             **self.info,
         }

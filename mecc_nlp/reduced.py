@@ -39,7 +39,7 @@ from .points import PointSet
 from .problem import Problem, gain_weight, loop_weight
 from .result import Result, build_result
 from .scaling import Scaling
-from .start import NoStabilizingStart, no_start_result, obtain_start
+from .start import NoStabilizingStart, no_start_result, obtain_start, plant_rate
 
 DEFAULTS = {
     "hessian": "auto",  # "exact" (Newton), "bfgs" (quasi-Newton on the same batched gradient), or "auto"
@@ -136,16 +136,14 @@ class ReducedCost:
 
     def _chunk(self, sl: slice, Cs: np.ndarray, order: int):
         A, B, H, w = self.A[sl], self.B[sl], self.H[sl], self.w[sl]
-        n = A.shape[1]
-        Ac = A - B @ Cs @ H
-        if self.shift:
-            Ac = Ac - self.shift * np.eye(n)
+        Ac = self.problem.shift_loop(A - B @ Cs @ H, self.shift)
+        disc = self.problem.discrete
         key = (Cs.tobytes(), sl.start)
         if key in self._last:  # the line search's accepted point, now asked for derivatives
             E, RCH, S, J = self._last[key]
         else:
-            E = EigLyapunov(Ac)
-            if not (E.lam.real.max() < 0):
+            E = EigLyapunov(Ac, discrete=disc)
+            if not E.stable():
                 return None
             CH = Cs @ H
             RCH = gain_weight(self.R, self.N, CH)  # R C H - N^T, (M, m, n)
@@ -158,13 +156,18 @@ class ReducedCost:
         if order == 0:
             return (J,)
         L = E.solve(self.X0, symmetric=True)
-        Err = RCH - np.swapaxes(B, 1, 2) @ S  # R C H - N^T - B^T S, (M, m, n)
+        if disc:  # R C H - N^T - B^T S Ac (times the shift's factor exp(-shift dt))
+            Err = RCH - np.exp(-self.shift * self.problem.dt) * np.swapaxes(B, 1, 2) @ S @ Ac
+        else:
+            Err = RCH - np.swapaxes(B, 1, 2) @ S  # R C H - N^T - B^T S, (M, m, n)
         LHt = L @ np.swapaxes(H, 1, 2)  # (M, n, m')
         G = 2.0 * np.einsum("i,iab->ab", w, Err @ LHt)
         a, b = self.free[:, 0], self.free[:, 1]
         g = G[a, b]
         if order == 1:
             return J, g, None
+        if disc:
+            raise OptionError("the exact Hessian is continuous-time only; discrete-time problems use hessian='bfgs'")
         # directions D_k = e_a e_b^T for each free entry k: dA = -B[:, a] H[b, :]
         Bk = np.moveaxis(B[:, :, a], 2, 0)  # (p, M, n)
         Hk = np.moveaxis(H[:, b, :], 1, 0)  # (p, M, n)
@@ -253,7 +256,7 @@ def _path_stable(cost: ReducedCost, x: np.ndarray, xt: np.ndarray) -> bool:
     ts = np.linspace(0.0, 1.0, PATH_CHECKS + 2)[1:-1]
     Cs = np.stack([cost.gain_scaled(x + t * (xt - x)) for t in ts])  # (T, m, m')
     Ac = cost.A[None] - cost.B[None] @ Cs[:, None] @ cost.H[None]  # (T, N, n, n)
-    return bool(np.linalg.eigvals(Ac).real.max() < cost.shift)
+    return bool(cost.problem.loop_eigvals(Ac).real.max() < cost.shift)
 
 
 def quasi_newton(cost: ReducedCost, x0: np.ndarray, *, gtol: float, max_iter: int) -> dict:
@@ -284,6 +287,10 @@ def quasi_newton(cost: ReducedCost, x0: np.ndarray, *, gtol: float, max_iter: in
 def _hessian_mode(problem: Problem, mode: str) -> str:
     if mode not in ("auto", "exact", "bfgs"):
         raise OptionError(f"options['hessian'] must be 'auto', 'exact' or 'bfgs'; got {mode!r}")
+    if problem.discrete:  # the exact Hessian is derived for continuous time only
+        if mode == "exact":
+            raise OptionError("options['hessian'] = 'exact' is continuous-time only; discrete-time problems use 'bfgs'")
+        return "bfgs"
     if mode == "auto":
         return "exact" if problem.n_free <= EXACT_HESSIAN_MAX_FREE else "bfgs"
     return mode
@@ -378,9 +385,9 @@ def solve_reduced(problem: Problem, *, start=None, options: dict | None = None) 
     C = cost.gain(out["x"])
     message = f"reduced space, {'Newton' if mode == 'exact' else 'quasi-Newton'}: {out['message']}"
     if out["status"] != "optimal":
-        absc = np.linalg.eigvals(problem.closed_loop(C)).real.max(axis=1)
+        absc = problem.loop_eigvals(problem.closed_loop(C)).real.max(axis=1)
         i = int(np.argmax(absc))
-        scale = float(np.abs(np.linalg.eigvals(problem.A)).max())
+        scale = plant_rate(problem)
         if absc[i] > -1e-6 * scale:
             message += (
                 f"; the closed loop at design point {i} ({problem.points.label(i)}) is on its stability boundary "

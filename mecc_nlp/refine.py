@@ -98,7 +98,7 @@ def refine(
     for k in range(max_rounds):
         progress_bar(k, max_rounds, started, progress, "refinement rounds ")
         use_start = C_prev
-        if use_start is not None and np.linalg.eigvals(p.closed_loop(np.asarray(use_start))).real.max() >= 0:
+        if use_start is not None and p.loop_eigvals(p.closed_loop(np.asarray(use_start))).real.max() >= 0:
             use_start = None  # the new points are not stabilized by the last gain: search again
         res = design(p, method=method, start=use_start, options=options)
         pc = res.postcheck

@@ -104,7 +104,11 @@ def text_report(res: Result) -> str:
         lines.append("  time: " + ", ".join(f"{k} {v:.3f} s" for k, v in res.timings.items()))
     chk = res.checks
     if chk:
-        parts = [f"max Re(eig) {chk.get('max_real_eig', float('nan')):+.4g}"]
+        re_max = chk.get("max_real_eig", float("nan"))
+        if res.problem.discrete:  # the s-plane equivalent and the z-plane radius
+            parts = [f"max Re ln(z)/dt {re_max:+.4g} (max |z| {np.exp(re_max * res.problem.dt):.6g})"]
+        else:
+            parts = [f"max Re(eig) {re_max:+.4g}"]
         if "max_lyapunov_residual" in chk:
             parts.append(f"Lyapunov residual {chk['max_lyapunov_residual']:.1e}")
         if "gradient_norm" in chk and res.method in ("nlp", "reduced", "gradient"):

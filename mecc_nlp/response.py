@@ -85,8 +85,9 @@ def command(problem: Problem, spec: str | Sequence[float] | dict) -> np.ndarray:
 def trim(problem: Problem, w, commanded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The plant's equilibria with the commanded outputs at their values, at each row of ``w``.
 
-    Solves ``A x + B u = 0``, ``(H x)_j = r_j`` for the outputs ``j`` with a
-    nonzero command. Returns ``x_s`` (M x n) and ``u_s`` (M x m).
+    Solves ``A x + B u = 0`` (discrete time: ``A x + B u = x``), ``(H x)_j = r_j``
+    for the outputs ``j`` with a nonzero command. Returns ``x_s`` (M x n) and
+    ``u_s`` (M x m).
     """
     r = np.asarray(commanded, dtype=float)
     sel = np.flatnonzero(r)
@@ -100,7 +101,8 @@ def trim(problem: Problem, w, commanded: np.ndarray) -> tuple[np.ndarray, np.nda
     xs, us = np.empty((A.shape[0], n)), np.empty((A.shape[0], m))
     rhs = np.concatenate([np.zeros(n), r[sel]])
     for i in range(A.shape[0]):
-        K = np.block([[A[i], B[i]], [H[i][sel], np.zeros((m, m))]])
+        Ai = A[i] - np.eye(n) if problem.discrete else A[i]
+        K = np.block([[Ai, B[i]], [H[i][sel], np.zeros((m, m))]])
         if np.linalg.cond(K) > 1e12:
             raise ProblemError(
                 f"the plant has no unique equilibrium with {', '.join(problem.output_names[j] for j in sel)} "
@@ -170,20 +172,26 @@ def simulate(
             yc = np.broadcast_to(r, yc.shape).copy()
     Acl = A - B @ C @ H
     f = np.einsum("inm,im->in", B, np.einsum("mo,io->im", C, yc) + uff)
+    if problem.discrete:  # the samples themselves: x[k+1] = Acl x[k] + f
+        steps = max(1, int(np.ceil(t_final / problem.dt - 1e-9)))
+        t_final = steps * problem.dt
     dt = t_final / steps
     t = np.linspace(0.0, t_final, steps + 1)
     x = np.empty((M, steps + 1, n))
     x_steady = np.full((M, n), np.nan)
     for i in range(M):
-        aug = np.zeros((n + 1, n + 1))
-        aug[:n, :n], aug[:n, n] = Acl[i], f[i]
-        Phi = expm(aug * dt)
-        T, g = Phi[:n, :n], Phi[:n, n]
+        if problem.discrete:
+            T, g = Acl[i], f[i]
+        else:
+            aug = np.zeros((n + 1, n + 1))
+            aug[:n, :n], aug[:n, n] = Acl[i], f[i]
+            Phi = expm(aug * dt)
+            T, g = Phi[:n, :n], Phi[:n, n]
         x[i, 0] = x0
         for k in range(steps):
             x[i, k + 1] = T @ x[i, k] + g
-        if np.linalg.eigvals(Acl[i]).real.max() < 0:
-            x_steady[i] = np.linalg.solve(Acl[i], -f[i])
+        if problem.loop_eigvals(Acl[i]).real.max() < 0:  # the steady state: x = T x + g
+            x_steady[i] = np.linalg.solve(np.eye(n) - T, g) if problem.discrete else np.linalg.solve(Acl[i], -f[i])
     y = np.einsum("ion,itn->ito", H, x)
     u = uff[:, None, :] - np.einsum("mo,ito->itm", C, y - yc[:, None, :])
     y_steady = np.einsum("ion,in->io", H, x_steady)

@@ -109,8 +109,9 @@ class Result:
 
     @property
     def spectral_abscissa(self) -> np.ndarray:
-        """Largest real part of the closed-loop eigenvalues at each design point."""
-        return self.eigenvalues.real.max(axis=1)
+        """Largest real part of the closed-loop eigenvalues at each design point (discrete time:
+        of their continuous equivalents ln(z) / dt)."""
+        return self.problem.s_plane(self.eigenvalues).real.max(axis=1)
 
     def __repr__(self) -> str:
         return (
@@ -238,7 +239,11 @@ def build_result(
         i = int(np.argmax(ev.abscissa))
         problems.append(
             f"unstable at design point {i} ({problem.points.label(i)}): "
-            f"closed-loop eigenvalue with real part {ev.abscissa[i]:+.4g}"
+            + (
+                f"closed-loop eigenvalue with |z| = {np.exp(ev.abscissa[i] * problem.dt):.6g} >= 1"
+                if problem.discrete
+                else f"closed-loop eigenvalue with real part {ev.abscissa[i]:+.4g}"
+            )
         )
     if S_solver is not None and not chk["max_lyapunov_residual"] <= RESIDUAL_TOL:
         problems.append(f"Lyapunov residual {chk['max_lyapunov_residual']:.2e} exceeds {RESIDUAL_TOL:.0e}")

@@ -62,6 +62,13 @@ def check_user_start(problem: Problem, start) -> np.ndarray:
     return C0
 
 
+def plant_rate(problem: Problem) -> float:
+    """The open-loop plants' fastest rate (largest |eigenvalue|, s-plane equivalents in discrete time)."""
+    ev = np.abs(problem.s_plane(np.linalg.eigvals(problem.A)))
+    ev = ev[np.isfinite(ev)]
+    return float(ev.max()) if ev.size and ev.max() > 0 else 1.0
+
+
 def candidates(problem: Problem, stage: StageSolver | None = None) -> list[tuple[str, np.ndarray]]:
     """Start candidates: the zero gain, the nominal LQR gain on the structure and,
     given a stage solver and a partial structure, the restricted full design."""
@@ -71,7 +78,7 @@ def candidates(problem: Problem, stage: StageSolver | None = None) -> list[tuple
     k = problem.points.w.shape[1]
 
     def lqr_at(A, B, H):
-        K = lqr_gain(A, B, problem.Q, problem.R, problem.cross)
+        K = lqr_gain(A, B, problem.Q, problem.R, problem.cross, problem.discrete)
         C = K @ np.linalg.pinv(H)
         C[~problem.mask] = 0.0
         return C
@@ -122,7 +129,8 @@ def find_start(problem: Problem, stage: StageSolver) -> tuple[np.ndarray, dict]:
     for name, C in cands:
         absc = spectral_abscissa(problem, C)
         if absc.max() < 0:  # batched solves: only the ranking of the candidates matters here
-            per = lq_costs(problem.A, problem.B, problem.H, C, problem.Q, problem.R, problem.X0, problem.cross)
+            p = problem
+            per = lq_costs(p.A, p.B, p.H, C, p.Q, p.R, p.X0, p.cross, p.dt)
             cost = float(problem.weights @ per)
             if best is None or cost < best[2]:
                 best = (name, C, cost)
@@ -134,7 +142,7 @@ def find_start(problem: Problem, stage: StageSolver) -> tuple[np.ndarray, dict]:
     scored = [(float(spectral_abscissa(problem, C).max()), name, C) for name, C in cands]
     alpha_C, name, C = min(scored, key=lambda t: t[0])
     best = (alpha_C, C, spectral_abscissa(problem, C))
-    scale = float(np.abs(np.linalg.eigvals(problem.A)).max())  # the plant's fastest rate
+    scale = plant_rate(problem)
     history = []
     sigma = alpha_C + max(0.1 * abs(alpha_C), 1e-3 * scale)
     failures = 0
@@ -202,7 +210,7 @@ def blocking_modes(problem: Problem, i: int) -> list[str]:
     fed = problem.mask.any(axis=0)
     out = []
     for lam in np.linalg.eigvals(A):
-        if lam.real < 0 or (lam.imag < 0):
+        if problem.s_plane(lam).real < 0 or (lam.imag < 0):
             continue
         M = A - lam * np.eye(n)
         tol = 1e-9 * max(1.0, float(np.abs(A).max()))
@@ -220,7 +228,8 @@ def no_start_message(problem: Problem, err: NoStabilizingStart) -> str:
     if blocked:
         return (
             f"no gain with feedback on {fed} can stabilize design point {i} ({problem.points.label(i)}): "
-            f"{'; '.join(blocked)} (real part >= 0; best spectral abscissa {err.abscissa[i]:+.4g}); "
+            f"{'; '.join(blocked)} ({'|z| >= 1' if problem.discrete else 'real part >= 0'}; "
+            f"best spectral abscissa {err.abscissa[i]:+.4g}); "
             f"add measured states that see it, change the inputs, or leave that point out of the envelope"
         )
     return (

@@ -17,8 +17,10 @@ Several models at once (``model="WEC1,WEC2,WEC3"``: the wind-energy converter
 at three operating points, which share every matrix except A) are a
 multi-model problem: one gain for the mean squared H2 norm of the three.
 
-Refused with the reason: the discrete-time models (AC5, REA4, DIS5),
-non-zero D11 or D21, singular D12'D12 (see :func:`status`).
+The discrete-time models (AC5, REA4, DIS5) are designed for the discrete H2
+norm with dt = 1 (COMPleib gives no sample time; margins read per sample).
+Refused with the reason: non-zero D11 or D21, singular D12'D12 (see
+:func:`status`).
 """
 
 from __future__ import annotations
@@ -115,12 +117,10 @@ def problem(*, model: str | Sequence[str] = "AC15", feedback: str | Sequence[str
     members = _members(model)
     mats = [globals()["model"](name) for name in members]
     first = mats[0]
-    for name, M in zip(members, mats):
-        if M["time_domain"] != "continuous":
-            raise ProblemError(
-                f"COMPleib model {name} is a discrete-time model ({M['time_domain']}); its continuous-time "
-                "H2 design does not apply"
-            )
+    kinds = {M["time_domain"] == "continuous" for M in mats}
+    if len(kinds) > 1:
+        raise ProblemError(f"the set {','.join(members)} mixes continuous- and discrete-time models")
+    discrete = kinds == {False}  # COMPleib gives no sample time: designed per sample (dt = 1)
     for name, M in zip(members[1:], mats[1:]):
         for k in ("B1", "B", "C1", "C", "D11", "D12", "D21"):
             if M[k].shape != first[k].shape or not np.array_equal(M[k], first[k]):
@@ -165,6 +165,7 @@ def problem(*, model: str | Sequence[str] = "AC15", feedback: str | Sequence[str
         input_names=[f"u{i + 1}" for i in range(d["nu"])],
         output_names=outputs,
         info={"scenario": NAME, "model": label, **({"feedback": ",".join(chosen)} if mask is not None else {})},
+        dt=1.0 if discrete else None,
     )
 
 

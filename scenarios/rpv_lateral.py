@@ -24,6 +24,7 @@ import numpy as np
 from mecc_nlp import MeccWarning, Plant, PointSet, Problem
 from mecc_nlp.analysis import Envelope
 from mecc_nlp.atmosphere import density_ratio
+from mecc_nlp.discrete import discretize
 from mecc_nlp.errors import OptionError, ProblemError
 from mecc_nlp.points import grid_side, uniform_grid
 
@@ -261,6 +262,7 @@ def problem(
     q: str | None = None,
     rule: str | None = None,
     density=None,
+    dt: float | str | None = None,
 ) -> Problem:
     """The RPV lateral autopilot design problem.
 
@@ -286,6 +288,10 @@ def problem(
         (default), ``"cruise"``, a ``module:function`` path or a callable of
         the (airspeed, altitude) points; it weighs the design points and the
         envelope cost.
+    dt : float, optional
+        A digital autopilot: the plant sampled every ``dt`` seconds with a
+        zero-order hold and the weights per sample (:func:`mecc_nlp.discrete.discretize`);
+        default continuous time.
     """
     atmosphere = "exponential" if atmosphere is None else atmosphere
     density_ratio(NOMINAL[1], atmosphere)  # validates the name
@@ -341,6 +347,12 @@ def problem(
             )
         else:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    if dt is not None:
+        try:
+            dt = float(dt)
+        except (TypeError, ValueError):
+            raise ProblemError(f"dt must be a sample time in seconds; got {dt!r}") from None
+        prob = discretize(prob, dt)
     return prob
 
 

@@ -139,7 +139,7 @@ CATALOGUE = [
         ],
     ),  # fmt: skip
     (
-        "a COMPleib model the method cannot treat (D11, D21, discrete, singular R)",
+        "a COMPleib model the method cannot treat (D11, D21, singular R, mixed time bases)",
         [
             "test_h2::test_compleib_models_the_method_cannot_treat_are_refused_with_the_reason",
             "test_h2::test_h2_problem_input_errors",
@@ -155,6 +155,11 @@ CATALOGUE = [
         ["test_interop::test_models_that_do_not_fit_are_refused_with_the_reason"],
     ),  # fmt: skip
     ("a step command that cannot enter", ["test_response::test_step_commands_that_cannot_work_are_refused"]),
+    (
+        "a bad sample time, a second discretization, discrete-only refusals",
+        ["test_discrete::test_discrete_input_errors"],
+    ),  # fmt: skip
+    ("a bad compensator order or mask", ["test_compensator::test_compensator_input_errors"]),
     ("a problem too large for memory (estimate)", ["test_a_problem_too_large_for_memory_is_refused_up_front"]),
 ]
 

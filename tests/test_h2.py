@@ -126,8 +126,8 @@ def test_compleib_models_the_method_cannot_treat_are_refused_with_the_reason():
         compleib.problem(model="AC4")
     with pytest.raises(ProblemError, match=r"COMPleib model AC12: D21 != 0.*X0 = B1 B1' is not fixed"):
         compleib.problem(model="AC12")
-    with pytest.raises(ProblemError, match="COMPleib model AC5 is a discrete-time model"):
-        compleib.problem(model="AC5")
+    with pytest.raises(ProblemError, match="the set AC5,AC15 mixes continuous- and discrete-time models"):
+        compleib.problem(model="AC5,AC15")
     with pytest.raises(ProblemError, match=r"AC1: R = D12'D12 is singular \(rank 2 of 3 inputs\)"):
         compleib.problem(model="AC1")
     with pytest.raises(ProblemError, match="COMPleib models WEC1 and AC15 differ in B1"):
