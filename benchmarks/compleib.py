@@ -52,6 +52,7 @@ def run(models: list[str]) -> list[dict]:
                 "cost": float(res.fun),
                 "time": time.perf_counter() - t,
                 "iterations": int(res.nit),
+                "message": res.message,
             }
         ok = [row[m]["cost"] for m in METHODS if row[m]["success"]]
         row["agree"] = (max(ok) - min(ok)) / min(ok) if len(ok) > 1 else None
@@ -95,6 +96,14 @@ def markdown(rows: list[dict], took: float) -> str:
         "",
         f"{len(solved)} designed, {len(all_ok)} verified optimal by all three methods; "
         f"largest disagreement among those: {max((r['agree'] for r in all_ok), default=0):.1e}.",
+        "",
+        "## Designed but not verified optimal (the reduced method's message)",
+        "",
+        "| model | why |",
+        "|---|---|",
+    ]
+    out += [f"| {r['model']} | {r['reduced']['message']} |" for r in solved if r not in all_ok]
+    out += [
         "",
         "## Not treated",
         "",

@@ -13,8 +13,10 @@ and the outputs ``y`` and ``u``::
 
     x' = (A - B C H) x + B v,    [y; u] = [H; -C H] x + [0; I] v
 
-Only continuous-time models without direct feedthrough (D = 0) fit the method
-(u = -C y with y = H x); anything else is refused with the reason.
+Only models without direct feedthrough (D = 0) fit the method (u = -C y with
+y = H x); anything else is refused with the reason. Discrete-time models (dt > 0)
+make a discrete-time problem (:func:`problem_from_statespace`); the closed loops
+handed back keep the problem's sample time.
 """
 
 from __future__ import annotations
@@ -39,14 +41,14 @@ def _control():
     return control
 
 
-def _matrices(sys: Any, where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _matrices(sys: Any, where: str, discrete_ok: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     control = _control()
     if not isinstance(sys, control.StateSpace):
         raise ProblemError(f"{where}: expected a control.StateSpace; got {type(sys).__name__} (use control.ss(...))")
-    if control.isdtime(sys, strict=True):
+    if control.isdtime(sys, strict=True) and not discrete_ok:
         raise ProblemError(
-            f"{where}: the model is discrete-time (dt = {sys.dt}); mecc_nlp designs continuous-time plants "
-            f"(give dt = 0, or convert with control.d2c)"
+            f"{where}: the model is discrete-time (dt = {sys.dt}); a Plant carries no sample time: use "
+            f"problem_from_statespace, or Problem(..., dt={sys.dt}) with this plant's matrices"
         )
     D = np.asarray(sys.D, dtype=float)
     if np.any(D != 0):
@@ -101,7 +103,13 @@ def problem_from_statespace(
     systems = list(systems)
     if not systems:
         raise ProblemError("problem_from_statespace needs at least one model")
-    mats = [_matrices(s, f"model {i}") for i, s in enumerate(systems)]
+    mats = [_matrices(s, f"model {i}", discrete_ok=True) for i, s in enumerate(systems)]
+    dts = {0.0 if s.dt in (0, None) else (None if s.dt is True else float(s.dt)) for s in systems}
+    if len(dts) > 1 or None in dts:
+        raise ProblemError(
+            f"the models must share one time base with a known sample time; got dt = {sorted(map(str, dts))}"
+        )
+    dt = dts.pop() or None  # 0: continuous
     n, m, mp = mats[0][0].shape[0], mats[0][1].shape[1], mats[0][2].shape[0]
     for i, (A, B, H) in enumerate(mats):
         if (A.shape[0], B.shape[1], H.shape[0]) != (n, m, mp):
@@ -116,7 +124,7 @@ def problem_from_statespace(
     plant = Plant(pick(0), pick(1), pick(2))
     points = PointSet(np.arange(len(systems), dtype=float), weights, coord_names=("model",), rule="statespace")
     names = {k: v for k, v in _labels(systems[0]).items() if k not in kwargs}
-    return Problem(plant, Q, R, np.eye(n) if X0 is None else X0, points, mask=mask, name=name, **names, **kwargs)
+    return Problem(plant, Q, R, np.eye(n) if X0 is None else X0, points, mask=mask, name=name, dt=dt, **names, **kwargs)
 
 
 def closed_loops(problem: Problem, C: Any, *, w: Any = None, at: Any = None) -> list[Any]:
@@ -171,6 +179,7 @@ def closed_loops(problem: Problem, C: Any, *, w: Any = None, at: Any = None) -> 
                 inputs=[f"{u}_ext" for u in problem.input_names],
                 outputs=list(problem.output_names) + list(problem.input_names),
                 name=f"{problem.name} closed loop at {labels[i]}".replace(".", "p"),  # python-control: no '.'
+                dt=0 if problem.dt is None else problem.dt,
             )
         )
     return out

@@ -16,7 +16,9 @@ import sys
 from pathlib import Path
 from types import ModuleType
 
-from .errors import OptionError, ScenarioError, did_you_mean
+import numpy as np
+
+from .errors import OptionError, ProblemError, ScenarioError, did_you_mean
 
 
 class ScenarioImportError(ScenarioError):
@@ -74,3 +76,23 @@ def build(module: ModuleType, **options):
             f"{', '.join(unknown)}{did_you_mean(unknown, valid)}; it takes: {', '.join(valid) or 'none'}"
         )
     return module.problem(**options)
+
+
+def feedback_mask(feedback, names, n_inputs: int, kind: str = "state") -> np.ndarray:
+    """The n_inputs x len(names) gain mask of the signals named in ``feedback`` ("v,p,r" or a
+    sequence); None: every one. Unknown or no names are errors that list the valid ones."""
+    if feedback is None:
+        return np.ones((n_inputs, len(names)), dtype=bool)
+    chosen = (
+        [s.strip() for s in feedback.split(",")] if isinstance(feedback, str) else [str(s).strip() for s in feedback]
+    )
+    chosen = [s for s in chosen if s]
+    if not chosen:
+        raise ProblemError(f"feedback names no {kind}; give some of: {', '.join(names)}")
+    unknown = [s for s in chosen if s not in names]
+    if unknown:
+        raise ProblemError(
+            f"unknown {kind}{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} in feedback"
+            f"{did_you_mean(unknown, names)}; the {kind}s are: {', '.join(names)}"
+        )
+    return np.repeat(np.array([[s in chosen for s in names]]), n_inputs, axis=0)

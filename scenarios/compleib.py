@@ -35,6 +35,7 @@ import numpy as np
 from mecc_nlp.errors import ProblemError, ScenarioError, did_you_mean
 from mecc_nlp.h2 import h2_problem, h2_weights
 from mecc_nlp.problem import Problem
+from mecc_nlp.scenario import feedback_mask
 
 NAME = "compleib"
 DATA = Path(__file__).with_name("data") / "compleib_v1_1_subset.json"
@@ -135,20 +136,7 @@ def problem(*, model: str | Sequence[str] = "AC15", feedback: str | Sequence[str
         raise ProblemError(f"COMPleib model {label}: {exc}") from None
     d = first["dims"]
     outputs = [f"y{i + 1}" for i in range(d["ny"])]
-    mask = None
-    if feedback is not None:
-        chosen = [s.strip() for s in feedback.split(",")] if isinstance(feedback, str) else list(feedback)
-        chosen = [s for s in chosen if s]
-        if not chosen:
-            raise ProblemError(f"feedback names no output; give some of: {', '.join(outputs)}")
-        unknown = [s for s in chosen if s not in outputs]
-        if unknown:
-            raise ProblemError(
-                f"unknown output {unknown[0]!r} in feedback{did_you_mean(unknown, outputs)}; the outputs are: "
-                f"{', '.join(outputs)}"
-            )
-        mask = np.zeros((d["nu"], d["ny"]), dtype=bool)
-        mask[:, [outputs.index(s) for s in chosen]] = True
+    mask = None if feedback is None else feedback_mask(feedback, outputs, d["nu"], "output")
     As = [M["A"] for M in mats]
     return h2_problem(
         As if len(mats) > 1 else As[0],
@@ -164,7 +152,7 @@ def problem(*, model: str | Sequence[str] = "AC15", feedback: str | Sequence[str
         state_names=[f"x{i + 1}" for i in range(d["nx"])],
         input_names=[f"u{i + 1}" for i in range(d["nu"])],
         output_names=outputs,
-        info={"scenario": NAME, "model": label, **({"feedback": ",".join(chosen)} if mask is not None else {})},
+        info={"scenario": NAME, "model": label, **({"feedback": feedback} if isinstance(feedback, str) else {})},
         dt=1.0 if discrete else None,
     )
 

@@ -27,6 +27,7 @@ from mecc_nlp.atmosphere import density_ratio
 from mecc_nlp.discrete import discretize
 from mecc_nlp.errors import OptionError, ProblemError
 from mecc_nlp.points import grid_side, uniform_grid
+from mecc_nlp.scenario import feedback_mask
 
 NAME = "rpv_lateral"
 STATES = ("v", "p", "r", "phi", "delta_a")
@@ -162,21 +163,7 @@ def plant() -> Plant:
 
 def parse_feedback(feedback: str | Sequence[str] | None) -> np.ndarray:
     """The 1 x 5 gain mask for the states fed back, e.g. ``"v,p,r"``; None means full state."""
-    if feedback is None:
-        return np.ones((1, 5), dtype=bool)
-    names = (
-        [s.strip() for s in feedback.split(",")] if isinstance(feedback, str) else [str(s).strip() for s in feedback]
-    )
-    names = [s for s in names if s]
-    if not names:
-        raise ProblemError(f"feedback names no state; give some of: {', '.join(STATES)}")
-    unknown = [s for s in names if s not in STATES]
-    if unknown:
-        raise ProblemError(
-            f"unknown state{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} in feedback; "
-            f"the states are: {', '.join(STATES)}"
-        )
-    return np.array([[s in names for s in STATES]])
+    return feedback_mask(feedback, STATES, 1, "state")
 
 
 def cruise_density(coords) -> np.ndarray:

@@ -105,3 +105,23 @@ def test_models_that_do_not_fit_are_refused_with_the_reason():
         closed_loops(rpv_problem(4), np.zeros(4))
     constant = plant_from_statespace(control.ss(A, B, np.eye(5), 0))
     assert constant.H is None and np.array_equal(constant.A, A)
+
+
+def test_discrete_models_make_a_discrete_problem_and_loops():
+    from mecc_nlp import design
+
+    p = rpv_problem(4)
+    models = [control.ss(p.A[i], p.B[i], np.eye(5), 0) for i in range(4)]
+    sampled = [control.c2d(s, 0.05) for s in models]
+    dp = problem_from_statespace(sampled, p.Q * 0.05, p.R * 0.05)
+    assert dp.dt == 0.05
+    res = design(dp, method="gradient")
+    assert res.success
+    # python-control's zero-order hold and mecc_nlp's agree: the same sampled design
+    ours = design(rpv_problem(4, dt=0.05), method="gradient")
+    assert res.fun == pytest.approx(ours.fun, rel=1e-9)
+    loops = closed_loops(dp, res.gain)
+    assert all(control.isdtime(L, strict=True) and L.dt == 0.05 for L in loops)
+    assert np.abs(loops[0].poles()).max() < 1
+    with pytest.raises(ProblemError, match="the models must share one time base"):
+        problem_from_statespace([models[0], sampled[1]], p.Q, p.R)
