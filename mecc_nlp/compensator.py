@@ -12,6 +12,9 @@ derivative v = xc' becomes an extra input and whose state an extra output:
     [y; xc]  = [[H, 0], [0, I]] [x; xc],
     [u; v]   = -Ca [y; xc],     Ca = [[Dc, Cc], [-Bc, -Ac]].
 
+In discrete time (``problem.dt``) the same augmentation holds with
+``xc[k+1] = v[k] = Ac xc[k] + Bc y[k]``.
+
 The cost is the plant's: Q and R act on x and u only (v is unweighted, R is
 zero there), and the compensator starts at rest (X0 = blkdiag(X0, X0c),
 X0c = 0 by default), so the expected cost is directly comparable with the
@@ -146,6 +149,7 @@ def compensator_problem(
             envelope=problem.envelope,
             cross=None if problem.cross is None else block_diag(problem.cross, np.zeros((nc, nc))),
             unweighted_inputs=list(range(m, m + nc)),
+            dt=problem.dt,  # discrete time: xc[k+1] = v[k], the same augmentation
         )
 
 
@@ -163,7 +167,8 @@ def augmented_gain(comp: Compensator) -> np.ndarray:
 
 
 def static_start(problem: Problem, static_gain: Any, pole: float = -1.0, coupling: float = 0.01) -> np.ndarray:
-    """A start for the compensator problem from a static gain: Dc = the gain, Ac = pole * I and a
+    """A start for the compensator problem from a static gain: Dc = the gain, Ac = pole * I
+    (discrete time: exp(pole dt) I) and a
     weak coupling ``Bc = coupling``, ``Cc = coupling * max|Dc|`` on their free entries.
 
     With Bc = Cc = 0 (the static gain exactly) the compensator is neither excited nor
@@ -180,7 +185,8 @@ def static_start(problem: Problem, static_gain: Any, pole: float = -1.0, couplin
     if Dc.shape != (m, mp):
         raise DimensionError(f"the static gain must be {m}x{mp} (m x m'); got {Dc.shape[0]}x{Dc.shape[1]}")
     scale = max(float(np.abs(Dc).max()), 1.0)
-    comp = Compensator(pole * np.eye(nc), np.full((nc, mp), coupling), np.full((m, nc), coupling * scale), Dc)
+    ac = np.exp(pole * problem.dt) if problem.discrete else pole  # the pole's z-plane image in discrete time
+    comp = Compensator(ac * np.eye(nc), np.full((nc, mp), coupling), np.full((m, nc), coupling * scale), Dc)
     return np.where(problem.mask, augmented_gain(comp), 0.0)
 
 

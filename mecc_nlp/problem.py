@@ -661,8 +661,11 @@ class Problem:
         ev = np.asarray(ev)
         if self.dt is None:
             return ev
-        with np.errstate(divide="ignore"):
-            return np.log(ev.astype(complex)) / self.dt
+        out = np.empty(ev.shape, dtype=complex)
+        with np.errstate(divide="ignore"):  # z = 0 (a deadbeat mode): Re = -inf
+            out.real = np.log(np.abs(ev)) / self.dt
+        out.imag = np.angle(ev) / self.dt
+        return out
 
     def loop_eigvals(self, Acl: Any) -> np.ndarray:
         """The continuous-equivalent eigenvalues (:meth:`s_plane`) of closed-loop matrices."""

@@ -120,3 +120,22 @@ def test_a_compensator_from_the_command_line(capsys):
     assert set(obj["compensator"]) == {"Ac", "Bc", "Cc", "Dc"}
     assert obj["problem"]["compensator_order"] == 1 and obj["cost"] < rpv_design(4, "p,r").fun
     assert obj["start"]["how"].startswith("the static design on the same structure")
+
+
+def test_a_digital_compensator():
+    import warnings
+
+    from mecc_nlp import MeccWarning
+    from mecc_nlp.scenarios import rpv_lateral
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeccWarning)
+        p = rpv_lateral.problem(points=4, feedback="p,r", dt=0.05)
+    static = design(p, method="gradient")
+    zero = design_compensator(p, 0, method="gradient")
+    one = design_compensator(p, 1, method="reduced")
+    ref = design_compensator(p, 1, method="gradient")
+    assert zero.problem.dt == 0.05 and one.problem.dt == 0.05
+    assert zero.fun == pytest.approx(static.fun, rel=1e-9)
+    assert one.success and ref.success and one.fun == pytest.approx(ref.fun, rel=1e-7)
+    assert one.fun < static.fun

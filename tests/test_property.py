@@ -1,5 +1,5 @@
 """Property test (hypothesis, derandomized): over 500 random problems across n, m, m', N,
-masks, stable and unstable families,
+masks, stable and unstable families, continuous, with a cross weight, and discrete-time,
 
 - no result marked success fails the independent check (scipy Lyapunov solves and
   numpy eigenvalues at the design points, recomputed here from the plant data);
@@ -37,6 +37,7 @@ def problems(draw):
     mp = draw(st.integers(1, 3))
     N = draw(st.integers(1, 4))
     abscissa = draw(st.sampled_from([-1.0, -0.2, 0.3]))
+    kind = draw(st.sampled_from(["continuous", "continuous", "cross", "discrete"]))
     seed = draw(st.integers(0, 2**31 - 1))
     rng = np.random.default_rng(seed)
     mask = rng.random((m, mp)) < 0.7
@@ -55,7 +56,16 @@ def problems(draw):
     w = rng.uniform(-1.0, 1.0, (N, 1))
     weights = rng.uniform(0.2, 1.0, N)
     weights /= weights.sum()
-    return Problem(Plant(Affine(A0, A1), Affine(B0, B1), H), Q, R, np.eye(n), PointSet(w, weights), mask=mask)
+    cross, dt = None, None
+    if kind == "cross":  # a PSD joint weight [[Q, N], [N', R]] = F F' + 0.1 I
+        F = rng.standard_normal((n + m, n + m))
+        W = F @ F.T / (n + m) + 0.1 * np.eye(n + m)
+        Q, cross, R = W[:n, :n], W[:n, n:], W[n:, n:]
+    if kind == "discrete":  # spectral radius exp(abscissa * dt) at w = 0, dt = 0.5
+        dt = 0.5
+        A0 = A0 * np.exp(abscissa * dt) / np.abs(np.linalg.eigvals(A0)).max()
+    plant = Plant(Affine(A0, A1), Affine(B0, B1), H)
+    return Problem(plant, Q, R, np.eye(n), PointSet(w, weights), mask=mask, cross=cross, dt=dt)
 
 
 def check(p: Problem, res) -> None:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
-from scipy.linalg import solve_continuous_lyapunov
+from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from mecc_nlp import Affine, Plant, PointSet, Problem, design
 
@@ -59,15 +59,23 @@ def independent_check(p: Problem, res) -> None:
     for i in range(p.n_points):
         A, B, H = p.A[i], p.B[i], p.H[i]
         Acl = A - B @ C @ H
-        assert np.linalg.eigvals(Acl).real.max() < 0, f"unstable at point {i}"
-        M = p.Q + H.T @ C.T @ p.R @ C @ H
-        S = solve_continuous_lyapunov(Acl.T, -M)
-        # the result's S_i solves eq. (7) ...
-        resid = res.S[i] @ Acl + Acl.T @ res.S[i] + M
-        scale = 2 * np.linalg.norm(res.S[i]) * np.linalg.norm(Acl) + np.linalg.norm(M)
+        K = C @ H  # u = -K x: the weight x'Q x + 2 x'N u + u'R u along the loop
+        M = p.Q + K.T @ p.R @ K
+        if p.cross is not None:
+            M = M - p.cross @ K - K.T @ p.cross.T
+        if p.dt is None:
+            assert np.linalg.eigvals(Acl).real.max() < 0, f"unstable at point {i}"
+            S = solve_continuous_lyapunov(Acl.T, -M)
+            resid = res.S[i] @ Acl + Acl.T @ res.S[i] + M  # the result's S_i solves eq. (7) ...
+            scale = 2 * np.linalg.norm(res.S[i]) * np.linalg.norm(Acl) + np.linalg.norm(M)
+        else:  # ... or its Stein form
+            assert np.abs(np.linalg.eigvals(Acl)).max() < 1, f"outside the unit circle at point {i}"
+            S = solve_discrete_lyapunov(Acl.T, M)
+            resid = Acl.T @ res.S[i] @ Acl - res.S[i] + M
+            scale = np.linalg.norm(res.S[i]) * (np.linalg.norm(Acl) ** 2 + 1) + np.linalg.norm(M)
         assert np.linalg.norm(resid) <= 1e-9 * scale
         assert_allclose(res.S[i], S, rtol=1e-7, atol=1e-9 * np.abs(S).max())
-        # ... and is positive definite
+        # and S is positive definite
         assert np.linalg.eigvalsh(0.5 * (S + S.T))[0] > 0
         costs.append(np.trace(S @ p.X0))
     assert_allclose(res.per_point_cost, costs, rtol=1e-9)
