@@ -25,11 +25,13 @@ lint: $(BIN)/.installed
 
 ## performance (not part of the tests): the paper's rows by the three methods, then the
 ## scaling benchmarks, which write benchmarks/RESULTS.md, then the NLP's memory against its
-## estimate (about 50 minutes)
+## estimate, COMPleib by the three methods and the compensators of Table 3 (about 50 minutes)
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/paper_tables.py
 	$(BIN)/python benchmarks/scaling.py
 	$(BIN)/python benchmarks/memory.py
+	$(BIN)/python benchmarks/compleib.py
+	$(BIN)/python benchmarks/compensator.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
