@@ -221,6 +221,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--feedback", help="the gain structure (default all)")
     t.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV)")
     t.add_argument("--out", help="write response.png and response.json to this folder")
+    _set_arg(t)
     add_parser("scenarios", help="list the bundled scenarios")
     return ap
 

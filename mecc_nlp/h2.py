@@ -119,7 +119,13 @@ def h2_problem(
     Other keyword arguments go to :class:`Problem`.
     """
     parts = {"A": A, "B": B, "C": C}
-    counts = {k: len(v) for k, v in parts.items() if isinstance(v, (list, tuple)) or np.ndim(v) == 3}
+
+    def per_model(v) -> bool:  # a sequence of matrices (not one matrix typed as nested lists)
+        if isinstance(v, np.ndarray):
+            return v.ndim == 3
+        return isinstance(v, (list, tuple)) and len(v) > 0 and all(np.ndim(M) == 2 for M in v)
+
+    counts = {k: len(v) for k, v in parts.items() if per_model(v)}
     if counts:
         if points is not None:
             raise ProblemError("give either per-model matrices (sequences) or points, not both")

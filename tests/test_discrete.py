@@ -152,3 +152,18 @@ def test_a_digital_autopilot_from_the_command_line(capsys):
     assert obj["problem"]["dt"] == 0.05 and obj["cost"] == pytest.approx(12128.205, rel=1e-6)
     assert obj["postcheck"]["ok"] if "ok" in obj["postcheck"] else obj["success"]
     assert rpv_problem(4).dt is None
+
+
+def test_time_responses_of_a_sampled_loop_step_at_the_sample_rate():
+    from mecc_nlp.response import simulate
+
+    p = sampled_rpv(9)
+    res = design(p, method="reduced")
+    w = rpv_lateral.omega(400.0, 25_000.0)[None, :]
+    sim = simulate(p, res.gain, w, step="phi=0.1", feedforward="trim", t_final=60.0)
+    assert np.allclose(np.diff(sim["t"]), 0.05)  # one row per sample
+    x = sim["x"][0]
+    Ad = p.plant.at(w[0])[0] - p.plant.at(w[0])[1] @ res.gain @ p.plant.at(w[0])[2]
+    assert_allclose(x[1] - Ad @ x[0], x[2] - Ad @ x[1])  # x[k+1] = Acl x[k] + f, f constant
+    assert sim["y_steady"][0, 3] == pytest.approx(0.1, rel=1e-9)  # trimmed: phi settles on the command
+    assert x[-1, 3] == pytest.approx(0.1, rel=1e-3)

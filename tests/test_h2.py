@@ -180,3 +180,10 @@ def test_compleib_from_the_command_line(capsys):
     assert "COMPleib model AC4: D11 != 0" in capsys.readouterr().err
     assert main(["design", "compleib", "--set", "model"]) == EXIT_INPUT
     assert "--set takes KEY=VALUE (e.g. model=AC15); got 'model'" in capsys.readouterr().err
+
+
+def test_one_model_typed_as_nested_lists_is_one_model():
+    p = h2_problem([[0.0, 1.0], [-1.0, 0.0]], [[1.0, 0.0], [0.0, 1.0]], [[0.0], [1.0]], [[1.0, 0.0], [0.0, 0.0]],
+                   [[0.0, 1.0]], [[0.0], [1.0]])  # fmt: skip
+    assert p.n_points == 1 and p.n_states == 2  # NN2, typed in
+    assert design(p).fun == pytest.approx(np.sqrt(6.0), rel=1e-10)
