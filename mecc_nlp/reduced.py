@@ -166,23 +166,30 @@ class ReducedCost:
         g = G[a, b]
         if order == 1:
             return J, g, None
-        if disc:
-            raise OptionError("the exact Hessian is continuous-time only; discrete-time problems use hessian='bfgs'")
         # directions D_k = e_a e_b^T for each free entry k: dA = -B[:, a] H[b, :]
+        # (discrete time: times the shift's factor f = exp(-shift dt), as Ac = f (A - B C H))
+        f = np.exp(-self.shift * self.problem.dt) if disc else 1.0
         Bk = np.moveaxis(B[:, :, a], 2, 0)  # (p, M, n)
         Hk = np.moveaxis(H[:, b, :], 1, 0)  # (p, M, n)
-        dA = -Bk[..., :, None] * Hk[..., None, :]  # (p, M, n, n)
+        dA = -f * Bk[..., :, None] * Hk[..., None, :]  # (p, M, n, n)
         RCHa = np.moveaxis(RCH[:, a, :], 1, 0)  # (p, M, n): (R C H - N^T)[a, :]
         R_ab = self.R[:, a].T  # (p, m): R[:, a] as rows
         out = Hk[..., :, None] * RCHa[..., None, :]
         dM = out + np.swapaxes(out, -1, -2)
         dAt = np.swapaxes(dA, -1, -2)
-        dS = E.solve_transposed(dAt @ S + S @ dA + dM, symmetric=True)
-        dL = E.solve(dA @ L + L @ dAt, symmetric=True)
         # (R D H)_k = R[:, a] H[b, :]: (p, M, m, n)
         RDH = R_ab[:, None, :, None] * Hk[:, :, None, :]
         Bt = np.swapaxes(B, 1, 2)
-        dG = (RDH - Bt @ dS) @ LHt + Err @ dL @ np.swapaxes(H, 1, 2)  # (p, M, m, m')
+        if disc:  # differentiate the Stein equations and Err = E - f B'S Ac
+            AcT = np.swapaxes(Ac, -1, -2)
+            dS = E.solve_transposed(dAt @ S @ Ac + AcT @ S @ dA + dM, symmetric=True)
+            dL = E.solve(dA @ L @ AcT + Ac @ L @ dAt, symmetric=True)
+            dErr = RDH - f * Bt @ (dS @ Ac + S @ dA)
+        else:
+            dS = E.solve_transposed(dAt @ S + S @ dA + dM, symmetric=True)
+            dL = E.solve(dA @ L + L @ dAt, symmetric=True)
+            dErr = RDH - Bt @ dS
+        dG = dErr @ LHt + Err @ dL @ np.swapaxes(H, 1, 2)  # (p, M, m, m')
         dG = 2.0 * np.einsum("i,kiab->kab", w, dG)
         Hm = dG[:, a, b]  # Hm[k, l] = d g_l / d x_k
         return J, g, Hm
@@ -287,10 +294,6 @@ def quasi_newton(cost: ReducedCost, x0: np.ndarray, *, gtol: float, max_iter: in
 def _hessian_mode(problem: Problem, mode: str) -> str:
     if mode not in ("auto", "exact", "bfgs"):
         raise OptionError(f"options['hessian'] must be 'auto', 'exact' or 'bfgs'; got {mode!r}")
-    if problem.discrete:  # the exact Hessian is derived for continuous time only
-        if mode == "exact":
-            raise OptionError("options['hessian'] = 'exact' is continuous-time only; discrete-time problems use 'bfgs'")
-        return "bfgs"
     if mode == "auto":
         return "exact" if problem.n_free <= EXACT_HESSIAN_MAX_FREE else "bfgs"
     return mode

@@ -39,6 +39,15 @@ def test_full_state_at_one_point_is_the_discrete_riccati_optimum(method):
     assert_allclose(res.gain, K, rtol=1e-6, atol=1e-9)
 
 
+def test_newton_and_bfgs_agree_in_discrete_time():
+    p = sampled_rpv(9, "p,r")
+    exact = design(p, method="reduced", options={"hessian": "exact"})
+    bfgs = design(p, method="reduced", options={"hessian": "bfgs"})
+    assert exact.solver_stats["hessian"] == "exact" and design(p).solver_stats["hessian"] == "exact"  # auto
+    assert exact.success and bfgs.success and exact.fun == pytest.approx(bfgs.fun, rel=1e-9)
+    assert exact.nit < bfgs.nit
+
+
 def test_nlp_and_gradient_agree_on_the_sampled_rpv_from_the_same_start():
     p = sampled_rpv(9, "p,r")
     g = design(p, method="gradient")
@@ -138,8 +147,6 @@ def test_discrete_input_errors():
         sampled_rpv(4, dt="fast")
     with pytest.raises(OptionError, match="decay and damping constraints are continuous-time only"):
         design(scalar(0.5), method="nlp", options={"decay": 0.1})
-    with pytest.raises(OptionError, match="'exact' is continuous-time only"):
-        design(scalar(0.5), method="reduced", options={"hessian": "exact"})
 
 
 def test_a_digital_autopilot_from_the_command_line(capsys):

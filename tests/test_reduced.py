@@ -51,12 +51,38 @@ def test_a_nearly_defective_closed_loop_falls_back_to_scipy():
         assert np.abs(res).max() <= 1e-8 * max(1.0, np.abs(S[i]).max() * np.abs(A[i]).max())
 
 
-def test_gradient_and_hessian_are_exact():
-    p = rpv_problem(9, "v,p,r,phi")
-    cost = ReducedCost(p)
-    x = cost.x_of(rpv_design(9, "v,p,r,phi").gain) * 1.05  # off the optimum: a nonzero gradient
+def _sampled(points, feedback):
+    import warnings
+
+    from mecc_nlp import MeccWarning
+    from mecc_nlp.scenarios import rpv_lateral
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeccWarning)
+        return rpv_lateral.problem(points=points, feedback=feedback, dt=0.05)
+
+
+def _h2_cross():
+    from mecc_nlp.h2 import h2_problem
+
+    from .test_h2 import random_h2
+
+    return h2_problem(*random_h2(7, nw=4))
+
+
+@pytest.mark.parametrize("case", ["continuous", "discrete", "discrete, shifted", "cross weight"])
+def test_gradient_and_hessian_are_exact(case):
+    if case == "cross weight":
+        p = _h2_cross()
+        cost = ReducedCost(p)
+        x = cost.x_of(design(p, method="gradient").gain) * 1.05
+    else:
+        p = rpv_problem(9, "v,p,r,phi") if case == "continuous" else _sampled(9, "v,p,r,phi")
+        cost = ReducedCost(p, shift=0.05 if case.endswith("shifted") else 0.0)
+        x = cost.x_of(design(p, method="reduced").gain) * 1.05  # off the optimum: a nonzero gradient
     J, g, H = cost(x, 2)
-    h = 1e-6 * np.maximum(1.0, np.abs(x))
+    # the sampled loop's eigenvalues lie near 1: its cost is noisier, a longer step does better
+    h = (1e-4 if p.discrete else 1e-6) * np.maximum(1.0, np.abs(x))
     g_fd = np.array([(cost(x + h[k] * e) - cost(x - h[k] * e)) / (2 * h[k]) for k, e in enumerate(np.eye(x.size))])
     H_fd = np.array(
         [(cost(x + h[k] * e, 1)[1] - cost(x - h[k] * e, 1)[1]) / (2 * h[k]) for k, e in enumerate(np.eye(x.size))]
@@ -65,7 +91,8 @@ def test_gradient_and_hessian_are_exact():
     assert_allclose(g, g_fd, rtol=1e-5, atol=1e-6 * np.abs(g).max())
     assert_allclose(H, H_fd, rtol=1e-5, atol=1e-6 * np.abs(H).max())
     assert_allclose(H, H.T, rtol=1e-12, atol=1e-12 * np.abs(H).max())
-    assert np.isinf(cost(x * 0.0 + 50.0))  # a destabilizing gain has infinite cost
+    if case == "continuous":
+        assert np.isinf(cost(x * 0.0 + 50.0))  # a destabilizing gain has infinite cost
 
 
 def test_chunking_changes_nothing():
