@@ -44,7 +44,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import cholesky, solve_continuous_lyapunov
+from scipy.linalg import cholesky, solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from .analysis import Spec, damping_ratios
 from .cost import evaluate, solve_L, solve_S
@@ -192,6 +192,11 @@ class _NLP:
             kt = size * (size + 1) // 2
             P = _lower_product(l[k0 : k0 + kt], size)
             k0 += kt
+            if size == n and dt is not None:  # decay, discrete: exp(alpha dt) Ac inside the unit circle
+                T = Ac * ca.exp(lev[0] * dt)
+                res.append(_upper(ca.mtimes([T.T, P, T]) - P + ca.SX.eye(size)))
+                traces.append(ca.trace(P))
+                continue
             if size == n:  # decay: every eigenvalue of Ac + alpha I in the open left half-plane
                 T = Ac + lev[0] * ca.SX.eye(n)
             else:  # damping: e^{-j phi} Ac Hurwitz, sin(phi) = zeta (real 2n x 2n form)
@@ -392,12 +397,15 @@ class _Session:
         alpha, zeta = self.levels
         Cs = self.sc.gain_to_scaled(C0)
         n = self.problem.n_states
-        Ac = self.As - self.Bs @ Cs @ self.Hs - sigma * np.eye(n)
+        disc = self.problem.discrete
+        Ac = self.problem.shift_loop(self.As - self.Bs @ Cs @ self.Hs, sigma)
         out = []
         for kind in ("decay", "damping"):
             if kind == "decay" and alpha is None or kind == "damping" and zeta is None:
                 continue
-            if kind == "decay":
+            if kind == "decay" and disc:
+                T = Ac * np.exp(alpha * self.problem.dt)
+            elif kind == "decay":
                 T = Ac + alpha * np.eye(n)
             else:
                 cz, sz = np.sqrt(1 - zeta**2), zeta
@@ -405,9 +413,14 @@ class _Session:
             k = T.shape[1]
             M = np.empty_like(T)
             for i in range(T.shape[0]):
-                a = np.linalg.eigvals(T[i]).real.max()
-                Ti = T[i] - (max(a, 0.0) + (0.01 if a >= 0 else 0.0)) * np.eye(k)
-                P = solve_continuous_lyapunov(Ti.T, -np.eye(k))
+                if disc:  # the Stein certificate; a T outside the circle is pulled just inside
+                    r = np.abs(np.linalg.eigvals(T[i])).max()  # (by exp(-0.01 dt), the continuous margin)
+                    Ti = T[i] * (np.exp(-0.01 * self.problem.dt) / r) if r >= 1 else T[i]
+                    P = solve_discrete_lyapunov(Ti.T, np.eye(k))
+                else:
+                    a = np.linalg.eigvals(T[i]).real.max()
+                    Ti = T[i] - (max(a, 0.0) + (0.01 if a >= 0 else 0.0)) * np.eye(k)
+                    P = solve_continuous_lyapunov(Ti.T, -np.eye(k))
                 P = 0.5 * (P + P.T)
                 if np.trace(P) > 0.5 * CERT_TRACE_MAX:
                     P *= 0.5 * CERT_TRACE_MAX / np.trace(P)
@@ -697,10 +710,11 @@ def solve_nlp(problem: Problem, *, start=None, options: dict | None = None) -> R
     if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
         raise OptionError(f"options['starts'] must be a whole number of starts >= 1; got {starts!r}")
     levels = _levels(opts)
-    if problem.discrete and levels != (None, None):
+    if problem.discrete and levels[1] is not None:
         raise OptionError(
-            "decay and damping constraints are continuous-time only for now; for a discrete-time problem "
-            "check them after the design (the post-check's spec reads ln(z) / dt)"
+            "damping constraints are continuous-time only for now (the damping sector is not a circle in the "
+            "z-plane); for a discrete-time problem check damping after the design (the post-check's spec reads "
+            "ln(z) / dt), or constrain the decay rate (options['decay'])"
         )
     kind, blend = _objective(opts)
     # a second graph for the unconstrained start search when constraints or another objective are set

@@ -145,8 +145,8 @@ def test_discrete_input_errors():
         discretize(scalar(0.5), 0.1)
     with pytest.raises(ProblemError, match="dt must be a sample time in seconds; got 'fast'"):
         sampled_rpv(4, dt="fast")
-    with pytest.raises(OptionError, match="decay and damping constraints are continuous-time only"):
-        design(scalar(0.5), method="nlp", options={"decay": 0.1})
+    with pytest.raises(OptionError, match="damping constraints are continuous-time only for now"):
+        design(scalar(0.5), method="nlp", options={"min_damping": 0.1})
 
 
 def test_a_digital_autopilot_from_the_command_line(capsys):
@@ -174,3 +174,16 @@ def test_time_responses_of_a_sampled_loop_step_at_the_sample_rate():
     assert_allclose(x[1] - Ad @ x[0], x[2] - Ad @ x[1])  # x[k+1] = Acl x[k] + f, f constant
     assert sim["y_steady"][0, 3] == pytest.approx(0.1, rel=1e-9)  # trimmed: phi settles on the command
     assert x[-1, 3] == pytest.approx(0.1, rel=1e-3)
+
+
+def test_a_decay_constraint_on_the_sampled_rpv():
+    # unconstrained at dt = 0.05, N = 9: max Re ln(z)/dt = -0.1549; the Stein certificate of
+    # exp(alpha dt) Ac imposes |z| <= exp(-alpha dt) at every design point
+    p = sampled_rpv(9)
+    free = design(p, method="reduced")
+    res = design(p, method="nlp", options={"decay": 0.2})
+    assert res.success and res.status == "optimal"
+    assert res.spectral_abscissa.max() <= -0.2
+    assert np.abs(res.eigenvalues).max() <= np.exp(-0.2 * 0.05)
+    assert res.postcheck.meets_spec and res.postcheck.spec.min_decay == 0.2  # verified on the 101 x 101 grid
+    assert free.fun < res.fun < 1.02 * free.fun  # measured 12,272.8 against 12,128.2
