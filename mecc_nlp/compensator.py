@@ -166,6 +166,21 @@ def augmented_gain(comp: Compensator) -> np.ndarray:
     return np.block([[comp.Dc, comp.Cc], [-comp.Bc, -comp.Ac]])
 
 
+def balanced(comp: Compensator) -> Compensator:
+    """The same compensator (the same closed loop and cost) with each state scaled so that its
+    row of Bc and its column of Cc have equal norms: xc -> T xc, T diagonal.
+
+    The cost is flat along T, so the solvers may drift along it (Bc growing while Cc
+    shrinks), which spoils the scaling; a solve restarted from the balanced
+    realisation converges where the drifting one did not.
+    """
+    rb = np.linalg.norm(comp.Bc, axis=1)
+    cc = np.linalg.norm(comp.Cc, axis=0)
+    t = np.where((rb > 0) & (cc > 0), np.sqrt(np.where(rb > 0, cc, 1.0) / np.where(rb > 0, rb, 1.0)), 1.0)
+    T, Ti = np.diag(t), np.diag(1.0 / t)
+    return Compensator(T @ comp.Ac @ Ti, T @ comp.Bc, comp.Cc @ Ti, comp.Dc)
+
+
 def static_start(problem: Problem, static_gain: Any, pole: float = -1.0, coupling: float = 0.01) -> np.ndarray:
     """A start for the compensator problem from a static gain: Dc = the gain, Ac = pole * I
     (discrete time: exp(pole dt) I) and a
@@ -209,6 +224,30 @@ def design_compensator(problem: Problem, order: int, *, method: str | None = Non
     if start is not None and aug.loop_eigvals(aug.closed_loop(start)).real.max() >= 0:
         start = None  # the coupling destabilized a marginal static design: search instead
     res = design(aug, method=method, start=start, options=options)
-    if start is not None and isinstance(res.start, dict):
-        res.start["how"] = "the static design on the same structure, weakly coupled (compensator.static_start)"
+    how = (
+        "the static design on the same structure, weakly coupled (compensator.static_start)"
+        if start is not None
+        else None
+    )
+    for _ in range(BALANCE_RESTARTS):
+        if res.success or res.status == "not_stabilizing":
+            break
+        restart = augmented_gain(balanced(compensator_of(aug, res.gain)))
+        restart = np.where(aug.mask, restart, 0.0)
+        if not aug.loop_eigvals(aug.closed_loop(restart)).real.max() < 0:
+            break
+        again = design(aug, method=method, start=restart, options=options)
+        if not (again.success or again.fun < res.fun):
+            break
+        again.nit += res.nit  # the effort of every solve, not only the last
+        for k, v in res.timings.items():
+            again.timings[k] = again.timings.get(k, 0.0) + v
+        res = again
+        how = "a balanced restart of the previous solve (compensator.balanced)"
+    if how is not None and isinstance(res.start, dict):
+        res.start["how"] = how
     return res
+
+
+#: Restarts of design_compensator from the balanced realisation of an unconverged solve.
+BALANCE_RESTARTS = 2

@@ -139,3 +139,29 @@ def test_a_digital_compensator():
     assert zero.fun == pytest.approx(static.fun, rel=1e-9)
     assert one.success and ref.success and one.fun == pytest.approx(ref.fun, rel=1e-7)
     assert one.fun < static.fun
+
+
+def test_a_balanced_realisation_is_the_same_compensator():
+    from mecc_nlp.compensator import balanced
+    from mecc_nlp.cost import evaluate
+
+    p = rpv_problem(4, "p,r")
+    aug = compensator_problem(p, 1)
+    comp = Compensator(np.array([[-2.0]]), np.array([[0.0, 300.0, -50.0, 0.0, 0.0]]), np.array([[0.001]]),
+                       rpv_design(4, "p,r").gain)  # fmt: skip
+    bal = balanced(comp)
+    assert np.linalg.norm(bal.Bc) == pytest.approx(np.linalg.norm(bal.Cc))
+    assert_allclose(bal.Ac, comp.Ac) and assert_allclose(bal.Dc, comp.Dc)
+    J = evaluate(aug, augmented_gain(comp)).cost
+    assert evaluate(aug, augmented_gain(bal)).cost == pytest.approx(J, rel=1e-12)
+
+
+def test_the_full_state_compensator_converges_after_a_balanced_restart():
+    # the first Newton solve drifts along the realisation's flat direction (Bc ~ 450, Cc ~ 0.009)
+    # and stops at its iteration limit; restarted balanced it converges in a few steps
+    res = design_compensator(rpv_problem(25), 1, method="reduced")
+    ref = design_compensator(rpv_problem(25), 1, method="gradient")
+    assert res.success and ref.success
+    assert res.start["how"].startswith("a balanced restart")
+    assert res.fun == pytest.approx(ref.fun, rel=1e-9)  # measured 11,137.368
+    assert res.nit > 100  # the iterations of both solves are counted
