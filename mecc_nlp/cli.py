@@ -235,16 +235,21 @@ def _set_arg(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _key_values(pairs: list[str] | None, flag: str, example: str, empty_ok: bool) -> dict[str, str]:
+    """``["a=1", "b=x"]`` -> ``{"a": "1", "b": "x"}``, or an error naming the flag and an example."""
+    out: dict[str, str] = {}
+    for pair in pairs or []:
+        key, eq, value = (part.strip() for part in pair.partition("="))
+        if not eq or not key or not (value or empty_ok):
+            raise OptionError(f"{flag} takes KEY=VALUE (e.g. {example}); got {pair!r}")
+        out[key] = value
+    return out
+
+
 def _scenario_sets(args) -> dict:
     """``--set model=AC15`` -> ``{"model": "AC15"}`` (values stay strings: the scenario parses them)."""
-    out: dict = {}
-    for pair in getattr(args, "set", None) or []:
-        key, eq, value = pair.partition("=")
-        key = key.strip().replace("-", "_")
-        if not eq or not key:
-            raise OptionError(f"--set takes KEY=VALUE (e.g. model=AC15); got {pair!r}")
-        out[key] = value.strip()
-    return out
+    sets = _key_values(getattr(args, "set", None), "--set", "model=AC15", empty_ok=True)
+    return {k.replace("-", "_"): v for k, v in sets.items()}
 
 
 def _rule_args(p: argparse.ArgumentParser) -> None:
@@ -378,20 +383,15 @@ def _design(args) -> int:
 def _ipopt_options(pairs: list[str]) -> dict:
     """``["max_iter=50", "mu_strategy=monotone"]`` -> ``{"max_iter": 50, "mu_strategy": "monotone"}``."""
     out: dict = {}
-    for pair in pairs:
-        key, eq, text = pair.partition("=")
-        key, text = key.strip(), text.strip()
-        if not eq or not key or not text:
-            raise OptionError(f"--ipopt takes KEY=VALUE (e.g. max_iter=50); got {pair!r}")
-        value: int | float | str
-        try:
-            value = int(text)
-        except ValueError:
+    for key, text in _key_values(pairs, "--ipopt", "max_iter=50", empty_ok=False).items():
+        for kind in (int, float):
             try:
-                value = float(text)
+                out[key] = kind(text)
+                break
             except ValueError:
-                value = text
-        out[key] = value
+                pass
+        else:
+            out[key] = text
     return out
 
 

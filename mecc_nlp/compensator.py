@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import block_diag
 
+from .cost import spectral_abscissa
 from .errors import DimensionError, MeccWarning, ProblemError
 from .problem import Affine, Plant, Problem
 
@@ -172,11 +173,14 @@ def balanced(comp: Compensator) -> Compensator:
 
     The cost is flat along T, so the solvers may drift along it (Bc growing while Cc
     shrinks), which spoils the scaling; a solve restarted from the balanced
-    realisation converges where the drifting one did not.
+    realisation converges where the drifting one did not. A diagonal T keeps every
+    structural zero.
     """
     rb = np.linalg.norm(comp.Bc, axis=1)
     cc = np.linalg.norm(comp.Cc, axis=0)
-    t = np.where((rb > 0) & (cc > 0), np.sqrt(np.where(rb > 0, cc, 1.0) / np.where(rb > 0, rb, 1.0)), 1.0)
+    seen = (rb > 0) & (cc > 0)  # a state not fed or not seen is left as it is
+    t = np.ones_like(rb)
+    t[seen] = np.sqrt(cc[seen] / rb[seen])
     T, Ti = np.diag(t), np.diag(1.0 / t)
     return Compensator(T @ comp.Ac @ Ti, T @ comp.Bc, comp.Cc @ Ti, comp.Dc)
 
@@ -221,7 +225,7 @@ def design_compensator(problem: Problem, order: int, *, method: str | None = Non
         return design(aug, method=method, options=options)
     static = design(problem, method="reduced")
     start = static_start(aug, static.gain) if static.status != "not_stabilizing" else None
-    if start is not None and aug.loop_eigvals(aug.closed_loop(start)).real.max() >= 0:
+    if start is not None and spectral_abscissa(aug, start).max() >= 0:
         start = None  # the coupling destabilized a marginal static design: search instead
     res = design(aug, method=method, start=start, options=options)
     how = (
@@ -233,8 +237,7 @@ def design_compensator(problem: Problem, order: int, *, method: str | None = Non
         if res.success or res.status == "not_stabilizing":
             break
         restart = augmented_gain(balanced(compensator_of(aug, res.gain)))
-        restart = np.where(aug.mask, restart, 0.0)
-        if not aug.loop_eigvals(aug.closed_loop(restart)).real.max() < 0:
+        if not spectral_abscissa(aug, restart).max() < 0:
             break
         again = design(aug, method=method, start=restart, options=options)
         if not (again.success or again.fun < res.fun):

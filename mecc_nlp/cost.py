@@ -44,6 +44,16 @@ def spectral_abscissa(problem: Problem, C: np.ndarray) -> np.ndarray:
     return problem.loop_eigvals(problem.closed_loop(C)).real.max(axis=1)
 
 
+def gradient_factor(E: np.ndarray, B: np.ndarray, S: np.ndarray, Ac: np.ndarray, dt=None, shift: float = 0.0):
+    """Eq. (13)'s left factor, ``dJ/dC = 2 sum_i p_i F_i L_i H_i^T``: ``F = E - B^T S`` in continuous
+    time, ``F = E - exp(-shift dt) B^T S Ac`` in discrete time (``Ac`` the shifted one-step map,
+    ``d Ac / dC = -exp(-shift dt) B (.) H``). Stacked or single, like its arguments."""
+    BtS = np.swapaxes(B, -1, -2) @ S
+    if dt is None:
+        return E - BtS
+    return E - np.exp(-shift * dt) * BtS @ Ac
+
+
 def solve_S(Ac: np.ndarray, M: np.ndarray, discrete: bool) -> np.ndarray:
     """S of eq. (7) for one closed loop: ``Ac' S + S Ac + M = 0`` or ``Ac' S Ac - S + M = 0``."""
     S = solve_discrete_lyapunov(Ac.T, M) if discrete else solve_continuous_lyapunov(Ac.T, -M)
@@ -130,14 +140,9 @@ def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: 
     G = None
     if gradient and stable.all():
         G = np.zeros_like(C)
-        E = gain_weight(problem.R, problem.cross, C @ problem.H)
-        # discrete: d(Ac)/dC = -exp(-shift dt) B (.) H, and B'S becomes B'S Ac
-        factor = np.exp(-shift * problem.dt) if disc else 1.0
+        F = gradient_factor(gain_weight(problem.R, problem.cross, C @ problem.H), problem.B, S, Ac, problem.dt, shift)
         for i in range(N):
-            Hi, Bi = problem.H[i], problem.B[i]
-            LH = L[i] @ Hi.T
-            BS = factor * Bi.T @ S[i] @ Ac[i] if disc else Bi.T @ S[i]
-            G += w[i] * (E[i] @ LH - BS @ LH)
+            G += w[i] * (F[i] @ L[i] @ problem.H[i].T)
         G *= 2.0
     return CostEvaluation(cost, per, stable, absc, S, L, G)
 

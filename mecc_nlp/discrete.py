@@ -20,31 +20,31 @@ import numpy as np
 from scipy.linalg import expm
 
 from .errors import ProblemError
-from .problem import Plant, Problem, _Joint, _Part
+from .problem import Plant, Problem, _Part
 
 
 def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """The zero-order-hold sampling ``(Ad, Bd)`` of ``(A, B)`` with sample time ``dt``."""
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A, B
+    """The zero-order-hold sampling ``(Ad, Bd)`` of ``(A, B)`` with sample time ``dt``; A and B may
+    be stacks (..., n, n) and (..., n, m): scipy's expm takes stacks."""
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+    n, m = B.shape[-2:]
+    M = np.zeros(B.shape[:-2] + (n + m, n + m))
+    M[..., :n, :n], M[..., :n, n:] = A, B
     E = expm(M * dt)
-    return E[:n, :n], E[:n, n:]
+    return E[..., :n, :n], E[..., :n, n:]
 
 
-class _Sampled(_Joint):
-    """The zero-order-hold sampling of a plant family, one batched matrix exponential per stack."""
+class _Sampled:
+    """The zero-order-hold sampling of a plant family, one batched matrix exponential per stack
+    (the joint behind three :class:`_Part` matrices, like :meth:`Plant.from_function`'s)."""
 
     def __init__(self, plant: Plant, dt: float):
         self.plant, self.dt = plant, dt
 
     def stack(self, W: np.ndarray) -> list[np.ndarray]:
         A, B, H = self.plant.stack(W)
-        N, n, m = B.shape
-        M = np.zeros((N, n + m, n + m))
-        M[:, :n, :n], M[:, :n, n:] = A, B
-        E = expm(M * self.dt)  # scipy's expm takes stacks (..., k, k)
-        return [E[:, :n, :n], E[:, :n, n:], H]
+        Ad, Bd = zoh(A, B, self.dt)
+        return [Ad, Bd, H]
 
 
 def discretize(problem: Problem, dt: float) -> Problem:

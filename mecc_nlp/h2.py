@@ -32,7 +32,7 @@ from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from .errors import DimensionError, ProblemError
 from .points import PointSet
-from .problem import Plant, Problem
+from .problem import Plant, Problem, by_model
 
 
 def _mat(name: str, M: Any) -> np.ndarray:
@@ -135,22 +135,18 @@ def h2_problem(
         K = sizes.pop()
         if K == 0:
             raise ProblemError("the per-model sequences are empty: give at least one model")
-        stacks = {k: [_mat(f"{k} of model {i}", M) for i, M in enumerate(v)] for k, v in parts.items() if k in counts}
-
-        def pick(k: str):
-            if k not in stacks:
-                M = _mat(k, parts[k])
-                return M
-            return lambda w, k=k: stacks[k][int(round(float(w[0])))]
-
-        plant = Plant(pick("A"), pick("B"), pick("C"))
+        specs = {
+            k: by_model([_mat(f"{k} of model {i}", M) for i, M in enumerate(v)]) if k in counts else _mat(k, v)
+            for k, v in parts.items()
+        }
+        plant = Plant(specs["A"], specs["B"], specs["C"])
         points = PointSet(np.arange(K, dtype=float), weights, coord_names=("model",), rule="models")
     else:
         plant = Plant(parts["A"], parts["B"], parts["C"])
         if points is None:
             points = PointSet(np.zeros((1, 1)), weights, coord_names=("model",), rule="single model")
-    Hs = plant.stack(points.w)[2]
-    wts = h2_weights(B1, C1, D12, D11=D11, D21=D21, ny=Hs.shape[1])
+    ny = plant.at(points.w[0])[2].shape[0]
+    wts = h2_weights(B1, C1, D12, D11=D11, D21=D21, ny=ny)
     info = dict(kwargs.pop("info", {}), cost="mean squared H2 norm")
     return Problem(plant, wts["Q"], wts["R"], wts["X0"], points, mask=mask, cross=wts["cross"], name=name,
                    info=info, **kwargs)  # fmt: skip

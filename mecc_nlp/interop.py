@@ -21,14 +21,14 @@ handed back keep the problem's sample time.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from .errors import DimensionError, ProblemError
 from .points import PointSet
-from .problem import Plant, Problem
+from .problem import Plant, Problem, by_model
 
 
 def _control():
@@ -118,10 +118,7 @@ def problem_from_statespace(
                 f"model 0 has {n}, {m}, {mp}: every design point needs the same dimensions"
             )
 
-    def pick(k: int) -> Callable[[np.ndarray], np.ndarray]:
-        return lambda w: mats[int(round(float(w[0])))][k]
-
-    plant = Plant(pick(0), pick(1), pick(2))
+    plant = Plant(*(by_model([M[k] for M in mats]) for k in range(3)))
     points = PointSet(np.arange(len(systems), dtype=float), weights, coord_names=("model",), rule="statespace")
     names = {k: v for k, v in _labels(systems[0]).items() if k not in kwargs}
     return Problem(plant, Q, R, np.eye(n) if X0 is None else X0, points, mask=mask, name=name, dt=dt, **names, **kwargs)

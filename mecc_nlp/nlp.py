@@ -47,7 +47,7 @@ import numpy as np
 from scipy.linalg import cholesky, solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from .analysis import Spec, damping_ratios
-from .cost import evaluate, solve_L, solve_S
+from .cost import evaluate, gradient_factor, solve_L, solve_S, spectral_abscissa
 from .errors import OptionError, check_options
 from .limits import check_nlp_memory
 from .problem import Problem, gain_weight, loop_weight
@@ -437,12 +437,10 @@ class _Session:
         # the copies' multipliers make the Lagrangian stationary in each c_i: minus the
         # gradient of Tr(Lam_i Res_i) in C, eq. (13)'s form with Lam_i for L_i
         Cs = self.sc.gain_to_scaled(C0)
-        Ls_ = Ls0 @ np.swapaxes(Ls0, 1, 2)
+        Ac = p.shift_loop(self.As - self.Bs @ Cs @ self.Hs, sigma)
         E = gain_weight(self.Rs, self.Ns, Cs @ self.Hs)
-        BtS = np.swapaxes(self.Bs, 1, 2) @ Ls_
-        if p.discrete:  # B'S becomes B'S Ac (Ac the shifted one-step map, times its factor)
-            BtS = np.exp(-sigma * p.dt) * BtS @ p.shift_loop(self.As - self.Bs @ Cs @ self.Hs, sigma)
-        G = 2.0 * (E - BtS) @ Lam @ np.swapaxes(self.Hs, 1, 2)
+        F = gradient_factor(E, self.Bs, Ls0 @ np.swapaxes(Ls0, 1, 2), Ac, p.dt, sigma)
+        G = 2.0 * F @ Lam @ np.swapaxes(self.Hs, 1, 2)
         lam_g0 = self.nlp.lam_g(Lam, -G[:, p.mask])
         params = self.nlp.params(
             self.As,
@@ -491,9 +489,7 @@ class _Session:
         while rho and len(rounds) < PROX_MAX_ROUNDS:
             C_new, _, _, st, _ = self._round(prox_solver, C, sigma, rho, None)
             iters += st.get("iter_count", 0)
-            ok = st.get("return_status") == "Solve_Succeeded" and (
-                p.loop_eigvals(p.closed_loop(C_new)).real.max() < sigma
-            )
+            ok = st.get("return_status") == "Solve_Succeeded" and (spectral_abscissa(p, C_new).max() < sigma)
             sc_step = np.linalg.norm(self.sc.gain_to_scaled(C_new - C)[p.mask])
             rounds.append(
                 {"rho": rho, "status": st.get("return_status"), "iter": st.get("iter_count"), "step": float(sc_step)}
@@ -625,7 +621,7 @@ def _multistart(problem, session, C0, starts: int, solve_from, first, blend):
         for _ in range(6):
             cs = cs0 + delta * rng.standard_normal(cs0.shape) * problem.mask
             C = sc.gain_from_scaled(cs)
-            if problem.loop_eigvals(problem.closed_loop(C)).real.max() < 0:
+            if spectral_abscissa(problem, C).max() < 0:
                 runs.append(solve_from(C))
                 break
             delta /= 2

@@ -296,6 +296,13 @@ def nearest_psd(M: np.ndarray) -> np.ndarray:
     return 0.5 * (out + out.T)
 
 
+def by_model(matrices: Sequence[Any]) -> Callable[[np.ndarray], Any]:
+    """A matrix spec for one model per design point: ``matrices[i]`` at ``w = (i,)`` (the points
+    of a multi-model problem are numbered 0..K-1)."""
+    mats = list(matrices)
+    return lambda w: mats[int(round(float(w[0])))]
+
+
 def loop_weight(Q, R, N, CH) -> np.ndarray:
     """``Q + (CH)'R CH - N CH - (N CH)'`` for CH of shape (..., m, n); N (n x m) may be None."""
     CHt = np.swapaxes(CH, -1, -2)

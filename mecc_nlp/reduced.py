@@ -33,6 +33,7 @@ import time
 
 import numpy as np
 
+from .cost import gradient_factor, spectral_abscissa
 from .errors import OptionError, plain_options
 from .lyapunov import EigLyapunov
 from .points import PointSet
@@ -156,10 +157,7 @@ class ReducedCost:
         if order == 0:
             return (J,)
         L = E.solve(self.X0, symmetric=True)
-        if disc:  # R C H - N^T - B^T S Ac (times the shift's factor exp(-shift dt))
-            Err = RCH - np.exp(-self.shift * self.problem.dt) * np.swapaxes(B, 1, 2) @ S @ Ac
-        else:
-            Err = RCH - np.swapaxes(B, 1, 2) @ S  # R C H - N^T - B^T S, (M, m, n)
+        Err = gradient_factor(RCH, B, S, Ac, self.problem.dt, self.shift)  # R C H - N^T - B^T S (Ac), (M, m, n)
         LHt = L @ np.swapaxes(H, 1, 2)  # (M, n, m')
         G = 2.0 * np.einsum("i,iab->ab", w, Err @ LHt)
         a, b = self.free[:, 0], self.free[:, 1]
@@ -388,7 +386,7 @@ def solve_reduced(problem: Problem, *, start=None, options: dict | None = None) 
     C = cost.gain(out["x"])
     message = f"reduced space, {'Newton' if mode == 'exact' else 'quasi-Newton'}: {out['message']}"
     if out["status"] != "optimal":
-        absc = problem.loop_eigvals(problem.closed_loop(C)).real.max(axis=1)
+        absc = spectral_abscissa(problem, C)
         i = int(np.argmax(absc))
         scale = plant_rate(problem)
         if absc[i] > -1e-6 * scale:

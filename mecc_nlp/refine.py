@@ -19,6 +19,7 @@ import numpy as np
 
 from . import design
 from .analysis import Spec
+from .cost import spectral_abscissa
 from .errors import OptionError, ProblemError
 from .points import PointSet
 from .problem import Problem
@@ -98,7 +99,7 @@ def refine(
     for k in range(max_rounds):
         progress_bar(k, max_rounds, started, progress, "refinement rounds ")
         use_start = C_prev
-        if use_start is not None and p.loop_eigvals(p.closed_loop(np.asarray(use_start))).real.max() >= 0:
+        if use_start is not None and spectral_abscissa(p, np.asarray(use_start)).max() >= 0:
             use_start = None  # the new points are not stabilized by the last gain: search again
         res = design(p, method=method, start=use_start, options=options)
         pc = res.postcheck

@@ -66,13 +66,26 @@ def check_user_start(problem: Problem, start) -> np.ndarray:
 COLLOCATED_LEVELS = (0.01, 0.1, 1.0)
 
 
+def _cheapest_stabilizing(problem: Problem, cands: list[tuple[str, np.ndarray]]):
+    """``(name, C, cost)`` of the candidate of lowest expected cost among those stabilizing every
+    design point, or None. Batched solves: only the ranking of the candidates matters here."""
+    best = None
+    p = problem
+    for name, C in cands:
+        if spectral_abscissa(p, C).max() < 0:
+            cost = float(p.weights @ lq_costs(p.A, p.B, p.H, C, p.Q, p.R, p.X0, p.cross, p.dt))
+            if best is None or cost < best[2]:
+                best = (name, C, cost)
+    return best
+
+
 def _collocated(problem: Problem) -> list[tuple[str, np.ndarray]]:
     B, H = problem.B[0], problem.H[0]
     D = B.T @ np.linalg.pinv(H)
     D[~problem.mask] = 0.0
     size = float(np.linalg.norm(D, 2))
-    if not size > 0:
-        return [(f"collocated gain {k:g}", np.zeros(problem.mask.shape)) for k in COLLOCATED_LEVELS]
+    if not size > 0:  # nothing collocated on this structure: the zero gain is already a candidate
+        return []
     scale = plant_rate(problem) / size**2  # k |B'H^+| |H B| ~ the plant's rate
     return [(f"collocated gain k = {k * scale:.3g} (u = -k B' H^+ y)", k * scale * D) for k in COLLOCATED_LEVELS]
 
@@ -139,29 +152,15 @@ def find_start(problem: Problem, stage: StageSolver) -> tuple[np.ndarray, dict]:
         problem = problem.with_points(
             PointSet(pts.w, None, pts.coords, pts.coord_names, pts.coord_units, rule=pts.rule)
         )
-    best = None
     cands = candidates(problem, stage)
-    for name, C in cands:
-        absc = spectral_abscissa(problem, C)
-        if absc.max() < 0:  # batched solves: only the ranking of the candidates matters here
-            p = problem
-            per = lq_costs(p.A, p.B, p.H, C, p.Q, p.R, p.X0, p.cross, p.dt)
-            cost = float(problem.weights @ per)
-            if best is None or cost < best[2]:
-                best = (name, C, cost)
-    if best is not None:
-        return best[1], {"how": best[0], "stages": 0}
-    # collocated-like output feedback u = -k B' H^+ y: damps lightly damped modes of
-    # plants whose outputs see what the inputs drive (COMPleib's NN16: every eigenvalue
-    # on the imaginary axis, and the homotopy from the zero gain stalls at abscissa 0)
-    cands = cands + _collocated(problem)
-    for name, C in cands[-len(COLLOCATED_LEVELS) :]:
-        absc = spectral_abscissa(problem, C)
-        if absc.max() < 0:
-            cost = float(problem.weights @ lq_costs(problem.A, problem.B, problem.H, C, problem.Q, problem.R,
-                                                    problem.X0, problem.cross, problem.dt))  # fmt: skip
-            if best is None or cost < best[2]:
-                best = (name, C, cost)
+    best = _cheapest_stabilizing(problem, cands)
+    if best is None:
+        # collocated-like output feedback u = -k B' H^+ y: damps lightly damped modes of
+        # plants whose outputs see what the inputs drive (COMPleib's NN16: every eigenvalue
+        # on the imaginary axis, and the homotopy from the zero gain stalls at abscissa 0)
+        colloc = _collocated(problem)
+        best = _cheapest_stabilizing(problem, colloc)
+        cands = cands + colloc
     if best is not None:
         return best[1], {"how": best[0], "stages": 0}
 
