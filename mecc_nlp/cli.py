@@ -24,9 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import design as run_design
 from . import reproduce
 from .analysis import Spec
+from .driver import design as run_design
+from .driver import method_names, methods
 from .errors import MeccError, MeccWarning, OptionError, ProblemError
 from .lqr import nominal_lqr
 from .points import PointSet
@@ -113,10 +114,11 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--feedback", help="states fed back, comma separated (e.g. v,p,r); default all")
     d.add_argument(
         "--method",
-        choices=["auto", "nlp", "reduced", "gradient"],
+        choices=method_names(),
         default="auto",
-        help="solver: auto (default: reduced-space Newton, or the full-space NLP when constraints, another "
-        "objective or multi-start need it), nlp, reduced, or the paper's gradient method",
+        help="solver: auto (default: reduced-space Newton, or the full-space NLP when constraints or another "
+        "objective need it), or one of the registered methods: "
+        + "; ".join(f"{name}: {m.summary}" for name, m in methods().items()),
     )
     d.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV; default exponential)")
     d.add_argument(
@@ -142,7 +144,7 @@ def _parser() -> argparse.ArgumentParser:
         help="the expected (mean) cost, the worst point's cost, or (1 - LAMBDA) mean + LAMBDA max (NLP)",
     )
     d.add_argument("--blend", type=float, metavar="LAMBDA", help="the weight of the worst point in --objective blend")
-    d.add_argument("--starts", type=int, default=1, help="solve from K starts (the default one and K-1 perturbed; NLP)")
+    d.add_argument("--starts", type=int, default=1, help="solve from K starts (the default one and K-1 perturbed)")
     d.add_argument(
         "--order",
         type=int,
@@ -153,7 +155,8 @@ def _parser() -> argparse.ArgumentParser:
         "--ipopt",
         action="append",
         metavar="KEY=VALUE",
-        help="an Ipopt option for the final solve, e.g. max_iter=50 or max_cpu_time=60; repeatable (NLP)",
+        help="an Ipopt option for the final solve, e.g. max_iter=50 or max_cpu_time=60; repeatable "
+        "(the NLP's; with --method auto it selects the NLP)",
     )
     _postcheck_args(d)
 
@@ -175,7 +178,7 @@ def _parser() -> argparse.ArgumentParser:
 
     r = add_parser("reproduce", help="regenerate the paper's Tables 1-3 (RPV) with figures")
     r.add_argument("--out", default="reproduction", help="output folder (default ./reproduction)")
-    r.add_argument("--method", choices=["auto", "nlp", "reduced", "gradient"], default="auto")
+    r.add_argument("--method", choices=method_names(), default="auto")
     r.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (default exponential)")
     r.add_argument("--no-figures", action="store_true", help="tables only (no matplotlib needed)")
     r.add_argument("--grid", type=int, help="post-check grid points per coordinate (default 101)")
@@ -186,7 +189,7 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--feedback", help="the states fed back (default all)")
     v.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV)")
     v.add_argument("--density", help="operating-point density (a scenario's name or module:function)")
-    v.add_argument("--method", choices=["auto", "nlp", "reduced", "gradient"], default="auto")
+    v.add_argument("--method", choices=method_names(), default="auto")
     v.add_argument("--out", help="also write convergence.md, .json and .png to this folder")
     v.add_argument("--no-figures", action="store_true", help="tables only")
     v.add_argument("--json", action="store_true", help="print the records as JSON")
@@ -197,7 +200,7 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--points", type=int, help="design points per structure")
     w.add_argument("--rule", choices=["uniform", "gauss", "sobol"], help="point rule (default the scenario's)")
     w.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV)")
-    w.add_argument("--method", choices=["auto", "nlp", "reduced", "gradient"], default="auto")
+    w.add_argument("--method", choices=method_names(), default="auto")
     w.add_argument("--jobs", type=int, help="worker processes (default: the number of cores)")
     w.add_argument("--executor", choices=["process", "dask"], default="process", help="process pool or Dask cluster")
     w.add_argument("--scheduler", help="a Dask scheduler's address (default: a local cluster of --jobs workers)")
@@ -332,12 +335,10 @@ def _problem(args, module=None):
 
 
 def _emit(res, notes: list[str], as_json: bool) -> int:
-    comp = getattr(res, "compensator", None)
+    comp = res.compensator
     if as_json:
         out = res.to_dict()
         out["warnings"] = notes
-        if comp is not None:
-            out["compensator"] = comp.to_dict()
         print(json.dumps(out, indent=2))
     else:
         for n in notes:
@@ -358,6 +359,8 @@ def _design(args) -> int:
         options["starts"] = args.starts
     if args.ipopt:
         options["ipopt"] = _ipopt_options(args.ipopt)
+        if args.method == "auto":  # the flag names its method (documented in --help)
+            args.method = "nlp"
     if args.objective != "mean" or args.blend is not None:
         options.update(objective=args.objective, blend=args.blend)
     if args.decay is not None or args.min_damping is not None:
@@ -365,12 +368,11 @@ def _design(args) -> int:
         if options["spec"] is None:  # verify on the dense grid what was imposed at the points
             options["spec"] = Spec(min_decay=args.decay, min_damping=args.min_damping)
     if args.order:
-        from .compensator import compensator_of, design_compensator
+        from .compensator import design_compensator
 
         if args.refine:
             raise OptionError("--refine and --order do not go together yet; refine the static design first")
         res = design_compensator(problem, args.order, method=args.method, options=options)
-        res.compensator = compensator_of(res.problem, res.gain)
     elif args.refine:
         from .refine import refine
 
@@ -432,8 +434,6 @@ def _check(args) -> int:
             check_optimality=False,
             **post,
         )
-        if not res.checks["stable"]:
-            res.status, res.success = "not_stabilizing", False
     _emit(res, notes, args.json)
     return EXIT_OK if res.success else EXIT_FAILED  # a given gain passes its check or fails it
 

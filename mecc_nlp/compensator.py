@@ -31,6 +31,7 @@ unique; compare those).
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import dataclass
 from typing import Any
@@ -218,11 +219,12 @@ def design_compensator(problem: Problem, order: int, *, method: str | None = Non
     Returns the :class:`~mecc_nlp.Result` of the augmented problem; its
     compensator is ``compensator_of(res.problem, res.gain)``.
     """
-    from . import design
+    from .driver import design
 
     aug = compensator_problem(problem, order, **masks)
     if order == 0:
-        return design(aug, method=method, options=options)
+        res = design(aug, method=method, options=options)
+        return dataclasses.replace(res, compensator=compensator_of(aug, res.gain))
     static = design(problem, method="reduced")
     start = static_start(aug, static.gain) if static.status != "not_stabilizing" else None
     if start is not None and spectral_abscissa(aug, start).max() >= 0:
@@ -242,14 +244,14 @@ def design_compensator(problem: Problem, order: int, *, method: str | None = Non
         again = design(aug, method=method, start=restart, options=options)
         if not (again.success or again.fun < res.fun):
             break
-        again.nit += res.nit  # the effort of every solve, not only the last
+        timings = dict(again.timings)
         for k, v in res.timings.items():
-            again.timings[k] = again.timings.get(k, 0.0) + v
-        res = again
+            timings[k] = timings.get(k, 0.0) + v
+        # the effort of every solve, not only the last
+        res = dataclasses.replace(again, nit=again.nit + res.nit, timings=timings)
         how = "a balanced restart of the previous solve (compensator.balanced)"
-    if how is not None and isinstance(res.start, dict):
-        res.start["how"] = how
-    return res
+    start_record = res.start if how is None else {**res.start, "how": how}
+    return dataclasses.replace(res, start=start_record, compensator=compensator_of(aug, res.gain))
 
 
 #: Restarts of design_compensator from the balanced realisation of an unconverged solve.

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import design
+from .driver import design
 from .errors import MeccWarning, ProblemError
 from .report import atomic_write, markdown_table, progress_bar, table
 from .scenario import build

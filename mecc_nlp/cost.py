@@ -25,8 +25,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
+from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov, solve_discrete_are, solve_discrete_lyapunov
 
+from .errors import ProblemError
 from .problem import Problem, gain_weight, loop_weight
 
 
@@ -168,3 +169,20 @@ def lyapunov_residuals(problem: Problem, C: np.ndarray, S: np.ndarray) -> np.nda
             den = 2 * np.linalg.norm(S[i]) * np.linalg.norm(Ac[i]) + np.linalg.norm(M)
         out[i] = np.linalg.norm(res) / den if den > 0 else np.linalg.norm(res)
     return out
+
+
+def lqr_gain(A, B, Q, R, N=None, discrete: bool = False) -> np.ndarray:
+    """The LQR gain (u = -K x) by scipy's Riccati solvers (N: cross weight):
+    ``K = R^-1 (B^T P + N^T)``, or in discrete time ``K = (R + B^T P B)^-1 (B^T P A + N^T)``."""
+    A, B, Q, R = (np.asarray(M, dtype=float) for M in (A, B, Q, R))
+    try:
+        P = solve_discrete_are(A, B, Q, R, s=N) if discrete else solve_continuous_are(A, B, Q, R, s=N)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ProblemError(
+            f"the Riccati equation has no stabilizing solution ({exc}); "
+            f"check that (A, B) is stabilizable and (A, Q^1/2) detectable at this point"
+        ) from None
+    Nt = 0.0 if N is None else np.asarray(N, dtype=float).T
+    if discrete:
+        return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A + Nt)
+    return np.linalg.solve(R, B.T @ P + Nt)

@@ -14,23 +14,16 @@ This is the reference the NLP is tested against.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import minimize
 
 from .cost import evaluate
-from .errors import plain_options
+from .method import Method, Outcome, StartPoint, register
 from .problem import Problem
-from .result import Result, build_result
 from .scaling import Scaling
-from .start import NoStabilizingStart, no_start_result, obtain_start
-
-DEFAULTS = {
-    "gtol": 1e-9,  # on the scaled, normalised gradient (inf-norm)
-    "max_iter": 2000,
-    "grid": None,  # post-check grid, points per envelope coordinate (default 101)
-    "spec": None,  # post-check specification, a mecc_nlp.analysis.Spec (default: stable everywhere)
-}
+from .spec import DesignSpec
 
 
 class _Objective:
@@ -70,53 +63,42 @@ def _minimize(problem: Problem, C0: np.ndarray, shift: float, gtol: float, max_i
     return obj.gain(res.x), res, obj.nfev
 
 
-def solve_gradient(problem: Problem, *, start=None, options: dict | None = None) -> Result:
-    """Minimise the expected cost by the paper's gradient method.
+@dataclass(frozen=True)
+class GradientSettings:
+    """Settings of the gradient method: ``gtol``, the BFGS tolerance on the scaled,
+    normalised gradient (inf-norm); ``max_iter``, BFGS iterations at most."""
 
-    Parameters
-    ----------
-    problem : Problem
-    start : array_like or Result, optional
-        An m x m' gain stabilizing every design point. Default: found
-        automatically (see :mod:`mecc_nlp.start`).
-    options : dict, optional
-        ``gtol`` (BFGS tolerance on the scaled, normalised gradient, default
-        1e-9), ``max_iter`` (default 2000), ``grid`` and ``spec`` (the
-        envelope post-check's grid and specification).
+    gtol: float = 1e-9
+    max_iter: int = 2000
 
-    Returns
-    -------
-    Result
-        ``method = "gradient"``.
-    """
-    opts = plain_options(options, DEFAULTS, "the gradient method")
-    t0 = time.perf_counter()
-    try:
-        C0, start_info = obtain_start(problem, start, lambda p, C, s: _minimize(p, C, s, 1e-4, 200)[0])
-    except NoStabilizingStart as err:
-        return no_start_result(
-            problem, err, "gradient", {"start": time.perf_counter() - t0}, grid=opts["grid"], spec=opts["spec"]
+
+class GradientMethod(Method):
+    """The paper's method: Lyapunov solves, the gradient (13) and BFGS (this module)."""
+
+    name = "gradient"
+    title = "the gradient method"
+    summary = "the paper's method: Lyapunov solves, gradient (13), BFGS (the reference)"
+    Settings = GradientSettings
+
+    def solve(self, problem: Problem, start: StartPoint, spec: DesignSpec, settings: GradientSettings) -> Outcome:
+        t1 = time.perf_counter()
+        C, res, nfev = _minimize(problem, start.gain, 0.0, settings.gtol, settings.max_iter)
+        t2 = time.perf_counter()
+        # BFGS often ends with "precision loss" at a converged point: the verification judges the gradient
+        if res.status == 1:
+            status = "iteration_limit"
+        elif not np.isfinite(res.fun):
+            status = "invalid_number"
+        else:
+            status = "optimal"
+        return Outcome(
+            gain=C,
+            termination=status,
+            message=f"BFGS: {res.message}",
+            nit=res.nit,
+            stats={"nfev": nfev, "scipy_status": int(res.status), "scipy_message": str(res.message)},
+            timings={"solve": t2 - t1},
         )
-    t1 = time.perf_counter()
-    C, res, nfev = _minimize(problem, C0, 0.0, opts["gtol"], opts["max_iter"])
-    t2 = time.perf_counter()
-    # BFGS often ends with "precision loss" at a converged point: judge by the gradient
-    if res.status == 1:
-        status = "iteration_limit"
-    elif not np.isfinite(res.fun):
-        status = "invalid_number"
-    else:
-        status = "optimal"
-    return build_result(
-        problem,
-        C,
-        status=status,
-        message=f"BFGS: {res.message}",
-        method="gradient",
-        nit=res.nit,
-        timings={"start": t1 - t0, "solve": t2 - t1},
-        solver_stats={"nfev": nfev, "scipy_status": int(res.status), "scipy_message": str(res.message)},
-        start=start_info,
-        grid=opts["grid"],
-        spec=opts["spec"],
-    )
+
+
+register(GradientMethod)

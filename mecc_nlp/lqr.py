@@ -10,28 +10,11 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.linalg import solve_continuous_are, solve_discrete_are
 
+from .cost import lqr_gain  # noqa: F401  (re-exported: the LQR gain lives with the LQ costs)
 from .errors import ProblemError
 from .problem import Problem
 from .result import Result, build_result
-
-
-def lqr_gain(A, B, Q, R, N=None, discrete: bool = False) -> np.ndarray:
-    """The LQR gain (u = -K x) by scipy's Riccati solvers (N: cross weight):
-    ``K = R^-1 (B^T P + N^T)``, or in discrete time ``K = (R + B^T P B)^-1 (B^T P A + N^T)``."""
-    A, B, Q, R = (np.asarray(M, dtype=float) for M in (A, B, Q, R))
-    try:
-        P = solve_discrete_are(A, B, Q, R, s=N) if discrete else solve_continuous_are(A, B, Q, R, s=N)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise ProblemError(
-            f"the Riccati equation has no stabilizing solution ({exc}); "
-            f"check that (A, B) is stabilizable and (A, Q^1/2) detectable at this point"
-        ) from None
-    Nt = 0.0 if N is None else np.asarray(N, dtype=float).T
-    if discrete:
-        return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A + Nt)
-    return np.linalg.solve(R, B.T @ P + Nt)
 
 
 def nominal_lqr(problem: Problem, at=None, *, grid=None, spec=None) -> Result:
@@ -77,7 +60,4 @@ def nominal_lqr(problem: Problem, at=None, *, grid=None, spec=None) -> Result:
         grid=grid,
         spec=spec,
     )
-    if not res.checks["stable"]:
-        res.status = "not_stabilizing"
-        res.success = False
     return res

@@ -39,21 +39,24 @@ holds ``J_ref Tx Lam_i Tx / p_i``, which should equal L_i.
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
 import numpy as np
 from scipy.linalg import cholesky, solve_continuous_lyapunov, solve_discrete_lyapunov
 
-from .analysis import Spec, damping_ratios
+from .analysis import damping_ratios
 from .cost import evaluate, gradient_factor, solve_L, solve_S, spectral_abscissa
-from .errors import OptionError, check_options
+from .errors import OptionError
 from .limits import check_nlp_memory
+from .method import Method, Outcome, StartPoint, register
 from .problem import Problem, gain_weight, loop_weight
-from .result import Result, build_result, ipopt_status
+from .result import ipopt_status
 from .scaling import Scaling
-from .start import NoStabilizingStart, no_start_result, obtain_start
+from .spec import DesignSpec
 
 #: Ipopt options used unless the user overrides them (``options={"ipopt": {...}}``).
 IPOPT_DEFAULTS: dict[str, Any] = {
@@ -66,22 +69,6 @@ IPOPT_DEFAULTS: dict[str, Any] = {
     "sb": "yes",
     "linear_solver": "mumps",
     "warm_start_init_point": "yes",  # use the exact start multipliers (see _Session.start_point)
-}
-
-#: Options of :func:`solve_nlp`.
-DEFAULTS: dict[str, Any] = {
-    "ipopt": None,  # dict laid over IPOPT_DEFAULTS
-    "verbose": False,  # print Ipopt's iteration log
-    "stage_tol": 1e-5,  # Ipopt tol in the start-up homotopy stages
-    "prox": 1.0,  # first proximal weight (0: solve the exact problem directly)
-    "starts": 1,  # solves from the start and from starts - 1 seeded perturbations of it; the best is kept
-    "objective": None,  # "mean" (default, the expected cost), "max" (worst point cost), "blend"
-    "blend": None,  # lambda of the blend: (1 - lambda) mean + lambda max
-    "decay": None,  # constraint: every closed-loop eigenvalue at every design point has Re <= -decay
-    "min_damping": None,  # constraint: every oscillatory mode at every design point has damping >= this
-    "grid": None,  # post-check grid, points per envelope coordinate (default 101)
-    "spec": None,  # post-check specification, a mecc_nlp.analysis.Spec (default: stable everywhere)
-    "max_memory_mb": None,  # refuse up front above this estimate (default: the memory available)
 }
 
 #: Proximal rounds. The expected cost is very flat along some gain directions
@@ -331,6 +318,24 @@ class _NLP:
         return Lam
 
 
+@dataclass(frozen=True)
+class _Solve:
+    """One solve of a session: the gain reached, the solver's S_i and eq. (14) multipliers
+    (physical units; None unless the exact solve succeeded), Ipopt's statistics, the time
+    taken and the reference cost the objective was divided by."""
+
+    gain: np.ndarray
+    S: np.ndarray | None
+    multipliers: np.ndarray | None
+    stats: dict
+    elapsed: float
+    J_ref: float
+
+    @property
+    def converged(self) -> bool:
+        return self.stats.get("return_status") == "Solve_Succeeded"
+
+
 class _Session:
     """A problem in scaled coordinates with its NLP, solvable at several shifts and starts."""
 
@@ -518,7 +523,7 @@ class _Session:
                 if accepted
                 else "the start gain (no round improved on it)"
             )
-            return C, None, None, stats, elapsed, J_ref
+            return _Solve(C, None, None, stats, elapsed, J_ref)
         Ss = Ls @ Ls.transpose(0, 2, 1)
         S = np.stack([self.sc.S_from_scaled(Si) for Si in Ss])
         C = C_exact
@@ -526,7 +531,7 @@ class _Session:
         L_mult = np.stack([self.sc.L_from_scaled(Li) for Li in Lam]) * J_ref
         with np.errstate(divide="ignore", invalid="ignore"):
             L_mult = L_mult / p.weights[:, None, None]
-        return C, S, L_mult, stats, elapsed, J_ref
+        return _Solve(C, S, L_mult, stats, elapsed, J_ref)
 
 
 def achieved_levels(problem: Problem, C: np.ndarray) -> tuple[float, float]:
@@ -549,7 +554,7 @@ def _constrained(problem: Problem, session: _Session, C0: np.ndarray, opts: dict
     """
     t = time.perf_counter()
     free = _Session(problem, opts, (None, None))
-    C_free = free.solve(C0, 0.0, prox_start=opts["prox"])[0]
+    C_free = free.solve(C0, 0.0, prox_start=opts["prox"]).gain
     J_free = evaluate(problem, C_free).cost
     a0, z0 = achieved_levels(problem, C_free)
     target = np.array([np.nan if v is None else v for v in levels])
@@ -563,19 +568,18 @@ def _constrained(problem: Problem, session: _Session, C0: np.ndarray, opts: dict
         lev = np.where(start >= target, target, start + trial * (target - start))
         session.levels = tuple(None if np.isnan(v) else float(v) for v in lev)
         out = session.solve(C, 0.0, ipopt=tune, prox_start=0.0)
-        iters += out[3].get("iter_count", 0)
-        ok = out[3].get("return_status") == "Solve_Succeeded"
+        iters += out.stats.get("iter_count", 0)
         history.append(
-            {"levels": [None if np.isnan(v) else float(v) for v in lev], "status": out[3].get("return_status")}
+            {"levels": [None if np.isnan(v) else float(v) for v in lev], "status": out.stats.get("return_status")}
         )
-        if ok:
-            C, frac, last = out[0], trial, out
+        if out.converged:
+            C, frac, last = out.gain, trial, out
             step *= 1.5
         else:
             step /= 2.0
     session.levels = levels
     if frac >= 1.0:
-        out, stats = last, dict(last[3])
+        out, stats = last, dict(last.stats)
     else:  # the continuation stalled: report the last gain that met the levels reached, as such
         reached = np.where(start >= target, target, start + frac * (target - start))
         stats = {
@@ -585,12 +589,12 @@ def _constrained(problem: Problem, session: _Session, C0: np.ndarray, opts: dict
             if last is not None
             else "the unconstrained optimum (no step of the continuation converged)",
         }
-        out = (C, None, None, stats, 0.0, evaluate(problem, C).cost)
+        out = _Solve(C, None, None, stats, 0.0, evaluate(problem, C).cost)
     stats["iter_count"] = iters
     stats["continuation"] = history
     stats["unconstrained_cost"] = J_free
     stats["unconstrained_levels"] = [a0, z0]
-    return out[0], out[1], out[2], stats, time.perf_counter() - t, out[5]
+    return dataclasses.replace(out, stats=stats, elapsed=time.perf_counter() - t)
 
 
 CONTINUATION_FIRST_STEP = 0.25
@@ -598,208 +602,85 @@ CONTINUATION_MIN_STEP = 1 / 64
 CONTINUATION_MAX_ITER = 40
 
 
-def _objective_value(problem: Problem, C: np.ndarray, blend: float | None) -> float:
-    per = evaluate(problem, C).per_point
-    mean = float(problem.weights @ per) if np.isfinite(per).all() else np.inf
-    return mean if blend is None else (1 - blend) * mean + blend * float(per.max())
+@dataclass(frozen=True)
+class NLPSettings:
+    """Settings of the full-space NLP.
 
-
-def _multistart(problem, session, C0, starts: int, solve_from, first, blend):
-    """Solve from ``starts`` gains: C0 and seeded perturbations of it that still stabilize.
-
-    Perturbations are Gaussian in the scaled gains, of half the start's size
-    (halved again, up to five times, until every design point is stable).
-    Returns the best converged solve, with a record of the optima found.
+    ``ipopt``: Ipopt options laid over :data:`IPOPT_DEFAULTS`; ``verbose``: print
+    Ipopt's log; ``prox``: the first proximal weight (0: solve the exact problem
+    directly from the start, see :data:`PROX_MAX_ROUNDS`); ``max_memory_mb``:
+    refuse up front above this estimate (default: the memory available,
+    :mod:`mecc_nlp.limits`).
     """
-    rng = np.random.default_rng(MULTISTART_SEED)
-    sc = session.sc
-    cs0 = sc.gain_to_scaled(C0)
-    size = max(np.linalg.norm(cs0[problem.mask]) / np.sqrt(problem.n_free), 1e-3)
-    runs = [first]
-    for _ in range(starts - 1):
-        delta = 0.5 * size
-        for _ in range(6):
-            cs = cs0 + delta * rng.standard_normal(cs0.shape) * problem.mask
-            C = sc.gain_from_scaled(cs)
-            if spectral_abscissa(problem, C).max() < 0:
-                runs.append(solve_from(C))
-                break
-            delta /= 2
-    ok = [r for r in runs if r[3].get("return_status") == "Solve_Succeeded"]
-    values = [_objective_value(problem, r[0], blend) for r in ok]
-    distinct: list[float] = []
-    for v in sorted(values):
-        if not distinct or v > distinct[-1] * (1 + MULTISTART_DISTINCT):
-            distinct.append(v)
-    best = ok[int(np.argmin(values))] if ok else first
-    stats = dict(best[3])
-    stats["iter_count"] = sum(r[3].get("iter_count", 0) for r in runs)
-    stats["starts"] = {
-        "tried": len(runs),
-        "converged": len(ok),
-        "distinct_optima": len(distinct),
-        "objective_values": distinct,
-    }
-    return best[0], best[1], best[2], stats, sum(r[4] for r in runs), best[5]
+
+    ipopt: dict | None = None
+    verbose: bool = False
+    prox: float = 1.0
+    max_memory_mb: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.ipopt is not None and not isinstance(self.ipopt, dict):
+            raise OptionError(f"options['ipopt'] must be a dict of Ipopt options; got {type(self.ipopt).__name__}")
 
 
-#: Seed of the multi-start perturbations (results are reproducible), and the relative
-#: difference of objective values above which two optima count as distinct.
-MULTISTART_SEED = 20261212
-MULTISTART_DISTINCT = 1e-6
+class NLPMethod(Method):
+    """The full-space NLP: gains and Lyapunov matrices together, solved by Ipopt (this module)."""
 
+    name = "nlp"
+    title = "the NLP"
+    long_title = "the full-space NLP"
+    summary = "the full-space CasADi/Ipopt NLP (gains and S_i as variables); constraints, max and blend"
+    Settings = NLPSettings
+    objectives = frozenset({"mean", "max", "blend"})
+    constraints = True
 
-def _objective(opts: dict) -> tuple[str, float | None]:
-    kind = opts["objective"] or "mean"
-    lam = opts["blend"]
-    if kind == "mean":
-        if lam is not None:
-            raise OptionError("blend is the weight of the 'blend' objective; give objective='blend' with it")
-        return kind, None
-    if kind == "max":
-        return kind, 1.0
-    if kind == "blend":
-        if lam is None or not 0 <= lam <= 1:
-            raise OptionError(f"the blend objective needs blend = lambda in [0, 1]; got {lam}")
-        return kind, float(lam)
-    raise OptionError(f"unknown objective {kind!r}; choose one of: mean, max, blend")
+    def check(self, problem: Problem, spec: DesignSpec, settings: NLPSettings) -> None:
+        if problem.discrete and spec.constraints.min_damping is not None:
+            raise OptionError(
+                "damping constraints are continuous-time only for now (the damping sector is not a circle in the "
+                "z-plane); for a discrete-time problem check damping after the design (the post-check's spec reads "
+                "ln(z) / dt), or constrain the decay rate (options['decay'])"
+            )
+        # a second graph for the unconstrained solve that precedes a constrained or other-objective one
+        graphs = 1 if spec.plain else 2
+        check_nlp_memory(problem.n_states, problem.n_free, problem.n_points, settings.max_memory_mb, graphs=graphs)
 
-
-def _levels(opts: dict) -> tuple[float | None, float | None]:
-    alpha, zeta = opts["decay"], opts["min_damping"]
-    if alpha is not None and not (np.isfinite(alpha) and alpha > 0):
-        raise OptionError(f"decay must be a positive rate (1/s); got {alpha}")
-    if zeta is not None and not (0 < zeta < 1):
-        raise OptionError(f"min_damping must be a damping ratio strictly between 0 and 1; got {zeta}")
-    return (None if alpha is None else float(alpha), None if zeta is None else float(zeta))
-
-
-def solve_nlp(problem: Problem, *, start=None, options: dict | None = None) -> Result:
-    """Minimise the expected cost by the full-space NLP (CasADi + Ipopt).
-
-    Parameters
-    ----------
-    problem : Problem
-    start : array_like or Result, optional
-        An m x m' gain stabilizing every design point. Default: found
-        automatically (:mod:`mecc_nlp.start`, with NLP stages).
-    options : dict, optional
-        ``ipopt``: Ipopt options laid over :data:`IPOPT_DEFAULTS`;
-        ``verbose``: print Ipopt's log; ``stage_tol``: Ipopt's tol in the
-        start-up stages; ``prox``: the first proximal weight (default 1; 0
-        solves the exact problem directly from the start); ``grid`` and
-        ``spec``: the envelope post-check's grid and specification.
-
-    Returns
-    -------
-    Result
-        ``method = "nlp"``; ``multipliers`` holds the Lyapunov constraints'
-        multipliers mapped to eq. (14)'s L_i (see the module docstring).
-    """
-    opts = dict(DEFAULTS)
-    if options:
-        check_options(options, DEFAULTS, "the NLP")
-        opts.update(options)
-    if opts["ipopt"] is not None and not isinstance(opts["ipopt"], dict):
-        raise OptionError(f"options['ipopt'] must be a dict of Ipopt options; got {type(opts['ipopt']).__name__}")
-    starts = opts["starts"]
-    if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
-        raise OptionError(f"options['starts'] must be a whole number of starts >= 1; got {starts!r}")
-    levels = _levels(opts)
-    if problem.discrete and levels[1] is not None:
-        raise OptionError(
-            "damping constraints are continuous-time only for now (the damping sector is not a circle in the "
-            "z-plane); for a discrete-time problem check damping after the design (the post-check's spec reads "
-            "ln(z) / dt), or constrain the decay rate (options['decay'])"
-        )
-    kind, blend = _objective(opts)
-    # a second graph for the unconstrained start search when constraints or another objective are set
-    graphs = 1 if levels == (None, None) and blend is None else 2
-    check_nlp_memory(problem.n_states, problem.n_free, problem.n_points, opts["max_memory_mb"], graphs=graphs)
-    spec = opts["spec"]
-    if spec is None and levels != (None, None):  # verify what was imposed
-        spec = Spec(min_decay=levels[0], min_damping=levels[1])
-    t0 = time.perf_counter()
-    session = _Session(problem, opts, levels, blend)
-    t_build = time.perf_counter() - t0
-    # the start search works on the unconstrained problem (shifted plants)
-    # (keyed by the problem object: the search may weigh points differently or free every gain)
-    sessions = {} if levels != (None, None) or blend is not None else {id(problem): (problem, session)}
-
-    spent = {"iterations": 0}
-
-    def stage(p: Problem, C: np.ndarray, sigma: float) -> np.ndarray:
-        if id(p) not in sessions:
-            sessions[id(p)] = (p, _Session(p, opts))
-        s = sessions[id(p)][1]
-        out = s.solve(C, sigma, ipopt={"tol": opts["stage_tol"], "max_iter": 500}, prox_start=opts["prox"])
-        spent["iterations"] += out[3].get("iter_count", 0)
-        return out[0]
-
-    try:
-        C0, start_info = obtain_start(problem, start, stage)
-        start_info["ipopt_iterations"] = spent["iterations"]
-    except NoStabilizingStart as err:
-        return no_start_result(
-            problem,
-            err,
-            "nlp",
-            {"build": t_build, "start": time.perf_counter() - t0 - t_build},
-            grid=opts["grid"],
-            spec=spec,
-        )
-    t1 = time.perf_counter()
-
-    def solve_from(C_start):
+    def solve(self, problem: Problem, start: StartPoint, spec: DesignSpec, settings: NLPSettings) -> Outcome:
+        opts = {"ipopt": settings.ipopt, "verbose": settings.verbose, "prox": settings.prox}
+        levels = spec.constraints.levels
+        blend = spec.objective.weight_of_max
+        t0 = time.perf_counter()
+        session = _Session(problem, opts, levels, blend)
+        t_build = time.perf_counter() - t0
         if levels == (None, None):
-            return session.solve(C_start, 0.0, prox_start=opts["prox"])
-        return _constrained(problem, session, C_start, opts, levels)
-
-    C, S, L_mult, stats, t_solve, J_ref = solve_from(C0)
-    if opts["starts"] > 1:
-        C, S, L_mult, stats, t_solve, J_ref = _multistart(
-            problem, session, C0, opts["starts"], solve_from, (C, S, L_mult, stats, t_solve, J_ref), blend
+            out = session.solve(start.gain, 0.0, prox_start=settings.prox)
+        else:
+            out = _constrained(problem, session, start.gain, opts, levels)
+        stats = out.stats
+        ret = stats.get("return_status", "unknown")
+        message = f"Ipopt: {ret}"
+        if "best_point" in stats:
+            message += f"; the gain reported is {stats['best_point']}"
+        return Outcome(
+            gain=out.gain,
+            termination=ipopt_status(ret),
+            message=message,
+            nit=stats.get("iter_count", 0),
+            S=out.S,
+            multipliers=out.multipliers,
+            stats={
+                "return_status": ret,
+                "iter_count": stats.get("iter_count"),
+                "J_ref": out.J_ref,
+                "rounds": stats.get("rounds"),
+                "continuation": stats.get("continuation"),
+                "unconstrained_cost": stats.get("unconstrained_cost"),
+                "unconstrained_levels": stats.get("unconstrained_levels"),
+                "n_variables": session.nlp.nf + problem.n_points * (session.nlp.nf + session.nlp.nt),
+                "n_constraints": problem.n_points * session.nlp.nt,
+            },
+            timings={"build": t_build, "solve": out.elapsed},
         )
-        start_info["starts"] = stats["starts"]
-    ret = stats.get("return_status", "unknown")
-    status = ipopt_status(ret)
-    message = f"Ipopt: {ret}"
-    if "best_point" in stats:
-        message += f"; the gain reported is {stats['best_point']}"
-    t2 = time.perf_counter()
-    res = build_result(
-        problem,
-        C,
-        status=status,
-        message=message,
-        method="nlp",
-        nit=stats.get("iter_count", 0),
-        S_solver=S,
-        timings={"build": t_build, "start": t1 - t0 - t_build, "solve": t_solve},
-        solver_stats={
-            "return_status": ret,
-            "iter_count": stats.get("iter_count"),
-            "J_ref": J_ref,
-            "rounds": stats.get("rounds"),
-            "continuation": stats.get("continuation"),
-            "unconstrained_cost": stats.get("unconstrained_cost"),
-            "unconstrained_levels": stats.get("unconstrained_levels"),
-            "n_variables": session.nlp.nf + problem.n_points * (session.nlp.nf + session.nlp.nt),
-            "n_constraints": problem.n_points * session.nlp.nt,
-        },
-        start=start_info,
-        multipliers=L_mult,
-        grid=opts["grid"],
-        spec=spec,
-        # at a constrained optimum the gradient (13) need not vanish; Ipopt's KKT
-        # test stands for optimality and the post-check verifies the constraints
-        check_optimality=levels == (None, None) and blend is None,
-    )
-    res.objective = {
-        "kind": kind,
-        "blend": blend,
-        "value": float(res.fun if blend is None else (1 - blend) * res.fun + blend * res.per_point_cost.max()),
-        "max_point_cost": float(res.per_point_cost.max()),
-    }
-    res.timings["verify"] = time.perf_counter() - t2
-    return res
+
+
+register(NLPMethod, auto_rank=10)

@@ -10,7 +10,7 @@ reports show instead of w.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -274,3 +274,65 @@ def box_rule(bounds, N: int, rule: str = "uniform", density=None, seed: int = 0)
         w = w * dens
         w = w / w.sum()
     return coords, w
+
+
+#: Post-check grid points per envelope coordinate unless told otherwise.
+DEFAULT_GRID = 101
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """The region a design must work over, in physical coordinates.
+
+    Parameters
+    ----------
+    names, units : sequence of str
+        One per coordinate (e.g. ``("airspeed", "altitude")``, ``("kt", "ft")``).
+    bounds : sequence of (low, high)
+        A box, one pair per coordinate.
+    to_w : callable
+        Maps an M x d array of physical points to the M x k parameter vectors w
+        of the plant family.
+    density : callable, optional
+        ``density(coords) -> (M,)``: the probability density of the operating
+        point over the box, up to a constant (default uniform). It weighs the
+        design points of the quadrature rules and the envelope cost.
+    """
+
+    names: Sequence[str]
+    units: Sequence[str]
+    bounds: Sequence[tuple[float, float]]
+    to_w: Callable[[np.ndarray], np.ndarray]
+    density: Callable[[np.ndarray], np.ndarray] | None = None
+
+    def __post_init__(self) -> None:
+        b = tuple((float(lo), float(hi)) for lo, hi in self.bounds)
+        if not (len(self.names) == len(self.units) == len(b)):
+            raise DimensionError(
+                f"an envelope needs as many names, units and bounds; got {len(self.names)}, "
+                f"{len(self.units)} and {len(b)}"
+            )
+        for j, (lo, hi) in enumerate(b):
+            if not lo <= hi:
+                raise ProblemError(f"envelope bound {self.names[j]} is reversed: {lo:g} > {hi:g}; give (low, high)")
+        object.__setattr__(self, "names", tuple(self.names))
+        object.__setattr__(self, "units", tuple(self.units))
+        object.__setattr__(self, "bounds", b)
+
+    def grid(self, per_axis: int | Sequence[int] = DEFAULT_GRID) -> np.ndarray:
+        """A tensor grid over the box, corners included (first coordinate slowest)."""
+        return uniform_grid(self.bounds, per_axis)
+
+    def contains(self, coords: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
+        coords = np.atleast_2d(coords)
+        ok = np.ones(coords.shape[0], dtype=bool)
+        for j, (lo, hi) in enumerate(self.bounds):
+            tol = rtol * max(abs(lo), abs(hi), 1.0)
+            ok &= (coords[:, j] >= lo - tol) & (coords[:, j] <= hi + tol)
+        return ok
+
+    def label(self, point: Sequence[float]) -> str:
+        return format_point(point, self.units)
+
+    def as_dict(self, point: Sequence[float]) -> dict:
+        return {n: float(v) for n, v in zip(self.names, point)}

@@ -29,9 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from .analysis import Envelope
 from .errors import DimensionError, MeccWarning, OptionError, ProblemError
-from .points import PointSet
+from .points import Envelope, PointSet
 
 #: Q counts as "indefinite by rounding" (warning, not error) when its smallest
 #: eigenvalue is at least ``-Q_ROUNDING_TOL`` times its largest: a matrix printed

@@ -30,26 +30,22 @@ damping constraints): those stay with the full-space NLP.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from .cost import gradient_factor, spectral_abscissa
-from .errors import OptionError, plain_options
+from .errors import OptionError
 from .lyapunov import EigLyapunov
+from .method import Method, Outcome, StartPoint, register
 from .points import PointSet
 from .problem import Problem, gain_weight, loop_weight
-from .result import Result, build_result
 from .scaling import Scaling
-from .start import NoStabilizingStart, no_start_result, obtain_start, plant_rate
+from .spec import DesignSpec
+from .start import plant_rate
 
-DEFAULTS = {
-    "hessian": "auto",  # "exact" (Newton), "bfgs" (quasi-Newton on the same batched gradient), or "auto"
-    "tol": 1e-16,  # on the Newton decrement of the normalised cost (about the cost error left)
-    "max_iter": 100,
-    "chunk": 20_000,  # points per batch (bounds the memory of the Hessian's solves)
-    "grid": None,  # post-check grid, points per envelope coordinate (default 101)
-    "spec": None,  # post-check specification (default: stable everywhere)
-}
+#: Points per batch by default (ReducedSettings.chunk).
+DEFAULT_CHUNK = 20_000
 
 #: Under ``hessian="auto"``: exact Newton up to this many free gains p, BFGS above. The
 #: exact Hessian costs 2 + 2p Lyapunov solves per point and iteration against BFGS's 2
@@ -87,7 +83,7 @@ class ReducedCost:
     ``shift`` evaluates the plants ``A_i - shift I`` (the start-up homotopy).
     """
 
-    def __init__(self, problem: Problem, shift: float = 0.0, chunk: int = DEFAULTS["chunk"]):
+    def __init__(self, problem: Problem, shift: float = 0.0, chunk: int = DEFAULT_CHUNK):
         self.problem, self.shift, self.chunk = problem, float(shift), int(chunk)
         self.sc = Scaling.for_problem(problem)
         self.A, self.B, self.H = self.sc.plants(problem)
@@ -302,7 +298,7 @@ def _minimise(
 ):
     """A loose (start-up) or full solve from C0; ``cost`` reuses a ReducedCost of ``problem`` and its cache."""
     if cost is None:
-        cost = ReducedCost(problem, shift, chunk=(opts or DEFAULTS)["chunk"])
+        cost = ReducedCost(problem, shift, chunk=(opts or {}).get("chunk", DEFAULT_CHUNK))
     x0 = cost.x_of(C0)
     if mode == "exact":
         tol, it = (1e-8, 30) if loose else (opts["tol"], opts["max_iter"])
@@ -340,70 +336,83 @@ def _coarse_start(full: ReducedCost, C0: np.ndarray, mode: str) -> tuple[np.ndar
     return (C1 if info["used"] else C0), info
 
 
-def solve_reduced(problem: Problem, *, start=None, options: dict | None = None) -> Result:
-    """Minimise the expected cost by Newton's method in the reduced space.
+def stage(problem: Problem, C: np.ndarray, shift: float) -> np.ndarray:
+    """A loose solve of the plants ``A_i - shift I`` from C (which stabilizes them): the start
+    search's stage solver (:mod:`mecc_nlp.start`), the same for every method."""
+    cost, out = _minimise(problem, C, shift, _hessian_mode(problem, "auto"), loose=True)
+    return cost.gain(out["x"])
 
-    Parameters
-    ----------
-    problem : Problem
-    start : array_like or Result, optional
-        An m x m' gain stabilizing every design point (default: found
-        automatically, :mod:`mecc_nlp.start`, with reduced-space stages).
-    options : dict, optional
-        ``hessian`` ("exact": Newton; "bfgs": quasi-Newton on the same batched
-        gradient; default "auto": exact up to ``EXACT_HESSIAN_MAX_FREE``
-        free gains), ``tol`` (Newton decrement of the normalised cost, default
-        1e-16), ``max_iter`` (Newton iterations, default 100; BFGS gets ten
-        times as many), ``chunk`` (points per batch, default 20,000), ``grid``
-        and ``spec`` (the envelope post-check).
 
-    Returns
-    -------
-    Result
-        ``method = "reduced"``.
+@dataclass(frozen=True)
+class ReducedSettings:
+    """Settings of the reduced method.
+
+    ``hessian``: ``"exact"`` (Newton), ``"bfgs"`` (quasi-Newton on the same batched
+    gradient) or ``"auto"`` (exact up to :data:`EXACT_HESSIAN_MAX_FREE` free gains);
+    ``tol``: on the Newton decrement of the normalised cost (about the cost error
+    left); ``max_iter``: Newton iterations (BFGS gets ten times as many);
+    ``chunk``: points per batch (bounds the memory of the Hessian's solves).
     """
-    opts = plain_options(options, DEFAULTS, "the reduced method")
-    mode = _hessian_mode(problem, opts["hessian"])
 
-    def stage(p: Problem, C: np.ndarray, shift: float) -> np.ndarray:  # a loose solve of the shifted plants
-        cost, out = _minimise(p, C, shift, mode, loose=True)
-        return cost.gain(out["x"])
+    hessian: str = "auto"
+    tol: float = 1e-16
+    max_iter: int = 100
+    chunk: int = 20_000
 
-    t0 = time.perf_counter()
-    try:
-        C0, start_info = obtain_start(problem, start, stage)
-    except NoStabilizingStart as err:
-        return no_start_result(
-            problem, err, "reduced", {"start": time.perf_counter() - t0}, grid=opts["grid"], spec=opts["spec"]
+    def __post_init__(self) -> None:
+        if self.hessian not in ("auto", "exact", "bfgs"):
+            raise OptionError(f"options['hessian'] must be 'auto', 'exact' or 'bfgs'; got {self.hessian!r}")
+
+
+class ReducedMethod(Method):
+    """Newton's method on the free gains with the S_i eliminated (this module)."""
+
+    name = "reduced"
+    title = "the reduced method"
+    summary = "reduced-space Newton on the gains (S_i eliminated), exact gradient and Hessian"
+    Settings = ReducedSettings
+
+    def solve(self, problem: Problem, start: StartPoint, spec: DesignSpec, settings: ReducedSettings) -> Outcome:
+        mode = _hessian_mode(problem, settings.hessian)
+        opts = {"tol": settings.tol, "max_iter": settings.max_iter, "chunk": settings.chunk}
+        t0 = time.perf_counter()
+        cost = ReducedCost(problem, chunk=settings.chunk)
+        C0 = start.gain
+        stats: dict = {"hessian": mode}
+        record = {}
+        if not start.given:
+            C0, record["coarse"] = _coarse_start(cost, C0, mode)
+        cost.nfev = 0  # count the full solve's evaluations only
+        t1 = time.perf_counter()
+        cost, out = _minimise(problem, C0, 0.0, mode, loose=False, opts=opts, cost=cost)
+        t2 = time.perf_counter()
+        C = cost.gain(out["x"])
+        message = f"reduced space, {'Newton' if mode == 'exact' else 'quasi-Newton'}: {out['message']}"
+        if out["status"] != "optimal":
+            message += boundary_note(problem, C)
+        stats["nfev"] = out["nfev"]
+        return Outcome(
+            gain=C,
+            termination=out["status"],
+            message=message,
+            nit=out["nit"],
+            stats=stats,
+            timings={"coarse": t1 - t0, "solve": t2 - t1},
+            start_record=record,
         )
-    cost = ReducedCost(problem, chunk=opts["chunk"])
-    if start is None:
-        C0, start_info["coarse"] = _coarse_start(cost, C0, mode)
-    cost.nfev = 0  # count the full solve's evaluations only
-    t1 = time.perf_counter()
-    cost, out = _minimise(problem, C0, 0.0, mode, loose=False, opts=opts, cost=cost)
-    t2 = time.perf_counter()
-    C = cost.gain(out["x"])
-    message = f"reduced space, {'Newton' if mode == 'exact' else 'quasi-Newton'}: {out['message']}"
-    if out["status"] != "optimal":
-        absc = spectral_abscissa(problem, C)
-        i = int(np.argmax(absc))
-        scale = plant_rate(problem)
-        if absc[i] > -1e-6 * scale:
-            message += (
-                f"; the closed loop at design point {i} ({problem.points.label(i)}) is on its stability boundary "
-                f"(max Re {absc[i]:+.2e}, weight {problem.weights[i]:.3g}): the infimum is not attained there"
-            )
-    return build_result(
-        problem,
-        C,
-        status=out["status"],
-        message=message,
-        method="reduced",
-        nit=out["nit"],
-        timings={"start": t1 - t0, "solve": t2 - t1},
-        solver_stats={"nfev": out["nfev"], "hessian": mode},
-        start=start_info,
-        grid=opts["grid"],
-        spec=opts["spec"],
-    )
+
+
+def boundary_note(problem: Problem, C: np.ndarray) -> str:
+    """``"; the closed loop at design point i ... is on its stability boundary ..."`` or ``""``:
+    why an unconverged solve may be unable to converge (the infimum is not attained)."""
+    absc = spectral_abscissa(problem, C)
+    i = int(np.argmax(absc))
+    if absc[i] > -1e-6 * plant_rate(problem):
+        return (
+            f"; the closed loop at design point {i} ({problem.points.label(i)}) is on its stability boundary "
+            f"(max Re {absc[i]:+.2e}, weight {problem.weights[i]:.3g}): the infimum is not attained there"
+        )
+    return ""
+
+
+register(ReducedMethod, auto_rank=0)

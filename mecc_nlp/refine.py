@@ -13,13 +13,14 @@ previous gain when it stabilizes the new points.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
 
-from . import design
 from .analysis import Spec
 from .cost import spectral_abscissa
+from .driver import design
 from .errors import OptionError, ProblemError
 from .points import PointSet
 from .problem import Problem
@@ -127,7 +128,7 @@ def refine(
         C_prev = res.gain
     if progress:
         progress_bar(max_rounds, max_rounds, started, True, "refinement rounds ")
-    res.refinement = history
+    message = res.message
     if not res.success and res.status == "postcheck_failed":
-        res.message += f"; refinement stopped after {len(history)} round(s) without meeting the specification"
-    return res
+        message += f"; refinement stopped after {len(history)} round(s) without meeting the specification"
+    return dataclasses.replace(res, refinement=history, message=message)

@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from . import design
 from .analysis import closed_loop_eigenvalues_at
+from .driver import design
 from .errors import MeccWarning
 from .lqr import nominal_lqr
 from .report import atomic_write, markdown_table, table

@@ -33,6 +33,7 @@ STATUSES = {
     "invalid_number": "a function evaluation gave NaN or Inf",
     "solver_error": "the solver failed internally or was misconfigured",
     "verification_failed": "the solver reported success but the independent check disagrees",
+    "saddle": "the first-order conditions hold but the cost has negative curvature there: not a minimum",
     "postcheck_failed": "optimal and verified at the design points, but the closed loop fails the "
     "specification somewhere on the dense envelope grid",
     "stabilizing": "a baseline gain that stabilizes every design point (not an optimization result)",
@@ -72,14 +73,84 @@ def ipopt_status(return_status: str) -> str:
     return IPOPT_STATUS.get(return_status, "solver_error")
 
 
-@dataclass
+@dataclass(frozen=True)
+class Termination:
+    """What the method said: its status (a word of :data:`STATUSES`, the method's own mapping of its
+    solver's status), its message in the solver's terms, and its iterations."""
+
+    status: str
+    message: str
+    nit: int = 0
+
+    def to_dict(self) -> dict:
+        return {"status": self.status, "message": self.message, "iterations": int(self.nit)}
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What the independent checks said of the gain (scipy and numpy only, no solver).
+
+    ``word``: ``"passed"``; ``"unstable"`` (a design point is not stable);
+    ``"first_order"`` (a Lyapunov residual or the gradient (13) too large);
+    ``"saddle"`` (the reduced Hessian has negative curvature);
+    ``"postcheck_failed"`` (the dense envelope grid fails the specification).
+    ``problems`` says each failure in words; ``checked`` lists what was checked.
+    """
+
+    word: str
+    problems: tuple[str, ...] = ()
+    checked: tuple[str, ...] = ()
+
+    @property
+    def passed(self) -> bool:
+        return self.word == "passed"
+
+    def to_dict(self) -> dict:
+        return {"word": self.word, "problems": list(self.problems), "checked": list(self.checked)}
+
+
+def derive_status(termination: Termination, verdict: Verdict) -> tuple[bool, str]:
+    """``(success, status)`` from the method's termination and the checks' verdict.
+
+    Success needs both: a method that converged (``optimal``) or a baseline gain
+    (``stabilizing``), and checks that passed. A converged answer the checks
+    reject becomes ``verification_failed`` (unstable, residual or gradient),
+    ``saddle`` or ``postcheck_failed``; a baseline gain that does not stabilize
+    becomes ``not_stabilizing``. Any other termination is kept as it is.
+    """
+    t = termination.status
+    if t not in ("optimal", "stabilizing"):
+        return False, t
+    if verdict.passed:
+        return True, t
+    if verdict.word == "unstable" and t == "stabilizing":
+        return False, "not_stabilizing"
+    if verdict.word in ("unstable", "first_order"):
+        return False, "verification_failed"
+    return False, verdict.word
+
+
+def _readonly(a):
+    if a is None:
+        return None
+    a = np.array(a, copy=True)
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True)
 class Result:
     """A design (or baseline) gain with its costs, checks and solver record.
 
     Shaped like scipy's ``OptimizeResult`` (``success``, ``status``,
     ``message``, ``fun``, ``nit``) plus the domain fields. The gain is in the
     problem's physical units, rows the inputs and columns the outputs, with
-    structural zeros exactly 0.
+    structural zeros exactly 0. Frozen, arrays read-only: a study that changes
+    a result builds a new one (``dataclasses.replace``).
+
+    ``termination`` (what the method said) and ``verdict`` (what the
+    independent checks said) are kept apart; ``success`` and ``status`` are
+    derived from both (:func:`derive_status`).
     """
 
     success: bool
@@ -93,6 +164,8 @@ class Result:
     eigenvalues: np.ndarray
     nit: int
     problem: Problem = field(repr=False)
+    termination: Termination = field(repr=False)
+    verdict: Verdict = field(repr=False)
     timings: dict = field(default_factory=dict)
     solver_stats: dict = field(default_factory=dict)
     checks: dict = field(default_factory=dict)
@@ -102,6 +175,12 @@ class Result:
     refinement: list | None = field(default=None, repr=False)
     objective: dict = field(default_factory=lambda: {"kind": "mean"}, repr=False)
     envelope_cost: EnvelopeCost | None = field(default=None, repr=False)
+    #: The dynamic compensator of an augmented problem (:mod:`mecc_nlp.compensator`), else None.
+    compensator: Any = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        for name in ("gain", "per_point_cost", "S", "eigenvalues", "multipliers"):
+            object.__setattr__(self, name, _readonly(getattr(self, name)))
 
     @property
     def cost(self) -> float:
@@ -145,12 +224,27 @@ class Result:
             x = float(x)
             return x if np.isfinite(x) else (None if np.isnan(x) else ("inf" if x > 0 else "-inf"))
 
+        def plain(v):
+            if isinstance(v, dict):
+                return {k: plain(x) for k, x in v.items()}
+            if isinstance(v, (list, tuple)):
+                return [plain(x) for x in v]
+            if isinstance(v, (float, np.floating)):
+                return num(v)
+            if isinstance(v, np.integer):
+                return int(v)
+            if isinstance(v, np.bool_):
+                return bool(v)
+            return v
+
         gain = [[float(v) for v in row] for row in self.gain]
-        return {
+        out = {
             "success": bool(self.success),
             "status": self.status,
             "message": self.message,
             "method": self.method,
+            "termination": self.termination.to_dict(),
+            "verdict": self.verdict.to_dict(),
             "cost": num(self.fun),
             # no gain is offered as a design when none stabilizes the points
             "gain": None if self.status == "not_stabilizing" else gain,
@@ -164,16 +258,19 @@ class Result:
             "weights": [float(v) for v in p.weights],
             "eigenvalues": [[[float(z.real), float(z.imag)] for z in row] for row in self.eigenvalues],
             "iterations": int(self.nit),
-            "checks": {k: (num(v) if isinstance(v, (float, np.floating)) else v) for k, v in self.checks.items()},
-            "start": self.start,
+            "checks": plain(self.checks),
+            "start": plain(self.start),
             "postcheck": None if self.postcheck is None else self.postcheck.to_dict(),
             "envelope_cost": None if self.envelope_cost is None else num(self.envelope_cost.value),
             "envelope_cost_error": None if self.envelope_cost is None else num(self.envelope_cost.error),
             "refinement": self.refinement,
-            "objective": self.objective,
+            "objective": plain(self.objective),
             "problem": p.describe(),
             "timings": {k: float(v) for k, v in self.timings.items()},
         }
+        if self.compensator is not None:
+            out["compensator"] = self.compensator.to_dict()
+        return out
 
     def to_json(self, **kw) -> str:
         return json.dumps(self.to_dict(), **kw)
@@ -205,6 +302,128 @@ def verify(problem: Problem, C: np.ndarray, S_solver: np.ndarray | None = None) 
     return out
 
 
+def assess(
+    problem: Problem,
+    C: np.ndarray,
+    termination: Termination,
+    *,
+    method: str,
+    spec=None,
+    S_solver: np.ndarray | None = None,
+    multipliers: np.ndarray | None = None,
+    solver_stats: dict | None = None,
+    start: dict | None = None,
+    timings: dict | None = None,
+    check_optimality: bool | None = None,
+    grid=None,
+    post_spec: Spec | None = None,
+) -> Result:
+    """Judge a gain independently and wrap it, with the method's termination, in a :class:`Result`.
+
+    The checks (scipy and numpy, :func:`verify`): every design point stable;
+    the solver's Lyapunov matrices, if given, satisfy eq. (7) to a relative
+    residual of :data:`RESIDUAL_TOL`; for the plain problem (``check_optimality``,
+    default: the specification is the mean cost without constraints) the
+    gradient (13) vanishes to :data:`GRADIENT_TOL`. Then
+    the envelope post-check on the grid against the specification, and the
+    envelope cost. ``spec`` (a :class:`~mecc_nlp.spec.DesignSpec`) supplies the
+    post-check grid and specification and the objective; ``grid`` and
+    ``post_spec`` stand for them when there is no spec.
+    """
+    if spec is not None:
+        grid, post_spec = spec.checks.grid, spec.postcheck_spec
+        if check_optimality is None:
+            check_optimality = spec.plain
+    check_optimality = True if check_optimality is None else check_optimality
+    C = np.asarray(C, dtype=float).copy()
+    C[~problem.mask] = 0.0
+    chk = verify(problem, C, S_solver)
+    ev = chk.pop("evaluation")
+    problems = []
+    word = "passed"
+    checked = ["stability"]
+    if not chk["stable"]:
+        i = int(np.argmax(ev.abscissa))
+        problems.append(
+            f"unstable at design point {i} ({problem.points.label(i)}): "
+            + (
+                f"closed-loop eigenvalue with |z| = {np.exp(ev.abscissa[i] * problem.dt):.6g} >= 1"
+                if problem.discrete
+                else f"closed-loop eigenvalue with real part {ev.abscissa[i]:+.4g}"
+            )
+        )
+        word = "unstable"
+    if S_solver is not None:
+        checked.append("lyapunov_residual")
+        if not chk["max_lyapunov_residual"] <= RESIDUAL_TOL:
+            problems.append(f"Lyapunov residual {chk['max_lyapunov_residual']:.2e} exceeds {RESIDUAL_TOL:.0e}")
+            word = "first_order" if word == "passed" else word
+    if check_optimality and chk["stable"]:
+        checked.append("gradient")
+        if not chk["gradient_norm"] <= GRADIENT_TOL:
+            problems.append(f"relative gradient norm {chk['gradient_norm']:.2e} exceeds {GRADIENT_TOL:.0e}")
+            word = "first_order" if word == "passed" else word
+    status = termination.status
+    message = termination.message
+    verdict = Verdict(word, tuple(problems), tuple(checked))
+    success, status = derive_status(termination, verdict)
+    if status in ("verification_failed", "saddle"):
+        message = f"{message}; independent check failed: " + "; ".join(problems)
+    elif problems and termination.status != "not_stabilizing":
+        message = f"{message} ({'; '.join(problems)})"
+    t = time.perf_counter()
+    pc = postcheck(problem, C, grid=grid, spec=post_spec) if np.isfinite(C).all() else None
+    if pc is not None:
+        checked.append("postcheck")
+    if pc is not None and success and not pc.meets_spec:
+        where = f"{problem.n_points} design points"
+        message = f"{message}; {'optimal' if status == 'optimal' else 'stabilizing'} at the {where}, but {pc.verdict()}"
+        verdict = Verdict("postcheck_failed", (*problems, pc.verdict()), tuple(checked))
+        success, status = derive_status(termination, verdict)
+    else:
+        verdict = Verdict(verdict.word, verdict.problems, tuple(checked))
+    timings = dict(timings or {})
+    timings["postcheck"] = time.perf_counter() - t
+    ec = None
+    if problem.envelope is not None and pc is not None and chk["stable"]:
+        t = time.perf_counter()
+        ec = envelope_cost(problem, C, pc=pc)
+        timings["envelope_cost"] = time.perf_counter() - t
+    objective = {"kind": "mean"}
+    if spec is not None and spec.objective.kind != "mean" or (spec is not None and spec.constraints.any):
+        per = ev.per_point
+        worst = float(per.max()) if per.size else float("nan")
+        objective = {
+            "kind": spec.objective.kind,
+            "blend": spec.objective.weight_of_max,
+            "value": spec.objective.value(float(ev.cost), worst),
+            "max_point_cost": worst,
+        }
+    return Result(
+        success=success,
+        status=status,
+        message=message,
+        method=method,
+        fun=ev.cost,
+        gain=C,
+        per_point_cost=ev.per_point,
+        S=ev.S,
+        eigenvalues=closed_loop_eigenvalues(problem, C),
+        nit=int(termination.nit),
+        problem=problem,
+        termination=termination,
+        verdict=verdict,
+        timings=timings,
+        solver_stats=dict(solver_stats or {}),
+        checks=chk,
+        start=dict(start or {}),
+        multipliers=multipliers,
+        postcheck=pc,
+        envelope_cost=ec,
+        objective=objective,
+    )
+
+
 def build_result(
     problem: Problem,
     C: np.ndarray,
@@ -222,70 +441,19 @@ def build_result(
     grid=None,
     spec: Spec | None = None,
 ) -> Result:
-    """Verify a solver's answer and wrap it in a :class:`Result`.
-
-    A converged status becomes success only if the independent checks pass;
-    otherwise the status becomes ``verification_failed`` and the message says
-    which check failed. Then the gain is post-checked over the envelope
-    (:func:`mecc_nlp.analysis.postcheck`, on ``grid`` against ``spec``); a
-    verified optimum that fails it gets the status ``postcheck_failed``.
-    """
-    C = np.asarray(C, dtype=float).copy()
-    C[~problem.mask] = 0.0
-    chk = verify(problem, C, S_solver)
-    ev = chk.pop("evaluation")
-    problems = []
-    if not chk["stable"]:
-        i = int(np.argmax(ev.abscissa))
-        problems.append(
-            f"unstable at design point {i} ({problem.points.label(i)}): "
-            + (
-                f"closed-loop eigenvalue with |z| = {np.exp(ev.abscissa[i] * problem.dt):.6g} >= 1"
-                if problem.discrete
-                else f"closed-loop eigenvalue with real part {ev.abscissa[i]:+.4g}"
-            )
-        )
-    if S_solver is not None and not chk["max_lyapunov_residual"] <= RESIDUAL_TOL:
-        problems.append(f"Lyapunov residual {chk['max_lyapunov_residual']:.2e} exceeds {RESIDUAL_TOL:.0e}")
-    if check_optimality and chk["stable"] and not chk["gradient_norm"] <= GRADIENT_TOL:
-        problems.append(f"relative gradient norm {chk['gradient_norm']:.2e} exceeds {GRADIENT_TOL:.0e}")
-    success = status in ("optimal", "stabilizing") and not problems
-    if status == "optimal" and problems:
-        status = "verification_failed"
-        message = f"{message}; independent check failed: " + "; ".join(problems)
-    elif problems and status != "not_stabilizing":
-        message = f"{message} ({'; '.join(problems)})"
-    t = time.perf_counter()
-    pc = postcheck(problem, C, grid=grid, spec=spec) if np.isfinite(C).all() else None
-    if pc is not None and success and not pc.meets_spec:
-        success = False
-        where = f"{problem.n_points} design points"
-        message = f"{message}; {'optimal' if status == 'optimal' else 'stabilizing'} at the {where}, but {pc.verdict()}"
-        status = "postcheck_failed"
-    timings = dict(timings or {})
-    timings["postcheck"] = time.perf_counter() - t
-    ec = None
-    if problem.envelope is not None and pc is not None and chk["stable"]:
-        t = time.perf_counter()
-        ec = envelope_cost(problem, C, pc=pc)
-        timings["envelope_cost"] = time.perf_counter() - t
-    return Result(
-        success=success,
-        status=status,
-        message=message,
+    """:func:`assess` with the termination given as ``status`` and ``message`` (a gain from
+    elsewhere: a baseline, a user's gain, a solver run by hand); ``spec`` is the post-check's."""
+    return assess(
+        problem,
+        C,
+        Termination(status, message, nit),
         method=method,
-        fun=ev.cost,
-        gain=C,
-        per_point_cost=ev.per_point,
-        S=ev.S,
-        eigenvalues=closed_loop_eigenvalues(problem, C),
-        nit=int(nit),
-        problem=problem,
-        timings=timings,
-        solver_stats=dict(solver_stats or {}),
-        checks=chk,
-        start=dict(start or {}),
+        S_solver=S_solver,
         multipliers=multipliers,
-        postcheck=pc,
-        envelope_cost=ec,
+        solver_stats=solver_stats,
+        start=start,
+        timings=timings,
+        check_optimality=check_optimality,
+        grid=grid,
+        post_spec=spec,
     )

@@ -24,7 +24,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .cost import lq_costs, spectral_abscissa
+from .cost import lq_costs, lqr_gain, spectral_abscissa
 from .errors import StartError
 from .points import PointSet
 from .problem import Problem
@@ -100,8 +100,6 @@ def plant_rate(problem: Problem) -> float:
 def candidates(problem: Problem, stage: StageSolver | None = None) -> list[tuple[str, np.ndarray]]:
     """Start candidates: the zero gain, the nominal LQR gain on the structure and,
     given a stage solver and a partial structure, the restricted full design."""
-    from .lqr import lqr_gain  # local: lqr imports result, which imports cost
-
     out = [("zero gain", np.zeros(problem.mask.shape))]
     k = problem.points.w.shape[1]
 
@@ -208,23 +206,6 @@ def obtain_start(problem: Problem, start, stage: StageSolver) -> tuple[np.ndarra
     return C0, info
 
 
-def no_start_result(problem: Problem, err: NoStabilizingStart, method: str, timings: dict, **post):
-    """The result of a design whose start search failed: status ``not_stabilizing``."""
-    from .result import build_result
-
-    return build_result(
-        problem,
-        err.gain,
-        status="not_stabilizing",
-        message=no_start_message(problem, err),
-        method=method,
-        nit=0,
-        timings=timings,
-        start={"how": "failed", "history": err.history},
-        **post,
-    )
-
-
 def blocking_modes(problem: Problem, i: int) -> list[str]:
     """Open-loop modes with Re >= 0 at design point i that no gain on the structure can move.
 
@@ -272,6 +253,5 @@ __all__ = [
     "check_user_start",
     "find_start",
     "no_start_message",
-    "no_start_result",
     "obtain_start",
 ]

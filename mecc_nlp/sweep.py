@@ -55,7 +55,7 @@ def _key(scenario: str, feedback: str, scenario_options: dict, design_options: d
 
 def run_one(scenario: str, feedback: str, scenario_options: dict, design_options: dict) -> dict:
     """Design one structure and return its record (never raises: errors are recorded)."""
-    from . import design
+    from .driver import design
     from .scenario import build, load
 
     t = time.perf_counter()

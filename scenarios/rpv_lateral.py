@@ -21,8 +21,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from mecc_nlp import MeccWarning, Plant, PointSet, Problem
-from mecc_nlp.analysis import Envelope
+from mecc_nlp import Envelope, MeccWarning, Plant, PointSet, Problem
 from mecc_nlp.atmosphere import density_ratio
 from mecc_nlp.discrete import discretize
 from mecc_nlp.errors import OptionError, ProblemError

@@ -124,8 +124,11 @@ def test_steps_do_not_jump_into_another_component_of_the_stabilizing_set():
 def test_auto_runs_the_reduced_method_unless_the_nlp_is_needed():
     assert choose_method(None) == "reduced"
     assert choose_method({"grid": 51, "objective": "mean", "starts": 1, "decay": None}) == "reduced"
-    for opts in ({"decay": 0.1}, {"min_damping": 0.2}, {"objective": "max"}, {"starts": 3}, {"ipopt": {}}):
+    for opts in ({"decay": 0.1}, {"min_damping": 0.2}, {"objective": "max"}):
         assert choose_method(opts) == "nlp", opts
+    # decided by the specification, never by which settings are present (issue 14): several starts
+    # are any method's, and a setting of the NLP under "auto" is refused (tests/test_result.py)
+    assert choose_method({"starts": 3}) == "reduced"
     assert design(rpv_problem(4)).method == "reduced"
     assert design(rpv_problem(4), options={"decay": 0.05}).method == "nlp"
 

@@ -118,10 +118,11 @@ def test_user_start_from_a_result(method):
 
 
 def test_unknown_nlp_option_lists_valid_ones():
-    valid = "blend, decay, grid, ipopt, max_memory_mb, min_damping, objective, prox, spec, stage_tol, starts, verbose"
+    # the start search is one for every method (issue 14): the NLP's own stage tolerance is gone
+    valid = "blend, decay, grid, ipopt, max_memory_mb, min_damping, objective, prox, spec, starts, verbose"
     with pytest.raises(OptionError, match=f"unknown option 'tol' for the NLP; valid options are: {valid}"):
         design(rpv_problem(points=4), method="nlp", options={"tol": 1e-6})
-    valid = "chunk, grid, hessian, max_iter, spec, tol"
+    valid = "chunk, grid, hessian, max_iter, spec, starts, tol"  # several starts: any method (issue 14)
     with pytest.raises(
         OptionError,
         match=f"unknown option 'gtol' for the reduced method \\(did you mean 'tol'\\?\\); valid options are: {valid}",
@@ -130,7 +131,7 @@ def test_unknown_nlp_option_lists_valid_ones():
 
 
 def test_unknown_gradient_options_list_valid_ones():
-    valid = "grid, gtol, max_iter, spec"
+    valid = "grid, gtol, max_iter, spec, starts"
     msg = f"unknown options 'a', 'b' for the gradient method; valid options are: {valid}"
     with pytest.raises(OptionError, match=msg):
         design(rpv_problem(points=4), method="gradient", options={"b": 1, "a": 2})
@@ -141,7 +142,16 @@ def test_unknown_method_and_bad_ipopt_options():
     with pytest.raises(OptionError, match="unknown method 'newton'; choose one of: auto, nlp, reduced, gradient"):
         design(p, method="newton")
     with pytest.raises(OptionError, match=r"options\['ipopt'\] must be a dict of Ipopt options; got list"):
-        design(p, options={"ipopt": ["max_iter", 2]})
+        design(p, method="nlp", options={"ipopt": ["max_iter", 2]})
+    # settings never choose the method (issue 14): under "auto" a setting of another method is refused
+    with pytest.raises(OptionError, match=r"option 'ipopt' is a setting of the NLP, not of the reduced method "
+                       r"\(which method='auto' chose for the mean objective without constraints\); "
+                       r"pass method='nlp' to use it"):  # fmt: skip
+        design(p, options={"ipopt": {"max_iter": 2}})
+    with pytest.raises(OptionError, match=r"option 'gtol' is a setting of the gradient method, not of the reduced"):
+        design(p, options={"gtol": 1e-6})
+    with pytest.raises(OptionError, match=r"option 'verbose' is a setting of the NLP, not of the reduced method"):
+        design(p, options={"verbose": False})
     assert issubclass(OptionError, TypeError)
 
 
@@ -151,7 +161,7 @@ def test_unknown_method_and_bad_ipopt_options():
 def test_ipopt_iteration_limit_from_a_user_start():
     # a stabilizing start (the N = 9 optimum), no proximal rounds, two Ipopt iterations
     p = rpv_problem(points=4)
-    res = design(p, start=rpv_design(9).gain, options={"ipopt": {"max_iter": 2}, "prox": 0})
+    res = design(p, start=rpv_design(9).gain, method="nlp", options={"ipopt": {"max_iter": 2}, "prox": 0})
     assert res.success is False
     assert res.status == "iteration_limit"
     assert res.message.startswith("Ipopt: Maximum_Iterations_Exceeded")
@@ -163,7 +173,7 @@ def test_ipopt_iteration_limit_from_a_user_start():
 def test_ipopt_iteration_limit_with_the_default_start():
     # the user's max_iter governs the final solve; the start-up stages run with their
     # own limit (500), so at N = 25 a start is found and the final solve is cut short
-    res = design(rpv_problem(points=25, feedback="v,p"), options={"ipopt": {"max_iter": 2}})
+    res = design(rpv_problem(points=25, feedback="v,p"), method="nlp", options={"ipopt": {"max_iter": 2}})
     assert res.success is False
     assert res.status == "iteration_limit"
     assert res.start["how"].startswith("shift homotopy")
@@ -171,7 +181,7 @@ def test_ipopt_iteration_limit_with_the_default_start():
 
 def test_ipopt_iteration_limit_with_proximal_rounds():
     # every proximal round hits the limit too, so none is accepted: still no success
-    res = design(rpv_problem(points=4), start=rpv_design(9).gain, options={"ipopt": {"max_iter": 2}})
+    res = design(rpv_problem(points=4), start=rpv_design(9).gain, method="nlp", options={"ipopt": {"max_iter": 2}})
     assert res.success is False
     assert res.status == "iteration_limit"
 

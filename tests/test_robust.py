@@ -22,7 +22,8 @@ def test_v_p_is_designed_from_the_automatic_start():
     # Table 3, row v,p: the optimum sits near the stability boundary (FACTS.md)
     res = rpv_design(25, "v,p")
     assert res.success and res.start["how"].startswith("shift homotopy")
-    assert res.start["stages"] >= 1 and res.timings["start"] > 0 and res.start["ipopt_iterations"] > 0
+    # (the start search is one for every method, issue 14: its stages are reduced-space solves, no Ipopt)
+    assert res.start["stages"] >= 1 and res.timings["start"] > 0 and res.method == "nlp"
     assert res.fun == pytest.approx(19353.72, rel=1e-6)  # paper: 19,344
 
 

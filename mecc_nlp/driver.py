@@ -1,0 +1,328 @@
+"""The one design driver: every method runs through :func:`design`.
+
+    problem + specification -> start -> method -> independent verification
+    -> envelope post-check -> envelope cost -> Result
+
+A method is a small plug-in (a subclass of :class:`mecc_nlp.method.Method`,
+registered with :func:`mecc_nlp.method.register`): it receives the problem, a stabilizing start and
+its typed settings, solves, and returns an :class:`Outcome` (gain, the solver's
+Lyapunov matrices and multipliers if it has them, iterations, its own
+termination word and message, statistics). Everything else is done here, once,
+for every method alike: the specification is validated against what the
+method can treat, the start is found by one search (:mod:`mecc_nlp.start`),
+several starts are tried when asked, and the answer is judged by the
+independent checks of :mod:`mecc_nlp.result`.
+
+Adding a method is one module with a :class:`Method` subclass and one
+:func:`register` call; the command line's ``--method`` choices come from the
+registry.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import numpy as np
+
+from . import gradient, nlp, reduced  # noqa: F401  (the built-in methods register themselves)
+from .cost import evaluate, spectral_abscissa
+from .errors import OptionError
+from .method import AUTO_RANK, REGISTRY, Method, Outcome, StartPoint, register, unregister
+from .problem import Problem
+from .result import Result, Termination, assess
+from .spec import DesignSpec, settings_from_dict, spec_from_options
+from .start import NoStabilizingStart, obtain_start
+
+#: The built-in methods, in the order listings show them (others follow in registration order).
+BUILTIN = ("nlp", "reduced", "gradient")
+
+
+def methods() -> dict[str, Method]:
+    """The registered methods by name: the built-in ones, then others in registration order."""
+    names = [n for n in BUILTIN if n in REGISTRY] + [n for n in REGISTRY if n not in BUILTIN]
+    return {n: REGISTRY[n] for n in names}
+
+
+def method_names() -> list[str]:
+    """``"auto"`` and every registered method's name: the valid values of ``method=``."""
+    return ["auto", *methods()]
+
+
+def get_method(name: str) -> Method:
+    if name not in REGISTRY:
+        raise OptionError(f"unknown method {name!r}; choose one of: {', '.join(method_names())}")
+    return REGISTRY[name]
+
+
+def choose_method(spec: DesignSpec | dict | None = None) -> str:
+    """What ``method="auto"`` runs for this specification.
+
+    The first auto method that can treat its objective and constraints: the
+    reduced-space Newton method for the paper's problem (the fastest measured,
+    ``benchmarks/RESULTS.md``), the full-space NLP for decay or damping
+    constraints and the max or blend objectives. Never decided by which
+    settings are present.
+    """
+    if spec is None or isinstance(spec, dict):
+        spec = spec_from_options(spec)[0]
+    for name in sorted(AUTO_RANK, key=AUTO_RANK.get):
+        if REGISTRY[name].supports(spec):
+            return name
+    raise OptionError("no registered method can treat this specification")
+
+
+def _refusal(m: Method, spec: DesignSpec) -> str:
+    able = [x for x in methods().values() if x.supports(spec)]
+    use = f"{able[0].long_title or able[0].title} (method='{able[0].name}')" if able else "a method that takes it"
+    if spec.constraints.any and not m.constraints:
+        return f"decay and damping constraints need {use}, not {m.title}"
+    return f"{m.title} minimises the mean cost only; use method='{able[0].name if able else '?'}' for max or blend"
+
+
+def _valid_option_names(m: Method) -> list[str]:
+    names = [f.name for f in dataclasses.fields(m.Settings)] + ["grid", "spec", "starts"]
+    if m.objectives != {"mean"}:
+        names += ["objective", "blend"]
+    if m.constraints:
+        names += ["decay", "min_damping"]
+    return sorted(names)
+
+
+def _settings(m: Method, chosen_by: str, settings: Any, rest: dict, options_form: bool) -> Any:
+    if settings is not None:
+        if rest:
+            raise OptionError("give a method's settings either as settings=... or in options, not both")
+        if not isinstance(settings, m.Settings):
+            owner = next((x for x in methods().values() if isinstance(settings, x.Settings)), None)
+            whose = f"settings of {owner.title}" if owner else f"a {type(settings).__name__}"
+            raise OptionError(
+                f"{whose} given to {m.title}{chosen_by}; pass method='{owner.name if owner else '...'}' "
+                f"or {m.Settings.__name__}(...)"
+            )
+        return settings
+    own = {f.name for f in dataclasses.fields(m.Settings)}
+    foreign = sorted(k for k in rest if k not in own)
+    if foreign and chosen_by:  # method="auto": say which method takes them, never switch to it
+        for key in foreign:
+            owners = [x for x in methods().values() if key in {f.name for f in dataclasses.fields(x.Settings)}]
+            if owners:
+                raise OptionError(
+                    f"option {key!r} is a setting of {owners[0].title}, not of {m.title}{chosen_by}; "
+                    f"pass method='{owners[0].name}' to use it"
+                )
+    if foreign:
+        unknown = sorted(foreign)
+        from .errors import did_you_mean
+
+        valid = _valid_option_names(m)
+        raise OptionError(
+            f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
+            f"for {m.title}{did_you_mean(unknown, valid)}; valid options are: {', '.join(valid)}"
+        )
+    return settings_from_dict(m.Settings, rest, m.title)
+
+
+def resolve(
+    method: str | None = None, spec: DesignSpec | None = None, settings: Any = None, options: dict | None = None
+) -> tuple[Method, DesignSpec, Any]:
+    """The method, specification and settings a design call stands for, all validated.
+
+    Raises :class:`~mecc_nlp.OptionError` for an unknown method, a specification
+    the method cannot treat, or settings it does not take.
+    """
+    if options is not None and spec is not None:
+        raise OptionError("give either spec=DesignSpec(...) or the options dict, not both")
+    if spec is None:
+        spec, rest = spec_from_options(options)
+    elif not isinstance(spec, DesignSpec):
+        raise OptionError(f"spec must be a mecc_nlp.DesignSpec; got {type(spec).__name__}")
+    else:
+        rest = {}
+    if spec.settings is not None:
+        if settings is not None:
+            raise OptionError("give the method's settings once: in spec.settings or as settings=")
+        settings = spec.settings
+    name = "auto" if method is None else method
+    if not isinstance(name, str):
+        raise OptionError(f"method must be a name, one of: {', '.join(method_names())}; got {name!r}")
+    chosen_by = ""
+    if name == "auto":
+        name = choose_method(spec)
+        what = "the mean objective without constraints" if spec.plain else "this specification"
+        chosen_by = f" (which method='auto' chose for {what})"
+    m = get_method(name)
+    if not m.supports(spec):
+        raise OptionError(_refusal(m, spec))
+    s = _settings(m, chosen_by, settings, rest, options is not None)
+    spec = dataclasses.replace(spec, settings=s)
+    return m, spec, s
+
+
+def design(
+    problem: Problem,
+    spec: DesignSpec | None = None,
+    *,
+    method: str | None = None,
+    start: Any = None,
+    settings: Any = None,
+    options: dict | None = None,
+) -> Result:
+    """Design a gain for ``problem``.
+
+    Parameters
+    ----------
+    problem : Problem
+    spec : DesignSpec, optional
+        Objective, constraints, post-check and number of starts (default: the
+        paper's problem, the mean cost, post-checked for stability on a
+        101-point-per-axis grid).
+    method : str, optional
+        ``"auto"`` (default: the first registered method that can treat the
+        specification, :func:`choose_method`), or a registered method's name:
+        ``"reduced"`` (Newton's method on the gains, the S_i eliminated),
+        ``"nlp"`` (the full-space CasADi/Ipopt NLP), ``"gradient"`` (the
+        paper's method). ``Result.method`` says which ran.
+    start : array_like or Result, optional
+        A gain stabilizing every design point; default found by the start
+        search of :mod:`mecc_nlp.start`, the same for every method.
+    settings : dataclass, optional
+        The chosen method's settings (``ReducedSettings``, ``NLPSettings``,
+        ``GradientSettings``); default its defaults.
+    options : dict, optional
+        The dictionary form of ``spec`` and ``settings`` together (kept for
+        compatibility): ``objective``, ``blend``, ``decay``, ``min_damping``,
+        ``grid``, ``spec`` (the post-check's :class:`~mecc_nlp.Spec`),
+        ``starts``, and the method's settings by name.
+
+    Returns
+    -------
+    Result
+        Success only when the method converged and the independent checks
+        (stability, Lyapunov residuals, first- and second-order conditions)
+        and the envelope post-check passed.
+
+    Examples
+    --------
+    >>> from mecc_nlp import DesignSpec, Constraints, design
+    >>> from mecc_nlp.scenarios import rpv_lateral
+    >>> res = design(rpv_lateral.problem(points=4))                      # doctest: +SKIP
+    >>> res = design(rpv_lateral.problem(points=4),                      # doctest: +SKIP
+    ...              DesignSpec(constraints=Constraints(decay=0.1)))
+    """
+    m, spec, settings = resolve(method, spec, settings, options)
+    m.check(problem, spec, settings)
+    t0 = time.perf_counter()
+    try:
+        C0, info = obtain_start(problem, start, _stage)
+    except NoStabilizingStart as err:
+        from .start import no_start_message
+
+        return assess(
+            problem,
+            err.gain,
+            Termination("not_stabilizing", no_start_message(problem, err), 0),
+            method=m.name,
+            start={"how": "failed", "history": err.history},
+            timings={"start": time.perf_counter() - t0},
+            spec=spec,
+        )
+    t_start = time.perf_counter() - t0
+    sp = StartPoint(np.asarray(C0, dtype=float), info, given=start is not None)
+    out = m.solve(problem, sp, spec, settings)
+    info = {**info, **out.start_record}
+    if spec.starts > 1:
+        out, info = _multistart(problem, m, sp, spec, settings, out, info)
+    t1 = time.perf_counter()
+    res = assess(
+        problem,
+        out.gain,
+        Termination(out.termination, out.message, out.nit),
+        method=m.name,
+        S_solver=out.S,
+        multipliers=out.multipliers,
+        solver_stats=out.stats,
+        start=info,
+        timings={"start": t_start, **out.timings},
+        spec=spec,
+    )
+    return dataclasses.replace(res, timings={**res.timings, "verify": time.perf_counter() - t1})
+
+
+def _stage(problem: Problem, C: np.ndarray, shift: float) -> np.ndarray:
+    """The start search's stage solver, the same for every method: a loose reduced-space solve."""
+    return reduced.stage(problem, C, shift)
+
+
+#: Seed of the multi-start perturbations (results are reproducible), and the relative
+#: difference of objective values above which two optima count as distinct.
+MULTISTART_SEED = 20261212
+MULTISTART_DISTINCT = 1e-6
+
+
+def _objective_value(problem: Problem, C: np.ndarray, spec: DesignSpec) -> float:
+    per = evaluate(problem, C).per_point
+    if not np.isfinite(per).all():
+        return np.inf
+    return spec.objective.value(float(problem.weights @ per), float(per.max()))
+
+
+def _multistart(
+    problem: Problem, m: Method, first_start: StartPoint, spec: DesignSpec, settings, first: Outcome, info: dict
+):
+    """Solve from ``spec.starts`` gains: the start and seeded perturbations of it that still stabilize.
+
+    Perturbations are Gaussian in the scaled gains, of half the start's size
+    (halved again, up to five times, until every design point is stable).
+    Returns the best converged outcome, with a record of the optima found.
+    """
+    from .scaling import Scaling
+
+    rng = np.random.default_rng(MULTISTART_SEED)
+    sc = Scaling.for_problem(problem)
+    cs0 = sc.gain_to_scaled(first_start.gain)
+    size = max(np.linalg.norm(cs0[problem.mask]) / np.sqrt(max(problem.n_free, 1)), 1e-3)
+    runs = [first]
+    for _ in range(spec.starts - 1):
+        delta = 0.5 * size
+        for _ in range(6):
+            cs = cs0 + delta * rng.standard_normal(cs0.shape) * problem.mask
+            C = sc.gain_from_scaled(cs)
+            if spectral_abscissa(problem, C).max() < 0:
+                info = {"how": "a seeded perturbation of the start", "stages": 0, "gain": C.tolist()}
+                runs.append(m.solve(problem, StartPoint(C, info, given=True), spec, settings))
+                break
+            delta /= 2
+    ok = [r for r in runs if r.termination == "optimal"]
+    values = [_objective_value(problem, r.gain, spec) for r in ok]
+    distinct: list[float] = []
+    for v in sorted(values):
+        if not distinct or v > distinct[-1] * (1 + MULTISTART_DISTINCT):
+            distinct.append(v)
+    best = ok[int(np.argmin(values))] if ok else first
+    timings = {k: sum(r.timings.get(k, 0.0) for r in runs) for k in first.timings}
+    best = dataclasses.replace(best, nit=sum(r.nit for r in runs), timings=timings)
+    info = dict(info)
+    info["starts"] = {
+        "tried": len(runs),
+        "converged": len(ok),
+        "distinct_optima": len(distinct),
+        "objective_values": distinct,
+    }
+    return best, info
+
+
+__all__ = [
+    "Method",
+    "Outcome",
+    "StartPoint",
+    "choose_method",
+    "design",
+    "get_method",
+    "method_names",
+    "methods",
+    "register",
+    "resolve",
+    "unregister",
+]

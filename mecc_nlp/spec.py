@@ -1,0 +1,190 @@
+"""What a design is asked for: objective, constraints, checks and method settings.
+
+A design is described by a :class:`DesignSpec` (small frozen dataclasses, each
+validated when built) and carried out by :func:`mecc_nlp.design.design`. Which
+method runs follows from the specification (``method="auto"``: the fastest
+registered method that can treat its objective and constraints), never from
+which settings are present; settings of one method given to another are an
+error naming both.
+
+The dictionary form ``design(problem, options={...})`` of earlier versions is
+kept as a thin compatibility path: :func:`spec_from_options` sorts its keys
+into the same objects.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .analysis import Spec
+from .errors import OptionError, did_you_mean
+
+OBJECTIVES = ("mean", "max", "blend")
+
+
+@dataclass(frozen=True)
+class Objective:
+    """What is minimised over the design points.
+
+    ``"mean"``: the expected cost sum_i p_i J_i (the paper's); ``"max"``: the
+    worst point's cost; ``"blend"``: ``(1 - blend) mean + blend max``.
+    """
+
+    kind: str = "mean"
+    blend: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in OBJECTIVES:
+            raise OptionError(f"unknown objective {self.kind!r}; choose one of: {', '.join(OBJECTIVES)}")
+        if self.kind == "mean" and self.blend is not None:
+            raise OptionError("blend is the weight of the 'blend' objective; give objective='blend' with it")
+        if self.kind == "blend":
+            lam = self.blend
+            if lam is None or isinstance(lam, bool) or not (isinstance(lam, (int, float)) and 0 <= lam <= 1):
+                raise OptionError(f"the blend objective needs blend = lambda in [0, 1]; got {lam}")
+        if self.kind == "max":
+            object.__setattr__(self, "blend", None)
+
+    @property
+    def weight_of_max(self) -> float | None:
+        """lambda of ``(1 - lambda) mean + lambda max``: None for the mean, 1 for the max."""
+        return {"mean": None, "max": 1.0}.get(self.kind, self.blend)
+
+    def value(self, mean: float, worst: float) -> float:
+        lam = self.weight_of_max
+        return float(mean if lam is None else (1 - lam) * mean + lam * worst)
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """Constraints on the closed loop at every design point.
+
+    ``decay``: every eigenvalue has Re <= -decay (1/s); ``min_damping``:
+    every oscillatory mode has damping ratio >= min_damping.
+    """
+
+    decay: float | None = None
+    min_damping: float | None = None
+
+    def __post_init__(self) -> None:
+        a, z = self.decay, self.min_damping
+        if a is not None and not (_real(a) and np.isfinite(a) and a > 0):
+            raise OptionError(f"decay must be a positive rate (1/s); got {a}")
+        if z is not None and not (_real(z) and 0 < z < 1):
+            raise OptionError(f"min_damping must be a damping ratio strictly between 0 and 1; got {z}")
+
+    @property
+    def any(self) -> bool:
+        return self.decay is not None or self.min_damping is not None
+
+    @property
+    def levels(self) -> tuple[float | None, float | None]:
+        return (
+            None if self.decay is None else float(self.decay),
+            None if self.min_damping is None else float(self.min_damping),
+        )
+
+
+@dataclass(frozen=True)
+class Checks:
+    """The envelope post-check: grid points per envelope coordinate (default 101) and the
+    specification the closed loop must meet on it (default: stable everywhere; with
+    constraints, what they impose)."""
+
+    grid: int | tuple[int, ...] | None = None
+    spec: Spec | None = None
+
+    def __post_init__(self) -> None:
+        if self.spec is not None and not isinstance(self.spec, Spec):
+            raise OptionError(f"the post-check spec must be a mecc_nlp.Spec; got {type(self.spec).__name__}")
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    """Everything a design asks for besides the problem and the start.
+
+    Parameters
+    ----------
+    objective : Objective
+    constraints : Constraints
+    checks : Checks
+    starts : int
+        Solve from the start and from ``starts - 1`` seeded perturbations of it
+        (each still stabilizing every design point); the best is kept, and the
+        result records how many distinct optima were found. Any method.
+    settings : dataclass, optional
+        The settings of one method (e.g. :class:`mecc_nlp.methods.nlp.NLPSettings`);
+        default that method's defaults.
+    """
+
+    objective: Objective = field(default_factory=Objective)
+    constraints: Constraints = field(default_factory=Constraints)
+    checks: Checks = field(default_factory=Checks)
+    starts: int = 1
+    settings: Any = None
+
+    def __post_init__(self) -> None:
+        s = self.starts
+        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 1:
+            raise OptionError(f"options['starts'] must be a whole number of starts >= 1; got {s!r}")
+        for name, kind in (("objective", Objective), ("constraints", Constraints), ("checks", Checks)):
+            if not isinstance(getattr(self, name), kind):
+                raise OptionError(f"DesignSpec.{name} must be a {kind.__name__}; got {type(getattr(self, name))}")
+
+    @property
+    def plain(self) -> bool:
+        """The paper's problem: the mean objective with no constraints."""
+        return self.objective.kind == "mean" and not self.constraints.any
+
+    @property
+    def postcheck_spec(self) -> Spec | None:
+        """The post-check's specification: the one given, else what the constraints impose."""
+        if self.checks.spec is None and self.constraints.any:
+            return Spec(min_decay=self.constraints.decay, min_damping=self.constraints.min_damping)
+        return self.checks.spec
+
+
+def _real(x) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
+
+
+#: Keys of the dictionary form that belong to the specification, not to a method.
+SPEC_KEYS = ("objective", "blend", "decay", "min_damping", "grid", "spec", "starts")
+
+
+def settings_from_dict(settings_type: type, values: dict, where: str) -> Any:
+    """A method's settings dataclass from a dict, refusing unknown names (with a guess)."""
+    valid = [f.name for f in dataclasses.fields(settings_type)]
+    unknown = sorted(set(values) - set(valid))
+    if unknown:
+        raise OptionError(
+            f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
+            f"for {where}{did_you_mean(unknown, valid)}; valid options are: {', '.join(sorted(valid))}"
+        )
+    return settings_type(**values)
+
+
+def spec_from_options(options: dict | None) -> tuple[DesignSpec, dict]:
+    """The dictionary form, sorted: the specification and the remaining (method) settings.
+
+    ``None`` values count as not given, as the command line passes them.
+    """
+    if options is not None and not isinstance(options, dict):
+        raise OptionError(f"options must be a dict; got {type(options).__name__}")
+    opts = dict(options or {})
+    kind = opts.pop("objective", None) or "mean"
+    blend = opts.pop("blend", None)
+    constraints = Constraints(opts.pop("decay", None), opts.pop("min_damping", None))
+    checks = Checks(opts.pop("grid", None), opts.pop("spec", None))
+    starts = opts.pop("starts", None)
+    spec = DesignSpec(
+        objective=Objective(kind, blend),
+        constraints=constraints,
+        checks=checks,
+        starts=1 if starts is None else starts,
+    )
+    return spec, {k: v for k, v in opts.items() if v is not None}
