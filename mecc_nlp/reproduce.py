@@ -246,7 +246,7 @@ def tables_text(data: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
 
 NOTES = [
     "† the paper's printed cost exceeds our verified optimum by more than 0.1 %: its optimizer had not "
-    "converged (FACTS.md; differences of up to about 0.05 % either way come from the model, e.g. the atmosphere).",
+    "converged (docs/rpv.md; differences of up to about 0.05 % either way come from the model, e.g. the atmosphere).",
     "‡ the paper's cost is below its own full-state N = 25 cost (11,411), impossible at true optima since full "
     "state contains this structure.",
     "Gains are in the states' units (v in ft/s, p and r in rad/s, phi and delta_a in rad); u = -C x.",

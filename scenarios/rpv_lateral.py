@@ -83,7 +83,7 @@ Q_CHOICES = {"printed": "keep", "psd": "nearest"}
 
 # ---------------------------------------------------------------- the paper's printed results
 # Signs restored where the text extraction lost them (every Table 1 gain on v is
-# negative, and so are the LQR row's gains on v and p; FACTS.md).
+# negative, and so are the LQR row's gains on v and p; docs/rpv.md).
 
 #: Table 1: N -> (gains on v, p, r, phi, delta_a; J(C); normalised J; CPU time s on an IBM 370/3032).
 PAPER_TABLE1 = {
@@ -115,7 +115,7 @@ PAPER_TABLE3 = {
 #: Table 2: flight condition (kt, ft) -> closed-loop eigenvalues for the LQR and the
 #: N = 25 design. The extraction lost the column alignment and most minus signs: each
 #: design has a real eigenvalue near -20, two more real ones and a complex pair
-#: (FACTS.md); at 425 kt / 20,000 ft the N = 25 design's fast pair reads
+#: (docs/rpv.md); at 425 kt / 20,000 ft the N = 25 design's fast pair reads
 #: "-12.58 +- 6 4.646 i" and is taken as -12.58 +- 4.646j (uncertain).
 PAPER_TABLE2 = {
     (400.0, 25_000.0): {

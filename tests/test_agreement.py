@@ -3,15 +3,15 @@
 Two kinds of reference:
 
 - the paper's printed costs (Table 1, column J(C); Table 3, column J(C)). The
-  paper's optimizer was not converged tightly (FACTS.md, "Convergence of the
-  paper's own numbers"), so converged costs sit up to about 0.4 % below Table 1
+  paper's optimizer was not converged tightly (docs/rpv.md, "Where the
+  paper's numbers are not converged"), so converged costs sit up to about 0.4 % below Table 1
   and within about 0.1 % of Table 3: the bands are 0.6 % and 0.3 %.
 - converged optima measured with this package (NLP and gradient method agree on
   them to about 1e-9 relative), used as regression values to 1e-6.
 
 Gains are compared relative to the largest gain entry: the RPV's gains span four
 orders of magnitude (v in 1/(ft/s) about 0.01, r about 1.5), and the cost is flat
-along a ridge in r and delta_a (FACTS.md), so an entry-wise relative test would
+along a ridge in r and delta_a (docs/rpv.md), so an entry-wise relative test would
 judge the small entries by a stricter standard than the optimization can meet.
 """
 
@@ -127,9 +127,9 @@ def test_table1_cost(N):
     res = rpv_design(N)
     _assert_optimal(res)
     assert_allclose(res.fun, PAPER_TABLE1[N], rtol=TABLE1_RTOL)  # Table 1, row N
-    assert res.fun <= PAPER_TABLE1[N]  # converged at or below the paper's (FACTS.md)
+    assert res.fun <= PAPER_TABLE1[N]  # converged at or below the paper's (docs/rpv.md)
     assert_allclose(res.fun, MEASURED_TABLE1[N], rtol=MEASURED_RTOL)
-    # Table 1: every gain on v is negative (the sign lost in extraction, FACTS.md)
+    # Table 1: every gain on v is negative (the sign lost in extraction, docs/rpv.md)
     assert res.gain[0, 0] < 0
     assert res.problem.n_points == N
 
@@ -163,7 +163,7 @@ def test_table3_cost(feedback):
 def test_more_feedback_never_costs_more():
     # At true optima a structure that contains another costs at most as much. The
     # paper's own Table 3 breaks this (v,p,r,phi 11,400 < full-state 11,411), the
-    # converged values must not (FACTS.md).
+    # converged values must not (docs/rpv.md).
     cost = {fb: rpv_design(25, fb).fun for fb in PAPER_TABLE3}
     cost["v,p,r,phi,delta_a"] = rpv_design(25).fun
     for small, big in [
@@ -178,6 +178,6 @@ def test_more_feedback_never_costs_more():
 
 
 def test_v_p_design_sits_close_to_the_stability_boundary():
-    # FACTS.md: the v, p design has spectral abscissa about -0.002 over its 25 points
+    # docs/rpv.md: the v, p design has spectral abscissa about -0.002 over its 25 points
     res = rpv_design(25, "v,p")
     assert res.spectral_abscissa.max() == pytest.approx(-0.002, abs=0.001)

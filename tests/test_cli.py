@@ -111,7 +111,7 @@ def test_scenario_file_that_fails_shows_its_own_traceback(tmp_path, capsys):
 
 
 def test_no_stabilizing_gain_exits_3(capsys):
-    # feedback on r alone cannot stabilize the 25 design points (FACTS: best abscissa about +0.08)
+    # feedback on r alone cannot stabilize the 25 design points (docs/rpv.md: best abscissa about +0.08)
     code = main(["design", "rpv_lateral", "--feedback", "r", "--json"])
     obj = json.loads(capsys.readouterr().out)
     assert code == EXIT_NOT_STABILIZING

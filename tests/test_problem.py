@@ -216,7 +216,7 @@ def test_Q_indefinite_by_rounding_nearest_repairs_silently():
 
 
 def test_rpv_printed_Q_warns_and_psd_is_silent():
-    # FACTS.md: Q as printed in eq. (23) has smallest eigenvalue about -0.0035
+    # docs/rpv.md: Q as printed in eq. (23) has smallest eigenvalue about -0.0035
     with pytest.warns(MeccWarning, match="indefinite"):
         p = rpv_lateral.problem(points=4)
     assert p.q_min_eig == pytest.approx(-0.0035, abs=5e-4)

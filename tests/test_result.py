@@ -218,7 +218,7 @@ def test_optimal_claim_that_fails_verification():
 
 @pytest.mark.parametrize("method", METHODS)
 def test_unstabilizable_structure_is_diagnosed(method):
-    # FACTS.md: feedback on r alone cannot stabilize the envelope (best abscissa about +0.08)
+    # docs/rpv.md: feedback on r alone cannot stabilize the envelope (best abscissa about +0.08)
     res = design(rpv_problem(points=4, feedback="r"), method=method)
     assert res.success is False
     assert res.status == "not_stabilizing"

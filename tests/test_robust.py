@@ -19,7 +19,7 @@ pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 
 
 def test_v_p_is_designed_from_the_automatic_start():
-    # Table 3, row v,p: the optimum sits near the stability boundary (FACTS.md)
+    # Table 3, row v,p: the optimum sits near the stability boundary (docs/rpv.md)
     res = rpv_design(25, "v,p")
     assert res.success and res.start["how"].startswith("shift homotopy")
     assert res.start["stages"] >= 1 and res.timings["start"] > 0 and res.start["ipopt_iterations"] > 0
@@ -34,7 +34,7 @@ def test_single_state_structures_get_the_no_stabilizing_gain_verdict(state, caps
     assert obj["status"] == "not_stabilizing" and obj["success"] is False
     assert obj["gain"] is None  # no gain is offered as a design
     best = max(max(z[0] for z in row) for row in obj["eigenvalues"])
-    assert np.isfinite(best) and 0 < best < 0.2  # FACTS.md: about +0.08
+    assert np.isfinite(best) and 0 < best < 0.2  # docs/rpv.md: about +0.08
     assert "best spectral abscissa +0.0" in obj["message"]
     if state == "delta_a":  # the aileron state sees nothing of the airframe: named as such
         assert "the mode 0.08898+2.001j is not seen by the outputs fed back" in obj["message"]

@@ -3,7 +3,7 @@
 Reference values are the paper's (seed paper, "Minimum Expected Cost Control of a
 Remotely Piloted Vehicle"): Table 1, last row (the LQR gain) and Table 2, the
 linear-quadratic regulator column. The text extraction lost the minus signs; they
-are restored as in FACTS.md ("Reading the tables").
+are restored as in docs/rpv.md ("Reading the printed tables").
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 
 ATMOSPHERES = ("exponential", "isa")
 
-# Table 1, row "LQR": gains on v, p, r, phi, delta_a (signs restored per FACTS.md).
+# Table 1, row "LQR": gains on v, p, r, phi, delta_a (signs restored per docs/rpv.md).
 PAPER_LQR_GAIN = np.array([-0.0045, -0.0678, 1.333, 0.00952, 0.0638])
 
 # Table 2, "Linear-quadratic regulator" column: closed-loop eigenvalues at the
@@ -70,7 +70,7 @@ def test_omega_is_zero_at_the_nominal_point(atmosphere):
 
 
 def test_omega_in_the_exponential_atmosphere():
-    # rho ~ exp(-h / 29,000 ft) (FACTS.md, "Atmosphere"), computed here by hand
+    # rho ~ exp(-h / 29,000 ft) (docs/rpv.md, "Atmosphere"), computed here by hand
     V, h = 290.0, 36_000.0
     rho = np.exp(-(h - 25_000.0) / 29_000.0)
     assert_allclose(rpv_lateral.omega(V, h), [rho * V / 400 - 1, rho * V**2 / 400**2 - 1], rtol=1e-14)
@@ -109,7 +109,7 @@ def test_grid_has_corners_and_equal_weights():
 
 
 def test_open_loop_is_unstable_somewhere():
-    # FACTS.md: the largest open-loop real part over the envelope is about +0.09
+    # docs/rpv.md: the largest open-loop real part over the envelope is about +0.09
     p = rpv_problem(points=25)
     assert np.linalg.eigvals(p.A).real.max() == pytest.approx(0.09, abs=0.01)
 
@@ -144,7 +144,7 @@ def test_nominal_lqr_stable_at_nominal_unstable_at_low_speed_high_altitude(atmos
 
 
 def test_unstable_pair_depends_on_the_atmosphere():
-    # FACTS.md: exponential atmosphere gives real part close to the printed +0.012;
+    # docs/rpv.md: exponential atmosphere gives real part close to the printed +0.012;
     # the 1976 standard atmosphere moves it to about +0.026.
     absc = {}
     for atm in ATMOSPHERES:
