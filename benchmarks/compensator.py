@@ -4,7 +4,7 @@
 
 For every measured-state structure of Table 3 (and full state), the static
 optimum and the optimum of a compensator of the given order fed by the same
-states (``mecc_nlp.compensator.design_compensator``), each by the reduced
+states (``mecc_nlp.forms.compensator.design_compensator``), each by the reduced
 method and checked against the gradient method, at the paper's N = 25 grid;
 the post-check runs on the 101 x 101 envelope grid. Not part of the test suite.
 """
@@ -31,7 +31,7 @@ def main() -> None:
     import numpy as np
 
     from mecc_nlp import MeccWarning, design
-    from mecc_nlp.compensator import compensator_of, design_compensator
+    from mecc_nlp.forms.compensator import compensator_of, design_compensator
     from mecc_nlp.scenarios import rpv_lateral
 
     warnings.simplefilter("ignore", MeccWarning)

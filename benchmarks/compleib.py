@@ -3,7 +3,7 @@
     python benchmarks/compleib.py [--out benchmarks/COMPLEIB.md] [--models AC15,WEC]
 
 Every bundled model (and the WEC1-3 multi-model set) is designed for its H2
-norm (mecc_nlp.h2) by the reduced-space method, the full-space NLP and the
+norm (mecc_nlp.forms.h2) by the reduced-space method, the full-space NLP and the
 paper's gradient method, each from its own default start, in one process
 after a warm-up; the time is the whole ``design`` call (start search, solve,
 verification). Models the method cannot treat are listed with the reason.

@@ -1,4 +1,4 @@
-"""The full-space NLP's memory: measured peak against mecc_nlp.limits' estimate, side by side.
+"""The full-space NLP's memory: measured peak against mecc_nlp.methods.limits' estimate, side by side.
 
     python benchmarks/memory.py [--quick] [--timeout S]
 
@@ -7,7 +7,7 @@ the baseline): a seeded random family (benchmarks/scaling.py's) with n states,
 m inputs, m' outputs (p = m m' free gains) and N design points, designed by the
 NLP; the peak resident memory above the baseline is compared with
 ``limits.nlp_memory_mb`` (which includes the imports, :data:`limits.BASE_MB`).
-The fit in mecc_nlp/limits.py was made from these rows; 'estimate / measured'
+The fit in mecc_nlp/methods/limits.py was made from these rows; 'estimate / measured'
 above 1 is the refusal's margin. Not part of the test suite.
 """
 
@@ -71,7 +71,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="the four smallest cases")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per case before it is stopped")
     args = ap.parse_args()
-    from mecc_nlp.limits import BASE_MB, nlp_memory_mb
+    from mecc_nlp.methods.limits import BASE_MB, nlp_memory_mb
 
     print("| n | p | N | measured MB (above imports) | estimate MB (above imports) | estimate / measured | status |")
     print("|---|---|---|---|---|---|---|")

@@ -126,7 +126,7 @@ def _floor_reduced(problem, res) -> float:
     """Newton iterations x (one batched factorisation + the 2 + 2p solves of an iteration), timed alone."""
     import numpy as np
 
-    from mecc_nlp.lyapunov import EigLyapunov
+    from mecc_nlp.lq.lyapunov import EigLyapunov
 
     Ac = problem.closed_loop(res.gain)
     p = int(np.asarray(problem.mask).sum())
@@ -235,7 +235,7 @@ HEAD = [
 
 
 def markdown(head, rows) -> str:
-    from mecc_nlp.report import markdown_table
+    from mecc_nlp.report.text import markdown_table
 
     return markdown_table(head, rows)
 
@@ -324,7 +324,8 @@ def section_end_to_end(args) -> tuple[str, dict]:
     tmp = Path(tempfile.mkdtemp(prefix="mecc_bench_"))
     code = (
         "import time, warnings; warnings.simplefilter('ignore');"
-        "from mecc_nlp import reproduce; import matplotlib; matplotlib.use('Agg'); import matplotlib.pyplot;"
+        "from mecc_nlp.scenarios import rpv_reproduce as reproduce; import matplotlib; matplotlib.use('Agg');"
+        "import matplotlib.pyplot;"
         "t = time.perf_counter(); d = reproduce.compute(); reproduce.write(d, {out!r}, figures=True);"
         "print(time.perf_counter() - t)"
     )

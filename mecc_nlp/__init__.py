@@ -5,9 +5,9 @@ feedback) for a family of linear plants over a set of design points, by
 minimising the weighted mean of the LQ costs Tr(S_i X0).
 """
 
-from .analysis import PostCheck, Spec, postcheck
-from .driver import choose_method, design, method_names, methods
-from .errors import (
+from mecc_nlp.analysis.postcheck import PostCheck, Spec, postcheck
+from mecc_nlp.driver import available_methods, choose_method, design, method_names
+from mecc_nlp.errors import (
     DimensionError,
     MeccError,
     MeccWarning,
@@ -17,11 +17,11 @@ from .errors import (
     ScenarioError,
     StartError,
 )
-from .method import Method, Outcome, StartPoint, register, unregister
-from .points import Envelope, PointSet, uniform_grid
-from .problem import Affine, Plant, Problem, nearest_psd
-from .result import Result, Termination, Verdict
-from .spec import Checks, Constraints, DesignSpec, Objective
+from mecc_nlp.methods.base import Method, Outcome, StartPoint, register, unregister
+from mecc_nlp.model.points import Envelope, PointSet, uniform_grid
+from mecc_nlp.model.problem import Affine, Plant, Problem, nearest_psd
+from mecc_nlp.result import Result, Termination, Verdict
+from mecc_nlp.spec import Checks, Constraints, DesignSpec, Objective
 
 __version__ = "0.1.0"
 
@@ -37,7 +37,7 @@ __all__ = [
     "Termination",
     "Verdict",
     "method_names",
-    "methods",
+    "available_methods",
     "register",
     "unregister",
     "DimensionError",

@@ -24,16 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
-from . import reproduce
-from .analysis import Spec
-from .driver import design as run_design
-from .driver import method_names, methods
-from .errors import MeccError, MeccWarning, OptionError, ProblemError
-from .lqr import nominal_lqr
-from .points import PointSet
-from .report import atomic_write, table, text_report
-from .result import build_result
-from .scenario import ScenarioImportError, available, build, load
+from mecc_nlp.analysis.postcheck import Spec
+from mecc_nlp.driver import available_methods, method_names
+from mecc_nlp.driver import design as run_design
+from mecc_nlp.errors import MeccError, MeccWarning, OptionError, ProblemError
+from mecc_nlp.model.points import PointSet
+from mecc_nlp.model.scenario import ScenarioImportError, available, build, load
+from mecc_nlp.report.text import atomic_write, table, text_report
+from mecc_nlp.result import build_result
+from mecc_nlp.scenarios import rpv_reproduce as reproduce
+from mecc_nlp.studies.baseline import nominal_lqr
 
 #: Exit codes (README): a verified design; a design (or given gain) that failed its
 #: independent check or the envelope post-check; bad input; no stabilizing gain
@@ -81,7 +81,7 @@ def exit_code(res) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from mecc_nlp import __version__
 
     ap = argparse.ArgumentParser(
         prog="mecc-nlp",
@@ -118,7 +118,7 @@ def _parser() -> argparse.ArgumentParser:
         default="auto",
         help="solver: auto (default: reduced-space Newton, or the full-space NLP when constraints or another "
         "objective need it), or one of the registered methods: "
-        + "; ".join(f"{name}: {m.summary}" for name, m in methods().items()),
+        + "; ".join(f"{name}: {m.summary}" for name, m in available_methods().items()),
     )
     d.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV; default exponential)")
     d.add_argument(
@@ -368,13 +368,13 @@ def _design(args) -> int:
         if options["spec"] is None:  # verify on the dense grid what was imposed at the points
             options["spec"] = Spec(min_decay=args.decay, min_damping=args.min_damping)
     if args.order:
-        from .compensator import design_compensator
+        from mecc_nlp.forms.compensator import design_compensator
 
         if args.refine:
             raise OptionError("--refine and --order do not go together yet; refine the static design first")
         res = design_compensator(problem, args.order, method=args.method, options=options)
     elif args.refine:
-        from .refine import refine
+        from mecc_nlp.studies.refine import refine
 
         res = refine(problem, method=args.method, options=options, max_rounds=args.max_rounds, progress=_progress(args))
     else:
@@ -439,7 +439,7 @@ def _check(args) -> int:
 
 
 def _convergence(args) -> int:
-    from . import convergence
+    from mecc_nlp.studies import convergence
 
     module = load(args.scenario)
     try:
@@ -461,7 +461,7 @@ def _convergence(args) -> int:
 
 
 def _sweep(args) -> int:
-    from . import sweep
+    from mecc_nlp.studies import sweep
 
     load(args.scenario)  # a bad name or a broken file fails here, once, with its own message
     feedbacks = sweep.structures(args.states.split(","), [x for x in args.structures.split(";") if x.strip()])
@@ -484,7 +484,7 @@ def _sweep(args) -> int:
 
 
 def _response(args) -> int:
-    from .response import command, initial_state, simulate, summary
+    from mecc_nlp.analysis.response import command, initial_state, simulate, summary
 
     module = load(args.scenario)
     problem, notes = _problem(args, module)
@@ -533,7 +533,7 @@ def _response(args) -> int:
     stacked |= {"t": cases[0]["t"], "command": step, "output_names": problem.output_names}
     print(table(*summary(problem, stacked, labels)))
     if args.out:
-        from . import plots
+        from mecc_nlp.report import plots
 
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

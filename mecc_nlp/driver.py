@@ -3,13 +3,13 @@
     problem + specification -> start -> method -> independent verification
     -> envelope post-check -> envelope cost -> Result
 
-A method is a small plug-in (a subclass of :class:`mecc_nlp.method.Method`,
-registered with :func:`mecc_nlp.method.register`): it receives the problem, a stabilizing start and
+A method is a small plug-in (a subclass of :class:`mecc_nlp.methods.base.Method`,
+registered with :func:`mecc_nlp.methods.base.register`): it receives the problem, a stabilizing start and
 its typed settings, solves, and returns an :class:`Outcome` (gain, the solver's
 Lyapunov matrices and multipliers if it has them, iterations, its own
 termination word and message, statistics). Everything else is done here, once,
 for every method alike: the specification is validated against what the
-method can treat, the start is found by one search (:mod:`mecc_nlp.start`),
+method can treat, the start is found by one search (:mod:`mecc_nlp.methods.start`),
 several starts are tried when asked, and the answer is judged by the
 independent checks of :mod:`mecc_nlp.result`.
 
@@ -26,20 +26,20 @@ from typing import Any
 
 import numpy as np
 
-from . import gradient, nlp, reduced  # noqa: F401  (the built-in methods register themselves)
-from .cost import evaluate, spectral_abscissa
-from .errors import OptionError
-from .method import AUTO_RANK, REGISTRY, Method, Outcome, StartPoint, register, unregister
-from .problem import Problem
-from .result import Result, Termination, assess
-from .spec import DesignSpec, settings_from_dict, spec_from_options
-from .start import NoStabilizingStart, obtain_start
+from mecc_nlp.errors import OptionError
+from mecc_nlp.lq.cost import evaluate, spectral_abscissa
+from mecc_nlp.methods import gradient, nlp, reduced  # noqa: F401  (the built-in methods register themselves)
+from mecc_nlp.methods.base import AUTO_RANK, REGISTRY, Method, Outcome, StartPoint, register, unregister
+from mecc_nlp.methods.start import NoStabilizingStart, obtain_start
+from mecc_nlp.model.problem import Problem
+from mecc_nlp.result import Result, Termination, assess
+from mecc_nlp.spec import DesignSpec, settings_from_dict, spec_from_options
 
 #: The built-in methods, in the order listings show them (others follow in registration order).
 BUILTIN = ("nlp", "reduced", "gradient")
 
 
-def methods() -> dict[str, Method]:
+def available_methods() -> dict[str, Method]:
     """The registered methods by name: the built-in ones, then others in registration order."""
     names = [n for n in BUILTIN if n in REGISTRY] + [n for n in REGISTRY if n not in BUILTIN]
     return {n: REGISTRY[n] for n in names}
@@ -47,7 +47,7 @@ def methods() -> dict[str, Method]:
 
 def method_names() -> list[str]:
     """``"auto"`` and every registered method's name: the valid values of ``method=``."""
-    return ["auto", *methods()]
+    return ["auto", *available_methods()]
 
 
 def get_method(name: str) -> Method:
@@ -74,11 +74,15 @@ def choose_method(spec: DesignSpec | dict | None = None) -> str:
 
 
 def _refusal(m: Method, spec: DesignSpec) -> str:
-    able = [x for x in methods().values() if x.supports(spec)]
+    able = [x for x in available_methods().values() if x.supports(spec)]
     use = f"{able[0].long_title or able[0].title} (method='{able[0].name}')" if able else "a method that takes it"
     if spec.constraints.any and not m.constraints:
         return f"decay and damping constraints need {use}, not {m.title}"
     return f"{m.title} minimises the mean cost only; use method='{able[0].name if able else '?'}' for max or blend"
+
+
+def _setting_names(m: Method) -> set[str]:
+    return {f.name for f in dataclasses.fields(m.Settings)}
 
 
 def _valid_option_names(m: Method) -> list[str]:
@@ -95,7 +99,7 @@ def _settings(m: Method, chosen_by: str, settings: Any, rest: dict, options_form
         if rest:
             raise OptionError("give a method's settings either as settings=... or in options, not both")
         if not isinstance(settings, m.Settings):
-            owner = next((x for x in methods().values() if isinstance(settings, x.Settings)), None)
+            owner = next((x for x in available_methods().values() if isinstance(settings, x.Settings)), None)
             whose = f"settings of {owner.title}" if owner else f"a {type(settings).__name__}"
             raise OptionError(
                 f"{whose} given to {m.title}{chosen_by}; pass method='{owner.name if owner else '...'}' "
@@ -106,7 +110,7 @@ def _settings(m: Method, chosen_by: str, settings: Any, rest: dict, options_form
     foreign = sorted(k for k in rest if k not in own)
     if foreign and chosen_by:  # method="auto": say which method takes them, never switch to it
         for key in foreign:
-            owners = [x for x in methods().values() if key in {f.name for f in dataclasses.fields(x.Settings)}]
+            owners = [x for x in available_methods().values() if key in _setting_names(x)]
             if owners:
                 raise OptionError(
                     f"option {key!r} is a setting of {owners[0].title}, not of {m.title}{chosen_by}; "
@@ -114,7 +118,7 @@ def _settings(m: Method, chosen_by: str, settings: Any, rest: dict, options_form
                 )
     if foreign:
         unknown = sorted(foreign)
-        from .errors import did_you_mean
+        from mecc_nlp.errors import did_you_mean
 
         valid = _valid_option_names(m)
         raise OptionError(
@@ -186,7 +190,7 @@ def design(
         paper's method). ``Result.method`` says which ran.
     start : array_like or Result, optional
         A gain stabilizing every design point; default found by the start
-        search of :mod:`mecc_nlp.start`, the same for every method.
+        search of :mod:`mecc_nlp.methods.start`, the same for every method.
     settings : dataclass, optional
         The chosen method's settings (``ReducedSettings``, ``NLPSettings``,
         ``GradientSettings``); default its defaults.
@@ -217,7 +221,7 @@ def design(
     try:
         C0, info = obtain_start(problem, start, _stage)
     except NoStabilizingStart as err:
-        from .start import no_start_message
+        from mecc_nlp.methods.start import no_start_message
 
         return assess(
             problem,
@@ -277,7 +281,7 @@ def _multistart(
     (halved again, up to five times, until every design point is stable).
     Returns the best converged outcome, with a record of the optima found.
     """
-    from .scaling import Scaling
+    from mecc_nlp.lq.scaling import Scaling
 
     rng = np.random.default_rng(MULTISTART_SEED)
     sc = Scaling.for_problem(problem)
@@ -321,7 +325,7 @@ __all__ = [
     "design",
     "get_method",
     "method_names",
-    "methods",
+    "available_methods",
     "register",
     "resolve",
     "unregister",

@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from .analysis import EnvelopeCost, PostCheck, Spec, envelope_cost, postcheck
-from .cost import closed_loop_eigenvalues, evaluate, lyapunov_residuals
-from .problem import Problem
-from .scaling import Scaling
+from mecc_nlp.analysis.postcheck import EnvelopeCost, PostCheck, Spec, envelope_cost, postcheck
+from mecc_nlp.lq.cost import closed_loop_eigenvalues, evaluate, lyapunov_residuals
+from mecc_nlp.lq.scaling import Scaling
+from mecc_nlp.model.problem import Problem
 
 #: The project's status words and what each means.
 STATUSES = {
@@ -175,7 +175,7 @@ class Result:
     refinement: list | None = field(default=None, repr=False)
     objective: dict = field(default_factory=lambda: {"kind": "mean"}, repr=False)
     envelope_cost: EnvelopeCost | None = field(default=None, repr=False)
-    #: The dynamic compensator of an augmented problem (:mod:`mecc_nlp.compensator`), else None.
+    #: The dynamic compensator of an augmented problem (:mod:`mecc_nlp.forms.compensator`), else None.
     compensator: Any = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
@@ -203,9 +203,9 @@ class Result:
 
         At parameter vectors ``w``, envelope points ``at`` (physical
         coordinates), or by default the design points; see
-        :func:`mecc_nlp.interop.closed_loops`.
+        :func:`mecc_nlp.forms.interop.closed_loops`.
         """
-        from .interop import closed_loops
+        from mecc_nlp.forms.interop import closed_loops
 
         return closed_loops(self.problem, self.gain, w=w, at=at)
 
@@ -283,9 +283,9 @@ def verify(problem: Problem, C: np.ndarray, S_solver: np.ndarray | None = None) 
 
     - ``max_real_eig``: the largest closed-loop real part over the design points;
     - ``max_lyapunov_residual``: the largest relative residual of eq. (7) for
-      the solver's S_i (when given), see :func:`mecc_nlp.cost.lyapunov_residuals`;
+      the solver's S_i (when given), see :func:`mecc_nlp.lq.cost.lyapunov_residuals`;
     - ``gradient_norm``: ``||dJ/dCs||_F / J`` on the free entries, in the scaled
-      gain coordinates of :mod:`mecc_nlp.scaling` (scale-free: a relative
+      gain coordinates of :mod:`mecc_nlp.lq.scaling` (scale-free: a relative
       change of the cost per unit scaled gain).
     """
     ev = evaluate(problem, C, gradient=True)

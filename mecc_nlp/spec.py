@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from .analysis import Spec
-from .errors import OptionError, did_you_mean
+from mecc_nlp.analysis.postcheck import Spec
+from mecc_nlp.errors import OptionError, did_you_mean
 
 OBJECTIVES = ("mean", "max", "blend")
 

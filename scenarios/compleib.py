@@ -9,7 +9,7 @@ commit and the file's SHA-256); they are data, kept as transcribed.
 
 Each model is ``x' = A x + B1 w + B u, z = C1 x + D11 w + D12 u,
 y = C x + D21 w`` and is designed for the H2 norm of the closed loop
-(:mod:`mecc_nlp.h2`: ``Q = C1'C1, R = D12'D12, N = C1'D12, X0 = B1 B1'``).
+(:mod:`mecc_nlp.forms.h2`: ``Q = C1'C1, R = D12'D12, N = C1'D12, X0 = B1 B1'``).
 COMPleib writes the feedback ``u = +K y``; mecc_nlp's gain is ``C = -K``
 (:func:`compleib_gain` converts).
 
@@ -33,9 +33,9 @@ from pathlib import Path
 import numpy as np
 
 from mecc_nlp.errors import ProblemError, ScenarioError, did_you_mean
-from mecc_nlp.h2 import h2_problem, h2_weights
-from mecc_nlp.problem import Problem
-from mecc_nlp.scenario import feedback_mask
+from mecc_nlp.forms.h2 import h2_problem, h2_weights
+from mecc_nlp.model.problem import Problem
+from mecc_nlp.model.scenario import feedback_mask
 
 NAME = "compleib"
 DATA = Path(__file__).with_name("data") / "compleib_v1_1_subset.json"

@@ -22,11 +22,11 @@ from collections.abc import Sequence
 import numpy as np
 
 from mecc_nlp import Envelope, MeccWarning, Plant, PointSet, Problem
-from mecc_nlp.atmosphere import density_ratio
-from mecc_nlp.discrete import discretize
 from mecc_nlp.errors import OptionError, ProblemError
-from mecc_nlp.points import grid_side, uniform_grid
-from mecc_nlp.scenario import feedback_mask
+from mecc_nlp.forms.discrete import discretize
+from mecc_nlp.model.points import grid_side, uniform_grid
+from mecc_nlp.model.scenario import feedback_mask
+from mecc_nlp.scenarios.atmosphere import density_ratio
 
 NAME = "rpv_lateral"
 STATES = ("v", "p", "r", "phi", "delta_a")
@@ -234,7 +234,7 @@ def explicit_points(coords, weights=None, atmosphere: str = "exponential") -> Po
 
 def rule_points(N: int, rule: str, atmosphere: str = "exponential", density=None) -> PointSet:
     """N points of a rule over the envelope: ``uniform`` (the paper's), ``gauss`` or ``sobol``."""
-    from mecc_nlp.points import box_rule
+    from mecc_nlp.model.points import box_rule
 
     coords, w = box_rule([AIRSPEED_KT, ALTITUDE_FT], N, rule, resolve_density(density))
     return PointSet(omega(coords[:, 0], coords[:, 1], atmosphere), w, coords, COORD_NAMES, COORD_UNITS, rule=rule)
@@ -276,7 +276,7 @@ def problem(
         envelope cost.
     dt : float, optional
         A digital autopilot: the plant sampled every ``dt`` seconds with a
-        zero-order hold and the weights per sample (:func:`mecc_nlp.discrete.discretize`);
+        zero-order hold and the weights per sample (:func:`mecc_nlp.forms.discrete.discretize`);
         default continuous time.
     """
     atmosphere = "exponential" if atmosphere is None else atmosphere

@@ -12,7 +12,7 @@ from __future__ import annotations
 import warnings
 
 from mecc_nlp import Envelope, MeccWarning, Plant, PointSet, Problem
-from mecc_nlp.points import box_rule
+from mecc_nlp.model.points import box_rule
 from mecc_nlp.scenarios import rpv_lateral as affine
 
 COMMANDS = affine.COMMANDS

@@ -8,8 +8,8 @@ from numpy.testing import assert_allclose
 
 from mecc_nlp import Envelope, ProblemError, Spec, design, postcheck
 from mecc_nlp.errors import OptionError
-from mecc_nlp.lqr import nominal_lqr
 from mecc_nlp.scenarios import rpv_lateral
+from mecc_nlp.studies.baseline import nominal_lqr
 
 from .helpers import rpv_design, rpv_problem
 
@@ -105,7 +105,7 @@ def test_problem_without_envelope_is_checked_at_its_points():
 
 
 def test_postcheck_batches_shrink_for_large_plants_without_changing_the_answer(monkeypatch):
-    import mecc_nlp.analysis as an
+    import mecc_nlp.analysis.postcheck as an
 
     res = rpv_design(4)
     whole = postcheck(res.problem, res.gain, grid=81)  # 6,561 points: threaded batches

@@ -20,8 +20,8 @@ import pytest
 
 from mecc_nlp import OptionError, ResourceError, ScenarioError, design
 from mecc_nlp.cli import EXIT_INPUT, EXIT_SOLVER, main
-from mecc_nlp.limits import check_nlp_memory, nlp_memory_mb
-from mecc_nlp.scenario import build, load
+from mecc_nlp.methods.limits import check_nlp_memory, nlp_memory_mb
+from mecc_nlp.model.scenario import build, load
 from mecc_nlp.scenarios import rpv_lateral
 
 from .helpers import rpv_design, rpv_problem

@@ -8,7 +8,7 @@ from numpy.testing import assert_allclose
 from scipy.linalg import solve_continuous_lyapunov
 
 from mecc_nlp import DimensionError, ProblemError, design
-from mecc_nlp.compensator import (
+from mecc_nlp.forms.compensator import (
     Compensator,
     augmented_gain,
     compensator_of,
@@ -71,7 +71,7 @@ def test_the_cost_does_not_depend_on_the_compensators_realisation():
     comp = compensator_of(aug, res.gain)
     T = 3.7  # x_c -> T x_c
     other = Compensator(comp.Ac, T * comp.Bc, comp.Cc / T, comp.Dc)
-    from mecc_nlp.cost import evaluate
+    from mecc_nlp.lq.cost import evaluate
 
     assert evaluate(aug, augmented_gain(other)).cost == pytest.approx(res.fun, rel=1e-10)
 
@@ -142,8 +142,8 @@ def test_a_digital_compensator():
 
 
 def test_a_balanced_realisation_is_the_same_compensator():
-    from mecc_nlp.compensator import balanced
-    from mecc_nlp.cost import evaluate
+    from mecc_nlp.forms.compensator import balanced
+    from mecc_nlp.lq.cost import evaluate
 
     p = rpv_problem(4, "p,r")
     aug = compensator_problem(p, 1)

@@ -10,9 +10,9 @@ from numpy.testing import assert_allclose
 from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 
 from mecc_nlp import MeccWarning, OptionError, Plant, PointSet, Problem, ProblemError, design
-from mecc_nlp.cost import evaluate, spectral_abscissa
-from mecc_nlp.discrete import discretize, zoh
-from mecc_nlp.lyapunov import EigLyapunov
+from mecc_nlp.forms.discrete import discretize, zoh
+from mecc_nlp.lq.cost import evaluate, spectral_abscissa
+from mecc_nlp.lq.lyapunov import EigLyapunov
 from mecc_nlp.result import build_result
 from mecc_nlp.scenarios import compleib, rpv_lateral
 
@@ -116,7 +116,7 @@ def test_stability_is_the_unit_circle():
 
 
 def test_a_discrete_compleib_model_gets_the_discrete_h2_norm():
-    from mecc_nlp.h2 import h2_norm_squared
+    from mecc_nlp.forms.h2 import h2_norm_squared
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MeccWarning)
@@ -162,7 +162,7 @@ def test_a_digital_autopilot_from_the_command_line(capsys):
 
 
 def test_time_responses_of_a_sampled_loop_step_at_the_sample_rate():
-    from mecc_nlp.response import simulate
+    from mecc_nlp.analysis.response import simulate
 
     p = sampled_rpv(9)
     res = design(p, method="reduced")

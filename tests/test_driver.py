@@ -26,10 +26,10 @@ from mecc_nlp import (
     unregister,
 )
 from mecc_nlp.cli import EXIT_OK, main
-from mecc_nlp.cost import evaluate
 from mecc_nlp.driver import choose_method
-from mecc_nlp.nlp import NLPSettings
-from mecc_nlp.reduced import ReducedSettings
+from mecc_nlp.lq.cost import evaluate
+from mecc_nlp.methods.nlp import NLPSettings
+from mecc_nlp.methods.reduced import ReducedSettings
 
 from .helpers import rpv_design, rpv_problem
 

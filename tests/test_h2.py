@@ -10,8 +10,8 @@ from numpy.testing import assert_allclose
 from scipy.linalg import solve_continuous_are
 
 from mecc_nlp import MeccWarning, ProblemError, ScenarioError, design
-from mecc_nlp.cost import evaluate
-from mecc_nlp.h2 import h2_norm_squared, h2_problem
+from mecc_nlp.forms.h2 import h2_norm_squared, h2_problem
+from mecc_nlp.lq.cost import evaluate
 from mecc_nlp.scenarios import compleib
 
 METHODS = ("reduced", "nlp", "gradient")

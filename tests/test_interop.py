@@ -8,10 +8,10 @@ import pytest
 from numpy.testing import assert_allclose
 
 from mecc_nlp import DimensionError, Problem, ProblemError, design
-from mecc_nlp.interop import closed_loops, plant_from_statespace, problem_from_statespace
-from mecc_nlp.lqr import nominal_lqr
-from mecc_nlp.response import simulate
+from mecc_nlp.analysis.response import simulate
+from mecc_nlp.forms.interop import closed_loops, plant_from_statespace, problem_from_statespace
 from mecc_nlp.scenarios import rpv_lateral
+from mecc_nlp.studies.baseline import nominal_lqr
 
 from .helpers import rpv_design, rpv_problem
 

@@ -85,7 +85,7 @@ def test_the_cycle_check_finds_a_cycle():
 
 def test_the_methods_do_not_import_the_driver_or_each_other():
     g = import_graph()
-    builtin = {"mecc_nlp.nlp", "mecc_nlp.reduced", "mecc_nlp.gradient"}
+    builtin = {"mecc_nlp.methods.nlp", "mecc_nlp.methods.reduced", "mecc_nlp.methods.gradient"}
     for m in builtin:
         assert "mecc_nlp.driver" not in g[m], m
         assert not (g[m] & (builtin - {m})), (m, g[m] & builtin)

@@ -18,7 +18,7 @@ from numpy.testing import assert_allclose
 from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov
 
 from mecc_nlp import MeccWarning, Problem, design
-from mecc_nlp.cost import evaluate
+from mecc_nlp.lq.cost import evaluate
 from mecc_nlp.scenarios import rpv_lateral
 
 from .helpers import rpv_design, rpv_problem

@@ -1,4 +1,4 @@
-"""The figures of mecc_nlp.plots: each draws from real results and writes a non-empty PNG.
+"""The figures of mecc_nlp.report.plots: each draws from real results and writes a non-empty PNG.
 
 One N = 4 design (cached, shared with the other modules) and the nominal LQR
 exercise every branch: the LQR is unstable on a small corner of the envelope
@@ -15,16 +15,16 @@ import numpy as np
 import pytest
 
 from mecc_nlp import MeccError
-from mecc_nlp.analysis import closed_loop_eigenvalues_at
+from mecc_nlp.analysis.postcheck import closed_loop_eigenvalues_at
 from mecc_nlp.errors import DimensionError, ProblemError
-from mecc_nlp.lqr import nominal_lqr
 from mecc_nlp.scenarios import rpv_lateral
+from mecc_nlp.studies.baseline import nominal_lqr
 
 from .helpers import rpv_design, rpv_problem
 
 pytest.importorskip("matplotlib")
 
-from mecc_nlp import plots  # noqa: E402
+from mecc_nlp.report import plots  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 

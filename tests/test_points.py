@@ -10,9 +10,9 @@ import pytest
 from numpy.testing import assert_allclose
 
 from mecc_nlp import ProblemError, design
-from mecc_nlp.analysis import envelope_cost
+from mecc_nlp.analysis.postcheck import envelope_cost
 from mecc_nlp.cli import EXIT_OK, main
-from mecc_nlp.points import box_rule, gauss_legendre
+from mecc_nlp.model.points import box_rule, gauss_legendre
 from mecc_nlp.scenarios import rpv_lateral, rpv_lateral_direct
 
 from .helpers import rpv_design, rpv_problem
@@ -76,7 +76,7 @@ def test_envelope_cost_agrees_between_two_rules_to_its_error():
 
 
 def test_unstable_somewhere_means_infinite_envelope_cost():
-    from mecc_nlp.lqr import nominal_lqr
+    from mecc_nlp.studies.baseline import nominal_lqr
 
     lqr = nominal_lqr(rpv_problem(rpv_lateral.explicit_points([[400.0, 25_000.0]])))
     assert lqr.status == "postcheck_failed"

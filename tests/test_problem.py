@@ -26,8 +26,8 @@ from mecc_nlp import (
     design,
     nearest_psd,
 )
-from mecc_nlp.points import grid_side, uniform_grid
-from mecc_nlp.problem import Q_ROUNDING_TOL
+from mecc_nlp.model.points import grid_side, uniform_grid
+from mecc_nlp.model.problem import Q_ROUNDING_TOL
 from mecc_nlp.scenarios import rpv_lateral
 
 # A small valid problem: n = 2 states, m = 1 input, full state output, 2 points.

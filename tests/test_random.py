@@ -8,7 +8,7 @@ at N = 3 random points in [-1, 1]^2. Two kinds of family:
 - "hurwitz": A0's eigenvalues shifted to real part <= -1 and small sensitivities,
   so that the zero gain stabilizes every point and a start always exists;
 - "unstable": A0's spectral abscissa set to +0.3, so the start search has to work
-  (for some seeds through the shift homotopy of mecc_nlp.start).
+  (for some seeds through the shift homotopy of mecc_nlp.methods.start).
 """
 
 from __future__ import annotations

@@ -9,8 +9,8 @@ from numpy.testing import assert_allclose
 from scipy.linalg import solve_continuous_lyapunov
 
 from mecc_nlp import OptionError, choose_method, design
-from mecc_nlp.lyapunov import EigLyapunov
-from mecc_nlp.reduced import ReducedCost
+from mecc_nlp.lq.lyapunov import EigLyapunov
+from mecc_nlp.methods.reduced import ReducedCost
 
 from .helpers import rpv_design, rpv_problem
 
@@ -63,7 +63,7 @@ def _sampled(points, feedback):
 
 
 def _h2_cross():
-    from mecc_nlp.h2 import h2_problem
+    from mecc_nlp.forms.h2 import h2_problem
 
     from .test_h2 import random_h2
 
@@ -154,7 +154,7 @@ def test_many_points_start_from_a_subset_optimum():
 
 
 def test_batches_are_cut_to_fit_memory_and_do_not_change_the_answer():
-    import mecc_nlp.reduced as red
+    import mecc_nlp.methods.reduced as red
 
     p = rpv_problem(points=9)
     assert ReducedCost(p).chunk == 20_000  # the RPV: 160 p n^2 bytes a point, the option's 20,000 fit

@@ -10,8 +10,8 @@ from numpy.testing import assert_allclose
 from scipy.linalg import expm
 
 from mecc_nlp import ProblemError
+from mecc_nlp.analysis.response import command, initial_state, simulate, summary, trim
 from mecc_nlp.cli import EXIT_INPUT, EXIT_OK, main
-from mecc_nlp.response import command, initial_state, simulate, summary, trim
 from mecc_nlp.scenarios import rpv_lateral
 
 from .helpers import rpv_design

@@ -13,10 +13,10 @@ import pytest
 from numpy.testing import assert_allclose
 
 from mecc_nlp import DimensionError, OptionError, ProblemError, Result, StartError, design
-from mecc_nlp.cost import spectral_abscissa
-from mecc_nlp.lqr import nominal_lqr
+from mecc_nlp.lq.cost import spectral_abscissa
+from mecc_nlp.methods.start import MAX_FAILED_STAGES, NoStabilizingStart, candidates, find_start
 from mecc_nlp.result import IPOPT_STATUS, STATUSES, build_result, ipopt_status
-from mecc_nlp.start import MAX_FAILED_STAGES, NoStabilizingStart, candidates, find_start
+from mecc_nlp.studies.baseline import nominal_lqr
 
 from .helpers import rpv_design, rpv_problem
 

@@ -10,8 +10,8 @@ import pytest
 
 from mecc_nlp import Affine, OptionError, Plant, PointSet, Problem, design
 from mecc_nlp.cli import EXIT_NOT_STABILIZING, EXIT_OK, main
-from mecc_nlp.refine import refine
 from mecc_nlp.scenarios import rpv_lateral
+from mecc_nlp.studies.refine import refine
 
 from .helpers import rpv_design, rpv_problem
 

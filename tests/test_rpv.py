@@ -13,9 +13,9 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.optimize import linear_sum_assignment
 
-from mecc_nlp.cost import closed_loop_eigenvalues
-from mecc_nlp.lqr import lqr_gain, nominal_lqr
+from mecc_nlp.lq.cost import closed_loop_eigenvalues
 from mecc_nlp.scenarios import rpv_lateral
+from mecc_nlp.studies.baseline import lqr_gain, nominal_lqr
 
 from .helpers import rpv_design, rpv_problem
 

@@ -13,8 +13,8 @@ import pytest
 
 from mecc_nlp import Envelope, design
 from mecc_nlp.cli import EXIT_OK, main
-from mecc_nlp.scenario import build, load
-from mecc_nlp.sweep import read_records, structures
+from mecc_nlp.model.scenario import build, load
+from mecc_nlp.studies.sweep import read_records, structures
 
 pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 
@@ -132,8 +132,8 @@ def test_dask_executor_on_a_local_cluster(small, tmp_path, capsys):
 
 
 def test_progress_bars_show_only_when_asked(small, tmp_path, capsys):
-    from mecc_nlp.refine import refine
-    from mecc_nlp.sweep import sweep
+    from mecc_nlp.studies.refine import refine
+    from mecc_nlp.studies.sweep import sweep
 
     sweep(small, ["x1,x2,x3", "x3"], tmp_path / "p", jobs=1, progress=True)
     assert "2/2" in capsys.readouterr().err

@@ -11,7 +11,7 @@ that, once, for every method.
 
 :func:`register` makes a method available to :func:`mecc_nlp.design` and to
 the command line; the built-in methods register themselves in
-:mod:`mecc_nlp.nlp`, :mod:`mecc_nlp.reduced` and :mod:`mecc_nlp.gradient`.
+:mod:`mecc_nlp.methods.nlp`, :mod:`mecc_nlp.methods.reduced` and :mod:`mecc_nlp.methods.gradient`.
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .errors import OptionError
-from .problem import Problem
-from .spec import DesignSpec
+from mecc_nlp.errors import OptionError
+from mecc_nlp.model.problem import Problem
+from mecc_nlp.spec import DesignSpec
 
 
 @dataclass(frozen=True)

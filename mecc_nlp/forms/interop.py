@@ -26,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DimensionError, ProblemError
-from .points import PointSet
-from .problem import Plant, Problem, by_model
+from mecc_nlp.errors import DimensionError, ProblemError
+from mecc_nlp.model.points import PointSet
+from mecc_nlp.model.problem import Plant, Problem, by_model
 
 
 def _control():

@@ -4,7 +4,7 @@ The paper's Table 1 extended by the quantity it could not compute: for each rule
 (uniform grid, Gauss-Legendre, Sobol) and each N, the design cost (the weighted
 sum at the design points that the design minimises) and the envelope cost of the
 resulting gain (the expected cost over the continuous envelope under the
-scenario's density, :func:`mecc_nlp.analysis.envelope_cost`), with the gains and
+scenario's density, :func:`mecc_nlp.analysis.postcheck.envelope_cost`), with the gains and
 the time.
 """
 
@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .driver import design
-from .errors import MeccWarning, ProblemError
-from .report import atomic_write, markdown_table, progress_bar, table
-from .scenario import build
+from mecc_nlp.driver import design
+from mecc_nlp.errors import MeccWarning, ProblemError
+from mecc_nlp.model.scenario import build
+from mecc_nlp.report.text import atomic_write, markdown_table, progress_bar, table
 
 
 def study(module, rules, Ns, *, method: str | None = None, progress: bool = False, **scenario_options) -> list[dict]:
@@ -91,7 +91,7 @@ def write(rows: list[dict], out_dir, *, figures: bool = True) -> list[Path]:
     atomic_write(paths[0], "# Convergence study\n\n" + markdown_table(head, body) + "\n")
     atomic_write(paths[1], json.dumps(rows, indent=2))
     if figures:
-        from .plots import convergence
+        from mecc_nlp.report.plots import convergence
 
         paths.append(Path(convergence(rows, out / "convergence.png")))
     return paths

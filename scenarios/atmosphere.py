@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import OptionError, ProblemError
+from mecc_nlp.errors import OptionError, ProblemError
 
 FT = 0.3048  # m per ft
 SCALE_HEIGHT_FT = 29_000.0

@@ -14,7 +14,7 @@ within -25 % / +27 % of every measurement. Out of the fit, n = 30, N = 4 took
 :data:`SAFETY` times that, plus the imports (:data:`BASE_MB`).
 
 The reduced method needs no such check: its batches are cut to fit
-:data:`mecc_nlp.reduced.HESSIAN_BATCH_BYTES`.
+:data:`mecc_nlp.methods.reduced.HESSIAN_BATCH_BYTES`.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from __future__ import annotations
 import os
 import resource
 
-from .errors import ResourceError
+from mecc_nlp.errors import ResourceError
 
 #: Fitted coefficients of the NLP's memory (MB): graph ``a nt^p1 p^q1``, per point ``b nt^p2 p^q2``.
 NLP_GRAPH = (0.009377, 1.8419, 0.7231)
@@ -82,7 +82,7 @@ def check_nlp_memory(n: int, n_free: int, n_points: int, limit_mb: float | None 
     if need > limit:
         raise ResourceError(
             f"the full-space NLP for n = {n} states, {n_free} free gains and N = {n_points} design points "
-            f"would need about {_fmt_mb(need)} of memory (estimate of mecc_nlp.limits, +-30 %); "
+            f"would need about {_fmt_mb(need)} of memory (estimate of mecc_nlp.methods.limits, +-30 %); "
             f"{_fmt_mb(limit)} {'is available' if limit_mb is None else 'is the limit given'}. "
             "Use method='reduced' (the Lyapunov matrices eliminated: megabytes, not gigabytes), "
             "fewer design points, or options={'max_memory_mb': ...} to try anyway"

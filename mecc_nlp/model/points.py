@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DimensionError, ProblemError
+from mecc_nlp.errors import DimensionError, ProblemError
 
 #: Tolerance on ``sum(weights) == 1``.
 WEIGHT_SUM_TOL = 1e-9

@@ -1,10 +1,10 @@
 """The reduced-space method: the S_i eliminated, Newton's method on the free gains alone.
 
-The full-space NLP (:mod:`mecc_nlp.nlp`) carries the N symmetric Lyapunov
+The full-space NLP (:mod:`mecc_nlp.methods.nlp`) carries the N symmetric Lyapunov
 matrices as variables: N n(n+1)/2 of them, 1,500 at the paper's N = 100, and
 Ipopt factors a KKT system of that size at every iteration. Here the Lyapunov
 equations are solved instead, for all points at once by one eigendecomposition
-per point (:mod:`mecc_nlp.lyapunov`), and the expected cost is minimised over
+per point (:mod:`mecc_nlp.lq.lyapunov`), and the expected cost is minimised over
 the p free gain entries only, with its exact gradient (eq. 13) and exact
 Hessian. For a direction D (a unit free entry) at each point:
 
@@ -21,7 +21,7 @@ Near the optimum the convergence is quadratic; the stopping test is the
 Newton decrement ``g^T H^-1 g`` of the cost normalised by its value at the
 start.
 
-Everything runs in the scaled coordinates of :mod:`mecc_nlp.scaling`, like
+Everything runs in the scaled coordinates of :mod:`mecc_nlp.lq.scaling`, like
 the other two methods, and the result is verified by the same independent
 scipy check. Plain expected-cost problems only (the mean objective, no decay or
 damping constraints): those stay with the full-space NLP.
@@ -34,15 +34,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cost import gradient_factor, spectral_abscissa
-from .errors import OptionError
-from .lyapunov import EigLyapunov
-from .method import Method, Outcome, StartPoint, register
-from .points import PointSet
-from .problem import Problem, gain_weight, loop_weight
-from .scaling import Scaling
-from .spec import DesignSpec
-from .start import plant_rate
+from mecc_nlp.errors import OptionError
+from mecc_nlp.lq.cost import gradient_factor, spectral_abscissa
+from mecc_nlp.lq.lyapunov import EigLyapunov
+from mecc_nlp.lq.scaling import Scaling
+from mecc_nlp.methods.base import Method, Outcome, StartPoint, register
+from mecc_nlp.methods.start import plant_rate
+from mecc_nlp.model.points import PointSet
+from mecc_nlp.model.problem import Problem, gain_weight, loop_weight
+from mecc_nlp.spec import DesignSpec
 
 #: Points per batch by default (ReducedSettings.chunk).
 DEFAULT_CHUNK = 20_000
@@ -264,7 +264,7 @@ def quasi_newton(cost: ReducedCost, x0: np.ndarray, *, gtol: float, max_iter: in
     """BFGS (scipy) on the batched cost and gradient, normalised by the start's cost.
 
     A gain that destabilizes a point has infinite cost, which the line search
-    backs away from (as in the paper's method, :mod:`mecc_nlp.gradient`).
+    backs away from (as in the paper's method, :mod:`mecc_nlp.methods.gradient`).
     """
     from scipy.optimize import minimize
 
@@ -338,7 +338,7 @@ def _coarse_start(full: ReducedCost, C0: np.ndarray, mode: str) -> tuple[np.ndar
 
 def stage(problem: Problem, C: np.ndarray, shift: float) -> np.ndarray:
     """A loose solve of the plants ``A_i - shift I`` from C (which stabilizes them): the start
-    search's stage solver (:mod:`mecc_nlp.start`), the same for every method."""
+    search's stage solver (:mod:`mecc_nlp.methods.start`), the same for every method."""
     cost, out = _minimise(problem, C, shift, _hessian_mode(problem, "auto"), loose=True)
     return cost.gain(out["x"])
 

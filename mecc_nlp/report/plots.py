@@ -15,10 +15,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .errors import DimensionError, MeccError, ProblemError
+from mecc_nlp.errors import DimensionError, MeccError, ProblemError
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .result import Result
+    from mecc_nlp.result import Result
 
 __all__ = ["PlotError", "stability_maps", "table2_eigenvalues", "cost_vs_n"]
 
@@ -571,7 +571,7 @@ def convergence(rows: Sequence[Mapping[str, Any]], path: PathLike) -> PathLike:
     Parameters
     ----------
     rows : sequence of mapping
-        Records of :func:`mecc_nlp.convergence.study` (keys rule, N,
+        Records of :func:`mecc_nlp.studies.convergence.study` (keys rule, N,
         design_cost, envelope_cost; skipped or unstable ones are left out).
     path : path-like
         The PNG to write.
@@ -621,7 +621,7 @@ def responses(
     Parameters
     ----------
     sim : mapping
-        :func:`mecc_nlp.response.simulate` output stacked over the cases (``t``, ``x``).
+        :func:`mecc_nlp.analysis.response.simulate` output stacked over the cases (``t``, ``x``).
     labels : sequence of str
         One per case.
     names, units : sequence of str

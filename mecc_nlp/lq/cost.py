@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov, solve_discrete_are, solve_discrete_lyapunov
 
-from .errors import ProblemError
-from .problem import Problem, gain_weight, loop_weight
+from mecc_nlp.errors import ProblemError
+from mecc_nlp.model.problem import Problem, gain_weight, loop_weight
 
 
 def closed_loop_eigenvalues(problem: Problem, C: np.ndarray) -> np.ndarray:
@@ -83,12 +83,12 @@ class CostEvaluation:
 def lq_costs(A, B, H, C, Q, R, X0, N=None, dt=None) -> np.ndarray:
     """Tr(S_i X0) at stacked plants (M x n x n, ...), inf where the closed loop is unstable.
 
-    Batched (one eigendecomposition per point, :mod:`mecc_nlp.lyapunov`, which
+    Batched (one eigendecomposition per point, :mod:`mecc_nlp.lq.lyapunov`, which
     hands ill-conditioned points to scipy): for the thousands of quadrature
     nodes of the envelope cost. The design-point verification keeps scipy's
     solver point by point (:func:`evaluate`).
     """
-    from .lyapunov import EigLyapunov
+    from mecc_nlp.lq.lyapunov import EigLyapunov
 
     C = np.asarray(C, dtype=float)
     Ac = A - B @ C @ H

@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .analysis import closed_loop_eigenvalues_at
-from .driver import design
-from .errors import MeccWarning
-from .lqr import nominal_lqr
-from .report import atomic_write, markdown_table, table
+from mecc_nlp.analysis.postcheck import closed_loop_eigenvalues_at
+from mecc_nlp.driver import design
+from mecc_nlp.errors import MeccWarning
+from mecc_nlp.report.text import atomic_write, markdown_table, table
+from mecc_nlp.studies.baseline import nominal_lqr
 
 #: A printed cost above our verified optimum by more than this (relative) marks the
 #: paper's optimizer as not converged. Model differences (the paper's atmosphere is
@@ -81,7 +81,7 @@ def _design_row(res) -> dict:
 
 def compute(*, method: str = "auto", grid: int | None = None, atmosphere: str | None = None) -> dict:
     """Run every design of Tables 1-3 and return the tables as plain data."""
-    from .scenarios import rpv_lateral as rpv
+    from mecc_nlp.scenarios import rpv_lateral as rpv
 
     opts = {"grid": grid}
 
@@ -297,8 +297,8 @@ def write(data: dict, out_dir: str | os.PathLike, *, figures: bool = True) -> li
 
 
 def _figures(data: dict, out: Path) -> list[Path]:
-    from . import plots
-    from .scenarios import rpv_lateral as rpv
+    from mecc_nlp.report import plots
+    from mecc_nlp.scenarios import rpv_lateral as rpv
 
     res = data["_results"]
     paths = [

@@ -3,7 +3,7 @@
 At each iterate the N Lyapunov equations (7) and (14) are solved by scipy's
 Bartels-Stewart solver, the expected cost and its gradient (13) on the free
 gain entries follow, and scipy's BFGS updates the free gains. The iteration
-runs in the scaled coordinates of :mod:`mecc_nlp.scaling` (the same as the
+runs in the scaled coordinates of :mod:`mecc_nlp.lq.scaling` (the same as the
 NLP), with the cost divided by its value at the start, so that both methods
 solve the same, equally conditioned problem. A gain that destabilizes a design
 point has infinite cost, which the line search backs away from.
@@ -19,11 +19,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
-from .cost import evaluate
-from .method import Method, Outcome, StartPoint, register
-from .problem import Problem
-from .scaling import Scaling
-from .spec import DesignSpec
+from mecc_nlp.lq.cost import evaluate
+from mecc_nlp.lq.scaling import Scaling
+from mecc_nlp.methods.base import Method, Outcome, StartPoint, register
+from mecc_nlp.model.problem import Problem
+from mecc_nlp.spec import DesignSpec
 
 
 class _Objective:

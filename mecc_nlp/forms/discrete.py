@@ -19,8 +19,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
-from .errors import ProblemError
-from .problem import Plant, Problem, _Part
+from mecc_nlp.errors import ProblemError
+from mecc_nlp.model.problem import Plant, Problem, _Part
 
 
 def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:

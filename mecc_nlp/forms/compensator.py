@@ -39,9 +39,9 @@ from typing import Any
 import numpy as np
 from scipy.linalg import block_diag
 
-from .cost import spectral_abscissa
-from .errors import DimensionError, MeccWarning, ProblemError
-from .problem import Affine, Plant, Problem
+from mecc_nlp.errors import DimensionError, MeccWarning, ProblemError
+from mecc_nlp.lq.cost import spectral_abscissa
+from mecc_nlp.model.problem import Affine, Plant, Problem
 
 
 def _pad(spec, n_extra_rows: int, n_extra_cols: int, corner: np.ndarray | None):
@@ -219,7 +219,7 @@ def design_compensator(problem: Problem, order: int, *, method: str | None = Non
     Returns the :class:`~mecc_nlp.Result` of the augmented problem; its
     compensator is ``compensator_of(res.problem, res.gain)``.
     """
-    from .driver import design
+    from mecc_nlp.driver import design
 
     aug = compensator_problem(problem, order, **masks)
     if order == 0:

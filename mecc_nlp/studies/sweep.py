@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import MeccWarning, OptionError, ProblemError
-from .report import atomic_write, markdown_table, progress_bar, table
+from mecc_nlp.errors import MeccWarning, OptionError, ProblemError
+from mecc_nlp.report.text import atomic_write, markdown_table, progress_bar, table
 
 
 def structures(states: Sequence[str], explicit: Sequence[str] = ()) -> list[str]:
@@ -55,8 +55,8 @@ def _key(scenario: str, feedback: str, scenario_options: dict, design_options: d
 
 def run_one(scenario: str, feedback: str, scenario_options: dict, design_options: dict) -> dict:
     """Design one structure and return its record (never raises: errors are recorded)."""
-    from .driver import design
-    from .scenario import build, load
+    from mecc_nlp.driver import design
+    from mecc_nlp.model.scenario import build, load
 
     t = time.perf_counter()
     rec = {"key": _key(scenario, feedback, scenario_options, design_options), "structure": feedback}

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .problem import Problem
+from mecc_nlp.model.problem import Problem
 
 
 def _positive_scale(d: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ from types import ModuleType
 
 import numpy as np
 
-from .errors import OptionError, ProblemError, ScenarioError, did_you_mean
+from mecc_nlp.errors import OptionError, ProblemError, ScenarioError, did_you_mean
 
 
 class ScenarioImportError(ScenarioError):
@@ -27,9 +27,25 @@ class ScenarioImportError(ScenarioError):
 
 def available() -> list[str]:
     """Short names of the bundled scenarios."""
-    from . import scenarios
+    from mecc_nlp import scenarios
 
-    return sorted(m.name for m in pkgutil.iter_modules(scenarios.__path__) if not m.name.startswith("_"))
+    return sorted(
+        m.name
+        for m in pkgutil.iter_modules(scenarios.__path__)
+        if not m.name.startswith("_") and _defines_problem(Path(scenarios.__path__[0]) / f"{m.name}.py")
+    )
+
+
+def _defines_problem(path: Path) -> bool:
+    """A scenario module defines ``problem``; helpers beside them (the RPV's atmosphere, the
+    paper's reproduction) do not. Read from the source: listing imports nothing."""
+    import ast
+
+    try:
+        tree = ast.parse(path.read_text())
+    except (OSError, SyntaxError):
+        return False
+    return any(isinstance(n, ast.FunctionDef) and n.name == "problem" for n in tree.body)
 
 
 def load(name: str) -> ModuleType:

@@ -18,14 +18,14 @@ import time
 
 import numpy as np
 
-from .analysis import Spec
-from .cost import spectral_abscissa
-from .driver import design
-from .errors import OptionError, ProblemError
-from .points import PointSet
-from .problem import Problem
-from .report import progress_bar
-from .result import Result
+from mecc_nlp.analysis.postcheck import Spec
+from mecc_nlp.driver import design
+from mecc_nlp.errors import OptionError, ProblemError
+from mecc_nlp.lq.cost import spectral_abscissa
+from mecc_nlp.model.points import PointSet
+from mecc_nlp.model.problem import Problem
+from mecc_nlp.report.text import progress_bar
+from mecc_nlp.result import Result
 
 #: Grid points closer than this (fraction of each envelope side) to an already
 #: chosen point are not added in the same round: spread the new points out.

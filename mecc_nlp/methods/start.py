@@ -24,10 +24,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .cost import lq_costs, lqr_gain, spectral_abscissa
-from .errors import StartError
-from .points import PointSet
-from .problem import Problem
+from mecc_nlp.errors import StartError
+from mecc_nlp.lq.cost import lq_costs, lqr_gain, spectral_abscissa
+from mecc_nlp.model.points import PointSet
+from mecc_nlp.model.problem import Problem
 
 #: ``stage(problem, C0, shift) -> C``: loosely minimise the expected cost of the
 #: plants ``A_i - shift I`` from the gain C0, which stabilizes them.

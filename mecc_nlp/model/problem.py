@@ -15,8 +15,8 @@ zeros of the gain. The expected cost of a gain C is
 where S_i solves the Lyapunov equation (7) of the paper at point i.
 
 The problem is an immutable value, validated once when built; every array is
-stored as a read-only float array. Solvers (:mod:`mecc_nlp.nlp`,
-:mod:`mecc_nlp.gradient`) read only the stacked matrices ``A``, ``B``, ``H``
+stored as a read-only float array. Solvers (:mod:`mecc_nlp.methods.nlp`,
+:mod:`mecc_nlp.methods.gradient`) read only the stacked matrices ``A``, ``B``, ``H``
 at the design points and the weights.
 """
 
@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DimensionError, MeccWarning, OptionError, ProblemError
-from .points import Envelope, PointSet
+from mecc_nlp.errors import DimensionError, MeccWarning, OptionError, ProblemError
+from mecc_nlp.model.points import Envelope, PointSet
 
 #: Q counts as "indefinite by rounding" (warning, not error) when its smallest
 #: eigenvalue is at least ``-Q_ROUNDING_TOL`` times its largest: a matrix printed
@@ -375,17 +375,17 @@ class Problem:
         Free-form description (scenario options, atmosphere, ...), carried into results.
     envelope : Envelope, optional
         The region in physical coordinates the design must work over; every
-        design is post-checked on a dense grid of it (:mod:`mecc_nlp.analysis`).
+        design is post-checked on a dense grid of it (:mod:`mecc_nlp.analysis.postcheck`).
         Design points given in the same coordinates must lie inside it.
     cross : array_like, optional
         The state-input cross weight N (n x m) of the cost
         ``x'Q x + 2 x'N u + u'R u`` (MATLAB's ``lqr(A, B, Q, R, N)``); the
         joint weight ``[[Q, N], [N', R]]`` must be positive semidefinite.
-        Default: none. The H2 form sets it (:func:`mecc_nlp.h2.h2_problem`).
+        Default: none. The H2 form sets it (:func:`mecc_nlp.forms.h2.h2_problem`).
     unweighted_inputs : sequence of int, optional
         Inputs with no weight in R (their rows and columns zero; R positive
         definite on the others): the compensator's state derivatives in the
-        augmented problem of :mod:`mecc_nlp.compensator`. Default: none.
+        augmented problem of :mod:`mecc_nlp.forms.compensator`. Default: none.
     dt : float, optional
         Sample time (s) of a discrete-time plant ``x[k+1] = A x[k] + B u[k]``:
         the cost is then ``sum_k x'Q x + 2 x'N u + u'R u`` and eq. (7)

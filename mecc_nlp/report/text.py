@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .result import Result
+from mecc_nlp.result import Result
 
 
 def _eig_list(row: np.ndarray) -> str:

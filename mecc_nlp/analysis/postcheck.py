@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import OptionError, ProblemError
-from .points import DEFAULT_GRID, format_point
+from mecc_nlp.errors import OptionError, ProblemError
+from mecc_nlp.model.points import DEFAULT_GRID, format_point
 
 #: A mode counts as oscillatory when |Im(lambda)| exceeds this fraction of |lambda|.
 OSCILLATORY_TOL = 1e-9
@@ -134,7 +134,7 @@ def _stack_cached(problem, w: np.ndarray, key) -> tuple[np.ndarray, np.ndarray, 
 
 def _pure_numpy(plant) -> bool:
     """Whether evaluating the plant is numpy only (constant or affine: safe on worker threads)."""
-    from .problem import Affine
+    from mecc_nlp.model.problem import Affine
 
     return all(M is None or isinstance(M, Affine | np.ndarray) for M in (plant.A, plant.B, plant.H))
 
@@ -322,8 +322,8 @@ def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: P
     that is unstable anywhere on the envelope (at a node, or on the post-check
     grid ``pc`` when given) has an infinite envelope cost.
     """
-    from .cost import lq_costs
-    from .points import gauss_legendre
+    from mecc_nlp.lq.cost import lq_costs
+    from mecc_nlp.model.points import gauss_legendre
 
     env = problem.envelope
     if env is None:

@@ -35,8 +35,8 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.linalg import expm
 
-from .errors import DimensionError, ProblemError
-from .problem import Problem
+from mecc_nlp.errors import DimensionError, ProblemError
+from mecc_nlp.model.problem import Problem
 
 FEEDFORWARDS = ("none", "trim")
 

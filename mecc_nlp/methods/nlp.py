@@ -1,8 +1,8 @@
 """The full-space NLP: gains and Lyapunov matrices together, solved by Ipopt.
 
-In the scaled coordinates of :mod:`mecc_nlp.scaling`, with ``Ac_i = A_i -
+In the scaled coordinates of :mod:`mecc_nlp.lq.scaling`, with ``Ac_i = A_i -
 B_i C H_i - sigma I`` (``sigma = 0`` except in the start-up homotopy of
-:mod:`mecc_nlp.start`), the problem is
+:mod:`mecc_nlp.methods.start`), the problem is
 
     minimise    (1 / J_ref) sum_i p_i Tr(S_i X0)
     over        c (the free entries of C) and L_1 ... L_N (lower triangular)
@@ -48,15 +48,15 @@ import casadi as ca
 import numpy as np
 from scipy.linalg import cholesky, solve_continuous_lyapunov, solve_discrete_lyapunov
 
-from .analysis import damping_ratios
-from .cost import evaluate, gradient_factor, solve_L, solve_S, spectral_abscissa
-from .errors import OptionError
-from .limits import check_nlp_memory
-from .method import Method, Outcome, StartPoint, register
-from .problem import Problem, gain_weight, loop_weight
-from .result import ipopt_status
-from .scaling import Scaling
-from .spec import DesignSpec
+from mecc_nlp.analysis.postcheck import damping_ratios
+from mecc_nlp.errors import OptionError
+from mecc_nlp.lq.cost import evaluate, gradient_factor, solve_L, solve_S, spectral_abscissa
+from mecc_nlp.lq.scaling import Scaling
+from mecc_nlp.methods.base import Method, Outcome, StartPoint, register
+from mecc_nlp.methods.limits import check_nlp_memory
+from mecc_nlp.model.problem import Problem, gain_weight, loop_weight
+from mecc_nlp.result import ipopt_status
+from mecc_nlp.spec import DesignSpec
 
 #: Ipopt options used unless the user overrides them (``options={"ipopt": {...}}``).
 IPOPT_DEFAULTS: dict[str, Any] = {
@@ -610,7 +610,7 @@ class NLPSettings:
     Ipopt's log; ``prox``: the first proximal weight (0: solve the exact problem
     directly from the start, see :data:`PROX_MAX_ROUNDS`); ``max_memory_mb``:
     refuse up front above this estimate (default: the memory available,
-    :mod:`mecc_nlp.limits`).
+    :mod:`mecc_nlp.methods.limits`).
     """
 
     ipopt: dict | None = None

@@ -1,0 +1,1 @@
+"""Independent checks of a gain: post-check, envelope cost, second-order test, time responses."""

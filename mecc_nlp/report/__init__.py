@@ -1,0 +1,1 @@
+"""Text and Markdown reports, JSON helpers, figures (matplotlib imported lazily)."""

@@ -1,0 +1,1 @@
+"""Studies built from designs: the LQR baseline, refinement, sweeps, convergence."""
