@@ -15,6 +15,7 @@ found, or the envelope post-check failed); 2 bad input.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import sys
@@ -25,14 +26,13 @@ from pathlib import Path
 import numpy as np
 
 from mecc_nlp.analysis.postcheck import Spec
+from mecc_nlp.analysis.verify import build_result
 from mecc_nlp.driver import available_methods, method_names
 from mecc_nlp.driver import design as run_design
 from mecc_nlp.errors import MeccError, MeccWarning, OptionError, ProblemError
 from mecc_nlp.model.points import PointSet
 from mecc_nlp.model.scenario import ScenarioImportError, available, build, load
 from mecc_nlp.report.text import atomic_write, table, text_report
-from mecc_nlp.result import build_result
-from mecc_nlp.scenarios import rpv_reproduce as reproduce
 from mecc_nlp.studies.baseline import nominal_lqr
 
 #: Exit codes (README): a verified design; a design (or given gain) that failed its
@@ -550,6 +550,8 @@ def _response(args) -> int:
 
 
 def _reproduce(args) -> int:
+    # the paper's reproduction lives beside the RPV scenario (the library itself imports no scenario)
+    reproduce = importlib.import_module("mecc_nlp.scenarios.rpv_reproduce")
     data = reproduce.compute(method=args.method, grid=args.grid, atmosphere=args.atmosphere)
     print(reproduce.terminal(data))
     written = reproduce.write(data, args.out, figures=not args.no_figures)

@@ -11,7 +11,7 @@ termination word and message, statistics). Everything else is done here, once,
 for every method alike: the specification is validated against what the
 method can treat, the start is found by one search (:mod:`mecc_nlp.methods.start`),
 several starts are tried when asked, and the answer is judged by the
-independent checks of :mod:`mecc_nlp.result`.
+independent checks of :mod:`mecc_nlp.analysis.verify`.
 
 Adding a method is one module with a :class:`Method` subclass and one
 :func:`register` call; the command line's ``--method`` choices come from the
@@ -26,13 +26,14 @@ from typing import Any
 
 import numpy as np
 
+from mecc_nlp.analysis.verify import assess
 from mecc_nlp.errors import OptionError
 from mecc_nlp.lq.cost import evaluate, spectral_abscissa
 from mecc_nlp.methods import gradient, nlp, reduced  # noqa: F401  (the built-in methods register themselves)
 from mecc_nlp.methods.base import AUTO_RANK, REGISTRY, Method, Outcome, StartPoint, register, unregister
 from mecc_nlp.methods.start import NoStabilizingStart, obtain_start
 from mecc_nlp.model.problem import Problem
-from mecc_nlp.result import Result, Termination, assess
+from mecc_nlp.result import Result, Termination
 from mecc_nlp.spec import DesignSpec, settings_from_dict, spec_from_options
 
 #: The built-in methods, in the order listings show them (others follow in registration order).

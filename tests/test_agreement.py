@@ -94,6 +94,7 @@ def test_nlp_and_gradient_agree_full_state(N):
     _assert_same_design(nlp, grad)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("feedback", list(PAPER_TABLE3))
 def test_nlp_and_gradient_agree_table3(feedback):
     nlp, grad = rpv_design(25, feedback), rpv_design(25, feedback, "gradient")

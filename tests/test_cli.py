@@ -154,6 +154,7 @@ def test_check_a_given_gain_and_a_gain_file(tmp_path, capsys):
     assert "gain must be 1x5 (m x m'); got 1x2" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_reproduce_end_to_end(tmp_path, capsys):
     out = tmp_path / "repro"
     code = main(["reproduce", "--out", str(out), "--grid", "41"])

@@ -76,6 +76,7 @@ def test_the_cost_does_not_depend_on_the_compensators_realisation():
     assert evaluate(aug, augmented_gain(other)).cost == pytest.approx(res.fun, rel=1e-10)
 
 
+@pytest.mark.slow
 def test_the_nlp_designs_a_compensator_too():
     p = rpv_problem(9, "p")
     res = design_compensator(p, 1, method="nlp")
@@ -122,6 +123,7 @@ def test_a_compensator_from_the_command_line(capsys):
     assert obj["start"]["how"].startswith("the static design on the same structure")
 
 
+@pytest.mark.slow
 def test_a_digital_compensator():
     import warnings
 

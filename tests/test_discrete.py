@@ -10,10 +10,10 @@ from numpy.testing import assert_allclose
 from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 
 from mecc_nlp import MeccWarning, OptionError, Plant, PointSet, Problem, ProblemError, design
+from mecc_nlp.analysis.verify import build_result
 from mecc_nlp.forms.discrete import discretize, zoh
 from mecc_nlp.lq.cost import evaluate, spectral_abscissa
 from mecc_nlp.lq.lyapunov import EigLyapunov
-from mecc_nlp.result import build_result
 from mecc_nlp.scenarios import compleib, rpv_lateral
 
 from .helpers import rpv_design, rpv_problem

@@ -103,6 +103,7 @@ def test_nlp_and_gradient_agree_on_compleib(model):
     assert n.fun == pytest.approx(g.fun, rel=1e-7)
 
 
+@pytest.mark.slow
 def test_the_wec_multi_model_set_is_one_gain_for_three_operating_points():
     p = cl_problem("WEC")
     assert p.n_points == 3 and p.name == "COMPleib WEC1,WEC2,WEC3"

@@ -39,7 +39,7 @@ def import_graph() -> dict[str, set[str]]:
                     mod = node.module or ""
                 targets = [mod] + [f"{mod}.{a.name}" for a in node.names]
             for t in targets:
-                if t in modules and t != name:
+                if (t in modules or t.startswith("mecc_nlp.scenarios")) and t != name:
                     deps.add(t)
         # the package's own __init__ is imported with every submodule: not an edge of the design
         deps.discard("mecc_nlp")
@@ -89,3 +89,15 @@ def test_the_methods_do_not_import_the_driver_or_each_other():
     for m in builtin:
         assert "mecc_nlp.driver" not in g[m], m
         assert not (g[m] & (builtin - {m})), (m, g[m] & builtin)
+
+
+def test_the_library_imports_no_scenario():
+    # the scenario loader finds scenarios by name, and the command line's paper reproduction (an
+    # RPV study) is loaded from beside the RPV scenario when that command runs; nothing else may
+    allowed = {"mecc_nlp.model.scenario", "mecc_nlp.cli"}
+    graph = import_graph()
+    assert "mecc_nlp.scenarios" in graph["mecc_nlp.model.scenario"]  # the check sees scenario imports
+    for name, deps in graph.items():
+        if name.startswith("mecc_nlp.scenarios") or name in allowed:
+            continue
+        assert not any(d.startswith("mecc_nlp.scenarios") for d in deps), (name, deps)

@@ -82,6 +82,7 @@ def check(p: Problem, res) -> None:
     database=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
+@pytest.mark.slow
 @given(problems())
 def test_no_unverified_success_and_the_methods_agree(p):
     with warnings.catch_warnings():

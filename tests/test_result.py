@@ -13,9 +13,11 @@ import pytest
 from numpy.testing import assert_allclose
 
 from mecc_nlp import DimensionError, OptionError, ProblemError, Result, StartError, design
+from mecc_nlp.analysis.verify import build_result
 from mecc_nlp.lq.cost import spectral_abscissa
+from mecc_nlp.methods.nlp import IPOPT_STATUS, ipopt_status
 from mecc_nlp.methods.start import MAX_FAILED_STAGES, NoStabilizingStart, candidates, find_start
-from mecc_nlp.result import IPOPT_STATUS, STATUSES, build_result, ipopt_status
+from mecc_nlp.result import STATUSES
 from mecc_nlp.studies.baseline import nominal_lqr
 
 from .helpers import rpv_design, rpv_problem
@@ -170,6 +172,7 @@ def test_ipopt_iteration_limit_from_a_user_start():
     _json_roundtrip(res)
 
 
+@pytest.mark.slow
 def test_ipopt_iteration_limit_with_the_default_start():
     # the user's max_iter governs the final solve; the start-up stages run with their
     # own limit (500), so at N = 25 a start is found and the final solve is cut short

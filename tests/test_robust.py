@@ -44,22 +44,25 @@ def test_single_state_structures_get_the_no_stabilizing_gain_verdict(state, caps
         assert "add measured states or shrink the envelope" in obj["message"]
 
 
+@pytest.mark.slow
 def test_damping_constraint_with_refinement(capsys):
-    # N = 25, full state: the unconstrained design's smallest damping is 0.069 (at 290 kt, 36,000 ft)
-    free = rpv_design(25)
-    assert free.postcheck.min_damping < 0.08
-    code = main(["design", "rpv_lateral", "--min-damping", "0.1", "--refine", "--json"])
+    # N = 9, full state (N = 25 took 40 s, over the 30 s a test may take): the unconstrained
+    # design's smallest damping over the envelope is 0.081 (N = 25: 0.069, at 290 kt, 36,000 ft)
+    free = rpv_design(9)
+    assert free.postcheck.min_damping < 0.09
+    code = main(["design", "rpv_lateral", "--points", "9", "--min-damping", "0.1", "--refine", "--json"])
     obj = json.loads(capsys.readouterr().out)
     assert code == EXIT_OK and obj["success"] is True
     pc = obj["postcheck"]
     assert pc["meets_spec"] and pc["min_damping"] >= 0.1 and pc["spec"]["min_damping"] == 0.1
     assert pc["grid"] == [101, 101]
-    assert obj["cost"] > free.fun  # the constraint costs something (measured +1.6 %)
+    assert obj["cost"] > free.fun  # the constraint costs something (measured +0.7 % at N = 9, +1.6 % at N = 25)
     rounds = obj["refinement"]
     assert len(rounds) >= 1 and rounds[-1]["meets_spec"] is True
     assert all({"round", "n_points", "cost", "max_real_eig", "min_damping", "added"} <= set(r) for r in rounds)
 
 
+@pytest.mark.slow
 def test_refinement_adds_the_worst_points_until_the_spec_holds():
     # designed at two interior points only: the low-speed, high-altitude corner is poorly damped
     p = rpv_problem(rpv_lateral.explicit_points([[400.0, 25_000.0], [350.0, 30_000.0]]))
@@ -71,6 +74,7 @@ def test_refinement_adds_the_worst_points_until_the_spec_holds():
     assert h[-1]["meets_spec"] is True and h[-1]["n_points"] == 2 + sum(len(r["added"]) for r in h[:-1])
 
 
+@pytest.mark.slow
 def test_decay_constraint_holds_over_the_envelope():
     res = design(rpv_problem(25), options={"decay": 0.14})
     assert res.success
@@ -78,6 +82,7 @@ def test_decay_constraint_holds_over_the_envelope():
     assert res.fun > rpv_design(25).fun
 
 
+@pytest.mark.slow
 def test_worst_case_objective_lowers_the_worst_point_cost():
     mean = rpv_design(25)
     worst = design(rpv_problem(25), options={"objective": "max"})
@@ -90,6 +95,7 @@ def test_worst_case_objective_lowers_the_worst_point_cost():
     assert mean.fun <= blend.fun <= worst.fun
 
 
+@pytest.mark.slow
 def test_several_starts_report_the_optima_found():
     res = design(rpv_problem(25, "p,phi"), options={"starts": 3})
     assert res.success
@@ -116,6 +122,7 @@ def test_options_only_the_nlp_has_and_bad_values():
         design(p, options={"min_damping": 1.5})
 
 
+@pytest.mark.slow
 def test_start_search_stabilizes_points_of_small_or_zero_weight():
     # the start only needs stability: the search weighs every point alike
     pts = rpv_lateral.explicit_points([[400.0, 25_000.0], [290.0, 36_000.0]], weights=[0.9, 0.1])
@@ -130,6 +137,7 @@ def test_start_search_stabilizes_points_of_small_or_zero_weight():
         assert not res0.success, method
 
 
+@pytest.mark.slow
 def test_a_constraint_the_continuation_cannot_reach_is_no_success():
     res = design(rpv_problem(4), options={"min_damping": 0.7})
     assert not res.success and res.status == "iteration_limit"

@@ -50,6 +50,7 @@ def test_structures_are_every_non_empty_subset():
     assert structures(["v", "p"], ["r, phi"]) == ["v", "p", "v,p", "r,phi"]
 
 
+@pytest.mark.slow
 def test_sweep_equals_single_designs_and_jobs_do_not_change_it(small, tmp_path, capsys):
     codes = []
     for jobs in ("1", "2"):
@@ -71,6 +72,7 @@ def test_sweep_equals_single_designs_and_jobs_do_not_change_it(small, tmp_path, 
     assert (tmp_path / "j1" / "table.csv").read_text().splitlines()[0].startswith("structure,status")
 
 
+@pytest.mark.slow
 def test_rpv_table3_structures_match_single_designs(tmp_path, capsys):
     out = tmp_path / "rpv"
     table3 = "p;p,r;p,phi;v,p;v,p,r;v,p,phi;p,r,phi;v,p,r,phi;r"
@@ -84,6 +86,7 @@ def test_rpv_table3_structures_match_single_designs(tmp_path, capsys):
     assert records["r"]["status"] == "not_stabilizing" and records["r"]["gain"] is None
 
 
+@pytest.mark.slow
 def test_interrupted_sweep_resumes_complete_and_without_duplicates(small, tmp_path):
     out = tmp_path / "int"
     cmd = [
@@ -115,6 +118,7 @@ def test_interrupted_sweep_resumes_complete_and_without_duplicates(small, tmp_pa
     assert len(keys) == len(set(keys)) == 7  # complete, no structure designed twice
 
 
+@pytest.mark.slow
 def test_dask_executor_on_a_local_cluster(small, tmp_path, capsys):
     pytest.importorskip("distributed", reason="the dask extra is not installed (pip install 'mecc-nlp[dask]')")
     from distributed import LocalCluster

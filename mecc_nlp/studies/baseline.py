@@ -11,10 +11,11 @@ import time
 
 import numpy as np
 
+from mecc_nlp.analysis.verify import build_result
 from mecc_nlp.errors import ProblemError
 from mecc_nlp.lq.cost import lqr_gain  # noqa: F401  (re-exported: the LQR gain lives with the LQ costs)
 from mecc_nlp.model.problem import Problem
-from mecc_nlp.result import Result, build_result
+from mecc_nlp.result import Result
 
 
 def nominal_lqr(problem: Problem, at=None, *, grid=None, spec=None) -> Result:

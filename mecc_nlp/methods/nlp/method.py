@@ -1,0 +1,127 @@
+"""The full-space NLP as a design method: its settings, Ipopt's statuses in the project's words,
+and the plug-in the driver runs (:mod:`mecc_nlp.driver`)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from mecc_nlp.errors import OptionError
+from mecc_nlp.methods.base import Method, Outcome, StartPoint, register
+from mecc_nlp.methods.limits import check_nlp_memory
+from mecc_nlp.methods.nlp.continuation import constrained_solve
+from mecc_nlp.methods.nlp.session import Session
+from mecc_nlp.model.problem import Problem
+from mecc_nlp.spec import DesignSpec
+
+#: Ipopt's return strings (casadi ``stats()['return_status']``) to status words.
+IPOPT_STATUS = {
+    "Solve_Succeeded": "optimal",
+    "Solved_To_Acceptable_Level": "inaccurate",
+    "Search_Direction_Becomes_Too_Small": "inaccurate",
+    "Feasible_Point_Found": "inaccurate",
+    "Maximum_Iterations_Exceeded": "iteration_limit",
+    "Maximum_CpuTime_Exceeded": "time_limit",
+    "Maximum_WallTime_Exceeded": "time_limit",
+    "Infeasible_Problem_Detected": "infeasible",
+    "Restoration_Failed": "restoration_failed",
+    "Diverging_Iterates": "diverged",
+    "Invalid_Number_Detected": "invalid_number",
+    "Error_In_Step_Computation": "solver_error",
+    "Not_Enough_Degrees_Of_Freedom": "solver_error",
+    "Invalid_Problem_Definition": "solver_error",
+    "Invalid_Option": "solver_error",
+    "Internal_Error": "solver_error",
+    "Insufficient_Memory": "solver_error",
+    "User_Requested_Stop": "solver_error",
+    "Unrecoverable_Exception": "solver_error",
+    "NonIpopt_Exception_Thrown": "solver_error",
+}
+
+
+def ipopt_status(return_status: str) -> str:
+    return IPOPT_STATUS.get(return_status, "solver_error")
+
+
+@dataclass(frozen=True)
+class NLPSettings:
+    """Settings of the full-space NLP.
+
+    ``ipopt``: Ipopt options laid over :data:`IPOPT_DEFAULTS`; ``verbose``: print
+    Ipopt's log; ``prox``: the first proximal weight (0: solve the exact problem
+    directly from the start, see :data:`PROX_MAX_ROUNDS`); ``max_memory_mb``:
+    refuse up front above this estimate (default: the memory available,
+    :mod:`mecc_nlp.methods.limits`).
+    """
+
+    ipopt: dict | None = None
+    verbose: bool = False
+    prox: float = 1.0
+    max_memory_mb: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.ipopt is not None and not isinstance(self.ipopt, dict):
+            raise OptionError(f"options['ipopt'] must be a dict of Ipopt options; got {type(self.ipopt).__name__}")
+
+
+class NLPMethod(Method):
+    """The full-space NLP: gains and Lyapunov matrices together, solved by Ipopt (this module)."""
+
+    name = "nlp"
+    title = "the NLP"
+    long_title = "the full-space NLP"
+    summary = "the full-space CasADi/Ipopt NLP (gains and S_i as variables); constraints, max and blend"
+    Settings = NLPSettings
+    objectives = frozenset({"mean", "max", "blend"})
+    constraints = True
+
+    def check(self, problem: Problem, spec: DesignSpec, settings: NLPSettings) -> None:
+        if problem.discrete and spec.constraints.min_damping is not None:
+            raise OptionError(
+                "damping constraints are continuous-time only for now (the damping sector is not a circle in the "
+                "z-plane); for a discrete-time problem check damping after the design (the post-check's spec reads "
+                "ln(z) / dt), or constrain the decay rate (options['decay'])"
+            )
+        # a second graph for the unconstrained solve that precedes a constrained or other-objective one
+        graphs = 1 if spec.plain else 2
+        check_nlp_memory(problem.n_states, problem.n_free, problem.n_points, settings.max_memory_mb, graphs=graphs)
+
+    def solve(self, problem: Problem, start: StartPoint, spec: DesignSpec, settings: NLPSettings) -> Outcome:
+        opts = {"ipopt": settings.ipopt, "verbose": settings.verbose, "prox": settings.prox}
+        levels = spec.constraints.levels
+        blend = spec.objective.weight_of_max
+        t0 = time.perf_counter()
+        session = Session(problem, opts, levels, blend)
+        t_build = time.perf_counter() - t0
+        if levels == (None, None):
+            out = session.solve(start.gain, 0.0, prox_start=settings.prox)
+        else:
+            out = constrained_solve(problem, session, start.gain, opts, levels)
+        stats = out.stats
+        ret = stats.get("return_status", "unknown")
+        message = f"Ipopt: {ret}"
+        if "best_point" in stats:
+            message += f"; the gain reported is {stats['best_point']}"
+        return Outcome(
+            gain=out.gain,
+            termination=ipopt_status(ret),
+            message=message,
+            nit=stats.get("iter_count", 0),
+            S=out.S,
+            multipliers=out.multipliers,
+            stats={
+                "return_status": ret,
+                "iter_count": stats.get("iter_count"),
+                "J_ref": out.J_ref,
+                "rounds": stats.get("rounds"),
+                "continuation": stats.get("continuation"),
+                "unconstrained_cost": stats.get("unconstrained_cost"),
+                "unconstrained_levels": stats.get("unconstrained_levels"),
+                "n_variables": session.nlp.nf + problem.n_points * (session.nlp.nf + session.nlp.nt),
+                "n_constraints": problem.n_points * session.nlp.nt,
+            },
+            timings={"build": t_build, "solve": out.elapsed},
+        )
+
+
+register(NLPMethod, auto_rank=10)
