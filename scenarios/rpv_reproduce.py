@@ -298,6 +298,7 @@ def write(data: dict, out_dir: str | os.PathLike, *, figures: bool = True) -> li
 
 def _figures(data: dict, out: Path) -> list[Path]:
     from mecc_nlp.report import plots
+    from mecc_nlp.scenarios import rpv_figures
     from mecc_nlp.scenarios import rpv_lateral as rpv
 
     res = data["_results"]
@@ -311,11 +312,11 @@ def _figures(data: dict, out: Path) -> list[Path]:
         cond = (r["airspeed_kt"], r["altitude_ft"])
         ours[cond] = {k: [complex(*z) for z in r[k]["ours"]] for k in ("lqr", "mdec")}
     paths.append(
-        plots.table2_eigenvalues(rpv.FLIGHT_CONDITIONS, ours, rpv.PAPER_TABLE2, out / "table2_eigenvalues.png")
+        rpv_figures.table2_eigenvalues(rpv.FLIGHT_CONDITIONS, ours, rpv.PAPER_TABLE2, out / "table2_eigenvalues.png")
     )
     Ns = [r["N"] for r in data["table1"]]
     paths.append(
-        plots.cost_vs_n(
+        rpv_figures.cost_vs_n(
             Ns, [r["cost"] for r in data["table1"]], [r["paper_cost"] for r in data["table1"]], out / "cost_vs_n.png"
         )
     )

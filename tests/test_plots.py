@@ -25,6 +25,7 @@ from .helpers import rpv_design, rpv_problem
 pytest.importorskip("matplotlib")
 
 from mecc_nlp.report import plots  # noqa: E402
+from mecc_nlp.scenarios import rpv_figures  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 
@@ -88,29 +89,29 @@ def test_table2_eigenvalues(results, tmp_path):
     }
     # the LQR's eigenvalue right of Re = 0 at 290 kt, 36,000 ft (Table 2: +0.012), zoomed in the figure
     assert np.max(ours[(290.0, 36_000.0)]["lqr"].real) == pytest.approx(0.0105, abs=2e-4)
-    path = plots.table2_eigenvalues(
+    path = rpv_figures.table2_eigenvalues(
         rpv_lateral.FLIGHT_CONDITIONS, ours, rpv_lateral.PAPER_TABLE2, tmp_path / "table2.png"
     )
     assert_png(path)
     # without the paper's values, and one condition only
     one = rpv_lateral.FLIGHT_CONDITIONS[:1]
-    assert_png(plots.table2_eigenvalues(one, ours, None, tmp_path / "table2_ours.png"))
+    assert_png(rpv_figures.table2_eigenvalues(one, ours, None, tmp_path / "table2_ours.png"))
     with pytest.raises(ProblemError, match="no eigenvalues"):
-        plots.table2_eigenvalues([(300.0, 30_000.0)], ours, None, tmp_path / "missing.png")
+        rpv_figures.table2_eigenvalues([(300.0, 30_000.0)], ours, None, tmp_path / "missing.png")
 
 
 def test_cost_vs_n(tmp_path):
     paper = [rpv_lateral.PAPER_TABLE1[n][1] for n in NS]
-    assert_png(plots.cost_vs_n(NS, OURS_TABLE1, paper, tmp_path / "cost.png"))
+    assert_png(rpv_figures.cost_vs_n(NS, OURS_TABLE1, paper, tmp_path / "cost.png"))
     # a mapping that misses some N, and no paper values at all
     partial = {n: rpv_lateral.PAPER_TABLE1[n][1] for n in NS[:4]}
-    assert_png(plots.cost_vs_n(NS, OURS_TABLE1, partial, tmp_path / "cost_partial.png"))
-    assert_png(plots.cost_vs_n(NS, OURS_TABLE1, None, tmp_path / "cost_ours.png"))
+    assert_png(rpv_figures.cost_vs_n(NS, OURS_TABLE1, partial, tmp_path / "cost_partial.png"))
+    assert_png(rpv_figures.cost_vs_n(NS, OURS_TABLE1, None, tmp_path / "cost_ours.png"))
     with pytest.raises(DimensionError, match="one cost per N"):
-        plots.cost_vs_n(NS, OURS_TABLE1[:-1], None, tmp_path / "bad.png")
+        rpv_figures.cost_vs_n(NS, OURS_TABLE1[:-1], None, tmp_path / "bad.png")
 
 
 def test_missing_matplotlib_is_a_plot_error(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "matplotlib.figure", None)  # import of it fails
     with pytest.raises(plots.PlotError, match=r"pip install 'mecc-nlp\[plots\]'"):
-        plots.cost_vs_n(NS, OURS_TABLE1, None, tmp_path / "cost.png")
+        rpv_figures.cost_vs_n(NS, OURS_TABLE1, None, tmp_path / "cost.png")
