@@ -73,7 +73,40 @@ def _matrix(name: str, value: Any, where: str = "") -> np.ndarray:
     return a
 
 
-class Affine:
+class Stacked:
+    """A matrix spec evaluated at all the points at once: the batched protocol.
+
+    A subclass implements :meth:`stack`, ``W`` (N x k) to an N x rows x cols
+    array; calling the spec at one point evaluates a stack of one. The plant
+    transforms (:mod:`mecc_nlp.discrete`, :mod:`mecc_nlp.compensator`) and the
+    per-model matrices (:func:`by_model`) are stacked this way, so that no
+    Python function runs once per point of a dense grid.
+
+    Attributes
+    ----------
+    thread_safe : bool
+        Whether :meth:`stack` may run on worker threads (numpy only): the
+        dense-grid post-check then evaluates batches of the grid in parallel.
+        Default False, since a user's code need not be thread-safe.
+    expensive : bool
+        Whether one evaluation costs more than forming the closed loops from
+        stored stacks (a matrix exponential, a user's function): the post-check
+        then keeps the stacks of a grid for the next gain checked on it.
+        Default True.
+    """
+
+    thread_safe: bool = False
+    expensive: bool = True
+
+    def stack(self, W: np.ndarray) -> np.ndarray:
+        """The matrix at every row of ``W`` (N x k): an N x rows x cols array."""
+        raise NotImplementedError
+
+    def __call__(self, w: Any) -> np.ndarray:
+        return self.stack(np.atleast_2d(np.asarray(w, dtype=float)))[0]
+
+
+class Affine(Stacked):
     """A matrix affine in the parameters: ``M(w) = M0 + sum_k w_k M_k``.
 
     Parameters
@@ -83,6 +116,9 @@ class Affine:
     *Mk : array_like
         One sensitivity matrix per parameter, each of the shape of ``M0``.
     """
+
+    thread_safe = True
+    expensive = False
 
     def __init__(self, M0: Any, *Mk: Any):
         self.M0 = _readonly(_matrix("M0", M0))
@@ -110,11 +146,50 @@ class Affine:
         return f"Affine({_shape(self.M0)}, {self.n_params} parameter(s))"
 
 
-MatrixSpec = np.ndarray | Sequence | Affine | Callable[[np.ndarray], Any]
+class ByModel(Stacked):
+    """One matrix per model, ``matrices[i]`` at ``w = (i,)``: a spec of a multi-model problem
+    (its points numbered 0..K-1), stacked by indexing.
+
+    Parameters
+    ----------
+    matrices : sequence of array_like
+        The matrix of each model.
+    name : str, optional
+        The matrix's name in error messages (``"A"``, ``"B"``, ``"H"``).
+    """
+
+    thread_safe = True
+    expensive = False
+
+    def __init__(self, matrices: Sequence[Any], name: str = "M"):
+        self.matrices = list(matrices)
+        self.name = name
+        arrays = [np.asarray(M, dtype=float) for M in self.matrices] if self.matrices else []
+        uniform = bool(arrays) and all(a.ndim == 2 and a.shape == arrays[0].shape for a in arrays)
+        # anything irregular (a scalar, a shape changing between models, a non-finite entry)
+        # goes the per-point way of _stack_spec, whose messages name the matrix and the point
+        self._stacked = np.stack(arrays) if uniform and all(np.isfinite(a).all() for a in arrays) else None
+
+    def __call__(self, w: Any) -> Any:
+        return self.matrices[int(round(float(np.asarray(w, dtype=float).reshape(-1)[0])))]
+
+    def stack(self, W: np.ndarray) -> np.ndarray:
+        W = np.atleast_2d(np.asarray(W, dtype=float))
+        K = len(self.matrices)
+        index = np.rint(W[:, 0]).astype(int) if W.shape[1] else np.zeros(W.shape[0], dtype=int)
+        if self._stacked is None or index.size and not (-K <= index.min() and index.max() < K):
+            return _stack_spec(self.name, self.__call__, W)  # the bound method: point by point
+        return self._stacked[index]
+
+    def __repr__(self) -> str:
+        return f"ByModel({len(self.matrices)} model(s))"
+
+
+MatrixSpec = np.ndarray | Sequence | Affine | Stacked | Callable[[np.ndarray], Any]
 
 
 def _stack_spec(name: str, spec: MatrixSpec, W: np.ndarray) -> np.ndarray:
-    """Evaluate a constant, affine or callable matrix at every design point."""
+    """Evaluate a constant, affine, stacked or callable matrix at every design point."""
     N, k = W.shape
     if isinstance(spec, Affine):
         if spec.n_params not in (0, k):
@@ -125,6 +200,16 @@ def _stack_spec(name: str, spec: MatrixSpec, W: np.ndarray) -> np.ndarray:
         if spec.n_params == 0:
             return np.broadcast_to(spec.M0, (N,) + spec.M0.shape).copy()
         return spec.stack(W)
+    if isinstance(spec, Stacked):
+        try:
+            M = np.asarray(spec.stack(W), dtype=float)
+        except (DimensionError, ProblemError):
+            raise
+        except Exception as exc:  # the user's stack failed: say which matrix
+            raise ProblemError(f"{name}.stack(W) raised {type(exc).__name__}: {exc}") from exc
+        if M.ndim != 3 or M.shape[0] != N:
+            raise DimensionError(f"{name}.stack(W) must return an {N} x rows x cols array; got shape {M.shape}")
+        return M
     if callable(spec):
         out = []
         for i in range(N):
@@ -143,7 +228,36 @@ def _stack_spec(name: str, spec: MatrixSpec, W: np.ndarray) -> np.ndarray:
     return np.broadcast_to(M, (N,) + M.shape).copy()
 
 
-class _Joint:
+class PlantModel:
+    """A plant family evaluated jointly and batched: A, B and H from one :meth:`stack` call.
+
+    The form of the plant transforms (the sampled plant of
+    :mod:`mecc_nlp.discrete`, the plant augmented with a compensator of
+    :mod:`mecc_nlp.compensator`) and of :meth:`Plant.from_function`; a
+    :class:`Plant` holds one through :meth:`Plant.from_model`. The attributes
+    ``thread_safe`` and ``expensive`` mean what they mean for :class:`Stacked`.
+    """
+
+    thread_safe: bool = False
+    expensive: bool = True
+
+    def stack(self, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """A, B, H at every row of ``W`` (N x k): N x n x n, N x n x m and N x m' x n (or None: H = I)."""
+        raise NotImplementedError
+
+    def closed_loops(self, W: np.ndarray, C: np.ndarray) -> np.ndarray:
+        """``A - B C H`` at every row of ``W``; a model may form it without the full stacks."""
+        A, B, H = Plant._checked(*self.stack(W), W.shape[0])
+        return A - B @ C @ H
+
+    def sampled(self, dt: float) -> PlantModel | None:
+        """This model sampled with a zero-order hold when it knows a better form than the hold of
+        its stacks (the compensator's augmentation: its plant sampled, the compensator digital);
+        None: sample the stacks (:func:`mecc_nlp.discrete.sampled_plant`)."""
+        return None
+
+
+class _Joint(PlantModel):
     """A function ``w -> (A, B[, H])`` behind :meth:`Plant.from_function`, evaluated once per point."""
 
     def __init__(self, function: Callable[[np.ndarray], Any]):
@@ -175,16 +289,40 @@ class _Joint:
         return [np.stack(p) if p else None for p in parts]
 
 
-class _Part:
-    """One matrix of a :class:`_Joint` function (callable on its own, stacked jointly)."""
+class _Part(Stacked):
+    """One matrix of a :class:`PlantModel` (stacked on its own, or jointly by :meth:`Plant.stack`)."""
 
-    def __init__(self, joint: _Joint, k: int):
+    def __init__(self, joint: PlantModel, k: int):
         self.joint, self.k = joint, k
 
-    def __call__(self, w: Any) -> np.ndarray:
-        A, B, H = self.joint.stack(np.atleast_2d(np.asarray(w, dtype=float)))
+    @property
+    def thread_safe(self) -> bool:
+        return self.joint.thread_safe
+
+    @property
+    def expensive(self) -> bool:
+        return self.joint.expensive
+
+    def stack(self, W: np.ndarray) -> np.ndarray:
+        A, B, H = self.joint.stack(np.atleast_2d(np.asarray(W, dtype=float)))
         M = (A, B, H)[self.k]
-        return np.eye(A.shape[1]) if M is None else M[0]
+        return np.broadcast_to(np.eye(A.shape[1]), A.shape).copy() if M is None else M
+
+
+#: The fields a :class:`Plant` and a :class:`Problem` share: the plant model's names, units and
+#: sample time, which the problem takes from its plant unless given its own.
+PLANT_LABELS = ("state_names", "input_names", "output_names", "state_units", "input_units", "output_units", "dt")
+
+
+def _constant(M: Any) -> bool:
+    """Whether a matrix spec does not depend on the parameters (None is H's identity)."""
+    if M is None or isinstance(M, np.ndarray):
+        return True
+    return isinstance(M, Affine) and M.n_params == 0
+
+
+def _value(M: Any) -> np.ndarray:
+    return M.M0 if isinstance(M, Affine) else np.asarray(M, dtype=float)
 
 
 @dataclass(frozen=True)
@@ -192,13 +330,26 @@ class Plant:
     """A plant family ``x' = A(w)x + B(w)u, y = H(w)x``.
 
     Each of ``A``, ``B``, ``H`` is a constant matrix, an :class:`Affine`
-    matrix, or a callable ``w -> matrix``. ``H`` defaults to the identity
-    (full state feedback).
+    matrix, a :class:`Stacked` spec or a callable ``w -> matrix``. ``H``
+    defaults to the identity (full state feedback). A plant evaluated jointly
+    is a :class:`PlantModel` (:meth:`from_model`, :meth:`from_function`).
+
+    The names, units and sample time are the plant model's, all optional: a
+    :class:`Problem` takes them from its plant unless given its own
+    (``state_names``, ..., ``dt``), and the plant transforms carry them (the
+    compensator adds its states ``xc1, ...``, sampling sets ``dt``).
     """
 
     A: MatrixSpec
     B: MatrixSpec
     H: MatrixSpec | None = None
+    state_names: Sequence[str] | None = None
+    input_names: Sequence[str] | None = None
+    output_names: Sequence[str] | None = None
+    state_units: Sequence[str] | None = None
+    input_units: Sequence[str] | None = None
+    output_units: Sequence[str] | None = None
+    dt: float | None = None
 
     @classmethod
     def affine(cls, A0, A_k=(), B0=None, B_k=(), H0=None, H_k=()) -> Plant:
@@ -216,8 +367,57 @@ class Plant:
         """
         if not callable(function):
             raise ProblemError(f"Plant.from_function needs a callable w -> (A, B[, H]); got {type(function).__name__}")
-        joint = _Joint(function)
-        return cls(_Part(joint, 0), _Part(joint, 1), _Part(joint, 2))
+        return cls.from_model(_Joint(function))
+
+    @classmethod
+    def from_model(cls, model: PlantModel, **labels: Any) -> Plant:
+        """A plant evaluated jointly by a :class:`PlantModel` (one ``stack`` call gives A, B and H).
+
+        Parameters
+        ----------
+        model : PlantModel
+        **labels
+            Names, units and ``dt`` (the fields of :data:`PLANT_LABELS`).
+        """
+        return cls(_Part(model, 0), _Part(model, 1), _Part(model, 2), **labels)
+
+    @property
+    def model(self) -> PlantModel | None:
+        """The :class:`PlantModel` behind A, B and H, if the plant is evaluated jointly."""
+        return self.A.joint if isinstance(self.A, _Part) else None
+
+    @property
+    def labels(self) -> dict:
+        """The names, units and sample time (:data:`PLANT_LABELS`) as keyword arguments."""
+        return {k: getattr(self, k) for k in PLANT_LABELS}
+
+    def relabel(self, **labels: Any) -> Plant:
+        """The same plant with other names, units or sample time."""
+        return replace(self, **labels)
+
+    @property
+    def thread_safe(self) -> bool:
+        """Whether evaluating the plant is numpy only (safe on the post-check's worker threads)."""
+        if self.model is not None:
+            return bool(self.model.thread_safe)
+        return all(M is None or not callable(M) or (isinstance(M, Stacked) and M.thread_safe)
+                   for M in (self.A, self.B, self.H))  # fmt: skip
+
+    @property
+    def expensive(self) -> bool:
+        """Whether evaluating the plant costs more than forming closed loops from stored stacks."""
+        if self.model is not None:
+            return bool(self.model.expensive)
+        return any(callable(M) and not (isinstance(M, Stacked) and not M.expensive) for M in (self.A, self.B, self.H))
+
+    def constant_input_output(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """B and H as matrices when neither depends on the parameters (H None: the identity), else None."""
+        if self.model is not None or not (_constant(self.B) and _constant(self.H)):
+            return None
+        B = _value(self.B)
+        if B.ndim != 2:
+            return None
+        return B, (np.eye(B.shape[0]) if self.H is None else _value(self.H))
 
     def stack(self, W: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A, B, H at every row of ``W``: arrays N x n x n, N x n x m, N x m' x n.
@@ -225,8 +425,8 @@ class Plant:
         Shapes are checked with messages that name the matrix and the point.
         """
         W = np.atleast_2d(np.asarray(W, dtype=float))
-        if isinstance(self.A, _Part):
-            A, B, H = self.A.joint.stack(W)
+        if self.model is not None:
+            A, B, H = self.model.stack(W)
             return self._checked(A, B, H, W.shape[0])
         A = _stack_spec("A", self.A, W)
         B = _stack_spec("B", self.B, W)
@@ -251,24 +451,21 @@ class Plant:
 
         When B and H do not depend on the parameters, ``B C H`` is formed once
         and an affine A is evaluated by one tensor product: the dense-grid
-        post-check of a million points relies on this.
+        post-check of a million points relies on this. A plant model forms its
+        closed loops itself (:meth:`PlantModel.closed_loops`).
         """
         W = np.atleast_2d(np.asarray(W, dtype=float))
         C = np.asarray(C, dtype=float)
-
-        def constant(M):
-            if M is None or isinstance(M, np.ndarray):
-                return True
-            return isinstance(M, Affine) and M.n_params == 0
-
-        if constant(self.B) and constant(self.H) and (isinstance(self.A, Affine) or constant(self.A)):
-            A0 = self.A.M0 if isinstance(self.A, Affine) else np.asarray(self.A, dtype=float)
-            B = self.B.M0 if isinstance(self.B, Affine) else np.asarray(self.B, dtype=float)
-            H = np.eye(A0.shape[0]) if self.H is None else (self.H.M0 if isinstance(self.H, Affine) else self.H)
-            if A0.ndim != 2 or B.shape[0] != A0.shape[0] or np.asarray(H).shape[1] != A0.shape[0]:
+        if self.model is not None:
+            return self.model.closed_loops(W, C)
+        BH = self.constant_input_output()
+        if BH is not None and (isinstance(self.A, Affine) or _constant(self.A)):
+            A0 = _value(self.A)
+            B, H = BH
+            if A0.ndim != 2 or B.shape[0] != A0.shape[0] or H.ndim != 2 or H.shape[1] != A0.shape[0]:
                 A, B_, H_ = self.stack(W)  # let the general path give the shape error
                 return A - B_ @ C @ H_
-            base = A0 - B @ C @ np.asarray(H, dtype=float)
+            base = A0 - B @ C @ H
             if isinstance(self.A, Affine) and self.A.n_params:
                 if self.A.n_params != W.shape[1]:
                     self.stack(W)  # raises the parameter-count error
@@ -296,11 +493,10 @@ def nearest_psd(M: np.ndarray) -> np.ndarray:
     return 0.5 * (out + out.T)
 
 
-def by_model(matrices: Sequence[Any]) -> Callable[[np.ndarray], Any]:
+def by_model(matrices: Sequence[Any], name: str = "M") -> ByModel:
     """A matrix spec for one model per design point: ``matrices[i]`` at ``w = (i,)`` (the points
-    of a multi-model problem are numbered 0..K-1)."""
-    mats = list(matrices)
-    return lambda w: mats[int(round(float(w[0])))]
+    of a multi-model problem are numbered 0..K-1); batched (:class:`ByModel`)."""
+    return ByModel(matrices, name)
 
 
 def loop_weight(Q, R, N, CH) -> np.ndarray:
@@ -361,10 +557,11 @@ class Problem:
         m x m' gain structure; False entries are structural zeros of C.
         Default: every entry free.
     state_names, input_names, output_names : sequence of str, optional
-        Names used in results and reports. With H the identity the outputs
-        default to the state names.
+        Names used in results and reports; default the plant's
+        (:class:`Plant` carries them), else ``x1, ...``, ``u1, ...`` and, with
+        H the identity, the state names (``y1, ...`` otherwise).
     state_units, input_units, output_units : sequence of str, optional
-        Units of each state, input and output (for reports).
+        Units of each state, input and output (for reports); default the plant's.
     q_repair : {"keep", "nearest"}, optional
         What to do when Q is indefinite by rounding only (smallest eigenvalue
         at least ``-Q_ROUNDING_TOL`` times the largest): ``"keep"`` (default)
@@ -393,7 +590,8 @@ class Problem:
         becomes the Stein equation ``Ac' S Ac - S + M = 0``. Stability means
         every closed-loop eigenvalue inside the unit circle; margins and
         damping are read from the equivalent continuous eigenvalues
-        ``ln(z) / dt`` (:meth:`s_plane`). Default: continuous time.
+        ``ln(z) / dt`` (:meth:`s_plane`). Default: the plant's ``dt``
+        (continuous time if it has none).
     """
 
     plant: Plant
@@ -425,14 +623,20 @@ class Problem:
         def put(name, value):
             object.__setattr__(self, name, value)
 
-        if self.dt is not None:
-            numeric = isinstance(self.dt, (int, float, np.number)) and not isinstance(self.dt, bool)
-            dt = float(self.dt) if numeric else None
-            if dt is None or not np.isfinite(dt) or dt <= 0:
-                raise ProblemError(f"dt must be a sample time > 0 in seconds (None: continuous time); got {self.dt!r}")
-            put("dt", dt)
         if not isinstance(self.plant, Plant):
             raise ProblemError(f"plant must be a mecc_nlp.Plant; got {type(self.plant).__name__}")
+
+        def given(name):  # the problem's own argument, else the plant's
+            value = getattr(self, name)
+            return getattr(self.plant, name) if value is None else value
+
+        if given("dt") is not None:
+            raw = given("dt")
+            numeric = isinstance(raw, (int, float, np.number)) and not isinstance(raw, bool)
+            dt = float(raw) if numeric else None
+            if dt is None or not np.isfinite(dt) or dt <= 0:
+                raise ProblemError(f"dt must be a sample time > 0 in seconds (None: continuous time); got {raw!r}")
+            put("dt", dt)
         if not isinstance(self.points, PointSet):
             raise ProblemError(f"points must be a mecc_nlp.PointSet; got {type(self.points).__name__}")
         env = self.envelope
@@ -560,15 +764,15 @@ class Problem:
         mask.setflags(write=False)
         put("mask", mask)
 
-        put("state_names", _names("state", self.state_names, n, [f"x{j + 1}" for j in range(n)]))
-        put("input_names", _names("input", self.input_names, m, [f"u{j + 1}" for j in range(m)]))
+        put("state_names", _names("state", given("state_names"), n, [f"x{j + 1}" for j in range(n)]))
+        put("input_names", _names("input", given("input_names"), m, [f"u{j + 1}" for j in range(m)]))
         identity_h = mp == n and np.allclose(H, np.eye(n)[None])
         default_out = self.state_names if identity_h else [f"y{j + 1}" for j in range(mp)]
-        put("output_names", _names("output", self.output_names, mp, default_out))
-        put("state_units", _names("state unit", self.state_units, n, [""] * n, False))
-        put("input_units", _names("input unit", self.input_units, m, [""] * m, False))
+        put("output_names", _names("output", given("output_names"), mp, default_out))
+        put("state_units", _names("state unit", given("state_units"), n, [""] * n, False))
+        put("input_units", _names("input unit", given("input_units"), m, [""] * m, False))
         default_out_units = self.state_units if identity_h else [""] * mp
-        put("output_units", _names("output unit", self.output_units, mp, default_out_units, False))
+        put("output_units", _names("output unit", given("output_units"), mp, default_out_units, False))
         put("info", dict(self.info))
         self._warn_if_gain_not_unique()
 
@@ -701,6 +905,38 @@ class Problem:
         # the user has been warned about Q once, when this problem was built
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", MeccWarning)
+            return replace(self, **changes)
+
+    def labelled_plant(self) -> Plant:
+        """The plant carrying this problem's names, units and sample time (what a plant transform
+        starts from: the problem's own names override the plant's)."""
+        return self.plant.relabel(**{k: getattr(self, k) for k in PLANT_LABELS})
+
+    def derive(self, plant: Plant | None = None, *, quiet: Sequence[str] = (), **changes: Any) -> Problem:
+        """The problem of a transform: ``changes`` replaced, every other field carried.
+
+        Parameters
+        ----------
+        plant : Plant, optional
+            A transformed plant; the names, units and ``dt`` are then the new
+            plant's (:data:`PLANT_LABELS`: a transform transforms them on the
+            plant, :meth:`labelled_plant`) unless ``changes`` gives them.
+        quiet : sequence of str
+            Beginnings of further :class:`MeccWarning` messages not to repeat
+            (a transform's known consequences, e.g. ``"X0 is singular"``).
+        **changes
+            Any other constructor arguments (Q, R, X0, mask, name, info, ...).
+
+        Notes
+        -----
+        The warning that Q is indefinite by rounding is not repeated: it was
+        given when this problem was built.
+        """
+        if plant is not None:
+            changes = {**{k: None for k in PLANT_LABELS}, "plant": plant, **changes}
+        with warnings.catch_warnings():
+            for message in ("Q is indefinite by rounding", *quiet):
+                warnings.filterwarnings("ignore", message=message, category=MeccWarning)
             return replace(self, **changes)
 
     def with_points(self, points: PointSet) -> Problem:
