@@ -193,10 +193,9 @@ def _stack_cached(problem, w: np.ndarray, key) -> tuple[np.ndarray, np.ndarray, 
 
 
 def _pure_numpy(plant) -> bool:
-    """Whether evaluating the plant is numpy only (constant or affine: safe on worker threads)."""
-    from .problem import Affine
-
-    return all(M is None or isinstance(M, Affine | np.ndarray) for M in (plant.A, plant.B, plant.H))
+    """Whether evaluating the plant is numpy only (constant, affine, or batched by numpy like a
+    sampled or compensator-augmented plant of those: safe on worker threads)."""
+    return plant.thread_safe
 
 
 def _batched(problem, C: np.ndarray, w: np.ndarray, fn: Callable, cache_key=None) -> list:
@@ -205,14 +204,16 @@ def _batched(problem, C: np.ndarray, w: np.ndarray, fn: Callable, cache_key=None
     ``A_cl`` are the closed loops of the gain C (:meth:`Plant.closed_loops`).
     LAPACK and numpy's array operations release the GIL, so the batches run in
     parallel. A plant given by Python callables is evaluated in the calling
-    thread (a user's function need not be thread-safe).
+    thread (a user's function need not be thread-safe). The stacks of an
+    expensive plant (callables, a matrix exponential) on a grid of at most
+    GRID_CACHE_POINTS points are computed once, as one batch, and kept.
     """
     import os
     from concurrent.futures import ThreadPoolExecutor
 
     M = w.shape[0]
     workers = max(1, min(os.cpu_count() or 1, 8))
-    cached = cache_key is not None and M <= GRID_CACHE_POINTS and not _pure_numpy(problem.plant)
+    cached = cache_key is not None and M <= GRID_CACHE_POINTS and problem.plant.expensive
     full = _stack_cached(problem, w, cache_key) if cached else None
 
     def closed(lo: int, hi: int) -> np.ndarray:
