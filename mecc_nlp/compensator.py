@@ -31,7 +31,6 @@ unique; compare those).
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,24 +38,9 @@ import numpy as np
 from scipy.linalg import block_diag
 
 from .cost import spectral_abscissa
-from .errors import DimensionError, MeccWarning, ProblemError
-from .problem import Affine, Plant, Problem
-
-
-def _pad(spec, n_extra_rows: int, n_extra_cols: int, corner: np.ndarray | None):
-    """``blkdiag(M(w), corner)`` for a constant, affine or callable M (corner None: zeros)."""
-    if corner is None:
-        corner = np.zeros((n_extra_rows, n_extra_cols))
-
-    def pad(M, c):
-        return block_diag(np.asarray(M, dtype=float), c)
-
-    if isinstance(spec, Affine):
-        zero = np.zeros_like(corner)
-        return Affine(pad(spec.M0, corner), *[pad(Mk, zero) for Mk in spec.Mk])
-    if callable(spec):
-        return lambda w: pad(spec(w), corner)
-    return pad(spec, corner)
+from .errors import DimensionError, ProblemError
+from .problem import Plant, PlantModel, Problem
+from .transforms import Transform
 
 
 @dataclass(frozen=True)
@@ -76,23 +60,106 @@ class Compensator:
         return {k: np.asarray(getattr(self, k)).tolist() for k in ("Ac", "Bc", "Cc", "Dc")}
 
 
-def compensator_problem(
-    problem: Problem,
-    order: int,
-    *,
-    Dc_mask: Any = None,
-    Cc_mask: Any = None,
-    Bc_mask: Any = None,
-    Ac_mask: Any = None,
-    X0c: Any = None,
-) -> Problem:
-    """The static output feedback problem whose gain is a compensator of the given order.
+class Augmented(PlantModel):
+    """A plant augmented with a compensator's state: ``[[A, 0], [0, 0]]``, ``[[B, 0], [0, I]]``,
+    ``[[H, 0], [0, I]]`` (n_c extra states, inputs and outputs), padded on the stacks.
 
     Parameters
     ----------
-    problem : Problem
-        The plant, weights, design points and envelope; its gain mask is the
-        default structure of Dc.
+    plant : Plant
+        The plant (continuous or discrete time: the same augmentation).
+    order : int
+        n_c >= 0.
+    """
+
+    def __init__(self, plant: Plant, order: int):
+        self.plant, self.order = plant, int(order)
+
+    @property
+    def thread_safe(self) -> bool:
+        return self.plant.thread_safe
+
+    @property
+    def expensive(self) -> bool:
+        return self.plant.expensive
+
+    def stack(self, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        A, B, H = self.plant.stack(W)
+        N, n, m = B.shape
+        mp, nc = H.shape[1], self.order
+        eye = np.broadcast_to(np.eye(nc), (N, nc, nc))
+        Aa = np.zeros((N, n + nc, n + nc))
+        Aa[:, :n, :n] = A
+        Ba = np.zeros((N, n + nc, m + nc))
+        Ba[:, :n, :m], Ba[:, n:, m:] = B, eye
+        Ha = np.zeros((N, mp + nc, n + nc))
+        Ha[:, :mp, :n], Ha[:, mp:, n:] = H, eye
+        return Aa, Ba, Ha
+
+    def closed_loops(self, W: np.ndarray, C: np.ndarray) -> np.ndarray:
+        """``[[A - B Dc H, -B Cc], [Bc H, Ac]]`` for ``C = [[Dc, Cc], [-Bc, -Ac]]``: the plant's own
+        closed loops of Dc (a constant B and H are not stacked), bordered by the compensator."""
+        nc = self.order
+        m, mp = C.shape[0] - nc, C.shape[1] - nc
+        Dc, Cc, Bc, Ac = C[:m, :mp], C[:m, mp:], -C[m:, :mp], -C[m:, mp:]
+        BH = self.plant.constant_input_output()
+        if BH is not None:
+            top = self.plant.closed_loops(W, Dc)
+            B, H = BH[0][None], BH[1][None]
+        else:
+            A, B, H = self.plant.stack(W)
+            top = A - B @ Dc @ H
+        N, n = top.shape[0], top.shape[1]
+        out = np.empty((N, n + nc, n + nc))
+        out[:, :n, :n] = top
+        out[:, :n, n:] = -B @ Cc
+        out[:, n:, :n] = Bc @ H
+        out[:, n:, n:] = Ac
+        return out
+
+    def sampled(self, dt: float) -> Augmented:
+        """The plant sampled, the compensator digital (``xc[k+1] = v[k]``): the augmentation of the
+        sampled plant."""
+        from .discrete import sampled_plant
+
+        return Augmented(sampled_plant(self.plant, dt), self.order)
+
+    def __repr__(self) -> str:
+        return f"Augmented({self.plant!r}, order={self.order})"
+
+
+def augmented_plant(plant: Plant, order: int) -> Plant:
+    """The plant augmented with an order-``order`` compensator's state (:class:`Augmented`), its names
+    and units extended by the compensator's (states and outputs ``xc1, ...``, inputs ``xc1', ...``)."""
+    nc = int(order)
+    xc = [f"xc{i + 1}" for i in range(nc)]
+
+    def more(names, extra):
+        return None if names is None else [*names, *extra]
+
+    return Plant.from_model(
+        Augmented(plant, nc),
+        state_names=more(plant.state_names, xc),
+        input_names=more(plant.input_names, [f"{s}'" for s in xc]),
+        output_names=more(plant.output_names, xc),
+        state_units=more(plant.state_units, [""] * nc),
+        input_units=more(plant.input_units, [""] * nc),
+        output_units=more(plant.output_units, [""] * nc),
+        dt=plant.dt,  # discrete time: xc[k+1] = v[k], the same augmentation
+    )
+
+
+class CompensatorForm(Transform):
+    """The static output feedback problem whose gain is a compensator of the given order.
+
+    The plant is augmented (:func:`augmented_plant`), Q, R and the cross weight
+    are padded with zeros, X0 with X0c, the gain's structure is that of
+    ``[[Dc, Cc], [-Bc, -Ac]]``; everything else is carried.
+    :meth:`gain_back` is :func:`compensator_of`, :meth:`gain_forward`
+    :func:`augmented_gain`.
+
+    Parameters
+    ----------
     order : int
         n_c >= 0; 0 gives the static problem back (with the same structure).
     Dc_mask, Cc_mask, Bc_mask, Ac_mask : array_like of bool, optional
@@ -103,63 +170,83 @@ def compensator_problem(
     X0c : array_like, optional
         Covariance of the compensator's initial state; default 0 (at rest).
     """
-    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 0:
-        raise ProblemError(f"the compensator order must be a whole number >= 0; got {order!r}")
-    nc = int(order)
-    n, m, mp = problem.n_states, problem.n_inputs, problem.n_outputs
-    fed = problem.mask.any(axis=0)
 
-    def mask(name, given, shape, default):
-        M = default if given is None else np.asarray(given, dtype=bool)
-        if M.shape != shape:
-            raise DimensionError(f"{name} must be {shape[0]}x{shape[1]}; got {M.shape[0]}x{M.shape[1]}")
-        return M
+    def __init__(self, order: int, *, Dc_mask: Any = None, Cc_mask: Any = None, Bc_mask: Any = None,
+                 Ac_mask: Any = None, X0c: Any = None):  # fmt: skip
+        if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 0:
+            raise ProblemError(f"the compensator order must be a whole number >= 0; got {order!r}")
+        self.order = int(order)
+        self.masks = {"Dc_mask": Dc_mask, "Cc_mask": Cc_mask, "Bc_mask": Bc_mask, "Ac_mask": Ac_mask}
+        self.X0c = X0c
 
-    Dm = mask("Dc_mask", Dc_mask, (m, mp), problem.mask)
-    Cm = mask("Cc_mask", Cc_mask, (m, nc), np.ones((m, nc), dtype=bool))
-    Bm = mask("Bc_mask", Bc_mask, (nc, mp), np.broadcast_to(fed, (nc, mp)).copy())
-    Am = mask("Ac_mask", Ac_mask, (nc, nc), np.ones((nc, nc), dtype=bool))
-    full_mask = np.block([[Dm, Cm], [Bm, Am]])
-    X0c = np.zeros((nc, nc)) if X0c is None else np.asarray(X0c, dtype=float)
-    if X0c.shape != (nc, nc):
-        raise DimensionError(f"X0c must be {nc}x{nc} (n_c x n_c); got {X0c.shape}")
+    def apply(self, problem: Problem) -> Problem:
+        nc = self.order
+        m, mp = problem.n_inputs, problem.n_outputs
+        fed = problem.mask.any(axis=0)
 
-    plant = problem.plant
-    H = np.eye(n) if plant.H is None else plant.H
-    aug = Plant(_pad(plant.A, nc, nc, None), _pad(plant.B, nc, nc, np.eye(nc)), _pad(H, nc, nc, np.eye(nc)))
-    xc = [f"xc{i + 1}" for i in range(nc)]
-    with warnings.catch_warnings():  # X0 is singular by construction (the compensator at rest)
-        warnings.filterwarnings("ignore", message="X0 is singular", category=MeccWarning)
-        warnings.filterwarnings("ignore", message="Q is indefinite by rounding", category=MeccWarning)  # said once
-        return Problem(
-            aug,
-            block_diag(problem.Q, np.zeros((nc, nc))),
-            block_diag(problem.R, np.zeros((nc, nc))),
-            block_diag(problem.X0, X0c),
-            problem.points,
-            mask=full_mask,
-            state_names=list(problem.state_names) + xc,
-            input_names=list(problem.input_names) + [f"{s}'" for s in xc],
-            output_names=list(problem.output_names) + xc,
-            state_units=list(problem.state_units) + [""] * nc,
-            input_units=list(problem.input_units) + [""] * nc,
-            output_units=list(problem.output_units) + [""] * nc,
-            q_repair="keep",
+        def mask(name, shape, default):
+            given = self.masks[name]
+            M = default if given is None else np.asarray(given, dtype=bool)
+            if M.shape != shape:
+                raise DimensionError(f"{name} must be {shape[0]}x{shape[1]}; got {M.shape[0]}x{M.shape[1]}")
+            return M
+
+        Dm = mask("Dc_mask", (m, mp), problem.mask)
+        Cm = mask("Cc_mask", (m, nc), np.ones((m, nc), dtype=bool))
+        Bm = mask("Bc_mask", (nc, mp), np.broadcast_to(fed, (nc, mp)).copy())
+        Am = mask("Ac_mask", (nc, nc), np.ones((nc, nc), dtype=bool))
+        X0c = np.zeros((nc, nc)) if self.X0c is None else np.asarray(self.X0c, dtype=float)
+        if X0c.shape != (nc, nc):
+            raise DimensionError(f"X0c must be {nc}x{nc} (n_c x n_c); got {X0c.shape}")
+        zero = np.zeros((nc, nc))
+        return problem.derive(
+            augmented_plant(problem.labelled_plant(), nc),
+            Q=block_diag(problem.Q, zero),
+            R=block_diag(problem.R, zero),
+            X0=block_diag(problem.X0, X0c),
+            mask=np.block([[Dm, Cm], [Bm, Am]]),
+            cross=None if problem.cross is None else block_diag(problem.cross, zero),
+            unweighted_inputs=[*problem.unweighted_inputs, *range(m, m + nc)],  # v, the state derivative
             name=f"{problem.name}, order-{nc} compensator",
             info={**problem.info, "compensator_order": nc},
-            envelope=problem.envelope,
-            cross=None if problem.cross is None else block_diag(problem.cross, np.zeros((nc, nc))),
-            unweighted_inputs=list(range(m, m + nc)),
-            dt=problem.dt,  # discrete time: xc[k+1] = v[k], the same augmentation
+            quiet=("X0 is singular",),  # by construction: the compensator starts at rest
         )
+
+    def gain_back(self, gain: Any) -> Compensator:
+        return _split(gain, self.order)
+
+    def gain_forward(self, obj: Any) -> np.ndarray:
+        return augmented_gain(obj) if isinstance(obj, Compensator) else np.asarray(obj, dtype=float)
+
+    def __repr__(self) -> str:
+        return f"CompensatorForm(order={self.order})"
+
+
+def compensator_problem(
+    problem: Problem,
+    order: int,
+    *,
+    Dc_mask: Any = None,
+    Cc_mask: Any = None,
+    Bc_mask: Any = None,
+    Ac_mask: Any = None,
+    X0c: Any = None,
+) -> Problem:
+    """The static output feedback problem whose gain is a compensator of the given order:
+    ``CompensatorForm(order, ...).apply(problem)`` (the parameters are :class:`CompensatorForm`'s)."""
+    form = CompensatorForm(order, Dc_mask=Dc_mask, Cc_mask=Cc_mask, Bc_mask=Bc_mask, Ac_mask=Ac_mask, X0c=X0c)
+    return form.apply(problem)
+
+
+def _split(gain: Any, nc: int) -> Compensator:
+    Ca = np.asarray(gain, dtype=float)
+    m, mp = Ca.shape[0] - nc, Ca.shape[1] - nc
+    return Compensator(Ac=-Ca[m:, mp:], Bc=-Ca[m:, :mp], Cc=Ca[:m, mp:], Dc=Ca[:m, :mp])
 
 
 def compensator_of(problem: Problem, gain: Any) -> Compensator:
     """Split the augmented gain ``Ca = [[Dc, Cc], [-Bc, -Ac]]`` of :func:`compensator_problem`."""
-    nc = int(problem.info.get("compensator_order", 0))
-    Ca = np.asarray(gain, dtype=float)
-    m, mp = Ca.shape[0] - nc, Ca.shape[1] - nc
-    return Compensator(Ac=-Ca[m:, mp:], Bc=-Ca[m:, :mp], Cc=Ca[:m, mp:], Dc=Ca[:m, :mp])
+    return _split(gain, int(problem.info.get("compensator_order", 0)))
 
 
 def augmented_gain(comp: Compensator) -> np.ndarray:
