@@ -33,6 +33,7 @@ from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 from .errors import DimensionError, ProblemError
 from .points import PointSet
 from .problem import Plant, Problem, by_model
+from .transforms import Transform
 
 
 def _mat(name: str, M: Any) -> np.ndarray:
@@ -93,6 +94,41 @@ def h2_weights(B1: Any, C1: Any, D12: Any, *, D11: Any = None, D21: Any = None, 
     return {"Q": C1.T @ C1, "R": R, "cross": C1.T @ D12, "X0": B1 @ B1.T}
 
 
+class H2Form(Transform):
+    """The H2 form of a problem: its weights from the disturbance and performance channels.
+
+    ``apply`` replaces Q, R, the cross weight and X0 of a problem on the plant
+    ``(A, B, C)`` by :func:`h2_weights` (after checking D11 = D21 = 0) and
+    carries everything else; the expected cost is then the mean squared H2
+    norm. The gain is the same matrix (u = -K y; :meth:`gain_back` is the
+    identity).
+
+    Parameters
+    ----------
+    B1, C1, D12 : array_like
+        The disturbance input, the performance output and its input feedthrough.
+    D11, D21 : array_like, optional
+        Must be zero (or absent); see the module's notes.
+    """
+
+    def __init__(self, B1: Any, C1: Any, D12: Any, *, D11: Any = None, D21: Any = None):
+        self.B1, self.C1, self.D12, self.D11, self.D21 = B1, C1, D12, D11, D21
+
+    def weights(self, ny: int | None = None) -> dict:
+        """Q, R, cross and X0 (:func:`h2_weights`); ``ny`` outputs to check D21 against."""
+        return h2_weights(self.B1, self.C1, self.D12, D11=self.D11, D21=self.D21, ny=ny)
+
+    def apply(self, problem: Problem) -> Problem:
+        return problem.derive(**self.weights(problem.n_outputs), info={**problem.info, "cost": COST})
+
+    def __repr__(self) -> str:
+        return "H2Form()"
+
+
+#: What the expected cost of an H2 problem is (its ``info["cost"]``).
+COST = "mean squared H2 norm"
+
+
 def h2_problem(
     A: Any,
     B1: Any,
@@ -136,7 +172,7 @@ def h2_problem(
         if K == 0:
             raise ProblemError("the per-model sequences are empty: give at least one model")
         specs = {
-            k: by_model([_mat(f"{k} of model {i}", M) for i, M in enumerate(v)]) if k in counts else _mat(k, v)
+            k: by_model([_mat(f"{k} of model {i}", M) for i, M in enumerate(v)], k) if k in counts else _mat(k, v)
             for k, v in parts.items()
         }
         plant = Plant(specs["A"], specs["B"], specs["C"])
@@ -146,8 +182,8 @@ def h2_problem(
         if points is None:
             points = PointSet(np.zeros((1, 1)), weights, coord_names=("model",), rule="single model")
     ny = plant.at(points.w[0])[2].shape[0]
-    wts = h2_weights(B1, C1, D12, D11=D11, D21=D21, ny=ny)
-    info = dict(kwargs.pop("info", {}), cost="mean squared H2 norm")
+    wts = H2Form(B1, C1, D12, D11=D11, D21=D21).weights(ny)
+    info = dict(kwargs.pop("info", {}), cost=COST)
     return Problem(plant, wts["Q"], wts["R"], wts["X0"], points, mask=mask, cross=wts["cross"], name=name,
                    info=info, **kwargs)  # fmt: skip
 

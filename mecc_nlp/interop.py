@@ -47,8 +47,8 @@ def _matrices(sys: Any, where: str, discrete_ok: bool = False) -> tuple[np.ndarr
         raise ProblemError(f"{where}: expected a control.StateSpace; got {type(sys).__name__} (use control.ss(...))")
     if control.isdtime(sys, strict=True) and not discrete_ok:
         raise ProblemError(
-            f"{where}: the model is discrete-time (dt = {sys.dt}); a Plant carries no sample time: use "
-            f"problem_from_statespace, or Problem(..., dt={sys.dt}) with this plant's matrices"
+            f"{where}: the model is discrete-time (dt = {sys.dt}); plant_from_statespace makes continuous-time "
+            f"plant families: use problem_from_statespace, or Plant(..., dt={sys.dt}) with this model's matrices"
         )
     D = np.asarray(sys.D, dtype=float)
     if np.any(D != 0):
@@ -71,14 +71,14 @@ def _labels(sys: Any) -> dict[str, list[str]]:
 def plant_from_statespace(model: Any) -> Plant:
     """A :class:`Plant` from a ``control.StateSpace``, or from a callable ``w -> control.StateSpace``.
 
-    A single model is a plant that does not depend on the parameters. The
-    callable is evaluated once per point (A, B and H from the same call,
-    :meth:`Plant.from_function`).
+    A single model is a plant that does not depend on the parameters; it
+    carries the model's signal names. The callable is evaluated once per point
+    (A, B and H from the same call, :meth:`Plant.from_function`).
     """
     if callable(model) and not isinstance(model, _control().StateSpace):
         return Plant.from_function(lambda w: _matrices(model(w), f"the model at w = {w.tolist()}"))
     A, B, H = _matrices(model, "plant")
-    return Plant(A, B, None if H.shape == A.shape and np.array_equal(H, np.eye(A.shape[0])) else H)
+    return Plant(A, B, None if H.shape == A.shape and np.array_equal(H, np.eye(A.shape[0])) else H, **_labels(model))
 
 
 def problem_from_statespace(
@@ -95,10 +95,12 @@ def problem_from_statespace(
     """A design problem whose design points are given as one ``control.StateSpace`` each.
 
     The points are numbered 0..N-1 (a one-parameter family ``w = i``); their
-    weights default to equal. State, input and output names come from the first
-    model's signal labels unless given. ``X0`` defaults to the identity. There
-    is no envelope: the post-check looks at the design points themselves.
-    Other keyword arguments go to :class:`Problem`.
+    weights default to equal. The plant is the models' matrices stacked
+    (:func:`~mecc_nlp.problem.by_model`: a grid of them is indexed, not looped
+    over), with the first model's signal labels as its names and the models'
+    sample time as its ``dt``; names given here override them. ``X0`` defaults
+    to the identity. There is no envelope: the post-check looks at the design
+    points themselves. Other keyword arguments go to :class:`Problem`.
     """
     systems = list(systems)
     if not systems:
@@ -118,10 +120,9 @@ def problem_from_statespace(
                 f"model 0 has {n}, {m}, {mp}: every design point needs the same dimensions"
             )
 
-    plant = Plant(*(by_model([M[k] for M in mats]) for k in range(3)))
+    plant = Plant(*(by_model([M[k] for M in mats], "ABH"[k]) for k in range(3)), **_labels(systems[0]), dt=dt)
     points = PointSet(np.arange(len(systems), dtype=float), weights, coord_names=("model",), rule="statespace")
-    names = {k: v for k, v in _labels(systems[0]).items() if k not in kwargs}
-    return Problem(plant, Q, R, np.eye(n) if X0 is None else X0, points, mask=mask, name=name, dt=dt, **names, **kwargs)
+    return Problem(plant, Q, R, np.eye(n) if X0 is None else X0, points, mask=mask, name=name, **kwargs)
 
 
 def closed_loops(problem: Problem, C: Any, *, w: Any = None, at: Any = None) -> list[Any]:
