@@ -164,6 +164,7 @@ class Sampling(Transform):
             cross=None if problem.cross is None else problem.cross * dt,
             name=f"{problem.name}, sampled at {dt:g} s",
             info={**problem.info, "dt": dt, "hold": "zero-order"},
+            quiet=("X0 is singular", "the gain is not unique"),  # X0, H and the mask are kept: said once
         )
 
     def __repr__(self) -> str:

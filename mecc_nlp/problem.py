@@ -208,7 +208,9 @@ def _stack_spec(name: str, spec: MatrixSpec, W: np.ndarray) -> np.ndarray:
         except Exception as exc:  # the user's stack failed: say which matrix
             raise ProblemError(f"{name}.stack(W) raised {type(exc).__name__}: {exc}") from exc
         if M.ndim != 3 or M.shape[0] != N:
-            raise DimensionError(f"{name}.stack(W) must return an {N} x rows x cols array; got shape {M.shape}")
+            raise DimensionError(
+                f"{name}.stack(W) must return an array of shape ({N}, rows, cols); got shape {M.shape}"
+            )
         return M
     if callable(spec):
         out = []
