@@ -164,10 +164,13 @@ class ByModel(Stacked):
     def __init__(self, matrices: Sequence[Any], name: str = "M"):
         self.matrices = list(matrices)
         self.name = name
-        arrays = [np.asarray(M, dtype=float) for M in self.matrices] if self.matrices else []
+        # anything irregular (not numbers, a scalar, a shape changing between models, a non-finite
+        # entry) goes the per-point way of _stack_spec, whose messages name the matrix and the point
+        try:
+            arrays = [np.asarray(M, dtype=float) for M in self.matrices]
+        except (TypeError, ValueError):
+            arrays = []
         uniform = bool(arrays) and all(a.ndim == 2 and a.shape == arrays[0].shape for a in arrays)
-        # anything irregular (a scalar, a shape changing between models, a non-finite entry)
-        # goes the per-point way of _stack_spec, whose messages name the matrix and the point
         self._stacked = np.stack(arrays) if uniform and all(np.isfinite(a).all() for a in arrays) else None
 
     def __call__(self, w: Any) -> Any:
