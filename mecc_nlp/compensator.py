@@ -13,7 +13,11 @@ derivative v = xc' becomes an extra input and whose state an extra output:
     [u; v]   = -Ca [y; xc],     Ca = [[Dc, Cc], [-Bc, -Ac]].
 
 In discrete time (``problem.dt``) the same augmentation holds with
-``xc[k+1] = v[k] = Ac xc[k] + Bc y[k]``.
+``xc[k+1] = v[k] = Ac xc[k] + Bc y[k]``; sampling a compensator problem
+samples its plant and keeps the compensator digital, so the compensator form
+and sampling commute (:class:`CompensatorForm`, :class:`mecc_nlp.discrete.Sampling`).
+The augmented plant is padded on the plant's stacks (:class:`Augmented`): a
+dense grid costs one evaluation of the plant, as for the static problem.
 
 The cost is the plant's: Q and R act on x and u only (v is unweighted, R is
 zero there), and the compensator starts at rest (X0 = blkdiag(X0, X0c),

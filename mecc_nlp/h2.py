@@ -11,7 +11,9 @@ squared H2 norm is ``Tr(S B1 B1')`` with S the observability Gramian of
 
     Q = C1'C1,   R = D12'D12,   N = C1'D12 (the cross weight),   X0 = B1 B1',
 
-so the expected cost over the design points is the mean squared H2 norm.
+so the expected cost over the design points is the mean squared H2 norm
+(:func:`h2_problem`; the transform :class:`H2Form` reweights a problem on the
+plant ``(A, B, C)`` so).
 
 A discrete-time plant (``dt=...`` passed on to :class:`Problem`) gets the
 discrete H2 norm, ``Tr(S B1 B1')`` with S from the Stein equation.
