@@ -11,7 +11,9 @@ squared H2 norm is ``Tr(S B1 B1')`` with S the observability Gramian of
 
     Q = C1'C1,   R = D12'D12,   N = C1'D12 (the cross weight),   X0 = B1 B1',
 
-so the expected cost over the design points is the mean squared H2 norm.
+so the expected cost over the design points is the mean squared H2 norm
+(:func:`h2_problem`; the transform :class:`H2Form` reweights a problem on the
+plant ``(A, B, C)`` so).
 
 A discrete-time plant (``dt=...`` passed on to :class:`Problem`) gets the
 discrete H2 norm, ``Tr(S B1 B1')`` with S from the Stein equation.
@@ -31,6 +33,7 @@ import numpy as np
 from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from mecc_nlp.errors import DimensionError, ProblemError
+from mecc_nlp.forms.transform import Transform
 from mecc_nlp.model.points import PointSet
 from mecc_nlp.model.problem import Plant, Problem, by_model
 
@@ -93,6 +96,41 @@ def h2_weights(B1: Any, C1: Any, D12: Any, *, D11: Any = None, D21: Any = None, 
     return {"Q": C1.T @ C1, "R": R, "cross": C1.T @ D12, "X0": B1 @ B1.T}
 
 
+class H2Form(Transform):
+    """The H2 form of a problem: its weights from the disturbance and performance channels.
+
+    ``apply`` replaces Q, R, the cross weight and X0 of a problem on the plant
+    ``(A, B, C)`` by :func:`h2_weights` (after checking D11 = D21 = 0) and
+    carries everything else; the expected cost is then the mean squared H2
+    norm. The gain is the same matrix (u = -K y; :meth:`gain_back` is the
+    identity).
+
+    Parameters
+    ----------
+    B1, C1, D12 : array_like
+        The disturbance input, the performance output and its input feedthrough.
+    D11, D21 : array_like, optional
+        Must be zero (or absent); see the module's notes.
+    """
+
+    def __init__(self, B1: Any, C1: Any, D12: Any, *, D11: Any = None, D21: Any = None):
+        self.B1, self.C1, self.D12, self.D11, self.D21 = B1, C1, D12, D11, D21
+
+    def weights(self, ny: int | None = None) -> dict:
+        """Q, R, cross and X0 (:func:`h2_weights`); ``ny`` outputs to check D21 against."""
+        return h2_weights(self.B1, self.C1, self.D12, D11=self.D11, D21=self.D21, ny=ny)
+
+    def apply(self, problem: Problem) -> Problem:
+        return problem.derive(**self.weights(problem.n_outputs), info={**problem.info, "cost": COST})
+
+    def __repr__(self) -> str:
+        return "H2Form()"
+
+
+#: What the expected cost of an H2 problem is (its ``info["cost"]``).
+COST = "mean squared H2 norm"
+
+
 def h2_problem(
     A: Any,
     B1: Any,
@@ -136,7 +174,7 @@ def h2_problem(
         if K == 0:
             raise ProblemError("the per-model sequences are empty: give at least one model")
         specs = {
-            k: by_model([_mat(f"{k} of model {i}", M) for i, M in enumerate(v)]) if k in counts else _mat(k, v)
+            k: by_model([_mat(f"{k} of model {i}", M) for i, M in enumerate(v)], k) if k in counts else _mat(k, v)
             for k, v in parts.items()
         }
         plant = Plant(specs["A"], specs["B"], specs["C"])
@@ -146,8 +184,8 @@ def h2_problem(
         if points is None:
             points = PointSet(np.zeros((1, 1)), weights, coord_names=("model",), rule="single model")
     ny = plant.at(points.w[0])[2].shape[0]
-    wts = h2_weights(B1, C1, D12, D11=D11, D21=D21, ny=ny)
-    info = dict(kwargs.pop("info", {}), cost="mean squared H2 norm")
+    wts = H2Form(B1, C1, D12, D11=D11, D21=D21).weights(ny)
+    info = dict(kwargs.pop("info", {}), cost=COST)
     return Problem(plant, wts["Q"], wts["R"], wts["X0"], points, mask=mask, cross=wts["cross"], name=name,
                    info=info, **kwargs)  # fmt: skip
 
