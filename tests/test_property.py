@@ -31,13 +31,13 @@ pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 
 
 @st.composite
-def problems(draw):
+def problems(draw, kinds=("continuous", "continuous", "cross", "discrete")):
     n = draw(st.integers(1, 4))
     m = draw(st.integers(1, 2))
     mp = draw(st.integers(1, 3))
     N = draw(st.integers(1, 4))
     abscissa = draw(st.sampled_from([-1.0, -0.2, 0.3]))
-    kind = draw(st.sampled_from(["continuous", "continuous", "cross", "discrete"]))
+    kind = draw(st.sampled_from(list(kinds)))
     seed = draw(st.integers(0, 2**31 - 1))
     rng = np.random.default_rng(seed)
     mask = rng.random((m, mp)) < 0.7
@@ -75,16 +75,33 @@ def check(p: Problem, res) -> None:
     assert res.postcheck is not None and res.postcheck.meets_spec
 
 
-@settings(
-    max_examples=EXAMPLES,
+#: Half the examples each: continuous problems, and cross-weighted or discrete-time ones (one
+#: test of 500 took about 30 s, the most a test may take).
+SETTINGS = settings(
+    max_examples=EXAMPLES // 2,
     derandomize=True,
     deadline=None,
     database=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
+
+
+@SETTINGS
 @pytest.mark.slow
-@given(problems())
+@given(problems(kinds=("continuous",)))
 def test_no_unverified_success_and_the_methods_agree(p):
+    agree(p)
+
+
+@SETTINGS
+@pytest.mark.slow
+@given(problems(kinds=("cross", "discrete")))
+def test_no_unverified_success_and_the_methods_agree_with_cross_weights_and_in_discrete_time(p):
+    agree(p)
+
+
+def agree(p: Problem) -> None:
+    """Every success passes the independent check; the three methods from one start agree."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # ill-conditioned random points may make scipy warn
         first = design(p, method="reduced")
