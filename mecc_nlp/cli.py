@@ -40,8 +40,9 @@ from .scenario import ScenarioImportError, available, build, load
 EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_NOT_STABILIZING, EXIT_SOLVER = 0, 1, 2, 3, 4
 EXIT_INTERRUPTED = 130
 
-#: Statuses that mean the solution failed a check after the solver (exit 1).
-_CHECK_FAILED = ("verification_failed", "postcheck_failed")
+#: Statuses that mean the solution failed a check after the solver (exit 1): the first-order check,
+#: the second-order check (a stationary point with negative curvature) or the envelope post-check.
+_CHECK_FAILED = ("verification_failed", "saddle", "postcheck_failed")
 
 EXAMPLES = {
     "design": "mecc-nlp design rpv_lateral --points 25 --feedback v,p,r --json > design.json",

@@ -113,6 +113,9 @@ def text_report(res: Result) -> str:
             parts.append(f"Lyapunov residual {chk['max_lyapunov_residual']:.1e}")
         if "gradient_norm" in chk and res.method in ("nlp", "reduced", "gradient"):
             parts.append(f"relative gradient {chk['gradient_norm']:.1e}")
+        so = chk.get("second_order")
+        if so and so.get("ratio") is not None:  # the Hessian's smallest over its largest eigenvalue
+            parts.append(f"Hessian min/max eigenvalue {so['ratio']:+.1e}")
         lines.append("  independent check: " + ", ".join(parts))
     if res.envelope_cost is not None:
         ec = res.envelope_cost

@@ -3,8 +3,10 @@
 A result is marked ``success`` only when the solver reported convergence *and*
 an independent check with scipy and numpy (no CasADi) confirms it: the gain
 stabilizes every design point, the solver's Lyapunov matrices satisfy eq. (7)
-to a small relative residual, and the gradient (13) vanishes on the free gain
-entries to a small relative size.
+to a small relative residual, the gradient (13) vanishes on the free gain
+entries to a small relative size, and the exact reduced Hessian there is
+positive semidefinite to a small relative tolerance (:mod:`mecc_nlp.curvature`;
+a stationary point with negative curvature is a ``saddle``, not an optimum).
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ STATUSES = {
     "invalid_number": "a function evaluation gave NaN or Inf",
     "solver_error": "the solver failed internally or was misconfigured",
     "verification_failed": "the solver reported success but the independent check disagrees",
+    "saddle": "stationary (the gradient vanishes) but the reduced Hessian has negative curvature: not a "
+    "minimum; mecc_nlp.curvature.escape_saddle steps along it",
     "postcheck_failed": "optimal and verified at the design points, but the closed loop fails the "
     "specification somewhere on the dense envelope grid",
     "stabilizing": "a baseline gain that stabilizes every design point (not an optimization result)",
@@ -226,7 +230,10 @@ def build_result(
 
     A converged status becomes success only if the independent checks pass;
     otherwise the status becomes ``verification_failed`` and the message says
-    which check failed. Then the gain is post-checked over the envelope
+    which check failed. With ``check_optimality``, a converged answer that
+    passes them is checked to second order (:func:`mecc_nlp.curvature.second_order`,
+    stored in ``checks["second_order"]``): with negative curvature its status
+    becomes ``saddle`` (not success). Then the gain is post-checked over the envelope
     (:func:`mecc_nlp.analysis.postcheck`, on ``grid`` against ``spec``); a
     verified optimum that fails it gets the status ``postcheck_failed``.
     """
@@ -249,6 +256,21 @@ def build_result(
         problems.append(f"Lyapunov residual {chk['max_lyapunov_residual']:.2e} exceeds {RESIDUAL_TOL:.0e}")
     if check_optimality and chk["stable"] and not chk["gradient_norm"] <= GRADIENT_TOL:
         problems.append(f"relative gradient norm {chk['gradient_norm']:.2e} exceeds {GRADIENT_TOL:.0e}")
+    t = time.perf_counter()
+    t_second = None
+    if check_optimality and status == "optimal" and not problems:
+        from .curvature import second_order
+
+        try:
+            sol = second_order(problem, C)
+        except ValueError:  # scipy's check found the loops stable, the batched solver not: a rounding tie
+            problems.append("a closed loop is on its stability boundary (the reduced cost is infinite there)")
+        else:
+            chk["second_order"] = sol.to_dict()
+            if not sol.ok:
+                status = "saddle"
+                message = f"{message}; a saddle, not a minimum: {sol.describe()}"
+        t_second = time.perf_counter() - t
     success = status in ("optimal", "stabilizing") and not problems
     if status == "optimal" and problems:
         status = "verification_failed"
@@ -264,6 +286,8 @@ def build_result(
         status = "postcheck_failed"
     timings = dict(timings or {})
     timings["postcheck"] = time.perf_counter() - t
+    if t_second is not None:
+        timings["second_order"] = t_second
     ec = None
     if problem.envelope is not None and pc is not None and chk["stable"]:
         t = time.perf_counter()
