@@ -186,15 +186,25 @@ def balanced(comp: Compensator) -> Compensator:
 
 
 def static_start(problem: Problem, static_gain: Any, pole: float = -1.0, coupling: float = 0.01) -> np.ndarray:
-    """A start for the compensator problem from a static gain: Dc = the gain, Ac = pole * I
-    (discrete time: exp(pole dt) I) and a
-    weak coupling ``Bc = coupling``, ``Cc = coupling * max|Dc|`` on their free entries.
+    """A start for the compensator problem from a static gain, with its states told apart.
+
+    Dc = the gain; Ac = diag(pole * (1, 2, ..., n_c)) (discrete time: their z-plane images
+    exp(pole k dt), k = 1, ..., n_c); a weak coupling on the free entries of Bc (``coupling``)
+    and of Cc (``coupling * max(1, max|Dc|)``, the sign alternating from one state's column
+    to the next, the first positive).
 
     With Bc = Cc = 0 (the static gain exactly) the compensator is neither excited nor
     seen, the gradient in Bc and Cc vanishes and every method stops there at once: a
     saddle of the cost. The weak coupling leaves it; it keeps the loop stable wherever
     the static gain stabilizes it for small enough ``coupling`` (the loop is then a small
-    perturbation of a block-triangular one).
+    perturbation of a block-triangular one, whose compensator block has the stable poles
+    of Ac). The states must also differ: with one pole and one coupling for all of them
+    (the start before issue 14) the n_c states stay identical along every descent path
+    (swapping two identical states leaves the point and the cost unchanged, so their
+    gradients, and every update, are equal too), and the
+    methods converge to the order-1 optimum, a saddle of the order-n_c problem (RPV, p, r,
+    N = 25: 11,303.2 at order 5 against 11,191.0 at order 4). Distinct poles and
+    alternating signs put the start off every such symmetric set.
     """
     nc = int(problem.info.get("compensator_order", 0))
     if pole >= 0:
@@ -204,8 +214,15 @@ def static_start(problem: Problem, static_gain: Any, pole: float = -1.0, couplin
     if Dc.shape != (m, mp):
         raise DimensionError(f"the static gain must be {m}x{mp} (m x m'); got {Dc.shape[0]}x{Dc.shape[1]}")
     scale = max(float(np.abs(Dc).max()), 1.0)
-    ac = np.exp(pole * problem.dt) if problem.discrete else pole  # the pole's z-plane image in discrete time
-    comp = Compensator(ac * np.eye(nc), np.full((nc, mp), coupling), np.full((m, nc), coupling * scale), Dc)
+    k = np.arange(nc)
+    # a linear spread: a geometric one (pole * 2^k) reached the same optima on the RPV at orders 2-6
+    # where both converged (neither converged everywhere), with its fastest pole at -32 for n_c = 6
+    poles = pole * (1.0 + k)
+    ac = np.exp(poles * problem.dt) if problem.discrete else poles  # the poles' z-plane images in discrete time
+    # each state's contribution of its own sign (choosing each state's sign so that its coupling lowers
+    # the cost to second order did no better on the same RPV cases: which optimum a start reaches varies)
+    Cc = coupling * scale * np.broadcast_to((-1.0) ** k, (m, nc))
+    comp = Compensator(np.diag(ac), np.full((nc, mp), coupling), Cc, Dc)
     return np.where(problem.mask, augmented_gain(comp), 0.0)
 
 
