@@ -170,6 +170,8 @@ class SecondOrder:
         return out
 
     def to_dict(self) -> dict:
+        """JSON-ready, without the time (reproducible from run to run)."""
+
         def num(v):
             return None if not np.isfinite(v) else float(v)
 
@@ -185,8 +187,7 @@ class SecondOrder:
             "gradient_norm": num(self.gradient_norm),
             "direction": None if self.direction is None else np.asarray(self.direction).tolist(),
             "abscissa": num(self.abscissa),
-            "time": float(self.time),
-            "skipped": self.skipped,
+            "skipped": self.skipped,  # (no time: wall times live in Result.timings only, "second_order")
         }
 
 
