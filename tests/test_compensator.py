@@ -92,6 +92,7 @@ def test_the_static_gain_is_a_saddle_that_the_start_leaves():
     exact = static_start(aug, static.gain, coupling=0.0)
     res = design(aug, method="reduced", start=exact)
     assert res.nit == 0 and res.fun == pytest.approx(static.fun, rel=1e-12)  # stuck: zero gradient
+    assert res.status == "saddle" and not res.success  # and no longer reported optimal (issue 14)
     res = design(aug, method="reduced", start=static_start(aug, static.gain))
     assert res.success and res.fun < static.fun
 
