@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from mecc_nlp.analysis.verify import assess
+from mecc_nlp.analysis.curvature import SecondOrder, escape_saddle, second_order
+from mecc_nlp.analysis.verify import GRADIENT_TOL, assess
 from mecc_nlp.errors import OptionError
 from mecc_nlp.lq.cost import evaluate, spectral_abscissa
 from mecc_nlp.methods import gradient, nlp, reduced  # noqa: F401  (the built-in methods register themselves)
@@ -87,7 +88,7 @@ def _setting_names(m: Method) -> set[str]:
 
 
 def _valid_option_names(m: Method) -> list[str]:
-    names = [f.name for f in dataclasses.fields(m.Settings)] + ["grid", "spec", "starts"]
+    names = [f.name for f in dataclasses.fields(m.Settings)] + ["escapes", "grid", "spec", "starts"]
     if m.objectives != {"mean"}:
         names += ["objective", "blend"]
     if m.constraints:
@@ -240,7 +241,13 @@ def design(
     if spec.starts > 1:
         out, info = _multistart(problem, m, sp, spec, settings, out, info)
     t1 = time.perf_counter()
-    res = assess(
+    res = _assessed(problem, m, out, spec, info, {"start": t_start})
+    res = _escape_saddles(problem, m, res, spec, settings)
+    return dataclasses.replace(res, timings={**res.timings, "verify": time.perf_counter() - t1})
+
+
+def _assessed(problem: Problem, m: Method, out: Outcome, spec: DesignSpec, info: dict, timings: dict) -> Result:
+    return assess(
         problem,
         out.gain,
         Termination(out.termination, out.message, out.nit),
@@ -249,10 +256,73 @@ def design(
         multipliers=out.multipliers,
         solver_stats=out.stats,
         start=info,
-        timings={"start": t_start, **out.timings},
+        timings={**timings, **out.timings},
         spec=spec,
     )
-    return dataclasses.replace(res, timings={**res.timings, "verify": time.perf_counter() - t1})
+
+
+def _escape_saddles(problem: Problem, m: Method, res: Result, spec: DesignSpec, settings) -> Result:
+    """From a saddle, a step along its most negative curvature and the method again, up to
+    ``spec.escapes`` times (:func:`mecc_nlp.analysis.curvature.escape_saddle`).
+
+    A saddle is a verified stationary point with negative curvature, or an unconverged
+    solve that stopped at a stationary stabilizing gain with negative curvature (the
+    NLP's step computation fails there). The iterations and timings of every solve are
+    summed; ``start["escapes"]`` records each escape. A saddle that cannot be left is
+    returned as it is (status ``saddle``, never success).
+    """
+    escapes: list[dict] = []
+    for _ in range(spec.escapes if spec.plain else 0):
+        sol = _saddle_to_escape(res)
+        if sol is None:
+            break
+        t0 = time.perf_counter()
+        C_new = escape_saddle(problem, res.gain, sol)
+        t_escape = time.perf_counter() - t0
+        if C_new is None:
+            escapes.append({"from_cost": float(res.fun), "from_status": res.status, "escaped": False})
+            break
+        info = {"how": "a step along the negative curvature of a saddle", "stages": 0, "gain": C_new.tolist()}
+        out = m.solve(problem, StartPoint(C_new, info, given=True), spec, settings)
+        again = _assessed(problem, m, out, spec, res.start, {"escape": t_escape})
+        escapes.append(
+            {
+                "from_cost": float(res.fun),
+                "from_status": res.status,
+                "escaped": True,
+                "step_cost": float(evaluate(problem, C_new).cost),
+                "to_cost": float(again.fun),
+                "to_status": again.status,
+                "iterations": int(again.nit),
+            }
+        )
+        if not again.fun < res.fun:  # a solver that ended above its start: keep the saddle and say so
+            break
+        timings = dict(again.timings)
+        for k, v in res.timings.items():
+            timings[k] = timings.get(k, 0.0) + v
+        res = dataclasses.replace(again, nit=again.nit + res.nit, timings=timings)  # the effort of every solve
+    if escapes:
+        res = dataclasses.replace(res, start={**res.start, "escapes": escapes})
+    return res
+
+
+def _saddle_to_escape(res: Result) -> SecondOrder | None:
+    """The second-order check of a result to escape from, or None.
+
+    A ``saddle`` (verified stationary, negative curvature), or a solver that stopped
+    without converging at a stationary stabilizing gain (the full-space NLP fails with
+    ``solver_error`` at the padded static gain of a compensator problem) where the
+    curvature is negative.
+    """
+    if res.status == "saddle":
+        return second_order(res.problem, res.gain)
+    if res.success or res.status in ("not_stabilizing", "postcheck_failed", "verification_failed"):
+        return None
+    if not (res.checks.get("stable") and res.checks.get("gradient_norm", np.inf) <= GRADIENT_TOL):
+        return None
+    sol = second_order(res.problem, res.gain)
+    return None if sol.ok else sol
 
 
 def _stage(problem: Problem, C: np.ndarray, shift: float) -> np.ndarray:

@@ -30,7 +30,8 @@ STATUSES = {
     "invalid_number": "a function evaluation gave NaN or Inf",
     "solver_error": "the solver failed internally or was misconfigured",
     "verification_failed": "the solver reported success but the independent check disagrees",
-    "saddle": "the first-order conditions hold but the cost has negative curvature there: not a minimum",
+    "saddle": "stationary (the gradient vanishes) but the reduced Hessian has negative curvature: not a "
+    "minimum (the driver first tries to step along it, mecc_nlp.analysis.curvature.escape_saddle)",
     "postcheck_failed": "optimal and verified at the design points, but the closed loop fails the "
     "specification somewhere on the dense envelope grid",
     "stabilizing": "a baseline gain that stabilizes every design point (not an optimization result)",

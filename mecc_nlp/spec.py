@@ -116,6 +116,10 @@ class DesignSpec:
         Solve from the start and from ``starts - 1`` seeded perturbations of it
         (each still stabilizing every design point); the best is kept, and the
         result records how many distinct optima were found. Any method.
+    escapes : int
+        From a saddle (a stationary point with negative curvature), step along
+        the negative curvature and solve again, at most this many times
+        (default 3; 0 reports the saddle as it is). The plain problem only.
     settings : dataclass, optional
         The settings of one method (e.g. :class:`mecc_nlp.methods.nlp.NLPSettings`);
         default that method's defaults.
@@ -125,12 +129,16 @@ class DesignSpec:
     constraints: Constraints = field(default_factory=Constraints)
     checks: Checks = field(default_factory=Checks)
     starts: int = 1
+    escapes: int = 3
     settings: Any = None
 
     def __post_init__(self) -> None:
         s = self.starts
         if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 1:
             raise OptionError(f"options['starts'] must be a whole number of starts >= 1; got {s!r}")
+        e = self.escapes
+        if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or e < 0:
+            raise OptionError(f"options['escapes'] must be a whole number of saddle escapes >= 0; got {e!r}")
         for name, kind in (("objective", Objective), ("constraints", Constraints), ("checks", Checks)):
             if not isinstance(getattr(self, name), kind):
                 raise OptionError(f"DesignSpec.{name} must be a {kind.__name__}; got {type(getattr(self, name))}")
@@ -153,7 +161,7 @@ def _real(x) -> bool:
 
 
 #: Keys of the dictionary form that belong to the specification, not to a method.
-SPEC_KEYS = ("objective", "blend", "decay", "min_damping", "grid", "spec", "starts")
+SPEC_KEYS = ("objective", "blend", "decay", "min_damping", "grid", "spec", "starts", "escapes")
 
 
 def settings_from_dict(settings_type: type, values: dict, where: str) -> Any:
@@ -181,10 +189,12 @@ def spec_from_options(options: dict | None) -> tuple[DesignSpec, dict]:
     constraints = Constraints(opts.pop("decay", None), opts.pop("min_damping", None))
     checks = Checks(opts.pop("grid", None), opts.pop("spec", None))
     starts = opts.pop("starts", None)
+    escapes = opts.pop("escapes", None)
     spec = DesignSpec(
         objective=Objective(kind, blend),
         constraints=constraints,
         checks=checks,
         starts=1 if starts is None else starts,
+        escapes=3 if escapes is None else escapes,
     )
     return spec, {k: v for k, v in opts.items() if v is not None}

@@ -91,8 +91,9 @@ def test_the_static_gain_is_a_saddle_that_the_start_leaves():
     aug = compensator_problem(p, 1)
     static = rpv_design(4, "p,r")
     exact = static_start(aug, static.gain, coupling=0.0)
-    res = design(aug, method="reduced", start=exact)
+    res = design(aug, method="reduced", start=exact, options={"escapes": 0})  # as it is, no escape
     assert res.nit == 0 and res.fun == pytest.approx(static.fun, rel=1e-12)  # stuck: zero gradient
+    assert res.status == "saddle" and not res.success  # and no longer reported optimal (issue 14)
     res = design(aug, method="reduced", start=static_start(aug, static.gain))
     assert res.success and res.fun < static.fun
 

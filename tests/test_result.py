@@ -121,10 +121,10 @@ def test_user_start_from_a_result(method):
 
 def test_unknown_nlp_option_lists_valid_ones():
     # the start search is one for every method (issue 14): the NLP's own stage tolerance is gone
-    valid = "blend, decay, grid, ipopt, max_memory_mb, min_damping, objective, prox, spec, starts, verbose"
+    valid = "blend, decay, escapes, grid, ipopt, max_memory_mb, min_damping, objective, prox, spec, starts, verbose"
     with pytest.raises(OptionError, match=f"unknown option 'tol' for the NLP; valid options are: {valid}"):
         design(rpv_problem(points=4), method="nlp", options={"tol": 1e-6})
-    valid = "chunk, grid, hessian, max_iter, spec, starts, tol"  # several starts: any method (issue 14)
+    valid = "chunk, escapes, grid, hessian, max_iter, spec, starts, tol"  # several starts: any method (issue 14)
     with pytest.raises(
         OptionError,
         match=f"unknown option 'gtol' for the reduced method \\(did you mean 'tol'\\?\\); valid options are: {valid}",
@@ -133,7 +133,7 @@ def test_unknown_nlp_option_lists_valid_ones():
 
 
 def test_unknown_gradient_options_list_valid_ones():
-    valid = "grid, gtol, max_iter, spec, starts"
+    valid = "escapes, grid, gtol, max_iter, spec, starts"
     msg = f"unknown options 'a', 'b' for the gradient method; valid options are: {valid}"
     with pytest.raises(OptionError, match=msg):
         design(rpv_problem(points=4), method="gradient", options={"b": 1, "a": 2})

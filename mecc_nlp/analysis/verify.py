@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from mecc_nlp.analysis.curvature import second_order
 from mecc_nlp.analysis.postcheck import Spec, envelope_cost, postcheck
 from mecc_nlp.lq.cost import closed_loop_eigenvalues, evaluate, lyapunov_residuals
 from mecc_nlp.lq.scaling import Scaling
@@ -75,7 +76,9 @@ def assess(
     the solver's Lyapunov matrices, if given, satisfy eq. (7) to a relative
     residual of :data:`RESIDUAL_TOL`; for the plain problem (``check_optimality``,
     default: the specification is the mean cost without constraints) the
-    gradient (13) vanishes to :data:`GRADIENT_TOL`. Then
+    gradient (13) vanishes to :data:`GRADIENT_TOL` and the reduced Hessian has no
+    negative curvature beyond :data:`mecc_nlp.analysis.curvature.CURVATURE_TOL`
+    (:func:`~mecc_nlp.analysis.curvature.second_order`). Then
     the envelope post-check on the grid against the specification, and the
     envelope cost. ``spec`` (a :class:`~mecc_nlp.spec.DesignSpec`) supplies the
     post-check grid and specification and the objective; ``grid`` and
@@ -116,6 +119,20 @@ def assess(
             word = "first_order" if word == "passed" else word
     status = termination.status
     message = termination.message
+    t = time.perf_counter()
+    if check_optimality and word == "passed" and status == "optimal":
+        checked.append("second_order")
+        try:
+            so = second_order(problem, C)
+        except ValueError:  # scipy's check found the loops stable, the batched solver not: a rounding tie
+            problems.append("a closed loop is on its stability boundary (the reduced cost is infinite there)")
+            word = "first_order"
+        else:
+            chk["second_order"] = so.to_dict()
+            if not so.ok:
+                word = "saddle"
+                problems.append(f"a saddle, not a minimum: {so.describe()}")
+    t_second = time.perf_counter() - t if "second_order" in checked else None
     verdict = Verdict(word, tuple(problems), tuple(checked))
     success, status = derive_status(termination, verdict)
     if status in ("verification_failed", "saddle"):
@@ -135,6 +152,8 @@ def assess(
         verdict = Verdict(verdict.word, verdict.problems, tuple(checked))
     timings = dict(timings or {})
     timings["postcheck"] = time.perf_counter() - t
+    if t_second is not None:
+        timings["second_order"] = t_second
     ec = None
     if problem.envelope is not None and pc is not None and chk["stable"]:
         t = time.perf_counter()
