@@ -8,13 +8,26 @@ a (loose) design with every gain entry free, restricted to the structure. The
 stabilizing candidate of lowest cost is the start. The last candidate matters:
 on the RPV with feedback on v, p, phi the first two lead to a poor local
 minimum (cost 14,718) and the restricted full design to the paper's (12,827).
-If no candidate stabilizes every point, a shift homotopy is run: for ``sigma > 0`` large enough, the candidate
-stabilizes the shifted plants ``A_i - sigma I``; the expected-cost problem of
-the shifted plants is solved from it, which moves the closed-loop eigenvalues
-left of ``sigma``; sigma is then lowered to just above the new spectral abscissa
-and the step repeated until the unshifted plants are stable at every point.
 
-Each stage is solved by the calling method (NLP or gradient), loosely: only
+If no candidate stabilizes every point, and no open-loop mode is proven out of
+reach (:func:`blocking_modes`: then no gain can stabilize, and the search stops
+there), a shift homotopy is run from the candidate closest to stability: for
+``sigma > 0`` large enough, the candidate stabilizes the shifted plants
+``A_i - sigma I``; the expected-cost problem of the shifted plants is solved
+from it, which moves the closed-loop eigenvalues left of ``sigma``; sigma is then
+lowered to just above the new spectral abscissa and the step repeated until the
+unshifted plants are stable at every point.
+
+If the homotopy stalls, the worst spectral abscissa over the design points is
+minimised directly (:mod:`mecc_nlp.stabilize`: nonsmooth BFGS from the
+candidates, the homotopy's best gain, single-entry probes and seeded random
+gains) until it is below ``-START_MARGIN * plant_rate``; if even that fails but
+gets clearly closer to stability than the homotopy did, the homotopy is run once
+more from its gain. Only then is the verdict "no stabilizing gain was found".
+The homotopy comes first because its start follows the expected cost and leads
+to better local minima than a barely stable gain does.
+
+Each stage is solved by the calling method's stage solver, loosely: only
 stability matters for a start.
 """
 
@@ -39,10 +52,29 @@ MAX_FAILED_STAGES = 2
 
 
 class NoStabilizingStart(Exception):
-    """The start search ended without a gain stabilizing every design point."""
+    """The start search ended without a gain stabilizing every design point.
 
-    def __init__(self, gain: np.ndarray, abscissa: np.ndarray, history: list):
+    Attributes
+    ----------
+    gain : ndarray
+        The gain of lowest worst-case spectral abscissa seen.
+    abscissa : ndarray, (N,)
+        Its spectral abscissa at every design point.
+    history : list of dict
+        The homotopy's stages (shift and abscissa reached).
+    tried : dict
+        What the search tried (:func:`no_start_message` names it): ``candidates``
+        (names), ``abscissa_starts`` and ``abscissa_iterations`` (the direct
+        minimisation; 0 if it did not run), ``stages`` (homotopy stages).
+    blocked : tuple or None
+        ``(i, reasons)`` when :func:`blocking_modes` proves design point i cannot
+        be stabilized on this structure.
+    """
+
+    def __init__(self, gain: np.ndarray, abscissa: np.ndarray, history: list, tried: dict | None = None, blocked=None):
         self.gain, self.abscissa, self.history = gain, abscissa, history
+        self.tried = dict(tried or {})
+        self.blocked = blocked
         super().__init__("no stabilizing start")
 
 
@@ -137,13 +169,46 @@ def candidates(problem: Problem, stage: StageSolver | None = None) -> list[tuple
     return out
 
 
+#: The direct minimisation of the worst spectral abscissa stops below ``-START_MARGIN * plant_rate``:
+#: strictly stable by far more than eigenvalue rounding (about 1e-8 of the rate at a defective
+#: eigenvalue, such as a rigid-body mode's), and the homotopy's stages use the same scale. A run
+#: that stalls above that target still gives the start if it is below ``-ACCEPT_MARGIN * plant_rate``.
+START_MARGIN = 1e-3
+ACCEPT_MARGIN = 1e-6
+
+
+def _distinct(cands: list[tuple[str, np.ndarray]]) -> list[tuple[str, np.ndarray]]:
+    """The candidates without repeats (at a single design point the two LQR candidates coincide)."""
+    out: list[tuple[str, np.ndarray]] = []
+    for name, C in cands:
+        if not any(np.array_equal(C, D) for _, D in out):
+            out.append((name, C))
+    return out
+
+
 def find_start(problem: Problem, stage: StageSolver) -> tuple[np.ndarray, dict]:
     """A gain that stabilizes every design point, and a record of how it was found.
+
+    Parameters
+    ----------
+    problem : Problem
+    stage : StageSolver
+        ``stage(problem, C0, shift) -> C``: a loose solve of the shifted plants, for the homotopy
+        (and the full-structure candidate).
+
+    Returns
+    -------
+    C0 : ndarray
+        The start gain.
+    info : dict
+        ``how`` it was found, homotopy ``stages`` and, when it ran, the direct minimisation's
+        record ``abscissa_search``.
 
     Raises
     ------
     NoStabilizingStart
-        When the homotopy stalls with some design point still unstable.
+        When a mode is proven out of reach, or the minimisation and the homotopy both end with
+        some design point still unstable.
     """
     if not np.allclose(problem.weights, problem.weights[0]):
         # only stability matters for a start: weigh every point alike, so that a point
@@ -164,16 +229,70 @@ def find_start(problem: Problem, stage: StageSolver) -> tuple[np.ndarray, dict]:
     if best is not None:
         return best[1], {"how": best[0], "stages": 0}
 
-    # homotopy from the candidate closest to stability. Invariant: C stabilizes the
-    # plants shifted by sigma (abscissa(C) < sigma); each stage lowers sigma.
-    scored = [(float(spectral_abscissa(problem, C).max()), name, C) for name, C in cands]
-    alpha_C, name, C = min(scored, key=lambda t: t[0])
-    best = (alpha_C, C, spectral_abscissa(problem, C))
+    cands = _distinct(cands)
+    scored = sorted(((float(spectral_abscissa(problem, C).max()), name, C) for name, C in cands), key=lambda t: t[0])
+    tried = {"candidates": [n for _, n, _ in scored], "stages": 0, "abscissa_starts": 0, "abscissa_iterations": 0}
+    blocked = _blocked_point(problem)
+    if blocked is not None:  # proven: no gain on this structure can move that mode
+        C = scored[0][2]
+        raise NoStabilizingStart(C, spectral_abscissa(problem, C), [], tried, blocked)
     scale = plant_rate(problem)
+
+    # 1. the homotopy from the candidate closest to stability: it follows the expected cost of
+    # the shifted plants, so its start leads to a better local minimum than a barely stable gain
+    # of the abscissa minimiser can (it does on the RPV's v,p and v,p,delta_a), hence first
+    alpha_C, name, C = scored[0]
+    found, best, history = _homotopy(problem, stage, C, alpha_C, scale)
+    tried["stages"] = len(history)
+    if found is not None:
+        return found, {"how": f"shift homotopy from the {name}", "stages": len(history), "history": history}
+
+    # 2. the worst spectral abscissa minimised directly, from the candidates and the homotopy's best
+    from .stabilize import minimise_abscissa  # local: needed only when the homotopy fails
+
+    starts = [(n, G) for _, n, G in scored]
+    if best[0] < alpha_C:
+        starts.append(("homotopy's best gain", best[1]))
+    search = minimise_abscissa(problem, starts, -START_MARGIN * scale, scale)
+    alpha_m = float(search.abscissa.max())
+    record = {
+        "starts": search.starts,
+        "iterations": search.iterations,
+        "evaluations": search.evaluations,
+        "from": search.from_start,
+        "best": alpha_m,
+    }
+    tried.update(abscissa_starts=search.starts, abscissa_iterations=search.iterations)
+    info = {"stages": len(history), "history": history, "abscissa_search": record}
+    if alpha_m < -ACCEPT_MARGIN * scale:
+        return search.gain, {"how": f"worst spectral abscissa minimised from the {search.from_start}", **info}
+    homotopy_best = best[0]
+    if alpha_m < best[0]:
+        best = (alpha_m, search.gain, search.abscissa)
+
+    # 3. the homotopy again, from the minimiser's gain, if that is clearly closer to stability than
+    # the first homotopy got (else it would stall where the first one did)
+    if alpha_m < homotopy_best - 1e-4 * scale:
+        found, best2, history2 = _homotopy(problem, stage, search.gain, alpha_m, scale)
+        tried["stages"] += len(history2)
+        history = history + history2
+        if found is not None:
+            how = "shift homotopy from the worst spectral abscissa's minimiser"
+            return found, {**info, "how": how, "stages": len(history), "history": history}
+        if best2[0] < best[0]:
+            best = best2
+    raise NoStabilizingStart(best[1], best[2], history, tried)
+
+
+def _homotopy(problem: Problem, stage: StageSolver, C: np.ndarray, alpha_C: float, scale: float):
+    """The shift homotopy from C (worst abscissa alpha_C): ``(C_found or None, best, history)``,
+    ``best = (worst abscissa, gain, abscissa per point)`` the lowest seen (C's own included)."""
+    # Invariant: C stabilizes the plants shifted by sigma (abscissa(C) < sigma); each stage lowers sigma.
+    best = (alpha_C, C, spectral_abscissa(problem, C))
     history = []
     sigma = alpha_C + max(0.1 * abs(alpha_C), 1e-3 * scale)
     failures = 0
-    for k in range(MAX_STAGES):
+    for _ in range(MAX_STAGES):
         C_new = stage(problem, C, sigma)
         absc = spectral_abscissa(problem, C_new)
         alpha = float(absc.max())
@@ -181,7 +300,7 @@ def find_start(problem: Problem, stage: StageSolver) -> tuple[np.ndarray, dict]:
         if alpha < best[0]:
             best = (alpha, C_new, absc)
         if alpha < 0:
-            return C_new, {"how": f"shift homotopy from the {name}", "stages": k + 1, "history": history}
+            return C_new, best, history
         if alpha >= sigma:  # the stage failed to keep the shifted plants stable: widen the margin
             failures += 1
             if failures > MAX_FAILED_STAGES:
@@ -192,7 +311,7 @@ def find_start(problem: Problem, stage: StageSolver) -> tuple[np.ndarray, dict]:
         if new_sigma > sigma - 1e-6 * scale:  # no progress: the structure cannot do better
             break
         C, alpha_C, sigma, failures = C_new, alpha, new_sigma, 0
-    raise NoStabilizingStart(best[1], best[2], history)
+    return None, best, history
 
 
 def obtain_start(problem: Problem, start, stage: StageSolver) -> tuple[np.ndarray, dict]:
@@ -220,9 +339,29 @@ def no_start_result(problem: Problem, err: NoStabilizingStart, method: str, timi
         method=method,
         nit=0,
         timings=timings,
-        start={"how": "failed", "history": err.history},
+        start={"how": "failed", "history": err.history, "tried": err.tried},
         **post,
     )
+
+
+def _blocking(problem: Problem, i: int) -> list[tuple[float, str]]:
+    """``(Re, reason)`` of every open-loop mode with Re >= 0 at design point i that no gain on the
+    structure can move (s-plane real part in discrete time); see :func:`blocking_modes`."""
+    A, B, H = problem.A[i], problem.B[i], problem.H[i]
+    n = A.shape[0]
+    fed = problem.mask.any(axis=0)
+    out = []
+    for lam in np.linalg.eigvals(A):
+        re = float(problem.s_plane(lam).real)
+        if re < 0 or (lam.imag < 0):
+            continue
+        M = A - lam * np.eye(n)
+        tol = 1e-9 * max(1.0, float(np.abs(A).max()))
+        if np.linalg.matrix_rank(np.hstack([M, B]), tol=tol) < n:
+            out.append((re, f"the mode {lam:.4g} is uncontrollable from the inputs"))
+        elif np.linalg.matrix_rank(np.vstack([M, H[fed]]), tol=tol) < n:
+            out.append((re, f"the mode {lam:.4g} is not seen by the outputs fed back"))
+    return out
 
 
 def blocking_modes(problem: Problem, i: int) -> list[str]:
@@ -230,39 +369,60 @@ def blocking_modes(problem: Problem, i: int) -> list[str]:
 
     PBH tests: a mode lambda is uncontrollable if rank [A - lambda I, B] < n, and
     invisible to the outputs fed back if rank [A - lambda I; H_fed] < n (a static
-    gain on those outputs then leaves it where it is).
+    gain on those outputs then leaves it where it is). Either is a proof that no
+    gain on the structure stabilizes point i.
     """
-    A, B, H = problem.A[i], problem.B[i], problem.H[i]
-    n = A.shape[0]
-    fed = problem.mask.any(axis=0)
-    out = []
-    for lam in np.linalg.eigvals(A):
-        if problem.s_plane(lam).real < 0 or (lam.imag < 0):
-            continue
-        M = A - lam * np.eye(n)
-        tol = 1e-9 * max(1.0, float(np.abs(A).max()))
-        if np.linalg.matrix_rank(np.hstack([M, B]), tol=tol) < n:
-            out.append(f"the mode {lam:.4g} is uncontrollable from the inputs")
-        elif np.linalg.matrix_rank(np.vstack([M, H[fed]]), tol=tol) < n:
-            out.append(f"the mode {lam:.4g} is not seen by the outputs fed back")
-    return out
+    return [reason for _, reason in _blocking(problem, i)]
+
+
+def _blocked_point(problem: Problem) -> tuple[int, list[str]] | None:
+    """``(i, reasons)`` for the design point whose immovable mode (:func:`blocking_modes`) is the
+    least stable, or None if every mode with Re >= 0 at every point can be moved."""
+    worst = None
+    for i in range(problem.n_points):
+        found = _blocking(problem, i)
+        if found and (worst is None or max(found)[0] > worst[0]):
+            worst = (max(found)[0], i, [reason for _, reason in found])
+    return None if worst is None else (worst[1], worst[2])
+
+
+def _tried(err: NoStabilizingStart) -> str:
+    """What the failed search tried, in words."""
+    t = err.tried
+    names = t.get("candidates", [])
+    parts = [f"{len(names)} candidate gain{'s' if len(names) != 1 else ''} ({'; '.join(names)})"] if names else []
+    if t.get("stages"):
+        parts.append(f"a shift homotopy of {t['stages']} stage{'s' if t['stages'] != 1 else ''}")
+    if t.get("abscissa_starts"):
+        parts.append(
+            f"minimising the worst spectral abscissa from {t['abscissa_starts']} starts "
+            f"({t['abscissa_iterations']} BFGS iterations)"
+        )
+    return ", ".join(parts)
 
 
 def no_start_message(problem: Problem, err: NoStabilizingStart) -> str:
-    i = int(np.argmax(err.abscissa))
+    """The verdict of a failed start search: the best abscissa reached and where, and what was tried.
+
+    Structural advice only when it is proven (a PBH-uncontrollable or unseen mode with
+    Re >= 0, :func:`blocking_modes`); otherwise the message says only that no gain was found.
+    """
     fed = ", ".join(f"{problem.output_names[j]}" for j in range(problem.n_outputs) if problem.mask[:, j].any())
-    blocked = blocking_modes(problem, i)
+    blocked = err.blocked if err.blocked is not None else _blocked_point(problem)
     if blocked:
+        i, reasons = blocked
         return (
             f"no gain with feedback on {fed} can stabilize design point {i} ({problem.points.label(i)}): "
-            f"{'; '.join(blocked)} ({'|z| >= 1' if problem.discrete else 'real part >= 0'}; "
+            f"{'; '.join(reasons)} ({'|z| >= 1' if problem.discrete else 'real part >= 0'}; "
             f"best spectral abscissa {err.abscissa[i]:+.4g}); "
             f"add measured states that see it, change the inputs, or leave that point out of the envelope"
         )
+    i = int(np.argmax(err.abscissa))
+    tried = _tried(err)
     return (
         f"no gain with feedback on {fed} was found that stabilizes the {problem.n_points} design points "
-        f"(best spectral abscissa {err.abscissa[i]:+.4g} at design point {i}, {problem.points.label(i)}); "
-        f"add measured states or shrink the envelope"
+        f"(best spectral abscissa {err.abscissa[i]:+.4g} at design point {i}, {problem.points.label(i)})"
+        f"{'; tried: ' + tried if tried else ''}"
     )
 
 

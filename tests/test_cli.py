@@ -116,7 +116,7 @@ def test_no_stabilizing_gain_exits_3(capsys):
     obj = json.loads(capsys.readouterr().out)
     assert code == EXIT_NOT_STABILIZING
     assert obj["success"] is False and obj["status"] == "not_stabilizing"
-    assert "add measured states or shrink the envelope" in obj["message"]
+    assert "was found that stabilizes the 25 design points" in obj["message"]
 
 
 def test_design_json_carries_the_postcheck(capsys):

@@ -225,23 +225,27 @@ def test_unstabilizable_structure_is_diagnosed(method):
     assert np.isinf(res.fun)
     assert "no gain with feedback on r was found that stabilizes the 4 design points" in res.message
     assert "290 kt, 36,000 ft" in res.message
-    assert "add measured states or shrink the envelope" in res.message
+    assert "tried: " in res.message and "minimising the worst spectral abscissa from" in res.message
+    assert "add measured states" not in res.message  # r is seen and controllable: no proven advice
     assert res.spectral_abscissa.max() == pytest.approx(0.076, abs=0.01)
     assert np.all(res.gain[~res.problem.mask] == 0.0)
 
 
 def test_failed_start_search_reports_the_best_gain_seen():
-    # A stage solver that always makes things worse: the search must give up and carry
-    # the best gain it saw (a candidate), not the last one.
-    p = rpv_problem(points=4, feedback="p")  # no candidate on p alone stabilizes the 4 points
+    # A stage solver that always makes things worse: the homotopy must give up, and the search
+    # carry the best gain it saw (the abscissa minimiser's, better than every candidate), not the last one.
+    p = rpv_problem(points=4, feedback="r")  # no gain on r alone stabilizes the 4 points
     best_candidate = min(spectral_abscissa(p, C).max() for _, C in candidates(p))
     assert best_candidate > 0
-    worse = np.array([[0.0, -1.0, 0.0, 0.0, 0.0]])  # destabilizing roll-rate feedback
+    worse = np.array([[0.0, 0.0, -5.0, 0.0, 0.0]])  # destabilizing yaw-rate feedback
     assert spectral_abscissa(p, worse).max() > best_candidate
     with pytest.raises(NoStabilizingStart) as info:
         find_start(p, lambda prob, C, sigma: worse)
-    assert info.value.abscissa.max() == pytest.approx(best_candidate, abs=1e-12)
-    assert len(info.value.history) == 1 + MAX_FAILED_STAGES  # retried with wider margins, then stopped
+    err = info.value
+    assert err.abscissa.max() < best_candidate
+    assert_allclose(spectral_abscissa(p, err.gain), err.abscissa, rtol=1e-12)
+    assert len(err.history) == 1 + MAX_FAILED_STAGES  # retried with wider margins, then stopped
+    assert err.tried["stages"] == 1 + MAX_FAILED_STAGES and err.tried["abscissa_starts"] > 1
 
 
 def test_ipopt_time_limit_is_a_result_with_its_own_status():

@@ -26,7 +26,7 @@ def test_v_p_is_designed_from_the_automatic_start():
     assert res.fun == pytest.approx(19353.72, rel=1e-6)  # paper: 19,344
 
 
-@pytest.mark.parametrize("state", ["r", "phi", "delta_a"])
+@pytest.mark.parametrize("state", ["r", "delta_a"])  # phi alone stabilizes (tests/test_start.py)
 def test_single_state_structures_get_the_no_stabilizing_gain_verdict(state, capsys):
     code = main(["design", "rpv_lateral", "--feedback", state, "--grid", "21", "--json"])
     obj = json.loads(capsys.readouterr().out)
@@ -40,7 +40,7 @@ def test_single_state_structures_get_the_no_stabilizing_gain_verdict(state, caps
         assert "the mode 0.08898+2.001j is not seen by the outputs fed back" in obj["message"]
     else:
         assert f"no gain with feedback on {state} was found that stabilizes the 25 design points" in obj["message"]
-        assert "add measured states or shrink the envelope" in obj["message"]
+        assert "add measured states" not in obj["message"]  # no advice without a proof
 
 
 def test_damping_constraint_with_refinement(capsys):
