@@ -94,7 +94,10 @@ class _Abscissa:
             Acl = self.problem.closed_loop(C)
             if not np.isfinite(Acl).all():
                 return np.full(self.problem.n_points, np.inf)
-            return self.problem.loop_eigvals(Acl).real.max(axis=1)
+            try:
+                return self.problem.loop_eigvals(Acl).real.max(axis=1)
+            except np.linalg.LinAlgError:  # no convergence (a huge trial gain): no descent there
+                return np.full(self.problem.n_points, np.inf)
 
     def __call__(self, x: np.ndarray, with_gradient: bool = True):
         """``(f, g)``: f the worst abscissa, g its gradient in x (None if not asked or f is not finite)."""
@@ -107,13 +110,16 @@ class _Abscissa:
         if not with_gradient or not np.isfinite(f):
             return f, None
         Acl = p.A[i] - p.B[i] @ C @ p.H[i]
-        lam, V = np.linalg.eig(Acl)
-        s = p.s_plane(lam)
-        k = int(np.argmax(np.where(np.isfinite(s.real), s.real, -np.inf)))
-        v = V[:, k]
-        try:  # w' = the k-th row of V^-1: the left eigenvector u^H, normalised so that u^H v = 1
+        try:
+            lam, V = np.linalg.eig(Acl)
+            s = p.s_plane(lam)
+            k = int(np.argmax(np.where(np.isfinite(s.real), s.real, -np.inf)))
+            v = V[:, k]
+            # w' = the k-th row of V^-1: the left eigenvector u^H, normalised so that u^H v = 1
             w = np.linalg.solve(V.T, np.eye(V.shape[0])[k])
-        except np.linalg.LinAlgError:  # a defective eigenvalue: no derivative
+        except np.linalg.LinAlgError:  # a defective eigenvalue (V singular): no derivative
+            return f, None
+        if not np.isfinite(w).all():
             return f, None
         G = -np.outer(p.B[i].T @ w, p.H[i] @ v)  # d lambda / dC = -(B' conj(u)) (H v)' / (u^H v)
         if p.discrete:  # d Re ln(z) / dt

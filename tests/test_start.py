@@ -183,6 +183,7 @@ def test_a_proven_obstruction_gets_the_advice_and_skips_the_search():
     assert "add measured states that see it" in res.message
 
 
+@pytest.mark.filterwarnings("ignore:Input \"a\" has an eigenvalue pair:RuntimeWarning")  # marginal stages
 def test_a_structure_that_cannot_stabilize_without_a_pbh_proof_gets_the_neutral_verdict():
     # outputs x1, x2, v2: the closed loop's trace stays 0 whatever the gain (no v1 feedback), so
     # no gain stabilizes, yet every mode is controllable and seen: no PBH proof, no advice
