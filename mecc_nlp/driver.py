@@ -230,7 +230,7 @@ def design(
             err.gain,
             Termination("not_stabilizing", no_start_message(problem, err), 0),
             method=m.name,
-            start={"how": "failed", "history": err.history},
+            start={"how": "failed", "history": err.history, "tried": err.tried},
             timings={"start": time.perf_counter() - t0},
             spec=spec,
         )
