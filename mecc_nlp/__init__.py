@@ -18,8 +18,9 @@ from mecc_nlp.errors import (
     StartError,
 )
 from mecc_nlp.methods.base import Method, Outcome, StartPoint, register, unregister
+from mecc_nlp.model.plant import Affine, Plant, nearest_psd
 from mecc_nlp.model.points import Envelope, PointSet, uniform_grid
-from mecc_nlp.model.problem import Affine, Plant, Problem, nearest_psd
+from mecc_nlp.model.problem import Problem
 from mecc_nlp.result import Result, Termination, Verdict
 from mecc_nlp.spec import Checks, Constraints, DesignSpec, Objective
 

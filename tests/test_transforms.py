@@ -27,7 +27,7 @@ from mecc_nlp.forms.discrete import Sampling, batched_expm, discretize
 from mecc_nlp.forms.h2 import H2Form, h2_norm_squared, h2_problem
 from mecc_nlp.forms.transform import Chain
 from mecc_nlp.lq.cost import evaluate
-from mecc_nlp.model.problem import PLANT_LABELS, Stacked, by_model
+from mecc_nlp.model.plant import PLANT_LABELS, Stacked, by_model
 
 from .helpers import rpv_design, rpv_problem
 

@@ -45,7 +45,8 @@ from scipy.linalg import block_diag
 from mecc_nlp.errors import DimensionError, ProblemError
 from mecc_nlp.forms.transform import Transform
 from mecc_nlp.lq.cost import spectral_abscissa
-from mecc_nlp.model.problem import Plant, PlantModel, Problem
+from mecc_nlp.model.plant import Plant, PlantModel
+from mecc_nlp.model.problem import Problem
 
 
 @dataclass(frozen=True)

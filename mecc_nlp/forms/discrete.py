@@ -26,7 +26,8 @@ import numpy as np
 
 from mecc_nlp.errors import ProblemError
 from mecc_nlp.forms.transform import Transform
-from mecc_nlp.model.problem import Plant, PlantModel, Problem
+from mecc_nlp.model.plant import Plant, PlantModel
+from mecc_nlp.model.problem import Problem
 
 # Higham (2005), "The scaling and squaring method for the matrix exponential revisited":
 # the [13/13] Pade coefficients and the 1-norm up to which that approximant is accurate

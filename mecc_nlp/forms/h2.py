@@ -34,8 +34,9 @@ from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from mecc_nlp.errors import DimensionError, ProblemError
 from mecc_nlp.forms.transform import Transform
+from mecc_nlp.model.plant import Plant, by_model
 from mecc_nlp.model.points import PointSet
-from mecc_nlp.model.problem import Plant, Problem, by_model
+from mecc_nlp.model.problem import Problem
 
 
 def _mat(name: str, M: Any) -> np.ndarray:

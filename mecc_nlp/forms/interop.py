@@ -27,8 +27,9 @@ from typing import Any
 import numpy as np
 
 from mecc_nlp.errors import DimensionError, ProblemError
+from mecc_nlp.model.plant import Plant, by_model
 from mecc_nlp.model.points import PointSet
-from mecc_nlp.model.problem import Plant, Problem, by_model
+from mecc_nlp.model.problem import Problem
 
 
 def _control():

@@ -53,9 +53,10 @@ MAX_LINE_STEPS = 30
 #: A run stops when f fell by less than STALL_TOL * rate over the last STALL_ITERS iterations.
 STALL_ITERS, STALL_TOL = 10, 1e-5
 #: No new start once the evaluations of f spent exceed EVALUATION_WORK / (N n^3) (each costs N
-#: eigendecompositions of n x n matrices), but at least MIN_EVALUATIONS: bounds a failed search
-#: (5,000 evaluations at the RPV's N = 25, n = 5).
-EVALUATION_WORK = 5000 * 25 * 5**3
+#: eigendecompositions of n x n matrices), kept between MIN_EVALUATIONS and MAX_EVALUATIONS:
+#: bounds a failed search (MAX_EVALUATIONS at the RPV's N = 25, n = 5 and anything smaller).
+MAX_EVALUATIONS = 5000
+EVALUATION_WORK = MAX_EVALUATIONS * 25 * 5**3
 MIN_EVALUATIONS = 500
 
 
@@ -255,7 +256,7 @@ def minimise_abscissa(
     for f0, name, x0 in sorted(((fun(fun.x_of(C), with_gradient=False)[0], name, fun.x_of(C)) for name, C in starts),
                                key=lambda t: t[0]):  # fmt: skip
         # one start per value of f: gains of equal abscissa (the zero gain and a tiny collocated
-        # one, both held by a mode the gain cannot move) lead to the same basin
+        # gain, where the same barely moved mode is the worst) tend to lead to the same basin
         if len(given) < MAX_GIVEN and not any(abs(f0 - g[0]) <= 1e-9 * rate for g in given):
             given.append((f0, name, x0))
 
@@ -272,7 +273,7 @@ def minimise_abscissa(
             x = sign * size * gscale
             yield fun(x, with_gradient=False)[0], f"random start {r + 1} (seed {SEED})", x
 
-    budget = max(MIN_EVALUATIONS, EVALUATION_WORK // (problem.n_points * problem.n_states**3))
+    budget = min(MAX_EVALUATIONS, max(MIN_EVALUATIONS, EVALUATION_WORK // (problem.n_points * problem.n_states**3)))
     best = None
     runs, iterations = [], 0
     for f0, name, x0 in queue():

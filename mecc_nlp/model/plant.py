@@ -1,0 +1,478 @@
+"""Plant families: ``x' = A(w) x + B(w) u, y = H(w) x`` at any number of parameter vectors.
+
+A matrix of the family is a constant, an :class:`Affine` matrix (the paper's
+form), a per-model table (:class:`ByModel`), any batched :class:`Stacked` spec,
+or a callable ``w -> matrix``; a :class:`PlantModel` gives all three matrices
+together (a sampled plant, a compensator-augmented one, a python-control model).
+:class:`Plant` evaluates them at a stack of parameter vectors, checks their
+shapes with messages that name the matrix and the point, and may carry the
+signal names, units and sample time of the model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from mecc_nlp.errors import DimensionError, ProblemError
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+def _shape(a: np.ndarray) -> str:
+    return "x".join(str(s) for s in a.shape) if a.ndim else "a scalar"
+
+
+def _matrix(name: str, value: Any, where: str = "") -> np.ndarray:
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"{name}{where} must be a real matrix; got {type(value).__name__} ({exc})") from None
+    if a.ndim == 0:
+        a = a.reshape(1, 1)
+    if a.ndim != 2:
+        raise DimensionError(f"{name}{where} must be a 2-D matrix; got an array of shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
+        raise ProblemError(
+            f"{name}{where} has a non-finite entry {a[bad]} at {bad}; every entry must be a finite number"
+        )
+    return a
+
+
+class Stacked:
+    """A matrix spec evaluated at all the points at once: the batched protocol.
+
+    A subclass implements :meth:`stack`, ``W`` (N x k) to an N x rows x cols
+    array; calling the spec at one point evaluates a stack of one. The plant
+    transforms (:mod:`mecc_nlp.forms.discrete`, :mod:`mecc_nlp.forms.compensator`) and the
+    per-model matrices (:func:`by_model`) are stacked this way, so that no
+    Python function runs once per point of a dense grid.
+
+    Attributes
+    ----------
+    thread_safe : bool
+        Whether :meth:`stack` may run on worker threads (numpy only): the
+        dense-grid post-check then evaluates batches of the grid in parallel.
+        Default False, since a user's code need not be thread-safe.
+    expensive : bool
+        Whether one evaluation costs more than forming the closed loops from
+        stored stacks (a matrix exponential, a user's function): the post-check
+        then keeps the stacks of a grid for the next gain checked on it.
+        Default True.
+    """
+
+    thread_safe: bool = False
+    expensive: bool = True
+
+    def stack(self, W: np.ndarray) -> np.ndarray:
+        """The matrix at every row of ``W`` (N x k): an N x rows x cols array."""
+        raise NotImplementedError
+
+    def __call__(self, w: Any) -> np.ndarray:
+        return self.stack(np.atleast_2d(np.asarray(w, dtype=float)))[0]
+
+
+class Affine(Stacked):
+    """A matrix affine in the parameters: ``M(w) = M0 + sum_k w_k M_k``.
+
+    Parameters
+    ----------
+    M0 : array_like
+        The value at ``w = 0``.
+    *Mk : array_like
+        One sensitivity matrix per parameter, each of the shape of ``M0``.
+    """
+
+    thread_safe = True
+    expensive = False
+
+    def __init__(self, M0: Any, *Mk: Any):
+        self.M0 = _readonly(_matrix("M0", M0))
+        mats = []
+        for k, M in enumerate(Mk, start=1):
+            M = _matrix(f"M{k}", M)
+            if M.shape != self.M0.shape:
+                raise DimensionError(f"sensitivity M{k} must be {_shape(self.M0)} like M0; got {_shape(M)}")
+            mats.append(M)
+        self.Mk = _readonly(np.stack(mats) if mats else np.zeros((0,) + self.M0.shape))
+
+    @property
+    def n_params(self) -> int:
+        return self.Mk.shape[0]
+
+    def __call__(self, w: Any) -> np.ndarray:
+        w = np.asarray(w, dtype=float).reshape(-1)
+        return self.M0 + np.tensordot(w, self.Mk, axes=1)
+
+    def stack(self, W: np.ndarray) -> np.ndarray:
+        """Evaluate at every row of ``W`` (N x k) at once: an N x rows x cols array."""
+        return self.M0[None] + np.tensordot(W, self.Mk, axes=(1, 0))
+
+    def __repr__(self) -> str:
+        return f"Affine({_shape(self.M0)}, {self.n_params} parameter(s))"
+
+
+class ByModel(Stacked):
+    """One matrix per model, ``matrices[i]`` at ``w = (i,)``: a spec of a multi-model problem
+    (its points numbered 0..K-1), stacked by indexing.
+
+    Parameters
+    ----------
+    matrices : sequence of array_like
+        The matrix of each model.
+    name : str, optional
+        The matrix's name in error messages (``"A"``, ``"B"``, ``"H"``).
+    """
+
+    thread_safe = True
+    expensive = False
+
+    def __init__(self, matrices: Sequence[Any], name: str = "M"):
+        self.matrices = list(matrices)
+        self.name = name
+        # anything irregular (not numbers, a scalar, a shape changing between models, a non-finite
+        # entry) goes the per-point way of _stack_spec, whose messages name the matrix and the point
+        try:
+            arrays = [np.asarray(M, dtype=float) for M in self.matrices]
+        except (TypeError, ValueError):
+            arrays = []
+        uniform = bool(arrays) and all(a.ndim == 2 and a.shape == arrays[0].shape for a in arrays)
+        self._stacked = np.stack(arrays) if uniform and all(np.isfinite(a).all() for a in arrays) else None
+
+    def __call__(self, w: Any) -> Any:
+        return self.matrices[int(round(float(np.asarray(w, dtype=float).reshape(-1)[0])))]
+
+    def stack(self, W: np.ndarray) -> np.ndarray:
+        W = np.atleast_2d(np.asarray(W, dtype=float))
+        K = len(self.matrices)
+        index = np.rint(W[:, 0]).astype(int) if W.shape[1] else np.zeros(W.shape[0], dtype=int)
+        if self._stacked is None or index.size and not (-K <= index.min() and index.max() < K):
+            return _stack_spec(self.name, self.__call__, W)  # the bound method: point by point
+        return self._stacked[index]
+
+    def __repr__(self) -> str:
+        return f"ByModel({len(self.matrices)} model(s))"
+
+
+MatrixSpec = np.ndarray | Sequence | Affine | Stacked | Callable[[np.ndarray], Any]
+
+
+def _stack_spec(name: str, spec: MatrixSpec, W: np.ndarray) -> np.ndarray:
+    """Evaluate a constant, affine, stacked or callable matrix at every design point."""
+    N, k = W.shape
+    if isinstance(spec, Affine):
+        if spec.n_params not in (0, k):
+            raise DimensionError(
+                f"{name} is affine in {spec.n_params} parameter(s) but the design points have {k}; "
+                f"give one sensitivity matrix per parameter"
+            )
+        if spec.n_params == 0:
+            return np.broadcast_to(spec.M0, (N,) + spec.M0.shape).copy()
+        return spec.stack(W)
+    if isinstance(spec, Stacked):
+        try:
+            M = np.asarray(spec.stack(W), dtype=float)
+        except (DimensionError, ProblemError):
+            raise
+        except Exception as exc:  # the user's stack failed: say which matrix
+            raise ProblemError(f"{name}.stack(W) raised {type(exc).__name__}: {exc}") from exc
+        if M.ndim != 3 or M.shape[0] != N:
+            raise DimensionError(
+                f"{name}.stack(W) must return an array of shape ({N}, rows, cols); got shape {M.shape}"
+            )
+        return M
+    if callable(spec):
+        out = []
+        for i in range(N):
+            try:
+                value = spec(W[i].copy())
+            except Exception as exc:  # the user's function failed: say where
+                raise ProblemError(
+                    f"{name}(w) raised {type(exc).__name__} at point {i} (w = {W[i].tolist()}): {exc}"
+                ) from exc
+            M = _matrix(name, value, f" at point {i}")
+            if out and M.shape != out[0].shape:
+                raise DimensionError(f"{name} at point {i} must be {_shape(out[0])} like at point 0; got {_shape(M)}")
+            out.append(M)
+        return np.stack(out)
+    M = _matrix(name, spec)
+    return np.broadcast_to(M, (N,) + M.shape).copy()
+
+
+class PlantModel:
+    """A plant family evaluated jointly and batched: A, B and H from one :meth:`stack` call.
+
+    The form of the plant transforms (the sampled plant of
+    :mod:`mecc_nlp.forms.discrete`, the plant augmented with a compensator of
+    :mod:`mecc_nlp.forms.compensator`) and of :meth:`Plant.from_function`; a
+    :class:`Plant` holds one through :meth:`Plant.from_model`. The attributes
+    ``thread_safe`` and ``expensive`` mean what they mean for :class:`Stacked`.
+    """
+
+    thread_safe: bool = False
+    expensive: bool = True
+
+    def stack(self, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """A, B, H at every row of ``W`` (N x k): N x n x n, N x n x m and N x m' x n (or None: H = I)."""
+        raise NotImplementedError
+
+    def closed_loops(self, W: np.ndarray, C: np.ndarray) -> np.ndarray:
+        """``A - B C H`` at every row of ``W``; a model may form it without the full stacks."""
+        A, B, H = Plant._checked(*self.stack(W), W.shape[0])
+        return A - B @ C @ H
+
+    def sampled(self, dt: float) -> PlantModel | None:
+        """This model sampled with a zero-order hold when it knows a better form than the hold of
+        its stacks (the compensator's augmentation: its plant sampled, the compensator digital);
+        None: sample the stacks (:func:`mecc_nlp.forms.discrete.sampled_plant`)."""
+        return None
+
+
+class _Joint(PlantModel):
+    """A function ``w -> (A, B[, H])`` behind :meth:`Plant.from_function`, evaluated once per point."""
+
+    def __init__(self, function: Callable[[np.ndarray], Any]):
+        self.function = function
+
+    def stack(self, W: np.ndarray) -> list[np.ndarray]:
+        parts: list[list[np.ndarray]] = [[], [], []]
+        for i in range(W.shape[0]):
+            try:
+                value = self.function(W[i].copy())
+            except Exception as exc:  # the user's function failed: say where
+                raise ProblemError(
+                    f"the plant function raised {type(exc).__name__} at point {i} (w = {W[i].tolist()}): {exc}"
+                ) from exc
+            if not isinstance(value, tuple | list) or len(value) not in (2, 3):
+                raise ProblemError(
+                    f"the plant function must return (A, B) or (A, B, H); at point {i} it returned "
+                    f"{type(value).__name__}"
+                )
+            for k, name in enumerate("ABH"[: len(value)]):
+                M = _matrix(name, value[k], f" at point {i}")
+                if parts[k] and M.shape != parts[k][0].shape:
+                    raise DimensionError(
+                        f"{name} at point {i} must be {_shape(parts[k][0])} like at point 0; got {_shape(M)}"
+                    )
+                parts[k].append(M)
+        if parts[2] and len(parts[2]) != W.shape[0]:
+            raise ProblemError("the plant function returned H at some points but not at others")
+        return [np.stack(p) if p else None for p in parts]
+
+
+class _Part(Stacked):
+    """One matrix of a :class:`PlantModel` (stacked on its own, or jointly by :meth:`Plant.stack`)."""
+
+    def __init__(self, joint: PlantModel, k: int):
+        self.joint, self.k = joint, k
+
+    @property
+    def thread_safe(self) -> bool:
+        return self.joint.thread_safe
+
+    @property
+    def expensive(self) -> bool:
+        return self.joint.expensive
+
+    def stack(self, W: np.ndarray) -> np.ndarray:
+        A, B, H = self.joint.stack(np.atleast_2d(np.asarray(W, dtype=float)))
+        M = (A, B, H)[self.k]
+        return np.broadcast_to(np.eye(A.shape[1]), A.shape).copy() if M is None else M
+
+
+#: The fields a :class:`Plant` and a :class:`Problem` share: the plant model's names, units and
+#: sample time, which the problem takes from its plant unless given its own.
+PLANT_LABELS = ("state_names", "input_names", "output_names", "state_units", "input_units", "output_units", "dt")
+
+
+def _constant(M: Any) -> bool:
+    """Whether a matrix spec does not depend on the parameters (None is H's identity)."""
+    if M is None or isinstance(M, np.ndarray):
+        return True
+    return isinstance(M, Affine) and M.n_params == 0
+
+
+def _value(M: Any) -> np.ndarray:
+    return M.M0 if isinstance(M, Affine) else np.asarray(M, dtype=float)
+
+
+@dataclass(frozen=True)
+class Plant:
+    """A plant family ``x' = A(w)x + B(w)u, y = H(w)x``.
+
+    Each of ``A``, ``B``, ``H`` is a constant matrix, an :class:`Affine`
+    matrix, a :class:`Stacked` spec or a callable ``w -> matrix``. ``H``
+    defaults to the identity (full state feedback). A plant evaluated jointly
+    is a :class:`PlantModel` (:meth:`from_model`, :meth:`from_function`).
+
+    The names, units and sample time are the plant model's, all optional: a
+    :class:`Problem` takes them from its plant unless given its own
+    (``state_names``, ..., ``dt``), and the plant transforms carry them (the
+    compensator adds its states ``xc1, ...``, sampling sets ``dt``).
+    """
+
+    A: MatrixSpec
+    B: MatrixSpec
+    H: MatrixSpec | None = None
+    state_names: Sequence[str] | None = None
+    input_names: Sequence[str] | None = None
+    output_names: Sequence[str] | None = None
+    state_units: Sequence[str] | None = None
+    input_units: Sequence[str] | None = None
+    output_units: Sequence[str] | None = None
+    dt: float | None = None
+
+    @classmethod
+    def affine(cls, A0, A_k=(), B0=None, B_k=(), H0=None, H_k=()) -> Plant:
+        """The paper's form: ``A(w) = A0 + sum_k w_k A_k`` and likewise B and H."""
+        if B0 is None:
+            raise ProblemError("Plant.affine needs B0, the input matrix at w = 0")
+        return cls(Affine(A0, *A_k), Affine(B0, *B_k), None if H0 is None else Affine(H0, *H_k))
+
+    @classmethod
+    def from_function(cls, function: Callable[[np.ndarray], Any]) -> Plant:
+        """A plant from one function ``w -> (A, B)`` or ``w -> (A, B, H)``, called once per point.
+
+        For models that produce all matrices together (a linearisation, a
+        python-control model, a table lookup).
+        """
+        if not callable(function):
+            raise ProblemError(f"Plant.from_function needs a callable w -> (A, B[, H]); got {type(function).__name__}")
+        return cls.from_model(_Joint(function))
+
+    @classmethod
+    def from_model(cls, model: PlantModel, **labels: Any) -> Plant:
+        """A plant evaluated jointly by a :class:`PlantModel` (one ``stack`` call gives A, B and H).
+
+        Parameters
+        ----------
+        model : PlantModel
+        **labels
+            Names, units and ``dt`` (the fields of :data:`PLANT_LABELS`).
+        """
+        return cls(_Part(model, 0), _Part(model, 1), _Part(model, 2), **labels)
+
+    @property
+    def model(self) -> PlantModel | None:
+        """The :class:`PlantModel` behind A, B and H, if the plant is evaluated jointly."""
+        return self.A.joint if isinstance(self.A, _Part) else None
+
+    @property
+    def labels(self) -> dict:
+        """The names, units and sample time (:data:`PLANT_LABELS`) as keyword arguments."""
+        return {k: getattr(self, k) for k in PLANT_LABELS}
+
+    def relabel(self, **labels: Any) -> Plant:
+        """The same plant with other names, units or sample time."""
+        return replace(self, **labels)
+
+    @property
+    def thread_safe(self) -> bool:
+        """Whether evaluating the plant is numpy only (safe on the post-check's worker threads)."""
+        if self.model is not None:
+            return bool(self.model.thread_safe)
+        return all(M is None or not callable(M) or (isinstance(M, Stacked) and M.thread_safe)
+                   for M in (self.A, self.B, self.H))  # fmt: skip
+
+    @property
+    def expensive(self) -> bool:
+        """Whether evaluating the plant costs more than forming closed loops from stored stacks."""
+        if self.model is not None:
+            return bool(self.model.expensive)
+        return any(callable(M) and not (isinstance(M, Stacked) and not M.expensive) for M in (self.A, self.B, self.H))
+
+    def constant_input_output(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """B and H as matrices when neither depends on the parameters (H None: the identity), else None."""
+        if self.model is not None or not (_constant(self.B) and _constant(self.H)):
+            return None
+        B = _value(self.B)
+        if B.ndim != 2:
+            return None
+        return B, (np.eye(B.shape[0]) if self.H is None else _value(self.H))
+
+    def stack(self, W: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A, B, H at every row of ``W``: arrays N x n x n, N x n x m, N x m' x n.
+
+        Shapes are checked with messages that name the matrix and the point.
+        """
+        W = np.atleast_2d(np.asarray(W, dtype=float))
+        if self.model is not None:
+            A, B, H = self.model.stack(W)
+            return self._checked(A, B, H, W.shape[0])
+        A = _stack_spec("A", self.A, W)
+        B = _stack_spec("B", self.B, W)
+        H = None if self.H is None else _stack_spec("H", self.H, W)
+        return self._checked(A, B, H, W.shape[0])
+
+    @staticmethod
+    def _checked(A: np.ndarray, B: np.ndarray, H: np.ndarray | None, N: int):
+        _, n, n2 = A.shape
+        if n != n2:
+            raise DimensionError(f"A at point 0 must be square (n x n); got {n}x{n2}")
+        if B.shape[1] != n:
+            raise DimensionError(f"B at point 0 must be {n}x{B.shape[2]} (n x m); got {B.shape[1]}x{B.shape[2]}")
+        if H is None:
+            H = np.broadcast_to(np.eye(n), (N, n, n)).copy()
+        elif H.shape[2] != n:
+            raise DimensionError(f"H at point 0 must be {H.shape[1]}x{n} (m' x n); got {H.shape[1]}x{H.shape[2]}")
+        return A, B, H
+
+    def closed_loops(self, W: Any, C: Any) -> np.ndarray:
+        """``A(w) - B(w) C H(w)`` at every row of ``W`` (N x n x n), without stacking what is constant.
+
+        When B and H do not depend on the parameters, ``B C H`` is formed once
+        and an affine A is evaluated by one tensor product: the dense-grid
+        post-check of a million points relies on this. A plant model forms its
+        closed loops itself (:meth:`PlantModel.closed_loops`).
+        """
+        W = np.atleast_2d(np.asarray(W, dtype=float))
+        C = np.asarray(C, dtype=float)
+        if self.model is not None:
+            return self.model.closed_loops(W, C)
+        BH = self.constant_input_output()
+        if BH is not None and (isinstance(self.A, Affine) or _constant(self.A)):
+            A0 = _value(self.A)
+            B, H = BH
+            if A0.ndim != 2 or B.shape[0] != A0.shape[0] or H.ndim != 2 or H.shape[1] != A0.shape[0]:
+                A, B_, H_ = self.stack(W)  # let the general path give the shape error
+                return A - B_ @ C @ H_
+            base = A0 - B @ C @ H
+            if isinstance(self.A, Affine) and self.A.n_params:
+                if self.A.n_params != W.shape[1]:
+                    self.stack(W)  # raises the parameter-count error
+                out = np.tensordot(W, self.A.Mk, axes=(1, 0))
+                out += base
+                return out
+            return np.broadcast_to(base, (W.shape[0],) + base.shape).copy()
+        A, B, H = self.stack(W)
+        return A - B @ C @ H
+
+    def at(self, w: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A, B, H at a single parameter vector ``w``."""
+        A, B, H = self.stack(np.atleast_2d(np.asarray(w, dtype=float)))
+        return A[0], B[0], H[0]
+
+
+def nearest_psd(M: np.ndarray) -> np.ndarray:
+    """Nearest symmetric positive semidefinite matrix in the Frobenius norm (Higham 1988).
+
+    The symmetric part with its negative eigenvalues set to zero.
+    """
+    M = 0.5 * (np.asarray(M, dtype=float) + np.asarray(M, dtype=float).T)
+    lam, V = np.linalg.eigh(M)
+    out = (V * np.clip(lam, 0.0, None)) @ V.T
+    return 0.5 * (out + out.T)
+
+
+def by_model(matrices: Sequence[Any], name: str = "M") -> ByModel:
+    """A matrix spec for one model per design point: ``matrices[i]`` at ``w = (i,)`` (the points
+    of a multi-model problem are numbered 0..K-1); batched (:class:`ByModel`)."""
+    return ByModel(matrices, name)
