@@ -162,8 +162,11 @@ def test_the_order_5_compensator_on_p_and_r_is_not_the_order_1_saddle():
     # before: SUCCESS [optimal], J = 11,303.2, all five states identical (19 negative eigenvalues)
     res = design_compensator(rpv_problem(25, "p,r"), 5, options={"grid": 11})
     assert not (res.status == "optimal" and res.fun == pytest.approx(ORDER1_P_R[25], rel=1e-6))
-    # measured: iteration_limit (BFGS, 42 free gains, 3 solves) at 11,188.08, below order 4's optimum
+    # measured: optimal at 11,188.082 (BFGS on the 42 free gains, finished by Newton), below order 4's
+    # optimum, and verified to second order (the realisation's n_c^2 zero eigenvalues only)
     assert res.fun <= ORDER4_P_R_25 + 1.0
+    assert res.success and res.status == "optimal", res.message
+    assert res.checks["second_order"]["ok"]
     comp = compensator_of(res.problem, res.gain)
     assert np.ptp(np.linalg.eigvals(comp.Ac).real) > 0.1  # the states are told apart
 

@@ -385,9 +385,14 @@ class ReducedMethod(Method):
         cost.nfev = 0  # count the full solve's evaluations only
         t1 = time.perf_counter()
         cost, out = _minimise(problem, C0, 0.0, mode, loose=False, opts=opts, cost=cost)
+        message = f"reduced space, {'Newton' if mode == 'exact' else 'quasi-Newton'}: {out['message']}"
+        if mode == "bfgs" and out["status"] != "optimal" and settings.hessian == "auto":
+            polish = _newton_polish(cost, out, settings)
+            if polish is not None:
+                out, message = polish, f"{message}; then Newton from its last point: {polish['message']}"
+                stats["polish_iterations"] = polish["nit"] - polish["bfgs_nit"]
         t2 = time.perf_counter()
         C = cost.gain(out["x"])
-        message = f"reduced space, {'Newton' if mode == 'exact' else 'quasi-Newton'}: {out['message']}"
         if out["status"] != "optimal":
             message += boundary_note(problem, C)
         stats["nfev"] = out["nfev"]
@@ -400,6 +405,24 @@ class ReducedMethod(Method):
             timings={"coarse": t1 - t0, "solve": t2 - t1},
             start_record=record,
         )
+
+
+#: Under ``hessian="auto"``, a BFGS solve that ends unconverged is finished by exact Newton from
+#: its last point when there are at most this many free gains (the exact Hessian's 2 + 2p solves
+#: per point are then still affordable for the few iterations left near the optimum).
+POLISH_MAX_FREE = 120
+POLISH_MAX_ITER = 30
+
+
+def _newton_polish(cost: ReducedCost, out: dict, settings: ReducedSettings) -> dict | None:
+    """Newton from an unconverged BFGS point (a compensator's many flat directions slow BFGS down);
+    its record with the iterations of both, or None when not applicable or not better."""
+    if cost.n_free > POLISH_MAX_FREE or not np.isfinite(cost(out["x"])):
+        return None
+    more = newton(cost, out["x"], tol=settings.tol, max_iter=POLISH_MAX_ITER)
+    if not (more["status"] == "optimal" or more["J"] < out["J"]):
+        return None
+    return {**more, "nit": out["nit"] + more["nit"], "bfgs_nit": out["nit"]}
 
 
 def boundary_note(problem: Problem, C: np.ndarray) -> str:
