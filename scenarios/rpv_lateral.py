@@ -157,7 +157,9 @@ def omega(airspeed_kt, altitude_ft, atmosphere: str = "exponential") -> np.ndarr
 
 def plant() -> Plant:
     """The plant family of eqs. (16)-(20); H is the identity (states are measured, the mask selects)."""
-    return Plant.affine(A0, (A1, A2), B)
+    return Plant.affine(A0, (A1, A2), B).relabel(
+        state_names=STATES, input_names=INPUTS, state_units=STATE_UNITS, input_units=INPUT_UNITS
+    )
 
 
 def parse_feedback(feedback: str | Sequence[str] | None) -> np.ndarray:
@@ -303,11 +305,7 @@ def problem(
             R,
             X0,
             pts,
-            mask=mask,
-            state_names=STATES,
-            input_names=INPUTS,
-            state_units=STATE_UNITS,
-            input_units=INPUT_UNITS,
+            mask=mask,  # the names and units come with the plant
             q_repair=Q_CHOICES[q],
             name=NAME,
             info={
