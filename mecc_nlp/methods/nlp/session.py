@@ -69,6 +69,22 @@ class Solve:
         return self.stats.get("return_status") == "Solve_Succeeded"
 
 
+@dataclass(frozen=True)
+class _Round:
+    """One Ipopt call of a session: the gain reached (physical), the scaled Cholesky factors of
+    the S_i, Ipopt's solution dict and statistics, and the cost the objective was divided by."""
+
+    gain: np.ndarray
+    factors: np.ndarray
+    solution: dict
+    stats: dict
+    J_ref: float
+
+    @property
+    def return_status(self) -> str | None:
+        return self.stats.get("return_status")
+
+
 class Session:
     """A problem in scaled coordinates with its NLP, solvable at several shifts and starts."""
 
@@ -204,7 +220,7 @@ class Session:
         cs, Ls = self.nlp.unpack(sol["x"].full())
         Cs = np.zeros(p.mask.shape)
         Cs[p.mask] = cs
-        return self.sc.gain_from_scaled(Cs), Ls, sol, stats, J_ref
+        return _Round(self.sc.gain_from_scaled(Cs), Ls, sol, stats, J_ref)
 
     def solve(self, C0: np.ndarray, sigma: float = 0.0, ipopt: dict | None = None, prox_start: float = 1.0):
         """Solve from the stabilizing gain C0.
@@ -225,12 +241,13 @@ class Session:
         accepted = 0
         rho = prox_start
         while rho and len(rounds) < PROX_MAX_ROUNDS:
-            C_new, _, _, st, _ = self._round(prox_solver, C, sigma, rho, None)
-            iters += st.get("iter_count", 0)
-            ok = st.get("return_status") == "Solve_Succeeded" and (spectral_abscissa(p, C_new).max() < sigma)
+            r = self._round(prox_solver, C, sigma, rho, None)
+            C_new = r.gain
+            iters += r.stats.get("iter_count", 0)
+            ok = r.return_status == "Solve_Succeeded" and (spectral_abscissa(p, C_new).max() < sigma)
             sc_step = np.linalg.norm(self.sc.gain_to_scaled(C_new - C)[p.mask])
             rounds.append(
-                {"rho": rho, "status": st.get("return_status"), "iter": st.get("iter_count"), "step": float(sc_step)}
+                {"rho": rho, "status": r.return_status, "iter": r.stats.get("iter_count"), "step": float(sc_step)}
             )
             if not ok:
                 rho *= 10.0  # too long a step: shorten it and retry from the same gain
@@ -242,7 +259,8 @@ class Session:
             if rho * sc_step < PROX_STATIONARY:  # grad J = -rho (c - c_ref): near-stationary
                 break
             rho /= 10.0
-        C_exact, Ls, sol, stats, J_ref = self._round(solver, C, sigma, 0.0, None)
+        exact = self._round(solver, C, sigma, 0.0, None)
+        stats, J_ref = exact.stats, exact.J_ref
         iters += stats.get("iter_count", 0)
         rounds.append({"rho": 0.0, "status": stats.get("return_status"), "iter": stats.get("iter_count")})
         stats = dict(stats)
@@ -257,10 +275,10 @@ class Session:
                 else "the start gain (no round improved on it)"
             )
             return Solve(C, None, None, stats, elapsed, J_ref)
-        Ss = Ls @ Ls.transpose(0, 2, 1)
+        Ss = exact.factors @ exact.factors.transpose(0, 2, 1)
         S = np.stack([self.sc.S_from_scaled(Si) for Si in Ss])
-        C = C_exact
-        Lam = self.nlp.multipliers(sol["lam_g"].full())
+        C = exact.gain
+        Lam = self.nlp.multipliers(exact.solution["lam_g"].full())
         L_mult = np.stack([self.sc.L_from_scaled(Li) for Li in Lam]) * J_ref
         with np.errstate(divide="ignore", invalid="ignore"):
             L_mult = L_mult / p.weights[:, None, None]
