@@ -197,7 +197,7 @@ def _method_rows(results: dict, key_label: str) -> list[list[str]]:
             if "stopped" in r:
                 rows.append([str(key), method] + [""] * 9 + [r["stopped"]])
                 continue
-            post = r.get("postcheck", 0.0) + r.get("envelope_cost", 0.0) + r.get("verify", 0.0)
+            post = sum(r.get(k, 0.0) for k in ("postcheck", "envelope_cost", "verify", "second_order"))
             ratio = grad["total"] / r["total"] if "total" in grad else None
             rows.append(
                 [
@@ -380,7 +380,8 @@ def main() -> None:
         f"{stamp}; mecc_nlp {mecc_nlp.__version__}, Python {platform.python_version()}, "
         f"{platform.machine()}, {__import__('os').cpu_count()} cores; took {time.perf_counter() - started:.0f} s.\n"
         "Times in seconds, medians where the status says so; 'checks' = post-check + envelope cost + "
-        "verification; 'peak MB' = the measuring process's maximum resident set (imports included).\n"
+        "verification (first and second order); 'peak MB' = the measuring process's maximum resident set "
+        "(imports included).\n"
     )
     Path(args.out).write_text(header + "\n" + "\n".join(parts))
     (Path(args.out).with_suffix(".json")).write_text(json.dumps(data, indent=1, default=str))

@@ -240,10 +240,8 @@ def design(
     info = {**info, **out.start_record}
     if spec.starts > 1:
         out, info = _multistart(problem, m, sp, spec, settings, out, info)
-    t1 = time.perf_counter()
     res = _assessed(problem, m, out, spec, info, {"start": t_start})
-    res = _escape_saddles(problem, m, res, spec, settings)
-    return dataclasses.replace(res, timings={**res.timings, "verify": time.perf_counter() - t1})
+    return _escape_saddles(problem, m, res, spec, settings)
 
 
 def _assessed(problem: Problem, m: Method, out: Outcome, spec: DesignSpec, info: dict, timings: dict) -> Result:

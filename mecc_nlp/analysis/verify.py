@@ -91,7 +91,9 @@ def assess(
     check_optimality = True if check_optimality is None else check_optimality
     C = np.asarray(C, dtype=float).copy()
     C[~problem.mask] = 0.0
+    t_verify = time.perf_counter()
     chk = verify(problem, C, S_solver)
+    t_verify = time.perf_counter() - t_verify
     ev = chk.pop("evaluation")
     problems = []
     word = "passed"
@@ -151,6 +153,7 @@ def assess(
     else:
         verdict = Verdict(verdict.word, verdict.problems, tuple(checked))
     timings = dict(timings or {})
+    timings["verify"] = timings.get("verify", 0.0) + t_verify
     timings["postcheck"] = time.perf_counter() - t
     if t_second is not None:
         timings["second_order"] = t_second

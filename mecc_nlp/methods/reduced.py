@@ -402,7 +402,7 @@ class ReducedMethod(Method):
             message=message,
             nit=out["nit"],
             stats=stats,
-            timings={"coarse": t1 - t0, "solve": t2 - t1},
+            timings={"solve": t2 - t1, **({"coarse": t1 - t0} if record.get("coarse") else {})},
             start_record=record,
         )
 
