@@ -28,14 +28,14 @@ import numpy as np
 
 from mecc_nlp.analysis.curvature import SecondOrder, escape_saddle, second_order
 from mecc_nlp.analysis.verify import GRADIENT_TOL, assess
-from mecc_nlp.errors import OptionError
+from mecc_nlp.errors import OptionError, did_you_mean
 from mecc_nlp.lq.cost import evaluate, spectral_abscissa
 from mecc_nlp.methods import gradient, nlp, reduced  # noqa: F401  (the built-in methods register themselves)
 from mecc_nlp.methods.base import AUTO_RANK, REGISTRY, Method, Outcome, StartPoint, register, unregister
 from mecc_nlp.methods.start import NoStabilizingStart, obtain_start
 from mecc_nlp.model.problem import Problem
 from mecc_nlp.result import Result, Termination
-from mecc_nlp.spec import DesignSpec, settings_from_dict, spec_from_options
+from mecc_nlp.spec import DesignSpec, spec_from_options
 
 #: The built-in methods, in the order listings show them (others follow in registration order).
 BUILTIN = ("nlp", "reduced", "gradient")
@@ -88,7 +88,7 @@ def _setting_names(m: Method) -> set[str]:
 
 
 def _valid_option_names(m: Method) -> list[str]:
-    names = [f.name for f in dataclasses.fields(m.Settings)] + ["escapes", "grid", "spec", "starts"]
+    names = [*_setting_names(m), "escapes", "grid", "spec", "starts"]
     if m.objectives != {"mean"}:
         names += ["objective", "blend"]
     if m.constraints:
@@ -96,7 +96,7 @@ def _valid_option_names(m: Method) -> list[str]:
     return sorted(names)
 
 
-def _settings(m: Method, chosen_by: str, settings: Any, rest: dict, options_form: bool) -> Any:
+def _settings(m: Method, chosen_by: str, settings: Any, rest: dict) -> Any:
     if settings is not None:
         if rest:
             raise OptionError("give a method's settings either as settings=... or in options, not both")
@@ -108,8 +108,7 @@ def _settings(m: Method, chosen_by: str, settings: Any, rest: dict, options_form
                 f"or {m.Settings.__name__}(...)"
             )
         return settings
-    own = {f.name for f in dataclasses.fields(m.Settings)}
-    foreign = sorted(k for k in rest if k not in own)
+    foreign = sorted(set(rest) - _setting_names(m))
     if foreign and chosen_by:  # method="auto": say which method takes them, never switch to it
         for key in foreign:
             owners = [x for x in available_methods().values() if key in _setting_names(x)]
@@ -119,15 +118,12 @@ def _settings(m: Method, chosen_by: str, settings: Any, rest: dict, options_form
                     f"pass method='{owners[0].name}' to use it"
                 )
     if foreign:
-        unknown = sorted(foreign)
-        from mecc_nlp.errors import did_you_mean
-
         valid = _valid_option_names(m)
         raise OptionError(
-            f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
-            f"for {m.title}{did_you_mean(unknown, valid)}; valid options are: {', '.join(valid)}"
+            f"unknown option{'s' if len(foreign) > 1 else ''} {', '.join(map(repr, foreign))} "
+            f"for {m.title}{did_you_mean(foreign, valid)}; valid options are: {', '.join(valid)}"
         )
-    return settings_from_dict(m.Settings, rest, m.title)
+    return m.Settings(**rest)
 
 
 def resolve(
@@ -161,7 +157,7 @@ def resolve(
     m = get_method(name)
     if not m.supports(spec):
         raise OptionError(_refusal(m, spec))
-    s = _settings(m, chosen_by, settings, rest, options is not None)
+    s = _settings(m, chosen_by, settings, rest)
     spec = dataclasses.replace(spec, settings=s)
     return m, spec, s
 

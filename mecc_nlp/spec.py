@@ -14,14 +14,13 @@ into the same objects.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from mecc_nlp.analysis.postcheck import Spec
-from mecc_nlp.errors import OptionError, did_you_mean
+from mecc_nlp.errors import OptionError
 
 OBJECTIVES = ("mean", "max", "blend")
 
@@ -158,22 +157,6 @@ class DesignSpec:
 
 def _real(x) -> bool:
     return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
-
-
-#: Keys of the dictionary form that belong to the specification, not to a method.
-SPEC_KEYS = ("objective", "blend", "decay", "min_damping", "grid", "spec", "starts", "escapes")
-
-
-def settings_from_dict(settings_type: type, values: dict, where: str) -> Any:
-    """A method's settings dataclass from a dict, refusing unknown names (with a guess)."""
-    valid = [f.name for f in dataclasses.fields(settings_type)]
-    unknown = sorted(set(values) - set(valid))
-    if unknown:
-        raise OptionError(
-            f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
-            f"for {where}{did_you_mean(unknown, valid)}; valid options are: {', '.join(sorted(valid))}"
-        )
-    return settings_type(**values)
 
 
 def spec_from_options(options: dict | None) -> tuple[DesignSpec, dict]:
