@@ -75,28 +75,36 @@ def check(p: Problem, res) -> None:
     assert res.postcheck is not None and res.postcheck.meets_spec
 
 
-#: Half the examples each: continuous problems, and cross-weighted or discrete-time ones (one
-#: test of 500 took about 30 s, the most a test may take).
-SETTINGS = settings(
-    max_examples=EXAMPLES // 2,
-    derandomize=True,
-    deadline=None,
-    database=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-)
+def _settings(examples: int):
+    return settings(
+        max_examples=examples,
+        derandomize=True,
+        deadline=None,
+        database=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    )
 
 
-@SETTINGS
+# EXAMPLES in three tests (continuous, cross-weighted, discrete-time), each well under the 30 s a test
+# may take (one test of 500 took about 30 s, two of 250 up to 24 s with the second-order check)
+@_settings(EXAMPLES * 2 // 5)
 @pytest.mark.slow
 @given(problems(kinds=("continuous",)))
 def test_no_unverified_success_and_the_methods_agree(p):
     agree(p)
 
 
-@SETTINGS
+@_settings(EXAMPLES * 3 // 10)
 @pytest.mark.slow
-@given(problems(kinds=("cross", "discrete")))
-def test_no_unverified_success_and_the_methods_agree_with_cross_weights_and_in_discrete_time(p):
+@given(problems(kinds=("cross",)))
+def test_no_unverified_success_and_the_methods_agree_with_cross_weights(p):
+    agree(p)
+
+
+@_settings(EXAMPLES * 3 // 10)
+@pytest.mark.slow
+@given(problems(kinds=("discrete",)))
+def test_no_unverified_success_and_the_methods_agree_in_discrete_time(p):
     agree(p)
 
 
