@@ -1,4 +1,4 @@
-"""mecc_nlp: minimum (discrete) expected cost control by one CasADi/Ipopt NLP.
+"""mecc_nlp: minimum (discrete) expected cost control by reduced-space Newton, a CasADi/Ipopt NLP or BFGS.
 
 Design one constant gain C (u = -C y, with structural zeros for partial state
 feedback) for a family of linear plants over a set of design points, by

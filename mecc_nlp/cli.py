@@ -1,15 +1,17 @@
 """The ``mecc-nlp`` command.
 
-    mecc-nlp design SCENARIO [--points N] [--feedback STATES] [--method nlp|gradient]
+    mecc-nlp design SCENARIO [--points N] [--feedback STATES] [--method auto|nlp|reduced|gradient]
                              [--atmosphere exponential|isa] [--q printed|psd] [--json]
-                             [--grid K] [--check-decay ALPHA] [--check-damping ZETA]
+                             [--grid K] [--check-decay ALPHA] [--check-damping ZETA] ...
     mecc-nlp check SCENARIO --gain GAIN [scenario and post-check options] [--json]
-    mecc-nlp reproduce [--out DIR] [--method nlp|gradient] [--no-figures] [--grid K]
+    mecc-nlp reproduce [--out DIR] [--method auto|nlp|reduced|gradient] [--no-figures] [--grid K]
+    mecc-nlp convergence | sweep | response SCENARIO ...
     mecc-nlp scenarios
 
-Exit codes: 0 a verified design (or, for check, a gain that passes); 1 no
-verified design (the solver failed, the check disagreed, no stabilizing gain was
-found, or the envelope post-check failed); 2 bad input.
+Every option: ``mecc-nlp COMMAND --help`` and docs/cli.md. Exit codes: 0 a
+verified design (or, for check, a gain that passes); 1 the design failed its
+independent check or the envelope post-check (for check: the gain fails); 2 bad
+input; 3 no stabilizing gain found; 4 solver failure; 130 interrupted.
 """
 
 from __future__ import annotations
@@ -156,8 +158,9 @@ def _parser() -> argparse.ArgumentParser:
         "--ipopt",
         action="append",
         metavar="KEY=VALUE",
-        help="an Ipopt option for the final solve, e.g. max_iter=50 or max_cpu_time=60; repeatable "
-        "(the NLP's; with --method auto it selects the NLP)",
+        help="an Ipopt option for the NLP's Ipopt calls, e.g. max_iter=50 or max_cpu_time=60; repeatable (its "
+        "proximal rounds cap max_iter at 50, a constrained continuation sets its own mu_strategy, mu_init and "
+        "max_iter; with --method auto it selects the NLP)",
     )
     _postcheck_args(d)
 

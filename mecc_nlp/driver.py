@@ -177,9 +177,9 @@ def design(
     ----------
     problem : Problem
     spec : DesignSpec, optional
-        Objective, constraints, post-check and number of starts (default: the
-        paper's problem, the mean cost, post-checked for stability on a
-        101-point-per-axis grid).
+        Objective, constraints, post-check, number of starts and of saddle
+        escapes (default: the paper's problem, the mean cost, post-checked for
+        stability on a 101-point-per-axis grid, 3 escapes).
     method : str, optional
         ``"auto"`` (default: the first registered method that can treat the
         specification, :func:`choose_method`), or a registered method's name:
@@ -196,7 +196,7 @@ def design(
         The dictionary form of ``spec`` and ``settings`` together (kept for
         compatibility): ``objective``, ``blend``, ``decay``, ``min_damping``,
         ``grid``, ``spec`` (the post-check's :class:`~mecc_nlp.Spec`),
-        ``starts``, and the method's settings by name.
+        ``starts``, ``escapes``, and the method's settings by name.
 
     Returns
     -------

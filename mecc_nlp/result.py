@@ -1,10 +1,13 @@
-"""The one result type both solvers return, its status vocabulary, and its verification.
+"""The one result type every method's design returns, its status vocabulary, and how its
+``success`` and ``status`` follow from the method's termination and the checks' verdict.
 
-A result is marked ``success`` only when the solver reported convergence *and*
-an independent check with scipy and numpy (no CasADi) confirms it: the gain
+A result is marked ``success`` only when the method reported convergence *and*
+the independent checks with scipy and numpy (no CasADi) confirm it: the gain
 stabilizes every design point, the solver's Lyapunov matrices satisfy eq. (7)
-to a small relative residual, and the gradient (13) vanishes on the free gain
-entries to a small relative size.
+to a small relative residual, the gradient (13) vanishes on the free gain
+entries to a small relative size, the reduced Hessian has no negative
+curvature, and the envelope post-check passes. The checks themselves are in
+:mod:`mecc_nlp.analysis.verify` (:func:`derive_status` here combines them).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """What a design is asked for: objective, constraints, checks and method settings.
 
 A design is described by a :class:`DesignSpec` (small frozen dataclasses, each
-validated when built) and carried out by :func:`mecc_nlp.design.design`. Which
+validated when built) and carried out by :func:`mecc_nlp.driver.design`. Which
 method runs follows from the specification (``method="auto"``: the fastest
 registered method that can treat its objective and constraints), never from
 which settings are present; settings of one method given to another are an

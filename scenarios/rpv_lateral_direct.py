@@ -4,7 +4,7 @@ The paper makes A affine in w = (rho V / rho_nom V_nom - 1, rho V^2 / rho_nom V_
 "merely as a convenience". Here the plant family's parameters are the physical
 coordinates themselves, w = (airspeed kt, altitude ft), and A(w) is a callable
 that goes through the atmosphere: a non-affine dependence, handled by the same
-machinery. The designs equal those of :mod:`rpv_lateral` (same plant, same points).
+machinery. The designs equal those of :mod:`mecc_nlp.scenarios.rpv_lateral` (same plant, same points).
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def problem(
     rule: str | None = None,
     density=None,
 ) -> Problem:
-    """As :func:`rpv_lateral.problem`, with w = (airspeed kt, altitude ft)."""
+    """As :func:`mecc_nlp.scenarios.rpv_lateral.problem` (without ``dt``), with w = (airspeed kt, altitude ft)."""
     atmosphere = "exponential" if atmosphere is None else atmosphere
     q = "printed" if q is None else q
     dens = affine.resolve_density(density)

@@ -159,3 +159,21 @@ def test_several_starts_work_for_every_method():
     for method in ("reduced", "gradient"):
         res = design(rpv_problem(9, "p,phi"), method=method, options={"starts": 2})
         assert res.success and res.start["starts"]["tried"] == 2, method
+
+
+def test_a_second_order_check_not_formed_is_not_claimed(monkeypatch):
+    import mecc_nlp.analysis.curvature as curvature
+
+    monkeypatch.setattr(curvature, "MAX_FREE", 2)  # as if the problem had too many free gains for the Hessian
+    res = design(rpv_problem(4))
+    assert res.success and "second_order" not in res.verdict.checked
+    assert res.checks["second_order"]["skipped"].startswith("5 free gains > 2")
+    json.loads(res.to_json())
+
+
+def test_refinement_starts_from_a_result_as_design_does():
+    from mecc_nlp.studies.refine import refine
+
+    first = rpv_design(4)
+    res = refine(rpv_problem(4), start=first, max_rounds=1)
+    assert res.success and res.start["how"] == "given by the user"

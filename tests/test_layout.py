@@ -101,3 +101,13 @@ def test_the_library_imports_no_scenario():
         if name.startswith("mecc_nlp.scenarios") or name in allowed:
             continue
         assert not any(d.startswith("mecc_nlp.scenarios") for d in deps), (name, deps)
+
+
+def test_every_subpackage_is_installed():
+    # setuptools installs only the packages listed: a subpackage missing there is missing from a
+    # normal (non-editable) install, while an editable one still finds it
+    import tomllib
+
+    listed = set(tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {_module_name(p.parent / "__init__.py") for p in PACKAGE.rglob("__init__.py")}
+    assert found <= listed, sorted(found - listed)

@@ -1,1 +1,1 @@
-"""Independent checks of a gain: post-check, envelope cost, second-order test, time responses."""
+"""Independent checks of a gain: verification, post-check, envelope cost, second-order test, time responses."""

@@ -1,6 +1,6 @@
 """Second-order verification: is a verified stationary gain a minimum or a saddle?
 
-The independent check of :func:`mecc_nlp.result.verify` is first order: the
+The independent check of :func:`mecc_nlp.analysis.verify.verify` is first order: the
 gradient (13) vanishes. A saddle passes it. The compensator problems have one
 by construction, the static gain padded with Bc = Cc = 0 (the compensator
 neither excited nor seen: every gradient in Bc, Cc and Ac vanishes), and a
@@ -19,7 +19,7 @@ optimum. (A semidefinite Hessian does not prove a minimum; an indefinite one
 disproves it.)
 
 The test, with ``lam_min``, ``lam_max`` the extreme eigenvalues and ``|g|`` the
-normalised gradient's norm at the answer (as :func:`mecc_nlp.result.verify`'s),
+normalised gradient's norm at the answer (as :func:`mecc_nlp.analysis.verify.verify`'s),
 
     lam_min >= -(tol * max(lam_max, tiny) + GRADIENT_CURVATURE * |g|),
 
@@ -220,7 +220,7 @@ def second_order(problem: Problem, C: np.ndarray, *, tol: float = CURVATURE_TOL)
     if p == 0 or p > MAX_FREE:
         why = "no free gains" if p == 0 else f"{p} free gains > {MAX_FREE} (the Hessian's size and cost)"
         nan = float("nan")
-        return SecondOrder(nan, nan, tol, nan, True, 0, None, p, nan, time.perf_counter() - t0, why)
+        return SecondOrder(nan, nan, tol, nan, True, 0, None, p, nan, time.perf_counter() - t0, skipped=why)
     cost = ReducedCost(problem)
     x = cost.x_of(C)
     J, g, Hm = cost(x, 2)

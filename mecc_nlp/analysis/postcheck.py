@@ -3,8 +3,8 @@
 The post-check evaluates a gain on a dense grid of the scenario's envelope in its
 physical coordinates (airspeed and altitude for the RPV): the plant at every grid
 point, the closed-loop matrices ``A - B C H`` and their eigenvalues, by numpy,
-vectorised over the grid. Nothing here uses CasADi, so it checks the NLP's and
-the gradient method's answers alike, and any user gain.
+vectorised over the grid. Nothing here uses CasADi, so it checks every method's
+answers alike, and any user gain.
 
 Reported: the largest real part of any closed-loop eigenvalue and where it
 occurs, the smallest damping ratio ``zeta = -Re(lambda) / |lambda|`` of the

@@ -131,6 +131,8 @@ def assess(
             word = "first_order"
         else:
             chk["second_order"] = so.to_dict()
+            if so.skipped:  # not formed (too many free gains): the verdict does not claim it
+                checked.remove("second_order")
             if not so.ok:
                 word = "saddle"
                 problems.append(f"a saddle, not a minimum: {so.describe()}")

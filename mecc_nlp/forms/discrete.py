@@ -14,7 +14,7 @@ kept. Stability is then ``|z| < 1`` for every closed-loop eigenvalue; the
 post-check and the reports read margins and damping from the equivalent
 continuous eigenvalues ``ln(z) / dt`` (:meth:`mecc_nlp.Problem.s_plane`).
 
-The sampled plant is a :class:`~mecc_nlp.model.problem.PlantModel`: its stacks at
+The sampled plant is a :class:`~mecc_nlp.model.plant.PlantModel`: its stacks at
 any number of points take one batched matrix exponential (:func:`batched_expm`).
 """
 

@@ -97,7 +97,7 @@ def problem_from_statespace(
 
     The points are numbered 0..N-1 (a one-parameter family ``w = i``); their
     weights default to equal. The plant is the models' matrices stacked
-    (:func:`~mecc_nlp.model.problem.by_model`: a grid of them is indexed, not looped
+    (:func:`~mecc_nlp.model.plant.by_model`: a grid of them is indexed, not looped
     over), with the first model's signal labels as its names and the models'
     sample time as its ``dt``; names given here override them. ``X0`` defaults
     to the identity. There is no envelope: the post-check looks at the design

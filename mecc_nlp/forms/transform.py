@@ -7,7 +7,7 @@ gain solves the original one, and maps that gain back to the user's object:
 transform                                        the problem it makes            ``gain_back``
 ===============================================  ==============================  ==========================
 :class:`mecc_nlp.forms.discrete.Sampling`              the zero-order-hold sampling    the gain itself
-:class:`mecc_nlp.forms.compensator.CompensatorForm`    the compensator-augmented plant a :class:`Compensator`
+:class:`mecc_nlp.forms.compensator.CompensatorForm`    the compensator-augmented plant a ``Compensator``
 :class:`mecc_nlp.forms.h2.H2Form`                      the H2 norm as the LQ cost      the gain itself
 ===============================================  ==============================  ==========================
 
@@ -16,7 +16,7 @@ Transforms compose (``Sampling(0.05).then(CompensatorForm(1))``, or
 changes only what it transforms: the new problem is
 :meth:`Problem.derive <mecc_nlp.Problem.derive>` of the old one, so a field
 added to :class:`~mecc_nlp.Problem` is carried through. The plants they make
-are batched (:class:`~mecc_nlp.model.problem.PlantModel`): the stacks at a dense
+are batched (:class:`~mecc_nlp.model.plant.PlantModel`): the stacks at a dense
 grid cost one evaluation of the underlying plant, never a Python call per
 point. (python-control models come in batched too, as per-model stacks:
 :func:`mecc_nlp.forms.interop.problem_from_statespace`; their gain needs no inverse.)

@@ -17,7 +17,7 @@ eq. (7) is the Stein equation ``Ac_i^T S_i Ac_i - S_i + M_i = 0``, eq. (14)
 
 The Lyapunov equations are solved by scipy's Bartels-Stewart solver. Nothing
 here uses CasADi: these functions are the gradient method's engine and the
-independent verification of every NLP result.
+independent verification of every method's result.
 """
 
 from __future__ import annotations

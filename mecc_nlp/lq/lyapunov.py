@@ -16,7 +16,7 @@ of right-hand sides:
 Each solve is
 four batched matrix products. This is what makes the reduced-space method and
 the envelope cost cheap for thousands of points; scipy's Bartels-Stewart
-solver, one point at a time, stays the independent reference (:mod:`cost`).
+solver, one point at a time, stays the independent reference (:mod:`mecc_nlp.lq.cost`).
 
 The eigenvector basis can be ill-conditioned (nearly defective closed loops);
 the error of a solve grows like ``cond(V)^2 * eps``. Points whose basis is

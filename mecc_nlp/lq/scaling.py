@@ -1,8 +1,8 @@
-"""Diagonal scaling of states, inputs and outputs, shared by both solvers.
+"""Diagonal scaling of states, inputs and outputs, shared by all three methods.
 
 Physical units can make a problem badly conditioned: the RPV's sideslip v is in
-ft/s and the rest in rad and rad/s, so Q's diagonal spans 0.14 to 4,554. Both
-solvers work in scaled coordinates
+ft/s and the rest in rad and rad/s, so Q's diagonal spans 0.14 to 4,554. All three
+methods work in scaled coordinates
 
     x = Tx xs,   u = Tu us,   y = Ty ys,
 

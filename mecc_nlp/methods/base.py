@@ -11,7 +11,7 @@ that, once, for every method.
 
 :func:`register` makes a method available to :func:`mecc_nlp.design` and to
 the command line; the built-in methods register themselves in
-:mod:`mecc_nlp.methods.nlp`, :mod:`mecc_nlp.methods.reduced` and :mod:`mecc_nlp.methods.gradient`.
+:mod:`mecc_nlp.methods.nlp.method`, :mod:`mecc_nlp.methods.reduced` and :mod:`mecc_nlp.methods.gradient`.
 """
 
 from __future__ import annotations
@@ -103,7 +103,7 @@ def register(method: Method | type, *, auto_rank: float | None = None, replace: 
     """
     m = method() if isinstance(method, type) else method
     if not isinstance(m, Method) or not m.name or not isinstance(m.name, str):
-        raise OptionError("a method must be a mecc_nlp.design.Method with a non-empty name")
+        raise OptionError("a method must be a mecc_nlp.Method with a non-empty name")
     if m.name == "auto" or (m.name in REGISTRY and not replace):
         raise OptionError(f"a method named {m.name!r} is already registered (pass replace=True to replace it)")
     if not (dataclasses.is_dataclass(m.Settings) and isinstance(m.Settings, type)):

@@ -4,11 +4,11 @@ At each iterate the N Lyapunov equations (7) and (14) are solved by scipy's
 Bartels-Stewart solver, the expected cost and its gradient (13) on the free
 gain entries follow, and scipy's BFGS updates the free gains. The iteration
 runs in the scaled coordinates of :mod:`mecc_nlp.lq.scaling` (the same as the
-NLP), with the cost divided by its value at the start, so that both methods
-solve the same, equally conditioned problem. A gain that destabilizes a design
-point has infinite cost, which the line search backs away from.
+other methods), with the cost divided by its value at the start, so that all
+methods solve the same, equally conditioned problem. A gain that destabilizes a
+design point has infinite cost, which the line search backs away from.
 
-This is the reference the NLP is tested against.
+This is the reference the other methods are tested against.
 """
 
 from __future__ import annotations

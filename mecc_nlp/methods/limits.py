@@ -36,8 +36,8 @@ BASE_MB = 100.0
 def nlp_memory_mb(n: int, n_free: int, n_points: int, graphs: int = 1) -> float:
     """Estimated peak resident memory (MB) of the full-space NLP, imports included.
 
-    ``graphs``: how many NLPs are built (2 when a constrained or max/blend solve
-    also builds the plain problem for its start).
+    ``graphs``: how many NLPs are built (2 when a constrained solve also builds the
+    plain problem for its start; the NLP method's check passes 2 for max and blend too).
     """
     nt = n * (n + 1) / 2
     p = max(n_free, 1)

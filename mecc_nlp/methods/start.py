@@ -27,8 +27,9 @@ more from its gain. Only then is the verdict "no stabilizing gain was found".
 The homotopy comes first because its start follows the expected cost and leads
 to better local minima than a barely stable gain does.
 
-Each stage is solved by the calling method's stage solver, loosely: only
-stability matters for a start.
+Each stage is solved by the stage solver the driver passes, loosely (only
+stability matters for a start): a reduced-space solve
+(:func:`mecc_nlp.methods.reduced.stage`), the same for every method.
 """
 
 from __future__ import annotations

@@ -7,17 +7,18 @@ A design problem is the family of linear plants
 evaluated at N design points w_1 ... w_N with weights p_1 ... p_N (non-negative,
 summing to one), the quadratic cost weights Q (n x n, positive semidefinite),
 R (m x m, positive definite), the initial-state covariance X0 (n x n, positive
-definite) and a boolean mask over C (m x m') whose False entries are structural
-zeros of the gain. The expected cost of a gain C is
+semidefinite and non-zero; a singular X0 is warned about) and a boolean mask
+over C (m x m') whose False entries are structural zeros of the gain. The
+expected cost of a gain C is
 
     J(C) = sum_i p_i Tr(S_i X0),
 
 where S_i solves the Lyapunov equation (7) of the paper at point i.
 
 The problem is an immutable value, validated once when built; every array is
-stored as a read-only float array. Solvers (:mod:`mecc_nlp.methods.nlp`,
-:mod:`mecc_nlp.methods.gradient`) read only the stacked matrices ``A``, ``B``, ``H``
-at the design points and the weights.
+stored as a read-only float array. The methods (:mod:`mecc_nlp.methods.reduced`,
+:mod:`mecc_nlp.methods.nlp`, :mod:`mecc_nlp.methods.gradient`) read only the
+stacked matrices ``A``, ``B``, ``H`` at the design points and the weights.
 """
 
 from __future__ import annotations
@@ -97,7 +98,8 @@ class Problem:
     Q, R, X0 : array_like
         State weight (n x n, symmetric positive semidefinite), input weight
         (m x m, symmetric positive definite), initial-state covariance (n x n,
-        symmetric positive definite; the paper's choice is the identity).
+        symmetric positive semidefinite and non-zero, a singular one with a warning;
+        the paper's choice is the identity).
     points : PointSet
         Design points and their weights.
     mask : array_like of bool, optional

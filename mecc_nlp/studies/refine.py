@@ -94,7 +94,7 @@ def refine(
     env = problem.envelope
     history: list[dict] = []
     p = problem
-    C_prev = start
+    C_prev = getattr(start, "gain", start)  # a gain, or a Result as design() takes
     res = None
     started = time.perf_counter()
     for k in range(max_rounds):

@@ -1,13 +1,18 @@
 """The full-space NLP's graph: gains and Lyapunov matrices together, one CasADi problem.
 
 In the scaled coordinates of :mod:`mecc_nlp.lq.scaling`, with ``Ac_i = A_i -
-B_i C H_i - sigma I`` (``sigma = 0`` except in the start-up homotopy of
+B_i C_i H_i - sigma I`` (``sigma`` a shift of the plants, 0 in every solve of the
+design method; the start search's homotopy stages are reduced-space solves,
 :mod:`mecc_nlp.methods.start`), the problem is
 
     minimise    (1 / J_ref) sum_i p_i Tr(S_i X0)
-    over        c (the free entries of C) and L_1 ... L_N (lower triangular)
-    subject to  upper triangle of [S_i Ac_i + Ac_i^T S_i + Q + H_i^T C^T R C H_i] = 0,
-                S_i = L_i L_i^T,   diag(L_i) >= 0,          i = 1 ... N.
+    over        c (the free entries of C), and per point L_i (lower triangular) and c_i
+    subject to  upper triangle of [S_i Ac_i + Ac_i^T S_i + M_i(c_i)] = 0,
+                S_i = L_i L_i^T,   diag(L_i) >= 0,   c_i = c,   i = 1 ... N,
+
+with ``M_i = Q + H_i^T C_i^T R C_i H_i - N C_i H_i - H_i^T C_i^T N^T`` (N the
+cross weight, if any; C_i built from c_i). In discrete time the residual is the
+Stein equation's, ``Ac_i^T S_i Ac_i - S_i + M_i``.
 
 Why this form:
 
@@ -22,18 +27,22 @@ Why this form:
 - The Lyapunov residual is symmetric, so only its upper triangle is imposed:
   n(n+1)/2 equations for the n(n+1)/2 entries of L_i.
 - One per-point residual function is built once and mapped over the points;
-  the plant data enter as NLP parameters, so the graph, and the time to build
-  it, do not grow with N, and the same solver is reused across homotopy stages.
+  the plant data enter as NLP parameters, so the per-point graph does not grow
+  with N, and the same graph serves every solve of a session (proximal rounds,
+  the exact problem, continuation steps).
+- A copy c_i of the free gains per point, tied to c by the linear constraints
+  ``c_i - c = 0``, makes the Hessian of the Lagrangian block diagonal, so that
+  CasADi builds it in time linear in N.
 - ``J_ref`` is the cost at the start, so the objective is about 1.
 - Ipopt starts from the exact multipliers of the start (eq. 14), and the exact
   problem is preceded by proximal rounds that add ``rho/2 ||c - c_ref||^2``
-  (see :data:`PROX_MAX_ROUNDS`); the last solve has ``rho = 0``.
+  (see :data:`mecc_nlp.methods.nlp.session.PROX_MAX_ROUNDS`); the last solve has ``rho = 0``.
 
 Multipliers. CasADi's Lagrangian is ``f + lam_g^T g``. Stationarity in S_i
 gives ``Ac_i Lam_i + Lam_i Ac_i^T + p_i X0 = 0`` for the symmetric matrix
 ``Lam_i`` with diagonal ``lam_jj`` and off-diagonal ``lam_jk / 2`` (the upper
 triangle counts each off-diagonal pair once). So, unscaled,
-``J_ref Tx Lam_i Tx = p_i L_i`` with L_i of eq. (14): :attr:`Result.multipliers`
+``J_ref Tx Lam_i Tx = p_i L_i`` with L_i of eq. (14): :attr:`mecc_nlp.Result.multipliers`
 holds ``J_ref Tx Lam_i Tx / p_i``, which should equal L_i.
 """
 

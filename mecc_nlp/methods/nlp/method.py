@@ -47,10 +47,10 @@ def ipopt_status(return_status: str) -> str:
 class NLPSettings:
     """Settings of the full-space NLP.
 
-    ``ipopt``: Ipopt options laid over :data:`IPOPT_DEFAULTS`; ``verbose``: print
-    Ipopt's log; ``prox``: the first proximal weight (0: solve the exact problem
-    directly from the start, see :data:`PROX_MAX_ROUNDS`); ``max_memory_mb``:
-    refuse up front above this estimate (default: the memory available,
+    ``ipopt``: Ipopt options laid over :data:`mecc_nlp.methods.nlp.session.IPOPT_DEFAULTS`;
+    ``verbose``: print Ipopt's log; ``prox``: the first proximal weight (0: solve the exact
+    problem directly from the start, see :data:`mecc_nlp.methods.nlp.session.PROX_MAX_ROUNDS`);
+    ``max_memory_mb``: refuse up front above this estimate (default: the memory available,
     :mod:`mecc_nlp.methods.limits`).
     """
 
@@ -82,8 +82,9 @@ class NLPMethod(Method):
                 "z-plane); for a discrete-time problem check damping after the design (the post-check's spec reads "
                 "ln(z) / dt), or constrain the decay rate (options['decay'])"
             )
-        # a second graph for the unconstrained solve that precedes a constrained or other-objective one
-        graphs = 1 if spec.plain else 2
+        # a second graph for the unconstrained solve that precedes a constrained one (the start search
+        # needs no NLP graph: its stages are reduced-space solves)
+        graphs = 2 if spec.constraints.any else 1
         check_nlp_memory(problem.n_states, problem.n_free, problem.n_points, settings.max_memory_mb, graphs=graphs)
 
     def solve(self, problem: Problem, start: StartPoint, spec: DesignSpec, settings: NLPSettings) -> Outcome:

@@ -30,7 +30,7 @@ IPOPT_DEFAULTS: dict[str, Any] = {
     "print_level": 0,
     "sb": "yes",
     "linear_solver": "mumps",
-    "warm_start_init_point": "yes",  # use the exact start multipliers (see _Session.start_point)
+    "warm_start_init_point": "yes",  # use the exact start multipliers (see Session.start_point)
 }
 
 #: Proximal rounds. The expected cost is very flat along some gain directions
