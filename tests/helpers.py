@@ -11,8 +11,11 @@ from __future__ import annotations
 import functools
 import warnings
 
-from mecc_nlp import MeccWarning, design
+from mecc_nlp import MeccWarning, available_methods, design
 from mecc_nlp.scenarios import rpv_lateral
+
+#: Every registered method, from the registry (tests that run "every method" take this list).
+METHODS = tuple(available_methods())
 
 
 def rpv_problem(points=25, feedback=None, **kw):

@@ -9,6 +9,8 @@ import pytest
 
 from mecc_nlp.cli import EXAMPLES, EXIT_FAILED, EXIT_INPUT, EXIT_NOT_STABILIZING, EXIT_OK, EXIT_SOLVER, exit_code, main
 
+from .helpers import METHODS
+
 # Table 3 of the paper, row "p, r": printed cost 13,320; our converged optimum 13,312.25
 # (both methods agree; tests/test_agreement.py).
 P_R_COST = 13312.25
@@ -201,7 +203,7 @@ def test_exit_codes_follow_the_status():
         assert exit_code(R(success=False, status=status)) == EXIT_SOLVER
 
 
-@pytest.mark.parametrize("method", ["reduced", "nlp", "gradient"])
+@pytest.mark.parametrize("method", METHODS)
 def test_design_json_is_byte_identical_across_runs_but_for_timings(method, capsys):
     outs = []
     for _ in range(2):

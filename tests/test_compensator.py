@@ -17,13 +17,13 @@ from mecc_nlp.forms.compensator import (
     static_start,
 )
 
-from .helpers import rpv_design, rpv_problem
+from .helpers import METHODS, rpv_design, rpv_problem
 
 # The static optimum on p, r at N = 25 (Table 3's row, converged): tests/test_cli.py's P_R_COST.
 P_R_STATIC = 13312.25
 
 
-@pytest.mark.parametrize("method", ["reduced", "nlp", "gradient"])
+@pytest.mark.parametrize("method", METHODS)
 def test_a_compensator_of_order_zero_is_the_static_design(method):
     static = rpv_design(9, "p,r", method=method)
     res = design_compensator(rpv_problem(9, "p,r"), 0, method=method)

@@ -16,9 +16,7 @@ from mecc_nlp.lq.cost import evaluate, spectral_abscissa
 from mecc_nlp.lq.lyapunov import EigLyapunov
 from mecc_nlp.scenarios import compleib, rpv_lateral
 
-from .helpers import rpv_design, rpv_problem
-
-METHODS = ("reduced", "nlp", "gradient")
+from .helpers import METHODS, rpv_design, rpv_problem
 
 
 def sampled_rpv(points=9, feedback=None, dt=0.05):

@@ -14,7 +14,7 @@ from mecc_nlp.forms.h2 import h2_norm_squared, h2_problem
 from mecc_nlp.lq.cost import evaluate
 from mecc_nlp.scenarios import compleib
 
-METHODS = ("reduced", "nlp", "gradient")
+from .helpers import METHODS
 
 
 def cl_problem(model, **kw):

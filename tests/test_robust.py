@@ -13,7 +13,7 @@ from mecc_nlp.cli import EXIT_NOT_STABILIZING, EXIT_OK, main
 from mecc_nlp.scenarios import rpv_lateral
 from mecc_nlp.studies.refine import refine
 
-from .helpers import rpv_design, rpv_problem
+from .helpers import METHODS, rpv_design, rpv_problem
 
 pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 
@@ -145,7 +145,7 @@ def test_a_constraint_the_continuation_cannot_reach_is_no_success():
     assert res.checks["stable"] and res.postcheck.meets_spec is False
 
 
-@pytest.mark.parametrize("method", ["reduced", "nlp", "gradient"])
+@pytest.mark.parametrize("method", METHODS)
 def test_an_uncontrollable_unstable_mode_is_named(method):
     # two states; the second is unstable (+0.5) at point 1 and the input cannot reach it
     A0 = np.array([[-1.0, 0.0], [0.0, -0.5]])

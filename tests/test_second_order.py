@@ -22,7 +22,7 @@ from mecc_nlp.lq.cost import evaluate, spectral_abscissa
 from mecc_nlp.methods.reduced import ReducedCost
 from mecc_nlp.result import STATUSES
 
-from .helpers import rpv_design, rpv_problem
+from .helpers import METHODS, rpv_design, rpv_problem
 
 # Order-1 compensator optima on p, r (reduced and gradient methods agree to 1e-9): N = 4 and 25.
 ORDER1_P_R = {4: 12802.7249, 25: 11303.1776}
@@ -57,7 +57,7 @@ def two_state_plant() -> Problem:
 # ----------------------------------------------------- (a) a known saddle start
 
 
-@pytest.mark.parametrize("method", ["reduced", "gradient", "nlp"])
+@pytest.mark.parametrize("method", METHODS)
 def test_the_padded_static_optimum_is_never_reported_optimal(method):
     p = rpv_problem(4, "p,r")
     aug = compensator_problem(p, 1)
@@ -128,7 +128,7 @@ def test_table_3_optima_are_positive_definite(feedback):
     assert second_order(res.problem, res.gain).direction is None
 
 
-@pytest.mark.parametrize("method", ["reduced", "gradient", "nlp"])
+@pytest.mark.parametrize("method", METHODS)
 def test_a_sampled_and_a_cross_weighted_optimum_pass(method):
     from mecc_nlp.forms.h2 import h2_problem
 
