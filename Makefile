@@ -34,6 +34,7 @@ bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/compleib.py
 	$(BIN)/python benchmarks/compensator.py
 	$(BIN)/python benchmarks/transforms.py
+	$(BIN)/python benchmarks/nlp_options.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

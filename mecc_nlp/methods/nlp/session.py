@@ -30,6 +30,11 @@ IPOPT_DEFAULTS: dict[str, Any] = {
     "print_level": 0,
     "sb": "yes",
     "linear_solver": "mumps",
+    # MUMPS's analysis phase without its permuting and scaling passes, AMF ordering: the same
+    # iterates, a faster factorisation of the many small per-point blocks (benchmarks/NLP_OPTIONS.md)
+    "mumps_permuting_scaling": 0,
+    "mumps_scaling": 0,
+    "mumps_pivot_order": 6,
     "warm_start_init_point": "yes",  # use the exact start multipliers (see Session.start_point)
 }
 
