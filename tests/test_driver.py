@@ -106,6 +106,13 @@ def test_registering_twice_or_without_settings_is_refused(toy):
 
     with pytest.raises(OptionError, match="needs a Settings dataclass"):
         register(NoSettings)
+
+    class NoSolve(Method):
+        name = "unsolved"
+        Settings = ToySettings
+
+    with pytest.raises(OptionError, match="the method 'unsolved' does not implement solve"):
+        register(NoSolve)
     with pytest.raises(OptionError, match="unknown method 'bare'"):
         design(rpv_problem(4), method="bare")
 

@@ -24,21 +24,22 @@ point. (python-control models come in batched too, as per-model stacks:
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import Any
 
 __all__ = ["Chain", "Transform"]  # and, loaded on first use, CompensatorForm, H2Form, Sampling
 
 
-class Transform:
+class Transform(ABC):
     """A problem reduction with an inverse for the gain.
 
     Subclasses implement :meth:`apply`; :meth:`gain_back` and
     :meth:`gain_forward` default to the identity.
     """
 
+    @abstractmethod
     def apply(self, problem: Any) -> Any:
         """The transformed problem."""
-        raise NotImplementedError
 
     def __call__(self, problem: Any) -> Any:
         return self.apply(problem)

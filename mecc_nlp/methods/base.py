@@ -17,6 +17,7 @@ the command line; the built-in methods register themselves in
 from __future__ import annotations
 
 import dataclasses
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -59,7 +60,7 @@ class Outcome:
     start_record: dict = field(default_factory=dict)
 
 
-class Method:
+class Method(ABC):
     """Base class of a design method (a plug-in of :func:`design`).
 
     Subclasses set the class attributes and implement :meth:`solve`; they may
@@ -81,9 +82,11 @@ class Method:
 
     def check(self, problem: Problem, spec: DesignSpec, settings: Any) -> None:
         """Refuse what this method cannot do for this problem, before any work (default: nothing)."""
+        return None
 
+    @abstractmethod
     def solve(self, problem: Problem, start: StartPoint, spec: DesignSpec, settings: Any) -> Outcome:
-        raise NotImplementedError
+        """Minimise from ``start.gain`` (stabilizing every design point) and say how it ended."""
 
     def supports(self, spec: DesignSpec) -> bool:
         return spec.objective.kind in self.objectives and (self.constraints or not spec.constraints.any)
@@ -101,13 +104,17 @@ def register(method: Method | type, *, auto_rank: float | None = None, replace: 
     lowest rank that can treat the specification (the built-in ranks: the
     reduced method 0, the NLP 10). Default: not a candidate.
     """
-    m = method() if isinstance(method, type) else method
-    if not isinstance(m, Method) or not m.name or not isinstance(m.name, str):
+    cls = method if isinstance(method, type) else type(method)
+    name = getattr(cls, "name", None)
+    if not issubclass(cls, Method) or not name or not isinstance(name, str):
         raise OptionError("a method must be a mecc_nlp.Method with a non-empty name")
-    if m.name == "auto" or (m.name in REGISTRY and not replace):
-        raise OptionError(f"a method named {m.name!r} is already registered (pass replace=True to replace it)")
-    if not (dataclasses.is_dataclass(m.Settings) and isinstance(m.Settings, type)):
-        raise OptionError(f"the method {m.name!r} needs a Settings dataclass (it may have no fields)")
+    if name == "auto" or (name in REGISTRY and not replace):
+        raise OptionError(f"a method named {name!r} is already registered (pass replace=True to replace it)")
+    if not (dataclasses.is_dataclass(cls.Settings) and isinstance(cls.Settings, type)):
+        raise OptionError(f"the method {name!r} needs a Settings dataclass (it may have no fields)")
+    if cls.__abstractmethods__:
+        raise OptionError(f"the method {name!r} does not implement {', '.join(sorted(cls.__abstractmethods__))}")
+    m = method() if isinstance(method, type) else method
     REGISTRY[m.name] = m
     AUTO_RANK.pop(m.name, None)
     if auto_rank is not None:

@@ -11,6 +11,7 @@ signal names, units and sample time of the model.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -47,7 +48,7 @@ def _matrix(name: str, value: Any, where: str = "") -> np.ndarray:
     return a
 
 
-class Stacked:
+class Stacked(ABC):
     """A matrix spec evaluated at all the points at once: the batched protocol.
 
     A subclass implements :meth:`stack`, ``W`` (N x k) to an N x rows x cols
@@ -72,9 +73,9 @@ class Stacked:
     thread_safe: bool = False
     expensive: bool = True
 
+    @abstractmethod
     def stack(self, W: np.ndarray) -> np.ndarray:
         """The matrix at every row of ``W`` (N x k): an N x rows x cols array."""
-        raise NotImplementedError
 
     def __call__(self, w: Any) -> np.ndarray:
         return self.stack(np.atleast_2d(np.asarray(w, dtype=float)))[0]
@@ -207,7 +208,7 @@ def _stack_spec(name: str, spec: MatrixSpec, W: np.ndarray) -> np.ndarray:
     return np.broadcast_to(M, (N,) + M.shape).copy()
 
 
-class PlantModel:
+class PlantModel(ABC):
     """A plant family evaluated jointly and batched: A, B and H from one :meth:`stack` call.
 
     The form of the plant transforms (the sampled plant of
@@ -220,9 +221,9 @@ class PlantModel:
     thread_safe: bool = False
     expensive: bool = True
 
+    @abstractmethod
     def stack(self, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """A, B, H at every row of ``W`` (N x k): N x n x n, N x n x m and N x m' x n (or None: H = I)."""
-        raise NotImplementedError
 
     def closed_loops(self, W: np.ndarray, C: np.ndarray) -> np.ndarray:
         """``A - B C H`` at every row of ``W``; a model may form it without the full stacks."""
