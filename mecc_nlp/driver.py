@@ -292,10 +292,7 @@ def _escape_saddles(problem: Problem, m: Method, res: Result, spec: DesignSpec, 
         )
         if not again.fun < res.fun:  # a solver that ended above its start: keep the saddle and say so
             break
-        timings = dict(again.timings)
-        for k, v in res.timings.items():
-            timings[k] = timings.get(k, 0.0) + v
-        res = dataclasses.replace(again, nit=again.nit + res.nit, timings=timings)  # the effort of every solve
+        res = again.counting(res)  # the effort of every solve
     if escapes:
         res = dataclasses.replace(res, start={**res.start, "escapes": escapes})
     return res

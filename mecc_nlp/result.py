@@ -12,6 +12,7 @@ curvature, and the envelope post-check passes. The checks themselves are in
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from typing import Any
@@ -243,3 +244,11 @@ class Result:
 
     def to_json(self, **kw) -> str:
         return json.dumps(self.to_dict(), **kw)
+
+    def counting(self, earlier: Result) -> Result:
+        """This result with the iterations and timings of an ``earlier`` solve added: a study that
+        solves again (a restart, an escape from a saddle) reports the effort of every solve."""
+        timings = dict(self.timings)
+        for k, v in earlier.timings.items():
+            timings[k] = timings.get(k, 0.0) + v
+        return dataclasses.replace(self, nit=self.nit + earlier.nit, timings=timings)

@@ -92,8 +92,6 @@ ESCAPE_BACKTRACKS = 40
 #: compensator that cannot improve on a lower order drift to poles near 0 (-7.9e-9 for an order-2
 #: compensator of a 2-state plant fed back by position), unseen by the cost.
 BOUNDARY_MARGIN = 1e-6
-#: Intermediate gains checked for stability along an escape step.
-ESCAPE_PATH_CHECKS = 3
 
 
 @dataclass(frozen=True)
@@ -247,8 +245,8 @@ def escape_saddle(problem: Problem, C: np.ndarray, sol: SecondOrder) -> np.ndarr
 
     Steps ``x +- t d`` in scaled coordinates (d the unit eigenvector of
     ``sol.min_eig``), from ``t = ESCAPE_RADIUS * max(1, |x|)``, halved until one
-    of the two signs keeps every design point stable (at the end point and
-    ``ESCAPE_PATH_CHECKS`` gains on the way) and lowers the normalised cost by
+    of the two signs keeps every design point stable (at the end point and, as
+    the reduced method's steps, at gains on the way: ``path_stable``) and lowers the normalised cost by
     at least ``ESCAPE_MODEL_FRACTION`` of the second-order model's decrease
     ``|min_eig| t^2 / 2`` and by ``ESCAPE_MIN_DECREASE``; of the two signs the
     lower cost. Both signs are tried because the cubic term lowers the cost along
@@ -269,7 +267,7 @@ def escape_saddle(problem: Problem, C: np.ndarray, sol: SecondOrder) -> np.ndarr
         The new gain (physical, zero off the mask), or None when there is no
         direction or no step along it lowers the cost meaningfully.
     """
-    from mecc_nlp.methods.reduced import ReducedCost
+    from mecc_nlp.methods.reduced import ReducedCost, path_stable
 
     if sol.direction is None or not np.isfinite(sol.min_eig) or sol.min_eig >= 0:
         return None
@@ -288,7 +286,7 @@ def escape_saddle(problem: Problem, C: np.ndarray, sol: SecondOrder) -> np.ndarr
             xt = x + sign * t * d
             Jt = cost(xt)
             if np.isfinite(Jt) and (J0 - Jt) / J0 >= need and (best is None or Jt < best[0]):
-                if _path_stable(problem, cost, x, xt):
+                if path_stable(cost, x, xt):
                     best = (Jt, xt)
         if best is not None:
             Cn = cost.gain(best[1])
@@ -296,12 +294,3 @@ def escape_saddle(problem: Problem, C: np.ndarray, sol: SecondOrder) -> np.ndarr
             return Cn
         t *= 0.5
     return None
-
-
-def _path_stable(problem: Problem, cost, x: np.ndarray, xt: np.ndarray) -> bool:
-    """Every design point stable at the end and at ESCAPE_PATH_CHECKS gains on the segment x -> xt:
-    the new start stays in the component of the stabilizing set the saddle is in."""
-    for s in np.linspace(0.0, 1.0, ESCAPE_PATH_CHECKS + 2)[1:]:
-        if not spectral_abscissa(problem, cost.gain(x + s * (xt - x))).max() < 0:
-            return False
-    return True

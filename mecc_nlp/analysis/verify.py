@@ -137,8 +137,7 @@ def assess(
                 word = "saddle"
                 problems.append(f"a saddle, not a minimum: {so.describe()}")
     t_second = time.perf_counter() - t if "second_order" in checked else None
-    verdict = Verdict(word, tuple(problems), tuple(checked))
-    success, status = derive_status(termination, verdict)
+    success, status = derive_status(termination, Verdict(word, tuple(problems)))
     if status in ("verification_failed", "saddle"):
         message = f"{message}; independent check failed: " + "; ".join(problems)
     elif problems and termination.status != "not_stabilizing":
@@ -150,10 +149,10 @@ def assess(
     if pc is not None and success and not pc.meets_spec:
         where = f"{problem.n_points} design points"
         message = f"{message}; {'optimal' if status == 'optimal' else 'stabilizing'} at the {where}, but {pc.verdict()}"
-        verdict = Verdict("postcheck_failed", (*problems, pc.verdict()), tuple(checked))
-        success, status = derive_status(termination, verdict)
-    else:
-        verdict = Verdict(verdict.word, verdict.problems, tuple(checked))
+        word = "postcheck_failed"
+        problems.append(pc.verdict())
+    verdict = Verdict(word, tuple(problems), tuple(checked))
+    success, status = derive_status(termination, verdict)
     timings = dict(timings or {})
     timings["verify"] = timings.get("verify", 0.0) + t_verify
     timings["postcheck"] = time.perf_counter() - t
@@ -165,7 +164,7 @@ def assess(
         ec = envelope_cost(problem, C, pc=pc)
         timings["envelope_cost"] = time.perf_counter() - t
     objective = {"kind": "mean"}
-    if spec is not None and spec.objective.kind != "mean" or (spec is not None and spec.constraints.any):
+    if spec is not None and not spec.plain:
         per = ev.per_point
         worst = float(per.max()) if per.size else float("nan")
         objective = {

@@ -353,11 +353,7 @@ def design_compensator(problem: Problem, order: int, *, method: str | None = Non
         again = design(aug, method=method, start=restart, options=options)
         if not (again.success or again.fun < res.fun):
             break
-        timings = dict(again.timings)
-        for k, v in res.timings.items():
-            timings[k] = timings.get(k, 0.0) + v
-        # the effort of every solve, not only the last
-        res = dataclasses.replace(again, nit=again.nit + res.nit, timings=timings)
+        res = again.counting(res)  # the effort of every solve, not only the last
         how = "a balanced restart of the previous solve (compensator.balanced)"
     start_record = res.start if how is None else {**res.start, "how": how}
     return dataclasses.replace(res, start=start_record, compensator=compensator_of(aug, res.gain))

@@ -227,7 +227,7 @@ def newton(cost: ReducedCost, x0: np.ndarray, *, tol: float, max_iter: int) -> d
         for _ in range(MAX_BACKTRACKS if dec > 1e-10 else 3):
             xt = x + alpha * step
             Jt = cost(xt)
-            if np.isfinite(Jt) and (Jt - J) * scale <= 1e-4 * alpha * slope and _path_stable(cost, x, xt):
+            if np.isfinite(Jt) and (Jt - J) * scale <= 1e-4 * alpha * slope and path_stable(cost, x, xt):
                 accepted = True
                 break
             alpha *= 0.5
@@ -246,7 +246,7 @@ def newton(cost: ReducedCost, x0: np.ndarray, *, tol: float, max_iter: int) -> d
     return {"x": x, "J": J, "status": status, "message": message, "nit": it, "nfev": cost.nfev}
 
 
-def _path_stable(cost: ReducedCost, x: np.ndarray, xt: np.ndarray) -> bool:
+def path_stable(cost: ReducedCost, x: np.ndarray, xt: np.ndarray) -> bool:
     """Every closed loop stable at the intermediate gains of the segment x -> xt.
 
     Skipped for short steps (below 1e-3 of max(1, |x|)): the eigenvalues move
