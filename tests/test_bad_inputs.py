@@ -293,13 +293,12 @@ def test_misspelt_names_are_answered_with_the_valid_ones():
 # --------------------------------------------------- forced solver failures
 
 #: Ipopt options that make the solve fail in a known way from the N = 9 optimum:
-#: restoration from the start with a vanishing penalty cannot reduce the
-#: infeasibility; a huge proximity weight makes the restoration converge to a
-#: "locally infeasible" point; bound_push = 1e300 pushes the start to overflow.
+#: an objective scaled by 1e200 overflows the step computation; a wall-time limit of
+#: a nanosecond is exceeded at once; one iteration is the iteration limit.
 FORCED = {
-    "restoration_failed": ({"start_with_resto": "yes", "resto_penalty_parameter": 1e-30}, "Restoration_Failed"),
-    "infeasible": ({"start_with_resto": "yes", "resto_proximity_weight": 1e30}, "Infeasible_Problem_Detected"),
-    "invalid_number": ({"bound_push": 1e300}, "Invalid_Number_Detected"),
+    "time_limit": ({"max_wall_time": 1e-9}, "Maximum_WallTime_Exceeded"),
+    "solver_error": ({"obj_scaling_factor": 1e200}, "Error_In_Step_Computation"),
+    "iteration_limit": ({"max_iter": 1}, "Maximum_Iterations_Exceeded"),
 }
 
 
@@ -318,11 +317,13 @@ def test_a_forced_solver_failure_is_a_labelled_result(status):
 
 
 def test_a_forced_solver_failure_exits_4_on_the_command_line(capsys):
-    ipopt = ["--ipopt", "start_with_resto=yes", "--ipopt", "resto_penalty_parameter=1e-30"]
+    ipopt = ["--ipopt", "obj_scaling_factor=1e200"]
     code = main(["design", "rpv_lateral", "--points", "4", "--json", "-q", *ipopt])
     obj = json.loads(capsys.readouterr().out)
     assert code == EXIT_SOLVER
-    assert obj["success"] is False and obj["status"] == "restoration_failed" and obj["method"] == "nlp"
+    assert obj["success"] is False and obj["method"] == "nlp"
+    # every Ipopt call fails, the last of the fallbacks (factored rounds) says how
+    assert obj["status"] in {"solver_error", "infeasible", "restoration_failed", "iteration_limit"}
     assert "the gain reported is" in obj["message"]
 
 

@@ -1,16 +1,49 @@
-"""Decay- and damping-constrained solves: a continuation of the levels from the unconstrained optimum."""
+"""Decay- and damping-constrained solves: a continuation of the levels from the unconstrained optimum.
+
+The unconstrained optimum is solved first (same objective). Its worst decay rate and damping
+ratio over the design points are where the continuation starts; each step asks for a little
+more, up to the targets, and is solved from the previous step's primal and dual point:
+
+- the primal start is a secant prediction through the last two accepted steps;
+- the constraint and bound multipliers are the previous step's, and Ipopt starts from them
+  with its monotone barrier at a small ``mu`` (:data:`STEP_IPOPT`), so a step that is
+  short stays near the path and takes a few Newton iterations;
+- the step (a fraction of the way from the start levels to the targets) starts at
+  :data:`FIRST_STEP`, grows by :data:`GROW` after a step that converges within
+  :data:`STEP_MAX_ITER` iterations and is halved after one that does not, which is then
+  retried from the same accepted point. Below :data:`MIN_STEP` the continuation stops
+  and reports the last gain that met the levels it reached, as such.
+"""
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import numpy as np
 
 from mecc_nlp.analysis.postcheck import damping_ratios
-from mecc_nlp.lq.cost import evaluate
-from mecc_nlp.methods.nlp.session import Session, Solve
+from mecc_nlp.methods.nlp.session import Iterate, Session, Solve
 from mecc_nlp.model.problem import Problem
+
+FIRST_STEP = 1e-2
+GROW = 2.0
+MIN_STEP = 1e-6
+STEP_MAX_ITER = 12
+#: The first step starts from a cold certificate (the one of the unconstrained optimum, pulled
+#: inside the region where it is violated) and is allowed more iterations.
+FIRST_STEP_MAX_ITER = 60
+MAX_STEPS = 400
+STEP_IPOPT = {
+    "mu_strategy": "monotone",
+    "mu_init": 1e-8,
+    "warm_start_init_point": "yes",
+    "warm_start_bound_push": 1e-9,
+    "warm_start_bound_frac": 1e-9,
+    "warm_start_slack_bound_push": 1e-9,
+    "warm_start_slack_bound_frac": 1e-9,
+    "warm_start_mult_bound_push": 1e-9,
+}
+FIRST_IPOPT = {"mu_strategy": "monotone", "mu_init": 1e-6}
 
 
 def achieved_levels(problem: Problem, C: np.ndarray) -> tuple[float, float]:
@@ -20,62 +53,82 @@ def achieved_levels(problem: Problem, C: np.ndarray) -> tuple[float, float]:
     return float(-ev.real.max()), float(zeta[has].min()) if has.any() else 1.0
 
 
-def constrained_solve(problem: Problem, session: Session, C0: np.ndarray, opts: dict, levels):
-    """Decay/damping-constrained solve: the unconstrained optimum, then a continuation of the
-    levels from what that optimum achieves at the design points to the targets.
-
-    Ipopt restores feasibility from a slightly infeasible start but not from a far one
-    (damping 0.069 -> 0.1 on the RPV at N = 25 fails in one step, 0.069 -> 0.07 takes
-    20 iterations), so the step in the levels is halved after a failure and grown by
-    half after a success. Constrained solves use Ipopt's monotone barrier from mu = 1e-6:
-    the adaptive rule raises mu at the certificates' trace bounds and throws the
-    feasible start away.
-    """
+def constrained_solve(problem: Problem, session: Session, C0: np.ndarray, opts: dict, levels) -> Solve:
+    """Decay/damping-constrained solve: the unconstrained optimum, then the continuation of the
+    levels from what that optimum achieves at the design points to the targets."""
     t = time.perf_counter()
-    free = Session(problem, opts, (None, None))
-    C_free = free.solve(C0, 0.0, prox_start=opts["prox"]).gain
-    J_free = evaluate(problem, C_free).cost
+    session.levels = (None, None)
+    free = session.solve(C0, 0.0, prox_start=opts["prox"])
+    session.levels = levels
+    log = list(free.stats.get("rounds", []))
+    C_free = free.gain
+    J_free = float(problem.weights @ _costs(session, C_free))
     a0, z0 = achieved_levels(problem, C_free)
-    target = np.array([np.nan if v is None else v for v in levels])
-    start = np.array([a0, z0])
-    tune = {"mu_strategy": "monotone", "mu_init": 1e-6, "max_iter": CONTINUATION_MAX_ITER}
-    history, frac, step, C = [], 0.0, CONTINUATION_FIRST_STEP, C_free
-    iters = 0
-    last = None
-    while frac < 1.0 and step >= CONTINUATION_MIN_STEP:
+    target = np.array([np.nan if v is None else v for v in levels], dtype=float)
+    origin = np.array([a0, z0])
+
+    def at(frac: float):
+        lev = np.where(origin >= target, target, origin + frac * (target - origin))
+        return tuple(None if np.isnan(v) else float(v) for v in lev)
+
+    pts = session.all
+    g = session.graph(pts.N, True, session.region)
+    base = dict(session.ipopt)
+    Cs = session.sc.gain_to_scaled(C_free)
+    history: list = []
+    accepted: list[tuple[float, Iterate]] = []
+    frac, step = 0.0, FIRST_STEP
+    if np.all((origin >= target) | np.isnan(target)):
+        step = 1.0  # the unconstrained optimum meets the targets: one solve at them
+    J_ref = None
+    stats: dict = {}
+    while frac < 1.0 and step >= MIN_STEP and len(history) < MAX_STEPS:
         trial = min(1.0, frac + step)
-        lev = np.where(start >= target, target, start + trial * (target - start))
-        session.levels = tuple(None if np.isnan(v) else float(v) for v in lev)
-        out = session.solve(C, 0.0, ipopt=tune, prox_start=0.0)
-        iters += out.stats.get("iter_count", 0)
-        history.append(
-            {"levels": [None if np.isnan(v) else float(v) for v in lev], "status": out.stats.get("return_status")}
-        )
-        if out.converged:
-            C, frac, last = out.gain, trial, out
-            step *= 1.5
+        lev = at(trial)
+        if not accepted:
+            it, J_ref = session.start(g, Cs, pts, 0.0, levels=lev)
+            ip = dict(base, **FIRST_IPOPT, max_iter=FIRST_STEP_MAX_ITER)
+        else:
+            f1, it1 = accepted[-1]
+            it = it1
+            if len(accepted) > 1:  # secant predictor through the last two accepted steps
+                f0, it0 = accepted[-2]
+                r = (trial - f1) / (f1 - f0)
+                it = Iterate(it1.x + r * (it1.x - it0.x), it1.lam_g, it1.lam_x, it1.Cs)
+            ip = dict(base, **STEP_IPOPT, max_iter=STEP_MAX_ITER)
+        new, stats = session._call(g, ip, it, session.params(g, pts, 0.0, J_ref, levels=lev))
+        ok = session._ok(stats, new, pts, 0.0)
+        history.append({"levels": list(lev), "status": stats.get("return_status"), "iter": stats.get("iter_count")})
+        log.append({"stage": "continuation", "rho": 0.0, "status": stats.get("return_status"),
+                    "iter": stats.get("iter_count"), "levels": list(lev)})
+        if ok:
+            accepted.append((trial, new))
+            frac = trial
+            step *= GROW
         else:
             step /= 2.0
-    session.levels = levels
+    extra = {
+        "continuation": history,
+        "unconstrained_cost": J_free,
+        "unconstrained_levels": [a0, z0],
+        "unconstrained_path": free.stats.get("path"),
+    }
     if frac >= 1.0:
-        out, stats = last, dict(last.stats)
-    else:  # the continuation stalled: report the last gain that met the levels reached, as such
-        reached = np.where(start >= target, target, start + frac * (target - start))
-        stats = {
-            "return_status": "Maximum_Iterations_Exceeded",
-            "best_point": "the continuation's last feasible gain (levels "
-            f"{[None if np.isnan(v) else round(float(v), 4) for v in reached]} of the targets {list(levels)})"
-            if last is not None
-            else "the unconstrained optimum (no step of the continuation converged)",
-        }
-        out = Solve(C, None, None, stats, 0.0, evaluate(problem, C).cost)
-    stats["iter_count"] = iters
-    stats["continuation"] = history
-    stats["unconstrained_cost"] = J_free
-    stats["unconstrained_levels"] = [a0, z0]
-    return dataclasses.replace(out, stats=stats, elapsed=time.perf_counter() - t)
+        stats = dict(stats, return_status="Solve_Succeeded")
+        return session._finish(accepted[-1][1], stats, "continuation", J_ref, g, log, t, extra)
+    reached = at(frac)
+    if accepted:
+        path = f"continuation's last feasible gain (levels {[None if v is None else round(v, 4) for v in reached]} " \
+               f"of the targets {list(levels)})"
+        it = accepted[-1][1]
+    else:
+        path = "unconstrained optimum (no step of the continuation converged)"
+        it = Iterate(np.zeros(0), np.zeros(0), None, Cs)
+        J_ref = free.J_ref
+    stats = {"return_status": "Maximum_Iterations_Exceeded"}
+    return session._finish(it, stats, path, J_ref, g, log, t, extra)
 
 
-CONTINUATION_FIRST_STEP = 0.25
-CONTINUATION_MIN_STEP = 1 / 64
-CONTINUATION_MAX_ITER = 40
+def _costs(session: Session, C: np.ndarray) -> np.ndarray:
+    per, _, _ = session.costs(session.sc.gain_to_scaled(C), session.all, 0.0)
+    return per

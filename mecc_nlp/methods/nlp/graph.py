@@ -1,281 +1,439 @@
 """The full-space NLP's graph: gains and Lyapunov matrices together, one CasADi problem.
 
 In the scaled coordinates of :mod:`mecc_nlp.lq.scaling`, with ``Ac_i = A_i -
-B_i C_i H_i - sigma I`` (``sigma`` a shift of the plants, 0 in every solve of the
-design method; the start search's homotopy stages are reduced-space solves,
-:mod:`mecc_nlp.methods.start`), the problem is
+B_i C H_i - sigma I`` (``sigma`` a shift of the plants, 0 in every solve of the
+design method), the problem is
 
-    minimise    (1 / J_ref) sum_i p_i Tr(S_i X0)
-    over        c (the free entries of C), and per point L_i (lower triangular) and c_i
-    subject to  upper triangle of [S_i Ac_i + Ac_i^T S_i + M_i(c_i)] = 0,
-                S_i = L_i L_i^T,   diag(L_i) >= 0,   c_i = c,   i = 1 ... N,
+    minimise    (1 / J_ref) sum_i p_i Tr(S_i X0)   (+ rho/2 ||c - c_ref||^2 in a proximal round)
+    over        c (the free entries of C) and the symmetric S_i (their upper triangles)
+    subject to  upper triangle of [S_i Ac_i + Ac_i^T S_i + M_i(C)] = 0,   i = 1 ... N,
 
-with ``M_i = Q + H_i^T C_i^T R C_i H_i - N C_i H_i - H_i^T C_i^T N^T`` (N the
-cross weight, if any; C_i built from c_i). In discrete time the residual is the
-Stein equation's, ``Ac_i^T S_i Ac_i - S_i + M_i``.
+with ``M_i = Q + H_i^T C^T R C H_i - N C H_i - H_i^T C^T N^T`` (N the cross
+weight, if any). In discrete time the residual is the Stein equation's,
+``Ac_i^T S_i Ac_i - S_i + M_i``.
 
 Why this form:
 
 - C is built from its free entries only, so structural zeros are exactly zero.
-- ``S_i = L_i L_i^T`` with a non-negative diagonal keeps every S_i positive
-  semidefinite, and Ipopt's interior-point iterates keep the diagonal strictly
-  positive, so S_i is positive definite. A positive definite solution of the
-  Lyapunov equation with ``Q + H^T C^T R C H >= 0`` (and (A, Q^1/2)
-  detectable) certifies that ``Ac_i`` is stable, so the optimum is a
-  stabilizing gain. Without it Ipopt runs to indefinite S_i of unstable loops
-  and the cost to minus infinity.
-- The Lyapunov residual is symmetric, so only its upper triangle is imposed:
-  n(n+1)/2 equations for the n(n+1)/2 entries of L_i.
-- One per-point residual function is built once and mapped over the points;
-  the plant data enter as NLP parameters, so the per-point graph does not grow
-  with N, and the same graph serves every solve of a session (proximal rounds,
-  the exact problem, continuation steps).
-- A copy c_i of the free gains per point, tied to c by the linear constraints
-  ``c_i - c = 0``, makes the Hessian of the Lagrangian block diagonal, so that
-  CasADi builds it in time linear in N.
+- The S_i are variables themselves (``direct``): n(n+1)/2 unknowns for n(n+1)/2
+  equations per point and one shared gain. At any KKT point whose loops are
+  stable the S_i are the Lyapunov solutions and positive semidefinite; nothing
+  in this form keeps an iterate stable, so every answer is checked for stability
+  and the session falls back (:mod:`mecc_nlp.methods.nlp.session`). The
+  fallback form (``direct=False``) writes ``S_i = F_i F_i^T`` with F_i lower
+  triangular and a non-negative diagonal: a positive definite S_i with
+  ``M_i >= 0`` certifies a stable loop, so Ipopt cannot cross into unstable
+  gains, at the price of more iterations.
+- Nothing of size N is differentiated symbolically. One point's constraints and
+  objective share are written in SX (``PointFunctions``, cached by structure),
+  their Jacobian, gradient and Lagrangian Hessian are formed once per point and
+  mapped over the points, and their nonzeros are gathered into the NLP's
+  sparsity patterns by index arrays built once with numpy. Ipopt gets these as
+  ``nlpsol``'s ``jac_g``, ``grad_f`` and ``hess_lag`` functions. The gain's
+  Hessian block is the sum of the points' blocks.
+- The proximal term and the epigraph variable's share of the objective are
+  split evenly over the points, so the objective too is a plain sum of point
+  terms.
 - ``J_ref`` is the cost at the start, so the objective is about 1.
-- Ipopt starts from the exact multipliers of the start (eq. 14), and the exact
-  problem is preceded by proximal rounds that add ``rho/2 ||c - c_ref||^2``
-  (see :data:`mecc_nlp.methods.nlp.session.PROX_MAX_ROUNDS`); the last solve has ``rho = 0``.
 
 Multipliers. CasADi's Lagrangian is ``f + lam_g^T g``. Stationarity in S_i
-gives ``Ac_i Lam_i + Lam_i Ac_i^T + p_i X0 = 0`` for the symmetric matrix
-``Lam_i`` with diagonal ``lam_jj`` and off-diagonal ``lam_jk / 2`` (the upper
-triangle counts each off-diagonal pair once). So, unscaled,
+gives ``Ac_i Lam_i + Lam_i Ac_i^T + p_i X0 / J_ref = 0`` for the symmetric
+matrix ``Lam_i`` with diagonal ``lam_jj`` and off-diagonal ``lam_jk / 2`` (the
+upper triangle counts each off-diagonal pair once). So, unscaled,
 ``J_ref Tx Lam_i Tx = p_i L_i`` with L_i of eq. (14): :attr:`mecc_nlp.Result.multipliers`
 holds ``J_ref Tx Lam_i Tx / p_i``, which should equal L_i.
+
+Decay and damping constraints add per point a certificate P_i: ``T_i^T P_i +
+P_i T_i + I = 0`` with ``T_i = Ac_i + alpha I`` (decay; discrete time the
+Stein form of ``exp(alpha dt) Ac_i``), ``P_i = G_i G_i^T``, G_i real lower
+triangular with a non-negative diagonal; or (damping ratio zeta, ``sin phi =
+zeta``) ``T_i = e^{-j phi} Ac_i`` and the Hermitian ``P_i = G_i G_i^H``, G_i
+complex lower triangular with a real non-negative diagonal: n^2 real unknowns
+and n^2 real equations (the real part of the residual symmetric, its imaginary
+part antisymmetric). Such a P_i exists exactly when T_i is Hurwitz, that is
+when every eigenvalue of Ac_i has damping ratio zeta or more. It is the same set
+as the real 2n x 2n form [[X, -Y], [Y, X]] of ``X + jY``, with a quarter of its
+unknowns.
 """
 
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass
+
 import casadi as ca
 import numpy as np
 
-#: Decay and damping constraints are certified at every design point by a second
-#: Lyapunov matrix P_i = M_i M_i^T (diag(M_i) >= 0) with T_i^T P_i + P_i T_i + I = 0,
-#: T_i = Ac_i + alpha I (decay) or the real form of e^{-j phi} Ac_i with sin(phi) =
-#: zeta (damping: the eigenvalues in the sector of damping >= zeta). Such a P_i
-#: exists exactly when T_i is Hurwitz, and grows like 1/(2 distance) as an
-#: eigenvalue nears the region's boundary; bounding Tr(P_i) keeps the certificate
-#: finite at an optimum on the boundary, at the price of a margin of about
-#: 1 / (2 CERT_TRACE_MAX) (scaled units) inside it.
+#: Decay and damping certificates grow like 1/(2 distance) as an eigenvalue nears the region's
+#: boundary; bounding their trace (of the real form: twice the Hermitian one's) keeps them finite
+#: at an optimum on the boundary, at the price of a margin of about 1 / (2 CERT_TRACE_MAX)
+#: (scaled units) inside it.
 CERT_TRACE_MAX = 1e4
 
 
-def _lower_product(l, k: int):
-    """L L^T for the lower-triangular k x k matrix L with entries l (row-major lower triangle)."""
+def _lower(v, k: int):
+    """The k x k lower-triangular SX matrix with entries v (row-major lower triangle)."""
     L = ca.SX.zeros(k, k)
     for q, (i, j) in enumerate(zip(*np.tril_indices(k))):
-        L[int(i), int(j)] = l[q]
-    return ca.mtimes(L, L.T)
+        L[int(i), int(j)] = v[q]
+    return L
 
 
-def _upper(M):
-    return ca.vertcat(*[M[int(i), int(j)] for i, j in zip(*np.triu_indices(M.shape[0]))])
+def _symmetric(v, k: int):
+    """The symmetric k x k SX matrix with upper triangle v (row-major, numpy's triu order)."""
+    S = ca.SX.zeros(k, k)
+    for q, (i, j) in enumerate(zip(*np.triu_indices(k))):
+        S[int(i), int(j)] = v[q]
+        S[int(j), int(i)] = v[q]
+    return S
 
 
-class NLPGraph:
-    """The CasADi NLP for one problem structure (sizes, mask, N, region constraints)."""
+def _upper(M, strict: bool = False):
+    k = 1 if strict else 0
+    return ca.vertcat(*[M[int(i), int(j)] for i, j in zip(*np.triu_indices(M.shape[0], k))])
 
-    def __init__(
-        self,
-        n: int,
-        m: int,
-        mp: int,
-        mask: np.ndarray,
-        N: int,
-        ipopt: dict,
-        region=(False, False),
-        epigraph=False,
-        cross=False,
-        dt=None,
-    ):
-        self.n, self.m, self.mp, self.N, self.mask = n, m, mp, N, mask
-        self.dt = dt  # discrete time: the Stein equation, the shift a factor exp(-sigma dt)
-        self.cross = bool(cross)  # a state-input cross weight (its n x m entries follow X0 in qrx)
-        self.decay, self.damping = bool(region[0]), bool(region[1])
-        self.epigraph = bool(epigraph)
+
+@dataclass(frozen=True)
+class Structure:
+    """What a per-point graph depends on (not N, not the data)."""
+
+    n: int
+    m: int
+    mp: int
+    mask: tuple  # the free entries, row-major flattened booleans
+    dt: float | None = None
+    cross: bool = False
+    decay: bool = False
+    damping: bool = False
+    epigraph: bool = False
+    direct: bool = True
+
+    @property
+    def free(self) -> np.ndarray:
+        return np.array(self.mask, dtype=bool).reshape(self.m, self.mp)
+
+
+class PointFunctions:
+    """One point's share of the NLP and its derivatives, in SX, for one :class:`Structure`.
+
+    Arguments of every function: ``u`` the shared variables (free gains, then the
+    epigraph variable t), ``z`` the point's variables (S_i, then its certificates),
+    ``d`` the point's data ``[vec A; vec B; vec H; p_i]`` and ``s`` the shared data
+    ``[vec Q; vec R; vec X0; (vec N); sigma; alpha; zeta; J_ref; rho; c_ref; blend; 1/N]``.
+    """
+
+    def __init__(self, st: Structure):
+        self.st = st
+        n, m, mp = st.n, st.m, st.mp
+        mask = st.free
         nf = int(mask.sum())
         nt = n * (n + 1) // 2
         self.nf, self.nt = nf, nt
-        il, jl = np.tril_indices(n)
-        iu, ju = np.triu_indices(n)
-        self.il, self.jl, self.iu, self.ju = il, jl, iu, ju
-        # certificate blocks: (size of the Lyapunov matrix) for decay (n) and damping (2n)
-        self.certs = ([n] if self.decay else []) + ([2 * n] if self.damping else [])
-        self.block = nt + sum(k * (k + 1) // 2 for k in self.certs)  # variables per point
+        self.nu = nf + (1 if st.epigraph else 0)
+        sizes = [nt]  # the blocks of z: S (or its factor), decay certificate, damping certificate
+        if st.decay:
+            sizes.append(nt)
+        if st.damping:
+            sizes.append(n * n)
+        self.sizes = sizes
+        self.nz = int(sum(sizes))
+        nq = 2 * n * n + m * m + (n * m if st.cross else 0)
+        self.nq = nq
+        self.nd = n * n + n * m + mp * n + 1
+        self.ns = nq + 5 + nf + 2
 
-        # ---- per-point residual, built once (SX: cheap, sparse derivatives)
-        c = ca.SX.sym("c", nf)
-        l = ca.SX.sym("l", self.block)
-        a = ca.SX.sym("a", n * n)
-        b = ca.SX.sym("b", n * m)
-        h = ca.SX.sym("h", mp * n)
-        nq = n * n + m * m + n * n + (n * m if self.cross else 0)
-        qrx = ca.SX.sym("qrx", nq)  # Q, R, X0 (and N), scaled, column-major
-        sigma = ca.SX.sym("sigma")
-        lev = ca.SX.sym("levels", 2)  # decay rate alpha, damping ratio zeta
+        u = ca.SX.sym("u", self.nu)
+        z = ca.SX.sym("z", self.nz)
+        d = ca.SX.sym("d", self.nd)
+        s = ca.SX.sym("s", self.ns)
+        c = u[:nf]
+        A = ca.reshape(d[: n * n], n, n)
+        B = ca.reshape(d[n * n : n * n + n * m], n, m)
+        H = ca.reshape(d[n * n + n * m : n * n + n * m + mp * n], mp, n)
+        w = d[self.nd - 1]
+        Q = ca.reshape(s[: n * n], n, n)
+        R = ca.reshape(s[n * n : n * n + m * m], m, m)
+        X0 = ca.reshape(s[n * n + m * m : 2 * n * n + m * m], n, n)
+        k = 2 * n * n + m * m
+        Ncross = None
+        if st.cross:
+            Ncross = ca.reshape(s[k : k + n * m], n, m)
+            k += n * m
+        sigma, alpha, zeta, J_ref, rho = (s[k + q] for q in range(5))
+        c_ref = s[k + 5 : k + 5 + nf]
+        blend, inv_n = s[k + 5 + nf], s[k + 6 + nf]
+
         Cm = ca.SX.zeros(m, mp)
-        for k, (i, j) in enumerate(np.argwhere(mask)):
-            Cm[int(i), int(j)] = c[k]
-        A = ca.reshape(a, n, n)
-        B = ca.reshape(b, n, m)
-        H = ca.reshape(h, mp, n)
-        Q = ca.reshape(qrx[: n * n], n, n)
-        R = ca.reshape(qrx[n * n : n * n + m * m], m, m)
-        X0 = ca.reshape(qrx[n * n + m * m : 2 * n * n + m * m], n, n)
-        S = _lower_product(l[:nt], n)
+        for q, (i, j) in enumerate(np.argwhere(mask)):
+            Cm[int(i), int(j)] = c[q]
+        S = _symmetric(z[:nt], n) if st.direct else ca.mtimes(_lower(z[:nt], n), _lower(z[:nt], n).T)
         CH = ca.mtimes(Cm, H)
-        if dt is None:
-            Ac = A - ca.mtimes([B, Cm, H]) - sigma * ca.SX.eye(n)
-            Res = ca.mtimes(S, Ac) + ca.mtimes(Ac.T, S) + Q + ca.mtimes([CH.T, R, CH])
+        I = ca.SX.eye(n)
+        if st.dt is None:
+            Ac = A - ca.mtimes([B, Cm, H]) - sigma * I
+            Res = ca.mtimes(S, Ac) + ca.mtimes(Ac.T, S)
         else:  # Stein: Ac' S Ac - S + M, Ac the shifted one-step map
-            Ac = (A - ca.mtimes([B, Cm, H])) * ca.exp(-sigma * dt)
-            Res = ca.mtimes([Ac.T, S, Ac]) - S + Q + ca.mtimes([CH.T, R, CH])
-        if self.cross:  # - N C H - H^T C^T N^T
-            NCH = ca.mtimes(ca.reshape(qrx[2 * n * n + m * m :], n, m), CH)
+            Ac = (A - ca.mtimes([B, Cm, H])) * ca.exp(-sigma * st.dt)
+            Res = ca.mtimes([Ac.T, S, Ac]) - S
+        Res = Res + Q + ca.mtimes([CH.T, R, CH])
+        if Ncross is not None:  # - N C H - H^T C^T N^T
+            NCH = ca.mtimes(Ncross, CH)
             Res = Res - NCH - NCH.T
-        res = [_upper(Res)]
+        g = [_upper(Res)]
         traces = []
         k0 = nt
-        for size in self.certs:
-            kt = size * (size + 1) // 2
-            P = _lower_product(l[k0 : k0 + kt], size)
-            k0 += kt
-            if size == n and dt is not None:  # decay, discrete: exp(alpha dt) Ac inside the unit circle
-                T = Ac * ca.exp(lev[0] * dt)
-                res.append(_upper(ca.mtimes([T.T, P, T]) - P + ca.SX.eye(size)))
-                traces.append(ca.trace(P))
-                continue
-            if size == n:  # decay: every eigenvalue of Ac + alpha I in the open left half-plane
-                T = Ac + lev[0] * ca.SX.eye(n)
-            else:  # damping: e^{-j phi} Ac Hurwitz, sin(phi) = zeta (real 2n x 2n form)
-                cz, sz = ca.sqrt(1 - lev[1] ** 2), lev[1]
-                T = ca.vertcat(ca.horzcat(cz * Ac, sz * Ac), ca.horzcat(-sz * Ac, cz * Ac))
-            res.append(_upper(ca.mtimes(T.T, P) + ca.mtimes(P, T) + ca.SX.eye(size)))
+        if st.decay:
+            G = _lower(z[k0 : k0 + nt], n)
+            k0 += nt
+            P = ca.mtimes(G, G.T)
+            if st.dt is not None:  # exp(alpha dt) Ac inside the unit circle
+                T = Ac * ca.exp(alpha * st.dt)
+                g.append(_upper(ca.mtimes([T.T, P, T]) - P + I))
+            else:  # every eigenvalue of Ac + alpha I in the open left half-plane
+                T = Ac + alpha * I
+                g.append(_upper(ca.mtimes(T.T, P) + ca.mtimes(P, T) + I))
             traces.append(ca.trace(P))
+        if st.damping:  # (cz - j sz) Ac Hurwitz, with P = X + jY = G G^H, G = Gr + j Gi
+            nsl = n * (n - 1) // 2
+            diag = z[k0 : k0 + n]
+            re = z[k0 + n : k0 + n + nsl]
+            im = z[k0 + n + nsl : k0 + n + 2 * nsl]
+            Gr = ca.SX.zeros(n, n)
+            Gi = ca.SX.zeros(n, n)
+            for q in range(n):
+                Gr[q, q] = diag[q]
+            for q, (i, j) in enumerate(zip(*np.tril_indices(n, -1))):
+                Gr[int(i), int(j)] = re[q]
+                Gi[int(i), int(j)] = im[q]
+            X = ca.mtimes(Gr, Gr.T) + ca.mtimes(Gi, Gi.T)
+            Y = ca.mtimes(Gi, Gr.T) - ca.mtimes(Gr, Gi.T)
+            cz, sz = ca.sqrt(1 - zeta**2), zeta
+            AtX = ca.mtimes(Ac.T, X)
+            AtY = ca.mtimes(Ac.T, Y)
+            real = cz * (AtX + AtX.T) + sz * (-AtY - AtY.T) + I  # Y Ac - Ac^T Y = -(Ac^T Y) - (Ac^T Y)^T
+            imag = cz * (AtY - AtY.T) + sz * (AtX - AtX.T)  # Y Ac = -(Ac^T Y)^T; X Ac = (Ac^T X)^T
+            g += [_upper(real), _upper(imag, strict=True)]
+            traces.append(2 * ca.trace(X))
         tr = ca.sum1(ca.sum2(S * X0))
-        point = ca.Function("point", [c, l, a, b, h, qrx, sigma, lev], [ca.vertcat(*res, *traces), tr])
-        mapped = point.map(N, "serial")
-        self.ng_point = nt + sum(k * (k + 1) // 2 for k in self.certs) + len(self.certs)
+        g += traces
+        if st.epigraph:
+            g.append(tr / J_ref - u[nf])
+        g = ca.vertcat(*g)
+        self.ng = int(g.shape[0])
+        self.n_traces = len(traces)
+        f = (1 - blend) * w * tr / J_ref + inv_n * 0.5 * rho * ca.sumsqr(c - c_ref)
+        if st.epigraph:
+            f = f + inv_n * blend * u[nf]
 
-        # ---- the NLP: x = [c; (c_1, block_1); ...; (c_N, block_N)], parameters = data.
-        # Each point has its own copy c_i of the free gains, tied to c by the linear
-        # constraints c_i - c = 0. The problem is the same, but the Hessian of the
-        # Lagrangian is block diagonal (no dense rows and columns for c), and CasADi
-        # builds it in time linear in N: 0.68 s instead of 10.4 s at N = 1,000.
-        xc = ca.MX.sym("c", nf)
-        xb = ca.MX.sym("b", nf + self.block, N)
-        xci, xl = xb[:nf, :], xb[nf:, :]
-        pa = ca.MX.sym("A", n * n, N)
-        pb = ca.MX.sym("B", n * m, N)
-        ph = ca.MX.sym("H", mp * n, N)
-        pq = ca.MX.sym("QRX", nq)
-        pw = ca.MX.sym("w", N)
-        ps = ca.MX.sym("sigma")
-        pj = ca.MX.sym("J_ref")
-        pr = ca.MX.sym("rho")
-        pc = ca.MX.sym("c_ref", nf)
-        pl = ca.MX.sym("levels", 2)
-        g_all, tr_all = mapped(xci, xl, pa, pb, ph, pq, ps, pl)
-        pe = ca.MX.sym("blend")
-        mean = ca.mtimes(tr_all, pw) / pj
-        x = ca.vertcat(xc, ca.vec(xb))
-        g = ca.vertcat(ca.vec(g_all), ca.vec(xci - ca.repmat(xc, 1, N)))
-        if self.epigraph:  # (1 - lambda) mean + lambda t, with every point cost / J_ref <= t
-            xt = ca.MX.sym("t")
-            x = ca.vertcat(x, xt)
-            g = ca.vertcat(g, tr_all.T / pj - xt)
-            mean = (1 - pe) * mean + pe * xt
-        f = mean + 0.5 * pr * ca.sumsqr(xc - pc)
-        p = ca.vertcat(ca.vec(pa), ca.vec(pb), ca.vec(ph), pq, pw, ps, pj, pr, pc, pl, pe)
-        self.expr = {"x": x, "p": p, "f": f, "g": g}
+        v = ca.vertcat(z, u)  # the point's own variables first: see NLPGraph for the order
+        args = [u, z, d, s]
+        self.fg = ca.Function("point_fg", args, [f, g])
+        gf = ca.gradient(f, v)
+        self.grad = ca.Function("point_grad", args, [f, gf[: self.nz], gf[self.nz :]])
+        J = ca.jacobian(g, v)
+        Jz, Ju = J[:, : self.nz], J[:, self.nz :]
+        self.jac_sp = (Jz.sparsity(), Ju.sparsity())
+        self.jac = ca.Function("point_jac", args, [g, _nonzeros(Jz), _nonzeros(Ju)])
+        lam_f = ca.SX.sym("lam_f")
+        lam = ca.SX.sym("lam", self.ng)
+        Hl = ca.triu(ca.hessian(lam_f * f + ca.dot(lam, g), v)[0])
+        parts = (Hl[: self.nz, : self.nz], Hl[: self.nz, self.nz :], Hl[self.nz :, self.nz :])
+        self.hess_sp = tuple(h.sparsity() for h in parts)
+        self.hess = ca.Function("point_hess", args + [lam_f, lam], [_nonzeros(h) for h in parts])
+
+        # bounds of one point's variables and constraints
+        lbz = np.full(self.nz, -np.inf)
+        il, jl = np.tril_indices(n)
+        if not st.direct:
+            lbz[np.flatnonzero(il == jl)] = 0.0  # the factor's diagonal
+        k0 = nt
+        if st.decay:
+            lbz[k0 + np.flatnonzero(il == jl)] = 0.0
+            k0 += nt
+        if st.damping:
+            lbz[k0 : k0 + n] = 0.0
+        self.lbz = lbz
+        ubg = np.zeros(self.ng)
+        lbg = np.zeros(self.ng)
+        n_eq = self.ng - self.n_traces - (1 if st.epigraph else 0)
+        ubg[n_eq : n_eq + self.n_traces] = CERT_TRACE_MAX
+        lbg[n_eq:] = -np.inf
+        self.lbg, self.ubg = lbg, ubg
+
+
+@functools.lru_cache(maxsize=64)
+def point_functions(st: Structure) -> PointFunctions:
+    """The per-point functions of a structure, built once per process."""
+    return PointFunctions(st)
+
+
+def _nonzeros(M):
+    nz = M.nonzeros()
+    return ca.vertcat(*nz) if nz else ca.SX(0, 1)
+
+
+def _slices(M, sp) -> list:
+    """The rows of the mapped nonzeros M (one column per point) that hold each column of sp."""
+    colind = sp.colind()
+    return [M[colind[k] : colind[k + 1], :] for k in range(sp.size2())]
+
+
+class NLPGraph:
+    """The NLP for one structure and N points: its oracle, derivative functions and Ipopt solvers.
+
+    Variables ``x = [z_1; ...; z_N; u]`` (z_i the point's S_i and certificates, u the free gains
+    and then t for the max/blend objective), parameters ``[vec(D); s]`` with D the N columns of
+    point data (:class:`PointFunctions`). With the shared variables last, every column of the
+    constraint Jacobian and of the Hessian's upper triangle that belongs to a point holds that
+    point's nonzeros only, in the order the mapped per-point functions return them; a shared
+    column holds every point's nonzeros of that column in turn (and, in the Hessian, the sum
+    of the points' shared block). So the derivatives are gathered by contiguous slices, with no
+    permutation of size N.
+    """
+
+    def __init__(self, st: Structure, N: int):
+        pf = point_functions(st)
+        self.st, self.pf, self.N = st, pf, N
+        self.n, self.nf, self.nt, self.nu, self.nz = st.n, pf.nf, pf.nt, pf.nu, pf.nz
+        nu, nz, ng, nd = pf.nu, pf.nz, pf.ng, pf.nd
+        self.nx = N * nz + nu
+        self.ng = N * ng
+        x = ca.MX.sym("x", self.nx)
+        p = ca.MX.sym("p", nd * N + pf.ns)
+        Z = ca.reshape(x[: N * nz], nz, N)
+        u = x[N * nz :]
+        D = ca.reshape(p[: nd * N], nd, N)
+        s = p[nd * N :]
+        F, G = pf.fg.map(N, "serial")(u, Z, D, s)
+        self.oracle = {"x": x, "p": p, "f": ca.sum2(F), "g": ca.vec(G)}
+
+        # gradient: the points' parts in order, the shared part summed
+        f, gz, gu = pf.grad.map(N, "serial")(u, Z, D, s)
+        grad_f = ca.Function("grad_f", [x, p], [ca.sum2(f), ca.vertcat(ca.vec(gz), ca.sum2(gu))])
+
+        # Jacobian: every row belongs to one point
+        spz, spu = pf.jac_sp
+        g_all, Jz, Ju = pf.jac.map(N, "serial")(u, Z, D, s)
+        jac_sp = self._pattern(spz, spu)
+        parts = [ca.vec(Jz)] + [ca.vec(b) for b in _slices(Ju, spu)]
+        jac = ca.MX(jac_sp, ca.vertcat(*parts)) if jac_sp.nnz() else ca.MX(self.ng, self.nx)
+        jac_g = ca.Function("jac_g", [x, p], [ca.vec(g_all), jac])
+
+        # Hessian of the Lagrangian (upper triangle): the shared block summed over the points
+        lam_f = ca.MX.sym("lam_f")
+        lam_g = ca.MX.sym("lam_g", self.ng)
+        Hzz, Hzu, Huu = pf.hess.map(N, "serial")(u, Z, D, s, lam_f, ca.reshape(lam_g, ng, N))
+        spzz, spzu, spuu = pf.hess_sp
+        hess_sp = self._pattern(spzz, spzu, spuu)
+        parts = [ca.vec(Hzz)]
+        for bz, bu in zip(_slices(Hzu, spzu), _slices(Huu, spuu)):
+            parts += [ca.vec(bz), ca.sum2(bu)]
+        hess = ca.MX(hess_sp, ca.vertcat(*parts)) if hess_sp.nnz() else ca.MX(self.nx, self.nx)
+        hess_lag = ca.Function("hess_lag", [x, p, lam_f, lam_g], [hess])
+        self.derivatives = {"grad_f": grad_f, "jac_g": jac_g, "hess_lag": hess_lag}
+
+        self.lbx = np.concatenate([np.tile(pf.lbz, N), np.full(nu, -np.inf)])
+        self.lbg = np.tile(pf.lbg, N)
+        self.ubg = np.tile(pf.ubg, N)
         self._solvers: dict = {}
-        self.solver = self.solver_for(ipopt)
-        lbx = np.full((nf + self.block, N), -np.inf)
-        k0 = nf
-        for size in [n] + self.certs:  # diagonals of every Cholesky factor >= 0
-            li, lj = np.tril_indices(size)
-            lbx[k0 + np.flatnonzero(li == lj), :] = 0.0
-            k0 += size * (size + 1) // 2
-        self.lbx = np.concatenate(
-            [np.full(nf, -np.inf), lbx.reshape(-1, order="F")] + ([[-np.inf]] if epigraph else [])
-        )
-        ubg = np.zeros((self.ng_point, N))
-        ubg[self.ng_point - len(self.certs) :, :] = CERT_TRACE_MAX
-        lbg = np.zeros((self.ng_point, N))
-        lbg[self.ng_point - len(self.certs) :, :] = -np.inf
-        self.lbg = np.concatenate([lbg.reshape(-1, order="F"), np.zeros(nf * N)])
-        self.ubg = np.concatenate([ubg.reshape(-1, order="F"), np.zeros(nf * N)])
-        if epigraph:
-            self.lbg = np.concatenate([self.lbg, np.full(N, -np.inf)])
-            self.ubg = np.concatenate([self.ubg, np.zeros(N)])
+
+    def _pattern(self, own, shared, shared_block=None):
+        """The global sparsity from the local patterns: the points' own columns (``own``, block
+        diagonal), then the shared columns: every point's rows of ``shared`` in turn (stacked),
+        then, in the Hessian, the rows of the summed shared block ``shared_block``. CCS order is
+        the order of the gathered nonzeros (see the class docstring)."""
+        N = self.N
+        diag = ca.kron(ca.Sparsity.diag(N), own)
+        stack = ca.kron(ca.Sparsity.dense(N, 1), shared)
+        if shared_block is None:
+            return ca.horzcat(diag, stack)
+        return ca.horzcat(ca.vertcat(diag, ca.Sparsity(self.nu, diag.size2())), ca.vertcat(stack, shared_block))
 
     def solver_for(self, ipopt: dict):
         """Ipopt on this NLP with the given options (cached: the graph is shared)."""
         key = tuple(sorted((k, repr(v)) for k, v in ipopt.items()))
         if key not in self._solvers:
-            self._solvers[key] = ca.nlpsol(
-                "mecc", "ipopt", self.expr, {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
-            )
+            opts = {
+                "ipopt": ipopt,
+                "print_time": False,
+                "error_on_fail": False,
+                "calc_lam_p": False,
+                **self.derivatives,
+            }
+            self._solvers[key] = ca.nlpsol("mecc", "ipopt", self.oracle, opts)
         return self._solvers[key]
 
-    def params(
-        self, As, Bs, Hs, Qs, Rs, X0s, w, sigma, J_ref, rho=0.0, c_ref=None, levels=(0.0, 0.0), blend=0.0, Ns=None
-    ) -> np.ndarray:
-        def cols(M):  # N x r x c -> (r*c) x N, each column a column-major vec
-            return M.transpose(0, 2, 1).reshape(M.shape[0], -1).T
+    # ------------------------------------------------------------------ data in and out
+    def params(self, As, Bs, Hs, w, Qs, Rs, X0s, Ns=None, *, sigma=0.0, J_ref=1.0, rho=0.0, c_ref=None,
+               levels=(0.0, 0.0), blend=0.0) -> np.ndarray:
+        N = As.shape[0]
 
-        qrx = np.concatenate([Qs.reshape(-1, order="F"), Rs.reshape(-1, order="F"), X0s.reshape(-1, order="F")])
-        if self.cross:
-            qrx = np.concatenate([qrx, Ns.reshape(-1, order="F")])
-        return np.concatenate(
-            [
-                cols(As).reshape(-1, order="F"),
-                cols(Bs).reshape(-1, order="F"),
-                cols(Hs).reshape(-1, order="F"),
-                qrx,
-                w,
-                [sigma, J_ref, rho],
-                np.zeros(self.nf) if c_ref is None else c_ref,
-                [levels[0], levels[1]],
-                [blend],
-            ]
-        )
+        def cols(M):  # N x r x c -> N x (r*c), each row a column-major vec
+            return M.transpose(0, 2, 1).reshape(N, -1)
 
-    def x0(self, cs: np.ndarray, Ls: np.ndarray, certs: list[np.ndarray] = (), t0: float = 1.0) -> np.ndarray:
-        """The start vector from gains and Cholesky factors (the S_i's, then each certificate's)."""
-        blocks = [np.broadcast_to(cs, (self.N, self.nf)), Ls[:, self.il, self.jl]]
-        for M in certs:
-            li, lj = np.tril_indices(M.shape[1])
-            blocks.append(M[:, li, lj])
-        x = [cs, np.concatenate(blocks, axis=1).T.reshape(-1, order="F")]
-        return np.concatenate(x + ([[t0]] if self.epigraph else []))
+        D = np.concatenate([cols(As), cols(Bs), cols(Hs), np.asarray(w, dtype=float)[:, None]], axis=1)
+        s = [Qs.reshape(-1, order="F"), Rs.reshape(-1, order="F"), X0s.reshape(-1, order="F")]
+        if self.st.cross:
+            s.append(Ns.reshape(-1, order="F"))
+        s.append([sigma, levels[0], levels[1], J_ref, rho])
+        s.append(np.zeros(self.nf) if c_ref is None else c_ref)
+        s.append([blend, 1.0 / N])
+        return np.concatenate([D.reshape(-1)] + [np.asarray(a, dtype=float).reshape(-1) for a in s])
+
+    def pack(self, c: np.ndarray, S: np.ndarray, certs=(), t: float = 1.0) -> np.ndarray:
+        """The variable vector from scaled free gains, the S_i (or their factors when not direct:
+        lower-triangular F_i) and the certificates' factors (real lower triangular for decay,
+        complex lower triangular for damping)."""
+        n, N = self.n, self.N
+        if self.st.direct:
+            blocks = [S[:, np.triu_indices(n)[0], np.triu_indices(n)[1]]]
+        else:
+            blocks = [S[:, np.tril_indices(n)[0], np.tril_indices(n)[1]]]
+        for G in certs:
+            if np.iscomplexobj(G):
+                il, jl = np.tril_indices(n, -1)
+                d = np.arange(n)
+                blocks += [G[:, d, d].real, G[:, il, jl].real, G[:, il, jl].imag]
+            else:
+                il, jl = np.tril_indices(n)
+                blocks.append(G[:, il, jl])
+        Z = np.concatenate(blocks, axis=1)
+        u = np.concatenate([c, [t]]) if self.st.epigraph else np.asarray(c, dtype=float)
+        return np.concatenate([Z.reshape(-1), u])
 
     def unpack(self, x: np.ndarray):
-        x = np.asarray(x).reshape(-1)
-        cs = x[: self.nf]
-        b = x[self.nf : self.nf + (self.nf + self.block) * self.N].reshape(self.nf + self.block, self.N, order="F")
-        l = b[self.nf : self.nf + self.nt]
-        Ls = np.zeros((self.N, self.n, self.n))
-        Ls[:, self.il, self.jl] = l.T
-        return cs, Ls
+        """Scaled free gains and the S_i (symmetric, from the variables or their factors)."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        n, N = self.n, self.N
+        Z = x[: N * self.nz].reshape(N, self.nz)
+        S = np.zeros((N, n, n))
+        if self.st.direct:
+            iu, ju = np.triu_indices(n)
+            S[:, iu, ju] = Z[:, : self.nt]
+            S[:, ju, iu] = Z[:, : self.nt]
+        else:
+            il, jl = np.tril_indices(n)
+            F = np.zeros((N, n, n))
+            F[:, il, jl] = Z[:, : self.nt]
+            S = F @ np.swapaxes(F, 1, 2)
+        return x[N * self.nz : N * self.nz + self.nf], S
 
-    def lam_g(self, Lam: np.ndarray, mu: np.ndarray) -> np.ndarray:
-        """Constraint multipliers: of eq. (7) from symmetric matrices (upper triangles, off-diagonals
-        doubled), zero for the certificates, and ``mu`` (N x nf) for the copies ``c_i - c = 0``."""
-        lam = np.zeros((self.N, self.ng_point))
-        lam[:, : self.nt] = Lam[:, self.iu, self.ju] * np.where(self.iu == self.ju, 1.0, 2.0)
-        out = np.concatenate([lam.T.reshape(-1, order="F"), np.asarray(mu).T.reshape(-1, order="F")])
-        return np.concatenate([out, np.zeros(self.N)]) if self.epigraph else out
+    def lam_g(self, Lam: np.ndarray) -> np.ndarray:
+        """Constraint multipliers from symmetric matrices (eq. (7)'s, upper triangles with the
+        off-diagonals doubled), zero for the certificates and the epigraph."""
+        n = self.n
+        iu, ju = np.triu_indices(n)
+        lam = np.zeros((self.N, self.pf.ng))
+        lam[:, : self.nt] = Lam[:, iu, ju] * np.where(iu == ju, 1.0, 2.0)
+        return lam.reshape(-1)
 
     def multipliers(self, lam_g: np.ndarray) -> np.ndarray:
-        lam = np.asarray(lam_g).reshape(-1)[: self.ng_point * self.N]
-        lam = lam.reshape(self.ng_point, self.N, order="F")[: self.nt]
-        Lam = np.zeros((self.N, self.n, self.n))
-        Lam[:, self.iu, self.ju] = lam.T
-        off = self.iu != self.ju
-        Lam[:, self.ju[off], self.iu[off]] = lam.T[:, off]
-        Lam[:, self.iu[off], self.ju[off]] *= 0.5
-        Lam[:, self.ju[off], self.iu[off]] *= 0.5
+        """The symmetric Lam_i of eq. (7)'s constraints from Ipopt's multipliers."""
+        n = self.n
+        iu, ju = np.triu_indices(n)
+        lam = np.asarray(lam_g, dtype=float).reshape(self.N, self.pf.ng)[:, : self.nt]
+        scale = np.where(iu == ju, 1.0, 0.5)
+        Lam = np.zeros((self.N, n, n))
+        Lam[:, iu, ju] = lam * scale
+        Lam[:, ju, iu] = lam * scale
         return Lam

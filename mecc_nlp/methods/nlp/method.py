@@ -3,7 +3,6 @@ and the plug-in the driver runs (:mod:`mecc_nlp.driver`)."""
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 from mecc_nlp.errors import OptionError
@@ -91,14 +90,13 @@ class NLPMethod(Method):
         opts = {"ipopt": settings.ipopt, "verbose": settings.verbose, "prox": settings.prox}
         levels = spec.constraints.levels
         blend = spec.objective.weight_of_max
-        t0 = time.perf_counter()
         session = Session(problem, opts, levels, blend)
-        t_build = time.perf_counter() - t0
         if levels == (None, None):
             out = session.solve(start.gain, 0.0, prox_start=settings.prox)
         else:
             out = constrained_solve(problem, session, start.gain, opts, levels)
         stats = out.stats
+        graph = session.graph(problem.n_points, True, session.region)
         ret = stats.get("return_status", "unknown")
         message = f"Ipopt: {ret}"
         if "best_point" in stats:
@@ -118,10 +116,11 @@ class NLPMethod(Method):
                 "continuation": stats.get("continuation"),
                 "unconstrained_cost": stats.get("unconstrained_cost"),
                 "unconstrained_levels": stats.get("unconstrained_levels"),
-                "n_variables": session.nlp.nf + problem.n_points * (session.nlp.nf + session.nlp.nt),
-                "n_constraints": problem.n_points * session.nlp.nt,
+                "path": stats.get("path"),
+                "n_variables": graph.nx,
+                "n_constraints": graph.ng,
             },
-            timings={"build": t_build, "solve": out.elapsed},
+            timings={"build": session.t_build, "solve": out.elapsed - session.t_build},
         )
 
 

@@ -1,9 +1,22 @@
-"""A problem in the NLP's scaled coordinates, solvable at several shifts and starts.
+"""A problem in the NLP's scaled coordinates, solved from a stabilizing gain.
 
-:class:`Session` holds the scaled plant data and one :class:`~mecc_nlp.methods.nlp.graph.NLPGraph`,
-computes exact start points and multipliers (eq. (7) and (14) at the start gain), and
-solves from a stabilizing gain by proximal rounds and then the exact problem. Each
-solve returns a :class:`Solve` record.
+:class:`Session` holds the scaled plant data and the NLP graphs it needs (one per point set
+and form, :class:`~mecc_nlp.methods.nlp.graph.NLPGraph`), computes exact start points and
+multipliers (eq. (7) and (14) at the start gain, batched), and solves:
+
+1. **Coarse to fine** (``N >= COARSE_MIN_POINTS``): the exact problem on an evenly spread
+   subset of :data:`COARSE_POINTS` points first, its gain the start of the full problem
+   (when it stabilizes every point).
+2. **Direct**: the exact problem, S_i as variables, from the start, with an iteration cap
+   (:data:`DIRECT_MAX_ITER`). Accepted when Ipopt converges and every loop is stable.
+3. **Proximal rounds** if it did not: ``rho/2 ||c - c_ref||^2`` added, rho cut by 10 after
+   each accepted round, raised by 10 after a failed one, each round warm-started from the
+   previous one's primal and dual point, then the exact problem (see :data:`PROX_MAX_ROUNDS`).
+4. **Factored rounds** as the last resort: the same rounds with ``S_i = F_i F_i^T``, which
+   keeps every iterate's loops stable.
+
+Each Ipopt call is recorded in ``stats["rounds"]`` with its stage; ``stats["path"]`` names the
+stage whose answer is reported.
 """
 
 from __future__ import annotations
@@ -13,12 +26,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.linalg import cholesky, solve_continuous_lyapunov, solve_discrete_lyapunov
+from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 
-from mecc_nlp.lq.cost import evaluate, gradient_factor, solve_L, solve_S, spectral_abscissa
+from mecc_nlp.lq.lyapunov import EigLyapunov
 from mecc_nlp.lq.scaling import Scaling
-from mecc_nlp.methods.nlp.graph import CERT_TRACE_MAX, NLPGraph
-from mecc_nlp.model.problem import Problem, gain_weight, loop_weight
+from mecc_nlp.methods.nlp.graph import CERT_TRACE_MAX, NLPGraph, Structure
+from mecc_nlp.model.problem import Problem, loop_weight
 
 #: Ipopt options used unless the user overrides them (``options={"ipopt": {...}}``).
 IPOPT_DEFAULTS: dict[str, Any] = {
@@ -35,18 +48,25 @@ IPOPT_DEFAULTS: dict[str, Any] = {
     "mumps_permuting_scaling": 0,
     "mumps_scaling": 0,
     "mumps_pivot_order": 6,
-    "warm_start_init_point": "yes",  # use the exact start multipliers (see Session.start_point)
+    "warm_start_init_point": "yes",  # use the exact start multipliers (see Session.start)
 }
+
+#: The direct solve's iteration cap: from a good start it takes 10-40 iterations; one that runs
+#: longer is wandering among unstable gains, and the rounds take over.
+DIRECT_MAX_ITER = 100
+#: Coarse to fine: at this many points or more, first solve on a subset of COARSE_POINTS.
+COARSE_MIN_POINTS = 100
+COARSE_POINTS = 25
 
 #: Proximal rounds. The expected cost is very flat along some gain directions
 #: (on the RPV the normalised reduced Hessian has eigenvalues from 2e-4 to 0.3),
 #: so a Newton step of the exact problem from a start far from the optimum
 #: is long, leaves the region where the bilinear constraints are well
-#: linearised and Ipopt wanders among infeasible, destabilizing gains. Each
+#: linearised and Ipopt may wander among infeasible, destabilizing gains. Each
 #: round therefore adds ``rho/2 ||c - c_ref||^2`` (scaled gains, c_ref the
 #: round's start) and solves that well-conditioned problem; a round that
 #: succeeds and stabilizes is accepted and rho divided by 10, one that fails is
-#: retried from the same gain with rho times 10 (a Levenberg-Marquardt-like
+#: retried from the same point with rho times 10 (a Levenberg-Marquardt-like
 #: control of the step). Since ``grad J = -rho (c - c_ref)`` at a round's
 #: solution, the rounds stop once ``rho ||c - c_ref||`` is small, and the
 #: exact problem is solved from there in a few Newton steps.
@@ -54,6 +74,10 @@ PROX_MAX_ROUNDS = 30
 PROX_ROUND_MAX_ITER = 50
 PROX_MAX = 1e4
 PROX_STATIONARY = 1e-6
+
+
+#: The stages whose answer is a converged solve of the problem asked.
+CONVERGED_PATHS = ("direct", "rounds", "factored rounds", "continuation")
 
 
 @dataclass(frozen=True)
@@ -74,31 +98,61 @@ class Solve:
         return self.stats.get("return_status") == "Solve_Succeeded"
 
 
-@dataclass(frozen=True)
-class _Round:
-    """One Ipopt call of a session: the gain reached (physical), the scaled Cholesky factors of
-    the S_i, Ipopt's solution dict and statistics, and the cost the objective was divided by."""
+@dataclass
+class Points:
+    """The scaled data of a set of points (all of the problem's, or a subset with merged weights)."""
 
-    gain: np.ndarray
-    factors: np.ndarray
-    solution: dict
-    stats: dict
-    J_ref: float
+    A: np.ndarray
+    B: np.ndarray
+    H: np.ndarray
+    w: np.ndarray
 
     @property
-    def return_status(self) -> str | None:
-        return self.stats.get("return_status")
+    def N(self) -> int:
+        return self.A.shape[0]
+
+
+@dataclass
+class Iterate:
+    """Ipopt's point: primal, constraint and bound multipliers, with the gain it holds (scaled)."""
+
+    x: np.ndarray
+    lam_g: np.ndarray
+    lam_x: np.ndarray | None
+    Cs: np.ndarray
+
+
+def spread_subset(features: np.ndarray, weights: np.ndarray, k: int):
+    """k points spread over the set (farthest-point sampling in standardised features, from the
+    point nearest the weighted mean) and their weights (each point's weight goes to its nearest
+    chosen point). Returns (indices, weights)."""
+    X = np.asarray(features, dtype=float)
+    sd = X.std(axis=0)
+    keep = sd > 1e-12 * (1.0 + np.abs(X).max(axis=0))
+    X = (X[:, keep] - X[:, keep].mean(axis=0)) / sd[keep] if keep.any() else np.zeros((X.shape[0], 1))
+    centre = weights @ X / weights.sum()
+    chosen = [int(np.argmin(((X - centre) ** 2).sum(axis=1)))]
+    dist = ((X - X[chosen[0]]) ** 2).sum(axis=1)
+    while len(chosen) < k:
+        j = int(np.argmax(dist))
+        chosen.append(j)
+        dist = np.minimum(dist, ((X - X[j]) ** 2).sum(axis=1))
+    idx = np.array(chosen)
+    near = np.argmin(((X[:, None, :] - X[None, idx, :]) ** 2).sum(axis=2), axis=1)
+    w = np.bincount(near, weights=weights, minlength=k)
+    return idx, w
 
 
 class Session:
-    """A problem in scaled coordinates with its NLP, solvable at several shifts and starts."""
+    """A problem in scaled coordinates with its NLP graphs, solvable from several starts."""
 
     def __init__(self, problem: Problem, opts: dict, levels=(None, None), blend: float | None = None):
         self.problem = problem
         self.levels = levels  # (decay rate alpha, damping ratio zeta); None: not constrained
         self.blend = blend  # weight of the worst point cost (epigraph); None: the plain mean
         self.sc = Scaling.for_problem(problem)
-        self.As, self.Bs, self.Hs = self.sc.plants(problem)
+        As, Bs, Hs = self.sc.plants(problem)
+        self.all = Points(As, Bs, Hs, np.asarray(problem.weights, dtype=float))
         self.Qs, self.Rs, self.X0s = self.sc.weights(problem)
         self.Ns = self.sc.cross(problem)
         ip = dict(IPOPT_DEFAULTS)
@@ -106,185 +160,260 @@ class Session:
             ip.update({"print_level": 5, "sb": "no"})
         ip.update(opts["ipopt"] or {})
         self.ipopt = ip
-        self.nlp = NLPGraph(
-            problem.n_states,
-            problem.n_inputs,
-            problem.n_outputs,
-            problem.mask,
-            problem.n_points,
-            ip,
-            region=(levels[0] is not None, levels[1] is not None),
-            epigraph=blend is not None,
-            cross=self.Ns is not None,
-            dt=problem.dt,
+        self._graphs: dict = {}
+        self.t_build = 0.0
+
+    # ------------------------------------------------------------------ graphs and data
+    def graph(self, N: int, direct: bool = True, region: tuple[bool, bool] = (False, False)) -> NLPGraph:
+        key = (N, direct, region)
+        if key not in self._graphs:
+            t = time.perf_counter()
+            p = self.problem
+            st = Structure(
+                p.n_states, p.n_inputs, p.n_outputs, tuple(bool(v) for v in p.mask.reshape(-1)), p.dt,
+                self.Ns is not None, region[0], region[1], self.blend is not None, direct,
+            )
+            self._graphs[key] = NLPGraph(st, N)
+            self.t_build += time.perf_counter() - t
+        return self._graphs[key]
+
+    @property
+    def region(self) -> tuple[bool, bool]:
+        return (self.levels[0] is not None, self.levels[1] is not None)
+
+    def subset(self) -> Points:
+        P = self.all
+        feats = np.concatenate([P.A.reshape(P.N, -1), P.B.reshape(P.N, -1), P.H.reshape(P.N, -1)], axis=1)
+        idx, w = spread_subset(feats, P.w, COARSE_POINTS)
+        return Points(P.A[idx], P.B[idx], P.H[idx], w)
+
+    def loop(self, Cs: np.ndarray, pts: Points, sigma: float) -> np.ndarray:
+        return self.problem.shift_loop(pts.A - pts.B @ Cs @ pts.H, sigma)
+
+    def stable(self, Cs: np.ndarray, pts: Points, sigma: float = 0.0) -> bool:
+        ev = np.linalg.eigvals(self.loop(Cs, pts, sigma))
+        if self.problem.discrete:
+            return bool(np.isfinite(ev).all() and np.abs(ev).max() < 1.0)
+        return bool(np.isfinite(ev).all() and ev.real.max() < 0.0)
+
+    def costs(self, Cs: np.ndarray, pts: Points, sigma: float):
+        """Per-point Tr(S_i X0), S_i and L_i at the scaled gain (batched Lyapunov solves)."""
+        Ac = self.loop(Cs, pts, sigma)
+        lyap = EigLyapunov(Ac, discrete=self.problem.discrete)
+        M = loop_weight(self.Qs, self.Rs, self.Ns, Cs @ pts.H)
+        S = lyap.solve_transposed(M, symmetric=True)
+        L = lyap.solve(self.X0s, symmetric=True)
+        return np.einsum("ijk,jk->i", S, self.X0s), S, L
+
+    def params(self, g: NLPGraph, pts: Points, sigma, J_ref, rho=0.0, c_ref=None, levels=None):
+        lev = self.levels if levels is None else levels
+        return g.params(
+            pts.A, pts.B, pts.H, pts.w, self.Qs, self.Rs, self.X0s, self.Ns,
+            sigma=sigma, J_ref=J_ref, rho=rho, c_ref=c_ref,
+            levels=tuple(0.0 if v is None else float(v) for v in lev),
+            blend=0.0 if self.blend is None else self.blend,
         )
 
-    def start_point(self, C0: np.ndarray, sigma: float):
-        """Scaled free gains, Cholesky factors of the S_i and the multipliers at the gain C0.
+    def start(self, g: NLPGraph, Cs: np.ndarray, pts: Points, sigma: float, levels=None):
+        """The exact start at the scaled gain Cs: variables, multipliers and J_ref.
 
-        The multipliers are exact at a feasible start: ``Lam_i = p_i Ls_i / J_ref``
-        with Ls_i the scaled solution of eq. (14) (see the module docstring).
-        Starting Ipopt from them, rather than from its least-squares estimate,
-        makes the first Newton steps those of the reduced problem in C; from
-        poor multipliers the Hessian is badly indefinite and Ipopt wanders far
-        into infeasible gains (seen on the RPV at N = 100).
+        The multipliers are exact at a feasible start: ``Lam_i = p_i Ls_i / J_ref`` with Ls_i the
+        scaled solution of eq. (14) (see :mod:`mecc_nlp.methods.nlp.graph`). Starting Ipopt from
+        them, rather than from its least-squares estimate, makes the first Newton steps those of
+        the reduced problem in C.
         """
-        Cs = self.sc.gain_to_scaled(C0)
+        per, S, L = self.costs(Cs, pts, sigma)
+        J_ref = float(pts.w @ per)
+        if not np.isfinite(J_ref) or J_ref <= 0:
+            J_ref = float(max(np.abs(per).max(), 1.0))
+        if not g.st.direct:
+            S = _factor(S)
+        certs = self.certificate_start(Cs, pts, sigma, levels) if (g.st.decay or g.st.damping) else []
+        t0 = 1.01 * float(per.max()) / J_ref
+        x0 = g.pack(Cs[self.problem.mask], S, certs, t0)
+        Lam = L * (pts.w / J_ref)[:, None, None]
+        return Iterate(x0, g.lam_g(Lam), None, Cs), J_ref
+
+    def certificate_start(self, Cs: np.ndarray, pts: Points, sigma: float, levels=None) -> list[np.ndarray]:
+        """Factors of the decay/damping certificates at the gain (N x n x n each; complex for damping).
+
+        Where the gain violates a constraint at a point, the certificate of the nearest Hurwitz
+        matrix (T shifted left just past its abscissa) is used: Ipopt then starts infeasible
+        there and restores feasibility itself.
+        """
+        alpha, zeta = self.levels if levels is None else levels
         n = self.problem.n_states
         disc = self.problem.discrete
-        Ac = self.problem.shift_loop(self.As - self.Bs @ Cs @ self.Hs, sigma)
-        Ls = np.empty_like(Ac)
-        Lam = np.empty_like(Ac)
-        for i in range(Ac.shape[0]):
-            Lam[i] = solve_L(Ac[i], self.X0s, disc)
-            M = loop_weight(self.Qs, self.Rs, self.Ns, Cs @ self.Hs[i])
-            S = solve_S(Ac[i], M, disc)
-            try:
-                Ls[i] = cholesky(S, lower=True)
-            except np.linalg.LinAlgError:  # semidefinite S (Q singular): nudge it
-                lam = np.linalg.eigvalsh(S)
-                Ls[i] = cholesky(S + (1e-8 * max(lam[-1], 1.0) - min(lam[0], 0.0)) * np.eye(n), lower=True)
-        return Cs[self.problem.mask], Ls, Lam
-
-    def certificate_start(self, C0: np.ndarray, sigma: float) -> list[np.ndarray]:
-        """Cholesky factors of the decay/damping certificates at C0 (N x k x k each).
-
-        Where C0 violates a constraint at a point, the certificate of the nearest
-        Hurwitz matrix (T shifted left just past its abscissa) is used: Ipopt then
-        starts infeasible there and restores feasibility itself.
-        """
-        alpha, zeta = self.levels
-        Cs = self.sc.gain_to_scaled(C0)
-        n = self.problem.n_states
-        disc = self.problem.discrete
-        Ac = self.problem.shift_loop(self.As - self.Bs @ Cs @ self.Hs, sigma)
+        Ac = self.loop(Cs, pts, sigma)
         out = []
-        for kind in ("decay", "damping"):
-            if kind == "decay" and alpha is None or kind == "damping" and zeta is None:
-                continue
-            if kind == "decay" and disc:
-                T = Ac * np.exp(alpha * self.problem.dt)
-            elif kind == "decay":
-                T = Ac + alpha * np.eye(n)
-            else:
-                cz, sz = np.sqrt(1 - zeta**2), zeta
-                T = np.block([[cz * Ac, sz * Ac], [-sz * Ac, cz * Ac]])
-            k = T.shape[1]
-            M = np.empty_like(T)
-            for i in range(T.shape[0]):
+        if alpha is not None:
+            F = np.empty_like(Ac)
+            for i in range(Ac.shape[0]):
                 if disc:  # the Stein certificate; a T outside the circle is pulled just inside
-                    r = np.abs(np.linalg.eigvals(T[i])).max()  # (by exp(-0.01 dt), the continuous margin)
-                    Ti = T[i] * (np.exp(-0.01 * self.problem.dt) / r) if r >= 1 else T[i]
-                    P = solve_discrete_lyapunov(Ti.T, np.eye(k))
+                    T = Ac[i] * np.exp(alpha * self.problem.dt)
+                    r = np.abs(np.linalg.eigvals(T)).max()
+                    T = T * (np.exp(-0.01 * self.problem.dt) / r) if r >= 1 else T
+                    P = solve_discrete_lyapunov(T.T, np.eye(n))
                 else:
-                    a = np.linalg.eigvals(T[i]).real.max()
-                    Ti = T[i] - (max(a, 0.0) + (0.01 if a >= 0 else 0.0)) * np.eye(k)
-                    P = solve_continuous_lyapunov(Ti.T, -np.eye(k))
-                P = 0.5 * (P + P.T)
-                if np.trace(P) > 0.5 * CERT_TRACE_MAX:
-                    P *= 0.5 * CERT_TRACE_MAX / np.trace(P)
-                M[i] = cholesky(P, lower=True)
-            out.append(M)
+                    P = _hurwitz_certificate(Ac[i] + alpha * np.eye(n))
+                F[i] = _cap_factor(P, CERT_TRACE_MAX)
+            out.append(F)
+        if zeta is not None:
+            rot = np.sqrt(1 - zeta**2) - 1j * zeta
+            F = np.empty(Ac.shape, dtype=complex)
+            for i in range(Ac.shape[0]):
+                F[i] = _cap_factor(_hurwitz_certificate(rot * Ac[i]), CERT_TRACE_MAX / 2)
+            out.append(F)
         return out
 
-    def _round(self, solver, C0: np.ndarray, sigma: float, rho: float, c_ref: np.ndarray | None):
-        p = self.problem
-        at_start = evaluate(p, C0, shift=sigma)
-        J_ref = at_start.cost
-        cs0, Ls0, Lam0 = self.start_point(C0, sigma)
-        Lam = Lam0 * (p.weights / J_ref)[:, None, None]
-        # the copies' multipliers make the Lagrangian stationary in each c_i: minus the
-        # gradient of Tr(Lam_i Res_i) in C, eq. (13)'s form with Lam_i for L_i
-        Cs = self.sc.gain_to_scaled(C0)
-        Ac = p.shift_loop(self.As - self.Bs @ Cs @ self.Hs, sigma)
-        E = gain_weight(self.Rs, self.Ns, Cs @ self.Hs)
-        F = gradient_factor(E, self.Bs, Ls0 @ np.swapaxes(Ls0, 1, 2), Ac, p.dt, sigma)
-        G = 2.0 * F @ Lam @ np.swapaxes(self.Hs, 1, 2)
-        lam_g0 = self.nlp.lam_g(Lam, -G[:, p.mask])
-        params = self.nlp.params(
-            self.As,
-            self.Bs,
-            self.Hs,
-            self.Qs,
-            self.Rs,
-            self.X0s,
-            p.weights,
-            sigma,
-            J_ref,
-            rho,
-            cs0 if c_ref is None else c_ref,
-            tuple(0.0 if v is None else float(v) for v in self.levels),
-            0.0 if self.blend is None else self.blend,
-            self.Ns,
-        )
-        t0 = 1.01 * at_start.per_point.max() / J_ref
-        x0 = self.nlp.x0(cs0, Ls0, self.certificate_start(C0, sigma), t0)
-        nlp = self.nlp
-        sol = solver(x0=x0, lam_g0=lam_g0, p=params, lbx=nlp.lbx, lbg=nlp.lbg, ubg=nlp.ubg)
+    # ------------------------------------------------------------------ Ipopt calls
+    def _call(self, g: NLPGraph, opts: dict, it: Iterate, params: np.ndarray):
+        solver = g.solver_for(opts)
+        kw = {"x0": it.x, "lam_g0": it.lam_g, "p": params, "lbx": g.lbx, "lbg": g.lbg, "ubg": g.ubg}
+        if it.lam_x is not None:
+            kw["lam_x0"] = it.lam_x
+        sol = solver(**kw)
         stats = solver.stats()
-        cs, Ls = self.nlp.unpack(sol["x"].full())
-        Cs = np.zeros(p.mask.shape)
-        Cs[p.mask] = cs
-        return _Round(self.sc.gain_from_scaled(Cs), Ls, sol, stats, J_ref)
+        x = sol["x"].full().reshape(-1)
+        cs, _ = g.unpack(x)
+        Cs = np.zeros(self.problem.mask.shape)
+        Cs[self.problem.mask] = cs
+        return Iterate(x, sol["lam_g"].full().reshape(-1), sol["lam_x"].full().reshape(-1), Cs), stats
 
-    def solve(self, C0: np.ndarray, sigma: float = 0.0, ipopt: dict | None = None, prox_start: float = 1.0):
-        """Solve from the stabilizing gain C0.
+    def _ok(self, stats: dict, it: Iterate, pts: Points, sigma: float) -> bool:
+        return stats.get("return_status") == "Solve_Succeeded" and self.stable(it.Cs, pts, sigma)
 
-        Proximal rounds come first (see :data:`PROX_MAX_ROUNDS`), then the exact problem
-        from the last accepted gain.
-        """
-        p = self.problem
-        opts = dict(self.ipopt)
-        opts.update(ipopt or {})
-        solver = self.nlp.solver_for(opts)  # the same graph, maybe other options
-        # a round that needs many iterations is taking too long a step: cut it short
-        prox_solver = self.nlp.solver_for(dict(opts, max_iter=min(int(opts["max_iter"]), PROX_ROUND_MAX_ITER)))
-        t = time.perf_counter()
-        C = C0
-        iters = 0
-        rounds = []
+    def _rounds(self, g, pts, it, J_ref, sigma, opts, rho, log, stage):
+        """Proximal rounds from the iterate, then the exact problem. Returns (iterate, stats, accepted)."""
+        prox_opts = dict(opts, max_iter=min(int(opts["max_iter"]), PROX_ROUND_MAX_ITER))
         accepted = 0
-        rho = prox_start
-        while rho and len(rounds) < PROX_MAX_ROUNDS:
-            r = self._round(prox_solver, C, sigma, rho, None)
-            C_new = r.gain
-            iters += r.stats.get("iter_count", 0)
-            ok = r.return_status == "Solve_Succeeded" and (spectral_abscissa(p, C_new).max() < sigma)
-            sc_step = np.linalg.norm(self.sc.gain_to_scaled(C_new - C)[p.mask])
-            rounds.append(
-                {"rho": rho, "status": r.return_status, "iter": r.stats.get("iter_count"), "step": float(sc_step)}
-            )
+        n_rounds = 0
+        while rho and n_rounds < PROX_MAX_ROUNDS:
+            n_rounds += 1
+            c_ref = it.Cs[self.problem.mask]
+            new, stats = self._call(g, prox_opts, it, self.params(g, pts, sigma, J_ref, rho, c_ref))
+            ok = self._ok(stats, new, pts, sigma)
+            step = float(np.linalg.norm(new.Cs[self.problem.mask] - c_ref))
+            log.append({"stage": stage, "rho": rho, "status": stats.get("return_status"),
+                        "iter": stats.get("iter_count"), "step": step})
             if not ok:
-                rho *= 10.0  # too long a step: shorten it and retry from the same gain
+                rho *= 10.0  # too long a step: shorten it and retry from the same point
                 if rho > PROX_MAX:
                     break
                 continue
-            C = C_new
+            it = new
             accepted += 1
-            if rho * sc_step < PROX_STATIONARY:  # grad J = -rho (c - c_ref): near-stationary
+            if rho * step < PROX_STATIONARY:  # grad J = -rho (c - c_ref): near-stationary
                 break
             rho /= 10.0
-        exact = self._round(solver, C, sigma, 0.0, None)
-        stats, J_ref = exact.stats, exact.J_ref
-        iters += stats.get("iter_count", 0)
-        rounds.append({"rho": 0.0, "status": stats.get("return_status"), "iter": stats.get("iter_count")})
+        new, stats = self._call(g, opts, it, self.params(g, pts, sigma, J_ref))
+        log.append({"stage": stage, "rho": 0.0, "status": stats.get("return_status"), "iter": stats.get("iter_count")})
+        return (new if self._ok(stats, new, pts, sigma) else it), stats, accepted
+
+    def solve_points(self, pts: Points, Cs0: np.ndarray, sigma: float, opts: dict, prox: float, log: list,
+                     coarse: bool = False):
+        """Direct, then rounds, then factored rounds, on one point set. Returns (iterate, stats, path,
+        J_ref, graph); the stats' return status is that of the answer's solve."""
+        g = self.graph(pts.N, True)
+        it0, J_ref = self.start(g, Cs0, pts, sigma)
+        # capped when fallbacks follow; with prox = 0 (the exact problem only) Ipopt's own limit
+        direct_opts = dict(opts, max_iter=min(int(opts["max_iter"]), DIRECT_MAX_ITER)) if prox or coarse else opts
+        it, stats = self._call(g, direct_opts, it0, self.params(g, pts, sigma, J_ref))
+        log.append({"stage": "coarse" if coarse else "direct", "rho": 0.0, "status": stats.get("return_status"),
+                    "iter": stats.get("iter_count"), "points": pts.N})
+        if self._ok(stats, it, pts, sigma):
+            return it, stats, "coarse" if coarse else "direct", J_ref, g
+        if coarse:  # the subset only gives a start: no fallbacks spent on it
+            return None, stats, None, J_ref, g
+        best = (it0, stats, "start", J_ref, g)
+        if not prox:  # the exact problem from the start only, as asked
+            return best
+        for direct, stage in ((True, "rounds"), (False, "factored rounds")):
+            g = self.graph(pts.N, direct)
+            it0, J_ref = self.start(g, Cs0, pts, sigma)
+            it, stats, accepted = self._rounds(g, pts, it0, J_ref, sigma, opts, prox, log, stage)
+            if stats.get("return_status") == "Solve_Succeeded" and self.stable(it.Cs, pts, sigma):
+                return it, stats, stage, J_ref, g
+            if accepted and best[2] == "start":
+                best = (it, stats, f"{stage} (last accepted round)", J_ref, g)
+        return best[0], stats, best[2], best[3], best[4]
+
+    def solve(self, C0: np.ndarray, sigma: float = 0.0, ipopt: dict | None = None, prox_start: float = 1.0) -> Solve:
+        """The unconstrained problem (mean, max or blend) from the stabilizing gain C0."""
+        t = time.perf_counter()
+        opts = dict(self.ipopt)
+        opts.update(ipopt or {})
+        log: list = []
+        Cs0 = self.sc.gain_to_scaled(C0)
+        start = Cs0
+        if self.all.N >= COARSE_MIN_POINTS:
+            sub = self.subset()
+            it, _, _, _, _ = self.solve_points(sub, Cs0, sigma, opts, prox_start, log, coarse=True)
+            if it is not None and self.stable(it.Cs, self.all, sigma):
+                start = it.Cs
+        it, stats, path, J_ref, g = self.solve_points(self.all, start, sigma, opts, prox_start, log)
+        if start is not Cs0 and path not in ("direct",):  # from the subset's gain it failed: try the start
+            alt = self.solve_points(self.all, Cs0, sigma, opts, prox_start, log)
+            if alt[2] in ("direct", "rounds", "factored rounds") or path is None:
+                it, stats, path, J_ref, g = alt
+        return self._finish(it, stats, path, J_ref, g, log, t)
+
+    def _finish(self, it, stats, path, J_ref, g, log, t, extra=None) -> Solve:
+        """The session's answer: the iterate's gain, S_i and multipliers when ``path`` names a
+        converged solve; otherwise the gain only, described in ``stats["best_point"]``."""
+        p = self.problem
         stats = dict(stats)
-        stats["iter_count"] = iters
-        stats["rounds"] = rounds
+        stats["iter_count"] = int(sum(r.get("iter") or 0 for r in log))
+        stats["rounds"] = log
+        stats["path"] = path
+        stats.update(extra or {})
         elapsed = time.perf_counter() - t
-        if stats.get("return_status") != "Solve_Succeeded":
-            # the exact solve failed: report the last gain known to stabilize, labelled as such
-            stats["best_point"] = (
-                "the last accepted proximal round's (stabilizing, not optimal)"
-                if accepted
-                else "the start gain (no round improved on it)"
-            )
+        C = self.sc.gain_from_scaled(it.Cs)
+        if path not in CONVERGED_PATHS:
+            if stats.get("return_status") == "Solve_Succeeded":  # converged, but not to a stable loop
+                stats["return_status"] = "Maximum_Iterations_Exceeded"
+            if path in (None, "start"):
+                stats["best_point"] = "the start gain (no round improved on it)"
+            elif path.endswith("(last accepted round)"):
+                stats["best_point"] = f"the last accepted proximal round's of the {path.split(' (')[0]} (stabilizing, not optimal)"
+            else:
+                stats["best_point"] = f"the {path}"
             return Solve(C, None, None, stats, elapsed, J_ref)
-        Ss = exact.factors @ exact.factors.transpose(0, 2, 1)
-        S = np.stack([self.sc.S_from_scaled(Si) for Si in Ss])
-        C = exact.gain
-        Lam = self.nlp.multipliers(exact.solution["lam_g"].full())
+        _, S = g.unpack(it.x)
+        S = np.stack([self.sc.S_from_scaled(Si) for Si in S])
+        Lam = g.multipliers(it.lam_g)
         L_mult = np.stack([self.sc.L_from_scaled(Li) for Li in Lam]) * J_ref
         with np.errstate(divide="ignore", invalid="ignore"):
             L_mult = L_mult / p.weights[:, None, None]
         return Solve(C, S, L_mult, stats, elapsed, J_ref)
+
+
+def _factor(S: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factors of a stack of symmetric matrices, a semidefinite one nudged."""
+    out = np.empty_like(S)
+    n = S.shape[1]
+    for i in range(S.shape[0]):
+        try:
+            out[i] = np.linalg.cholesky(S[i])
+        except np.linalg.LinAlgError:  # semidefinite S (Q singular): nudge it
+            lam = np.linalg.eigvalsh(S[i])
+            out[i] = np.linalg.cholesky(S[i] + (1e-8 * max(lam[-1], 1.0) - min(lam[0], 0.0)) * np.eye(n))
+    return out
+
+
+def _hurwitz_certificate(T: np.ndarray) -> np.ndarray:
+    """P with T^H P + P T + I = 0 for T shifted left just past its abscissa if it is not Hurwitz."""
+    k = T.shape[0]
+    a = np.linalg.eigvals(T).real.max()
+    if a >= 0:
+        T = T - (a + 0.01) * np.eye(k)
+    P = solve_continuous_lyapunov(T.conj().T, -np.eye(k))
+    return 0.5 * (P + P.conj().T)
+
+
+def _cap_factor(P: np.ndarray, trace_max: float) -> np.ndarray:
+    """The Cholesky factor of P, scaled so that its trace is at most half of ``trace_max``."""
+    tr = float(np.trace(P).real)
+    if tr > 0.5 * trace_max:
+        P = P * (0.5 * trace_max / tr)
+    return np.linalg.cholesky(P)
