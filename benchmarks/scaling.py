@@ -57,8 +57,9 @@ def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def random_family(n: int, m: int = 2, mp: int = 3, N: int = 25, seed: int = 0):
-    """A seeded random plant family, stable at w = 0, with two parameters over a 5 x 5 grid."""
+def random_family(n: int, m: int = 2, mp: int = 3, N: int = 25, seed: int = 0, full_state: bool = False):
+    """A seeded random plant family, stable at w = 0, with two parameters over a 5 x 5 grid
+    (``full_state``: H = I instead of a random mp x n output matrix, the same A and B)."""
     import numpy as np
 
     from mecc_nlp import Affine, Plant, PointSet, Problem, uniform_grid
@@ -69,10 +70,18 @@ def random_family(n: int, m: int = 2, mp: int = 3, N: int = 25, seed: int = 0):
     A1, A2 = (0.3 * rng.standard_normal((n, n)) / np.sqrt(n) for _ in range(2))
     B = rng.standard_normal((n, m))
     H = rng.standard_normal((mp, n))
+    if full_state:
+        H = np.eye(n)
     side = int(round(N**0.5))
     grid = uniform_grid([(-1.0, 1.0), (-1.0, 1.0)], [side, side])
     pts = PointSet(grid)
-    return Problem(Plant(Affine(A0, A1, A2), B, H), np.eye(n), np.eye(m), np.eye(n), pts, name=f"random n={n}")
+    name = f"random {'full-state ' if full_state else ''}n={n}"
+    return Problem(Plant(Affine(A0, A1, A2), B, H), np.eye(n), np.eye(m), np.eye(n), pts, name=name)
+
+
+def full_state_family(n: int, m: int = 2, N: int = 25, seed: int = 0):
+    """The random family of :func:`random_family` with every state fed back (H = I)."""
+    return random_family(n, m, 3, N, seed, full_state=True)
 
 
 def _problem(spec: dict):
@@ -85,6 +94,8 @@ def _problem(spec: dict):
         warnings.simplefilter("ignore", MeccWarning)
         if spec["kind"] == "rpv":
             return rpv_lateral.problem(points=spec["N"])
+        if spec["kind"] == "full":
+            return full_state_family(spec["n"], N=spec["N"])
         return random_family(spec["n"], N=spec["N"])
 
 
@@ -102,17 +113,31 @@ def worker(spec: dict) -> dict:
     from mecc_nlp import design
 
     warm = _problem(dict(spec, N=4))
-    design(warm, method=spec["method"])
+    options = dict(spec.get("options") or {}) or None
+    if options and "spec_min_damping" in options:  # the post-check's specification (not JSON-able as an object)
+        from mecc_nlp import Spec
+
+        options["spec"] = Spec(min_damping=options.pop("spec_min_damping"))
+    design(warm, method=spec["method"], options=options)
     base_rss = _rss_mb()
     problem = _problem(spec)
     runs = []
     for _ in range(spec["repeat"]):
         t = time.perf_counter()
-        res = design(problem, method=spec["method"])
+        res = design(problem, method=spec["method"], options=options)
         total = time.perf_counter() - t
         runs.append({"total": total, **res.timings, "nit": res.nit, "status": res.status, "cost": res.fun})
-    out = {k: statistics.median(r.get(k, 0.0) for r in runs) for k in runs[0] if k not in ("status", "cost", "nit")}
-    out.update(nit=runs[-1]["nit"], status=runs[-1]["status"], cost=float(runs[-1]["cost"]))
+    keys = [k for k in runs[0] if k not in ("status", "cost", "nit")]
+    out = {k: statistics.median(r.get(k, 0.0) for r in runs) for k in keys}
+    out.update(first=runs[0]["total"], nit=runs[-1]["nit"], status=runs[-1]["status"], cost=float(runs[-1]["cost"]))
+    out.update(method_ran=res.method, choice=res.choice)
+    if res.postcheck is not None:
+        out["meets_spec"] = bool(res.postcheck.meets_spec)
+        out["postcheck_points"] = int(res.postcheck.n_points)
+    if res.method == "nlp":
+        out["rounds"] = [
+            {k: r.get(k) for k in ("stage", "status", "iter", "points", "seconds")} for r in res.solver_stats.get("rounds", [])
+        ]
     out.update(rss_mb=_rss_mb(), base_rss_mb=base_rss, repeat=spec["repeat"])
     if spec["method"] == "reduced" and spec.get("floor"):
         out["floor"] = _floor_reduced(problem, res)

@@ -58,21 +58,49 @@ def get_method(name: str) -> Method:
     return REGISTRY[name]
 
 
-def choose_method(spec: DesignSpec | dict | None = None) -> str:
-    """What ``method="auto"`` runs for this specification.
+#: ``method="auto"`` runs the full-space NLP on the plain problem for plants of up to this many
+#: states, the reduced-space method above: the crossover measured by benchmarks/crossover.py
+#: (benchmarks/CROSSOVER.md), past which the NLP's per-point KKT blocks (of order n^2) cost more
+#: than the reduced method's eliminations.
+AUTO_NLP_MAX_STATES = 8
 
-    The first auto method that can treat its objective and constraints: the
-    reduced-space Newton method for the paper's problem (the fastest measured,
-    ``benchmarks/RESULTS.md``), the full-space NLP for decay or damping
-    constraints and the max or blend objectives. Never decided by which
+
+def auto_choice(spec: DesignSpec | dict | None = None, problem: Problem | None = None) -> tuple[str, str]:
+    """What ``method="auto"`` runs for this specification (and problem), and why.
+
+    The first automatic candidate (:func:`~mecc_nlp.methods.base.register`'s ``auto_rank``) that
+    can treat the objective and constraints: the full-space NLP, except for the plain problem
+    (the mean cost, no constraints) on a plant with more than :data:`AUTO_NLP_MAX_STATES` states,
+    where the next candidate (the reduced-space method) is faster. Never decided by which
     settings are present.
     """
     if spec is None or isinstance(spec, dict):
         spec = spec_from_options(spec)[0]
-    for name in sorted(AUTO_RANK, key=AUTO_RANK.get):
-        if REGISTRY[name].supports(spec):
-            return name
-    raise OptionError("no registered method can treat this specification")
+    able = [n for n in sorted(AUTO_RANK, key=AUTO_RANK.get) if REGISTRY[n].supports(spec)]
+    if not able:
+        raise OptionError("no registered method can treat this specification")
+    name = able[0]
+    m = REGISTRY[name]
+    title = m.long_title or m.title
+    if not spec.plain:
+        what = "decay and damping constraints" if spec.constraints.any else f"the {spec.objective.kind} objective"
+        return name, f"auto: {title}, which takes {what}"
+    n = None if problem is None else problem.n_states
+    if name == "nlp" and n is not None and n > AUTO_NLP_MAX_STATES and len(able) > 1:
+        other = REGISTRY[able[1]]
+        return other.name, (
+            f"auto: {other.long_title or other.title}; with {n} states the plant is past the measured crossover "
+            f"(n = {AUTO_NLP_MAX_STATES}) above which it is faster than the full-space NLP"
+        )
+    if name == "nlp":
+        size = f" ({n} states, within the measured crossover n <= {AUTO_NLP_MAX_STATES})" if n is not None else ""
+        return name, f"auto: {title}{size}"
+    return name, f"auto: {title}"
+
+
+def choose_method(spec: DesignSpec | dict | None = None, problem: Problem | None = None) -> str:
+    """The name of what ``method="auto"`` runs (:func:`auto_choice`)."""
+    return auto_choice(spec, problem)[0]
 
 
 def _refusal(m: Method, spec: DesignSpec) -> str:
@@ -127,9 +155,14 @@ def _settings(m: Method, chosen_by: str, settings: Any, rest: dict) -> Any:
 
 
 def resolve(
-    method: str | None = None, spec: DesignSpec | None = None, settings: Any = None, options: dict | None = None
+    method: str | None = None,
+    spec: DesignSpec | None = None,
+    settings: Any = None,
+    options: dict | None = None,
+    problem: Problem | None = None,
 ) -> tuple[Method, DesignSpec, Any]:
-    """The method, specification and settings a design call stands for, all validated.
+    """The method, specification and settings a design call stands for, all validated
+    (``method="auto"`` decides with :func:`auto_choice`, for ``problem`` when given).
 
     Raises :class:`~mecc_nlp.OptionError` for an unknown method, a specification
     the method cannot treat, or settings it does not take.
@@ -151,7 +184,7 @@ def resolve(
         raise OptionError(f"method must be a name, one of: {', '.join(method_names())}; got {name!r}")
     chosen_by = ""
     if name == "auto":
-        name = choose_method(spec)
+        name = choose_method(spec, problem)
         what = "the mean objective without constraints" if spec.plain else "this specification"
         chosen_by = f" (which method='auto' chose for {what})"
     m = get_method(name)
@@ -213,7 +246,15 @@ def design(
     >>> res = design(rpv_lateral.problem(points=4),                      # doctest: +SKIP
     ...              DesignSpec(constraints=Constraints(decay=0.1)))
     """
-    m, spec, settings = resolve(method, spec, settings, options)
+    m, spec, settings = resolve(method, spec, settings, options, problem)
+    auto = method in (None, "auto")
+    choice = auto_choice(spec, problem)[1] if auto else ""
+    handover = auto and m.name == "nlp" and spec.plain and "reduced" in REGISTRY
+    if handover and settings == m.Settings():  # the reduced method, not the rounds, after a failed direct solve
+        settings = dataclasses.replace(settings, rounds=False)
+        spec = dataclasses.replace(spec, settings=settings)
+    else:
+        handover = False
     m.check(problem, spec, settings)
     t0 = time.perf_counter()
     try:
@@ -233,11 +274,31 @@ def design(
     t_start = time.perf_counter() - t0
     sp = StartPoint(np.asarray(C0, dtype=float), info, given=start is not None)
     out = m.solve(problem, sp, spec, settings)
+    if handover and out.termination != "optimal":
+        # method="auto": the NLP's direct solve did not converge from this start; the reduced method
+        # continues from the same start (the NLP's own fallbacks, the proximal rounds, are slower)
+        first = out
+        m = REGISTRY["reduced"]
+        settings = m.Settings()
+        spec = dataclasses.replace(spec, settings=settings)
+        out = m.solve(problem, sp, spec, settings)
+        out = dataclasses.replace(
+            out,
+            nit=out.nit + first.nit,
+            timings={**{f"nlp_{k}": v for k, v in first.timings.items()}, **out.timings},
+            stats={**out.stats, "nlp_first": {"termination": first.termination, "message": first.message,
+                                               "iterations": first.nit, "rounds": first.stats.get("rounds")}},
+        )
+        choice = (
+            f"{choice}; its direct solve ended '{first.termination}' after {first.nit} iterations from the start, "
+            f"so {m.long_title or m.title} continued from the same start"
+        )
     info = {**info, **out.start_record}
     if spec.starts > 1:
         out, info = _multistart(problem, m, sp, spec, settings, out, info)
     res = _assessed(problem, m, out, spec, info, {"start": t_start})
-    return _escape_saddles(problem, m, res, spec, settings)
+    res = _escape_saddles(problem, m, res, spec, settings)
+    return dataclasses.replace(res, choice=choice) if choice else res
 
 
 def _assessed(problem: Problem, m: Method, out: Outcome, spec: DesignSpec, info: dict, timings: dict) -> Result:
@@ -383,6 +444,7 @@ __all__ = [
     "Method",
     "Outcome",
     "StartPoint",
+    "auto_choice",
     "choose_method",
     "design",
     "get_method",

@@ -147,6 +147,8 @@ class Result:
     envelope_cost: EnvelopeCost | None = field(default=None, repr=False)
     #: The dynamic compensator of an augmented problem (:mod:`mecc_nlp.forms.compensator`), else None.
     compensator: Any = field(default=None, repr=False)
+    #: Why ``method`` ran, when ``method="auto"`` chose it (:func:`mecc_nlp.driver.auto_choice`); "" when named.
+    choice: str = ""
 
     def __post_init__(self) -> None:
         for name in ("gain", "per_point_cost", "S", "eigenvalues", "multipliers"):
@@ -213,6 +215,7 @@ class Result:
             "status": self.status,
             "message": self.message,
             "method": self.method,
+            "choice": self.choice,
             "termination": self.termination.to_dict(),
             "verdict": self.verdict.to_dict(),
             "cost": num(self.fun),

@@ -28,6 +28,21 @@ def rpv_problem(points=25, feedback=None, **kw):
         return rpv_lateral.problem(points=points, feedback=feedback, **kw)
 
 
+def random_plant_problem(n: int, m: int = 2, points: int = 4, seed: int = 0):
+    """A seeded random full-state family of n states (stable at w = 0), on a square grid of points."""
+    import numpy as np
+
+    from mecc_nlp import Affine, Plant, PointSet, Problem, uniform_grid
+
+    rng = np.random.default_rng(seed + 1000 * n)
+    A0 = rng.standard_normal((n, n)) / np.sqrt(n)
+    A0 -= (np.linalg.eigvals(A0).real.max() + 0.3) * np.eye(n)
+    A1 = 0.3 * rng.standard_normal((n, n)) / np.sqrt(n)
+    side = int(round(points**0.5))
+    pts = PointSet(uniform_grid([(-1.0, 1.0), (-1.0, 1.0)], [side, side]))
+    return Problem(Plant(Affine(A0, A1, 0 * A1), rng.standard_normal((n, m))), np.eye(n), np.eye(m), np.eye(n), pts)
+
+
 def rpv_design(points: int = 25, feedback: str | None = None, method: str = "nlp"):
     """A default design of the RPV on the paper's N-point grid (cached)."""
     return _cached_design(int(points), feedback, method)  # one cache key however it is called

@@ -28,8 +28,9 @@ def test_design_json_has_the_documented_fields(capsys):
     for key in ("success", "status", "message", "method", "cost", "gain", "per_point_cost", "iterations"):
         assert key in obj
     assert (
-        obj["success"] is True and obj["status"] == "optimal" and obj["method"] == "reduced"
-    )  # auto: the plain problem
+        obj["success"] is True and obj["status"] == "optimal" and obj["method"] == "nlp"
+    )  # auto: the full-space NLP for the RPV (5 states)
+    assert obj["choice"].startswith("auto: the full-space NLP (5 states")
     assert obj["cost"] == pytest.approx(P_R_COST, rel=1e-6)
     assert obj["gain_columns"] == ["v", "p", "r", "phi", "delta_a"]
     row = obj["gain"][0]

@@ -91,7 +91,7 @@ def test_a_method_registered_in_a_test_designs_through_design_and_the_command_li
     with pytest.raises(OptionError, match="the toy method minimises the mean cost only"):
         design(p, method="toy", options={"objective": "max"})
     # not an automatic candidate unless registered with a rank
-    assert choose_method() == "reduced"
+    assert choose_method() == "nlp"
     code = main(["design", "rpv_lateral", "--points", "4", "--feedback", "p,r", "--method", "toy", "--json"])
     obj = json.loads(capsys.readouterr().out)
     assert code == EXIT_OK and obj["method"] == "toy" and obj["cost"] == pytest.approx(ref.fun, rel=1e-8)
@@ -118,13 +118,14 @@ def test_registering_twice_or_without_settings_is_refused(toy):
 
 
 def test_the_specification_decides_the_method_never_the_settings_present():
-    assert choose_method(DesignSpec()) == "reduced"
+    assert choose_method(DesignSpec()) == "nlp"
     assert choose_method(DesignSpec(constraints=Constraints(decay=0.1))) == "nlp"
     assert choose_method(DesignSpec(objective=Objective("blend", 0.3))) == "nlp"
-    assert choose_method(DesignSpec(starts=3)) == "reduced"
+    assert choose_method(DesignSpec(starts=3)) == "nlp"
     p = rpv_problem(4)
-    with pytest.raises(OptionError, match=r"settings of the NLP given to the reduced method \(which method='auto'"):
-        design(p, settings=NLPSettings(prox=0.0))
+    with pytest.raises(OptionError, match=r"settings of the reduced method given to the NLP \(which method='auto'"):
+        design(p, settings=ReducedSettings(tol=1e-12))
+    assert design(p, settings=NLPSettings(prox=0.5)).method == "nlp"
     with pytest.raises(OptionError, match="decay and damping constraints need the full-space NLP"):
         design(p, DesignSpec(constraints=Constraints(decay=0.1)), method="reduced")
     with pytest.raises(OptionError, match="give either spec=DesignSpec"):
@@ -139,8 +140,10 @@ def test_the_specification_decides_the_method_never_the_settings_present():
 
 def test_the_typed_and_the_dictionary_forms_are_the_same_design():
     p = rpv_problem(4, "p,r")
-    typed = design(p, DesignSpec(checks=Checks(grid=21, spec=Spec(min_decay=0.0))), settings=ReducedSettings(tol=1e-14))
-    plain = design(p, options={"grid": 21, "spec": Spec(min_decay=0.0), "tol": 1e-14})
+    typed = design(
+        p, DesignSpec(checks=Checks(grid=21, spec=Spec(min_decay=0.0))), method="reduced", settings=ReducedSettings(tol=1e-14)
+    )
+    plain = design(p, method="reduced", options={"grid": 21, "spec": Spec(min_decay=0.0), "tol": 1e-14})
     assert typed.method == plain.method == "reduced"
     assert typed.fun == plain.fun and np.array_equal(typed.gain, plain.gain)
     assert typed.postcheck.n_points == plain.postcheck.n_points == 21 * 21

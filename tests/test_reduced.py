@@ -10,9 +10,11 @@ from scipy.linalg import solve_continuous_lyapunov
 
 from mecc_nlp import OptionError, choose_method, design
 from mecc_nlp.lq.lyapunov import EigLyapunov
+from mecc_nlp.driver import AUTO_NLP_MAX_STATES
+from mecc_nlp.methods.base import REGISTRY, Outcome
 from mecc_nlp.methods.reduced import ReducedCost
 
-from .helpers import rpv_design, rpv_problem
+from .helpers import random_plant_problem, rpv_design, rpv_problem
 
 pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 
@@ -121,16 +123,42 @@ def test_steps_do_not_jump_into_another_component_of_the_stabilizing_set():
     assert_allclose(res.fun, 19_353.72, rtol=1e-6)
 
 
-def test_auto_runs_the_reduced_method_unless_the_nlp_is_needed():
-    assert choose_method(None) == "reduced"
-    assert choose_method({"grid": 51, "objective": "mean", "starts": 1, "decay": None}) == "reduced"
+def test_auto_runs_the_nlp_up_to_the_crossover_in_the_number_of_states():
+    assert choose_method(None) == "nlp"
+    assert choose_method({"grid": 51, "objective": "mean", "starts": 1, "decay": None}) == "nlp"
+    big = random_plant_problem(AUTO_NLP_MAX_STATES + 1)
+    assert choose_method(None, big) == "reduced"
+    assert choose_method(None, random_plant_problem(AUTO_NLP_MAX_STATES)) == "nlp"
     for opts in ({"decay": 0.1}, {"min_damping": 0.2}, {"objective": "max"}):
-        assert choose_method(opts) == "nlp", opts
-    # decided by the specification, never by which settings are present (issue 14): several starts
-    # are any method's, and a setting of the NLP under "auto" is refused (tests/test_result.py)
-    assert choose_method({"starts": 3}) == "reduced"
-    assert design(rpv_problem(4)).method == "reduced"
+        assert choose_method(opts) == choose_method(opts, big) == "nlp", opts
+    # decided by the specification and the plant's size, never by which settings are present (issue 14)
+    assert choose_method({"starts": 3}) == "nlp"
+    res = design(rpv_problem(25))
+    assert res.method == "nlp" and res.success
+    assert res.choice == f"auto: the full-space NLP (5 states, within the measured crossover n <= {AUTO_NLP_MAX_STATES})"
+    res = design(big)
+    assert res.method == "reduced" and res.success and "past the measured crossover" in res.choice
     assert design(rpv_problem(4), options={"decay": 0.05}).method == "nlp"
+    assert design(rpv_problem(4), method="nlp").choice == ""  # named, not chosen
+
+
+def test_auto_hands_a_failed_direct_nlp_solve_to_the_reduced_method(monkeypatch):
+    nlp = REGISTRY["nlp"]
+    seen = {}
+
+    def failing(problem, start, spec, settings):
+        seen["rounds"] = settings.rounds
+        return Outcome(start.gain, "iteration_limit", "Ipopt: Maximum_Iterations_Exceeded", 7)
+
+    monkeypatch.setattr(nlp, "solve", failing)
+    res = design(rpv_problem(4))
+    assert seen["rounds"] is False  # under auto the NLP's own rounds give way to the reduced method
+    assert res.method == "reduced" and res.success and res.nit > 7
+    assert "its direct solve ended 'iteration_limit' after 7 iterations" in res.choice
+    assert res.solver_stats["nlp_first"]["termination"] == "iteration_limit"
+    # a method named is never switched
+    res = design(rpv_problem(4), method="nlp")
+    assert res.method == "nlp" and not res.success and seen["rounds"] is True
 
 
 def test_the_quasi_newton_variant_reaches_the_same_optimum():

@@ -20,7 +20,7 @@ from mecc_nlp.methods.start import MAX_FAILED_STAGES, NoStabilizingStart, candid
 from mecc_nlp.result import STATUSES
 from mecc_nlp.studies.baseline import nominal_lqr
 
-from .helpers import rpv_design, rpv_problem
+from .helpers import random_plant_problem, rpv_design, rpv_problem
 
 pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 
@@ -121,7 +121,7 @@ def test_user_start_from_a_result(method):
 
 def test_unknown_nlp_option_lists_valid_ones():
     # the start search is one for every method (issue 14): the NLP's own stage tolerance is gone
-    valid = "blend, decay, escapes, grid, ipopt, max_memory_mb, min_damping, objective, prox, spec, starts, verbose"
+    valid = "blend, decay, escapes, grid, ipopt, max_memory_mb, min_damping, objective, prox, rounds, spec, starts, verbose"
     with pytest.raises(OptionError, match=f"unknown option 'tol' for the NLP; valid options are: {valid}"):
         design(rpv_problem(points=4), method="nlp", options={"tol": 1e-6})
     valid = "chunk, escapes, grid, hessian, max_iter, spec, starts, tol"  # several starts: any method (issue 14)
@@ -146,14 +146,16 @@ def test_unknown_method_and_bad_ipopt_options():
     with pytest.raises(OptionError, match=r"options\['ipopt'\] must be a dict of Ipopt options; got list"):
         design(p, method="nlp", options={"ipopt": ["max_iter", 2]})
     # settings never choose the method (issue 14): under "auto" a setting of another method is refused
-    with pytest.raises(OptionError, match=r"option 'ipopt' is a setting of the NLP, not of the reduced method "
+    with pytest.raises(OptionError, match=r"option 'hessian' is a setting of the reduced method, not of the NLP "
                        r"\(which method='auto' chose for the mean objective without constraints\); "
-                       r"pass method='nlp' to use it"):  # fmt: skip
-        design(p, options={"ipopt": {"max_iter": 2}})
-    with pytest.raises(OptionError, match=r"option 'gtol' is a setting of the gradient method, not of the reduced"):
+                       r"pass method='reduced' to use it"):  # fmt: skip
+        design(p, options={"hessian": "bfgs"})
+    with pytest.raises(OptionError, match=r"option 'gtol' is a setting of the gradient method, not of the NLP"):
         design(p, options={"gtol": 1e-6})
+    # past the crossover in the number of states auto runs the reduced method, and says so
+    big = random_plant_problem(12)
     with pytest.raises(OptionError, match=r"option 'verbose' is a setting of the NLP, not of the reduced method"):
-        design(p, options={"verbose": False})
+        design(big, options={"verbose": False})
     assert issubclass(OptionError, TypeError)
 
 

@@ -438,4 +438,4 @@ def boundary_note(problem: Problem, C: np.ndarray) -> str:
     return ""
 
 
-register(ReducedMethod, auto_rank=0)
+register(ReducedMethod, auto_rank=10)

@@ -89,6 +89,8 @@ def text_report(res: Result) -> str:
     verdict = "SUCCESS" if res.success else "NOT A VERIFIED DESIGN"
     lines.append(f"{p.name}: {verdict} [{res.status}] by {res.method}")
     lines.append(f"  {res.message}")
+    if res.choice:
+        lines.append(f"  method: {res.choice}")
     info = ", ".join(f"{k}={v}" for k, v in p.info.items() if k != "scenario")
     lines.append(
         f"  {p.n_states} states, {p.n_inputs} input(s), {p.n_outputs} output(s), "

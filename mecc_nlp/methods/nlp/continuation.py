@@ -100,7 +100,7 @@ def constrained_solve(problem: Problem, session: Session, C0: np.ndarray, opts: 
         ok = session._ok(stats, new, pts, 0.0)
         history.append({"levels": list(lev), "status": stats.get("return_status"), "iter": stats.get("iter_count")})
         log.append({"stage": "continuation", "rho": 0.0, "status": stats.get("return_status"),
-                    "iter": stats.get("iter_count"), "levels": list(lev)})
+                    "iter": stats.get("iter_count"), "levels": list(lev), "seconds": stats["seconds"]})
         if ok:
             accepted.append((trial, new))
             frac = trial

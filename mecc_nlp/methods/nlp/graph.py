@@ -278,6 +278,49 @@ def _slices(M, sp) -> list:
     return [M[colind[k] : colind[k + 1], :] for k in range(sp.size2())]
 
 
+#: The divergence check (below) runs every this many iterations: it costs a copy of Ipopt's
+#: iterate into Python (about 10 % of an iteration at N = 400 when run at every one).
+DIVERGENCE_CHECK_EVERY = 3
+
+
+class _Divergence(ca.Callback):
+    """Ipopt's iteration callback: stop once the objective is negative.
+
+    Every point cost ``Tr(S_i X0)`` is non-negative when S_i is positive semidefinite, and so is
+    the objective (the proximal term too); a negative objective means the iterate has run to
+    indefinite S_i of unstable loops, from where the direct form goes on to minus infinity.
+    Stopping there ("User_Requested_Stop") hands over to the fallbacks at once instead of
+    after the iteration cap.
+    """
+
+    def __init__(self, nx: int, ng: int, np_: int):
+        ca.Callback.__init__(self)
+        self.shapes = {"x": (nx, 1), "f": (1, 1), "g": (ng, 1), "lam_x": (nx, 1), "lam_g": (ng, 1), "lam_p": (np_, 1)}
+        self.fired = False
+        self.construct("divergence", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(*self.shapes[ca.nlpsol_out(i)])
+
+    def eval(self, arg):
+        if float(arg[1]) < 0.0:
+            self.fired = True
+            return [1]
+        return [0]
+
+
 class NLPGraph:
     """The NLP for one structure and N points: its oracle, derivative functions and Ipopt solvers.
 
@@ -331,6 +374,7 @@ class NLPGraph:
         hess = ca.MX(hess_sp, ca.vertcat(*parts)) if hess_sp.nnz() else ca.MX(self.nx, self.nx)
         hess_lag = ca.Function("hess_lag", [x, p, lam_f, lam_g], [hess])
         self.derivatives = {"grad_f": grad_f, "jac_g": jac_g, "hess_lag": hess_lag}
+        self.divergence = _Divergence(self.nx, self.ng, nd * N + pf.ns)
 
         self.lbx = np.concatenate([np.tile(pf.lbz, N), np.full(nu, -np.inf)])
         self.lbg = np.tile(pf.lbg, N)
@@ -358,6 +402,8 @@ class NLPGraph:
                 "print_time": False,
                 "error_on_fail": False,
                 "calc_lam_p": False,
+                "iteration_callback": self.divergence,
+                "iteration_callback_step": DIVERGENCE_CHECK_EVERY,
                 **self.derivatives,
             }
             self._solvers[key] = ca.nlpsol("mecc", "ipopt", self.oracle, opts)

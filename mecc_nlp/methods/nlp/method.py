@@ -50,13 +50,16 @@ class NLPSettings:
     ``verbose``: print Ipopt's log; ``prox``: the first proximal weight (0: solve the exact
     problem directly from the start, see :data:`mecc_nlp.methods.nlp.session.PROX_MAX_ROUNDS`);
     ``max_memory_mb``: refuse up front above this estimate (default: the memory available,
-    :mod:`mecc_nlp.methods.limits`).
+    :mod:`mecc_nlp.methods.limits`); ``rounds``: when the direct solve fails, the proximal and
+    factored rounds take over (``method="auto"`` turns them off and hands over to the reduced
+    method instead, :func:`mecc_nlp.driver.design`).
     """
 
     ipopt: dict | None = None
     verbose: bool = False
     prox: float = 1.0
     max_memory_mb: float | None = None
+    rounds: bool = True
 
     def __post_init__(self) -> None:
         if self.ipopt is not None and not isinstance(self.ipopt, dict):
@@ -87,7 +90,7 @@ class NLPMethod(Method):
         check_nlp_memory(problem.n_states, problem.n_free, problem.n_points, settings.max_memory_mb, graphs=graphs)
 
     def solve(self, problem: Problem, start: StartPoint, spec: DesignSpec, settings: NLPSettings) -> Outcome:
-        opts = {"ipopt": settings.ipopt, "verbose": settings.verbose, "prox": settings.prox}
+        opts = {"ipopt": settings.ipopt, "verbose": settings.verbose, "prox": settings.prox, "rounds": settings.rounds}
         levels = spec.constraints.levels
         blend = spec.objective.weight_of_max
         session = Session(problem, opts, levels, blend)
@@ -124,4 +127,4 @@ class NLPMethod(Method):
         )
 
 
-register(NLPMethod, auto_rank=10)
+register(NLPMethod, auto_rank=0)

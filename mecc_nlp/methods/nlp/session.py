@@ -160,6 +160,7 @@ class Session:
             ip.update({"print_level": 5, "sb": "no"})
         ip.update(opts["ipopt"] or {})
         self.ipopt = ip
+        self.rounds = bool(opts.get("rounds", True))  # the fallbacks after a failed direct solve
         self._graphs: dict = {}
         self.t_build = 0.0
 
@@ -272,8 +273,13 @@ class Session:
         kw = {"x0": it.x, "lam_g0": it.lam_g, "p": params, "lbx": g.lbx, "lbg": g.lbg, "ubg": g.ubg}
         if it.lam_x is not None:
             kw["lam_x0"] = it.lam_x
+        g.divergence.fired = False
+        t = time.perf_counter()
         sol = solver(**kw)
-        stats = solver.stats()
+        stats = dict(solver.stats())
+        stats["seconds"] = time.perf_counter() - t
+        if g.divergence.fired and stats.get("return_status") == "User_Requested_Stop":
+            stats["return_status"] = "Diverging_Iterates"  # the objective went negative: indefinite S_i
         x = sol["x"].full().reshape(-1)
         cs, _ = g.unpack(x)
         Cs = np.zeros(self.problem.mask.shape)
@@ -295,7 +301,7 @@ class Session:
             ok = self._ok(stats, new, pts, sigma)
             step = float(np.linalg.norm(new.Cs[self.problem.mask] - c_ref))
             log.append({"stage": stage, "rho": rho, "status": stats.get("return_status"),
-                        "iter": stats.get("iter_count"), "step": step})
+                        "iter": stats.get("iter_count"), "step": step, "seconds": stats["seconds"]})
             if not ok:
                 rho *= 10.0  # too long a step: shorten it and retry from the same point
                 if rho > PROX_MAX:
@@ -307,7 +313,8 @@ class Session:
                 break
             rho /= 10.0
         new, stats = self._call(g, opts, it, self.params(g, pts, sigma, J_ref))
-        log.append({"stage": stage, "rho": 0.0, "status": stats.get("return_status"), "iter": stats.get("iter_count")})
+        log.append({"stage": stage, "rho": 0.0, "status": stats.get("return_status"), "iter": stats.get("iter_count"),
+                    "seconds": stats["seconds"]})
         return (new if self._ok(stats, new, pts, sigma) else it), stats, accepted
 
     def solve_points(self, pts: Points, Cs0: np.ndarray, sigma: float, opts: dict, prox: float, log: list,
@@ -316,17 +323,19 @@ class Session:
         J_ref, graph); the stats' return status is that of the answer's solve."""
         g = self.graph(pts.N, True)
         it0, J_ref = self.start(g, Cs0, pts, sigma)
-        # capped when fallbacks follow; with prox = 0 (the exact problem only) Ipopt's own limit
-        direct_opts = dict(opts, max_iter=min(int(opts["max_iter"]), DIRECT_MAX_ITER)) if prox or coarse else opts
+        # capped when something follows (the rounds, or the reduced method under method="auto");
+        # with prox = 0 (the exact problem only, as asked) Ipopt's own limit
+        capped = prox or coarse
+        direct_opts = dict(opts, max_iter=min(int(opts["max_iter"]), DIRECT_MAX_ITER)) if capped else opts
         it, stats = self._call(g, direct_opts, it0, self.params(g, pts, sigma, J_ref))
         log.append({"stage": "coarse" if coarse else "direct", "rho": 0.0, "status": stats.get("return_status"),
-                    "iter": stats.get("iter_count"), "points": pts.N})
+                    "iter": stats.get("iter_count"), "points": pts.N, "seconds": stats["seconds"]})
         if self._ok(stats, it, pts, sigma):
             return it, stats, "coarse" if coarse else "direct", J_ref, g
         if coarse:  # the subset only gives a start: no fallbacks spent on it
             return None, stats, None, J_ref, g
         best = (it0, stats, "start", J_ref, g)
-        if not prox:  # the exact problem from the start only, as asked
+        if not prox or not self.rounds:  # the exact problem from the start only, as asked
             return best
         for direct, stage in ((True, "rounds"), (False, "factored rounds")):
             g = self.graph(pts.N, direct)
