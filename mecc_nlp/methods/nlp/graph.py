@@ -59,6 +59,7 @@ unknowns.
 from __future__ import annotations
 
 import functools
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import casadi as ca
@@ -227,16 +228,29 @@ class PointFunctions:
 
         v = ca.vertcat(z, u)  # the point's own variables first: see NLPGraph for the order
         args = [u, z, d, s]
+        # f and g apart: Ipopt asks for them separately, and f is cheap (linear in S)
+        self.f = ca.Function("point_f", args, [f])
+        self.g = ca.Function("point_g", args, [g])
         self.fg = ca.Function("point_fg", args, [f, g])
         gf = ca.gradient(f, v)
         self.grad = ca.Function("point_grad", args, [f, gf[: self.nz], gf[self.nz :]])
-        J = ca.jacobian(g, v)
+        lam_f = ca.SX.sym("lam_f")
+        lam = ca.SX.sym("lam", self.ng)
+        # the Lyapunov residual's derivatives by formula where they are known (continuous time, S as
+        # variables): about a third of the operations of their automatic derivatives; the rest by AD
+        explicit = st.direct and st.dt is None
+        if explicit:
+            W = ca.mtimes(R, CH) - ca.mtimes(B.T, S) - (Ncross.T if Ncross is not None else 0)
+            J_res, H_res = _residual_derivatives(Ac, W, B, H, R, lam[:nt], mask, self.nz, self.nu)
+            rest = g[nt:]
+            J = ca.vertcat(J_res, ca.jacobian(rest, v)) if rest.shape[0] else J_res
+            Hl = ca.triu(H_res + ca.hessian(lam_f * f + ca.dot(lam[nt:], rest), v)[0])
+        else:
+            J = ca.jacobian(g, v)
+            Hl = ca.triu(ca.hessian(lam_f * f + ca.dot(lam, g), v)[0])
         Jz, Ju = J[:, : self.nz], J[:, self.nz :]
         self.jac_sp = (Jz.sparsity(), Ju.sparsity())
         self.jac = ca.Function("point_jac", args, [g, _nonzeros(Jz), _nonzeros(Ju)])
-        lam_f = ca.SX.sym("lam_f")
-        lam = ca.SX.sym("lam", self.ng)
-        Hl = ca.triu(ca.hessian(lam_f * f + ca.dot(lam, g), v)[0])
         parts = (Hl[: self.nz, : self.nz], Hl[: self.nz, self.nz :], Hl[self.nz :, self.nz :])
         self.hess_sp = tuple(h.sparsity() for h in parts)
         self.hess = ca.Function("point_hess", args + [lam_f, lam], [_nonzeros(h) for h in parts])
@@ -261,10 +275,85 @@ class PointFunctions:
         self.lbg, self.ubg = lbg, ubg
 
 
+def _residual_derivatives(Ac, W, B, H, R, lam, mask, nz: int, nu: int):
+    """Jacobian (nt x (nz + nu)) and Lagrangian Hessian ((nz + nu) square, both triangles) of the
+    upper triangle of ``Res = S Ac + Ac' S + M(C)`` in the variables ``v = [s; (rest of z); c; (t)]``.
+
+    With ``s_q = S_ab = S_ba`` (a <= b) and ``c_q = C_ab``:
+
+    - ``d Res_jk / d s_q = [j=a] Ac_bk + [j=b, a!=b] Ac_ak + [k=b] Ac_aj + [k=a, a!=b] Ac_bj``;
+    - ``d Res / d C_ab = h_b' w_a + w_a' h_b``, h_b the row b of H, w_a the row a of
+      ``W = R C H - B' S - N'``;
+    - ``lam' Res = tr(Lam Res)`` (Lam symmetric, off-diagonal lam / 2) is linear in S, so its
+      Hessian has the S-C block ``-2 [(H Lam)_da B_bc + [a!=b] (H Lam)_db B_ac]`` (for s_(a,b) and
+      C_cd) and the C-C block ``2 R_ac (H Lam H')_bd`` (for C_ab, C_cd); nothing in S-S.
+    """
+    n = Ac.shape[0]
+    iu, ju = np.triu_indices(n)
+    nt = iu.size
+    free = [(int(a), int(b)) for a, b in np.argwhere(mask)]
+    J = ca.SX(nt, nz + nu)
+    for r, (j, k) in enumerate(zip(iu.tolist(), ju.tolist())):
+        for q, (a, b) in enumerate(zip(iu.tolist(), ju.tolist())):
+            e = 0
+            if j == a:
+                e = e + Ac[b, k]
+            if j == b and a != b:
+                e = e + Ac[a, k]
+            if k == b:
+                e = e + Ac[a, j]
+            if k == a and a != b:
+                e = e + Ac[b, j]
+            if not (isinstance(e, int) and e == 0):
+                J[r, q] = e
+        for q, (a, b) in enumerate(free):
+            J[r, nz + q] = H[b, j] * W[a, k] + W[a, j] * H[b, k]
+    Lam = ca.SX(n, n)
+    for r, (j, k) in enumerate(zip(iu.tolist(), ju.tolist())):
+        Lam[j, k] = lam[r] if j == k else 0.5 * lam[r]
+        Lam[k, j] = Lam[j, k]
+    HL = ca.mtimes(H, Lam)
+    G = ca.mtimes(HL, H.T)
+    Hs = ca.SX(nz + nu, nz + nu)
+    for q, (a, b) in enumerate(zip(iu.tolist(), ju.tolist())):
+        for p, (c, d) in enumerate(free):
+            e = HL[d, a] * B[b, c]
+            if a != b:
+                e = e + HL[d, b] * B[a, c]
+            Hs[q, nz + p] = -2 * e
+            Hs[nz + p, q] = -2 * e
+    for p, (a, b) in enumerate(free):
+        for p2, (c, d) in enumerate(free):
+            Hs[nz + p, nz + p2] = 2 * R[a, c] * G[b, d]
+    return J, Hs
+
+
 @functools.lru_cache(maxsize=64)
 def point_functions(st: Structure) -> PointFunctions:
     """The per-point functions of a structure, built once per process."""
     return PointFunctions(st)
+
+
+#: Graphs kept per process, by structure and number of points (the least recently used goes first),
+#: while their variables total at most GRAPH_CACHE_VARIABLES: a repeated design (multi-start,
+#: saddle escapes, sweeps, the coarse subset of every large problem) builds nothing again.
+GRAPH_CACHE_SIZE = 8
+GRAPH_CACHE_VARIABLES = 2_000_000
+_GRAPHS: OrderedDict = OrderedDict()
+
+
+def graph_for(st: Structure, N: int) -> NLPGraph:
+    """The NLP graph of a structure at N points, from the process's cache or built."""
+    key = (st, N)
+    g = _GRAPHS.pop(key, None)
+    if g is None:
+        g = NLPGraph(st, N)
+    _GRAPHS[key] = g
+    while len(_GRAPHS) > GRAPH_CACHE_SIZE or (
+        len(_GRAPHS) > 1 and sum(x.nx for x in _GRAPHS.values()) > GRAPH_CACHE_VARIABLES
+    ):
+        _GRAPHS.popitem(last=False)
+    return g
 
 
 def _nonzeros(M):
@@ -347,7 +436,8 @@ class NLPGraph:
         u = x[N * nz :]
         D = ca.reshape(p[: nd * N], nd, N)
         s = p[nd * N :]
-        F, G = pf.fg.map(N, "serial")(u, Z, D, s)
+        F = pf.f.map(N, "serial")(u, Z, D, s)
+        G = pf.g.map(N, "serial")(u, Z, D, s)
         self.oracle = {"x": x, "p": p, "f": ca.sum2(F), "g": ca.vec(G)}
 
         # gradient: the points' parts in order, the shared part summed

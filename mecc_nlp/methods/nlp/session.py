@@ -30,7 +30,7 @@ from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from mecc_nlp.lq.lyapunov import EigLyapunov
 from mecc_nlp.lq.scaling import Scaling
-from mecc_nlp.methods.nlp.graph import CERT_TRACE_MAX, NLPGraph, Structure
+from mecc_nlp.methods.nlp.graph import CERT_TRACE_MAX, NLPGraph, Structure, graph_for
 from mecc_nlp.model.problem import Problem, loop_weight
 
 #: Ipopt options used unless the user overrides them (``options={"ipopt": {...}}``).
@@ -174,7 +174,7 @@ class Session:
                 p.n_states, p.n_inputs, p.n_outputs, tuple(bool(v) for v in p.mask.reshape(-1)), p.dt,
                 self.Ns is not None, region[0], region[1], self.blend is not None, direct,
             )
-            self._graphs[key] = NLPGraph(st, N)
+            self._graphs[key] = graph_for(st, N)
             self.t_build += time.perf_counter() - t
         return self._graphs[key]
 
