@@ -59,7 +59,7 @@ TABLE3_RTOL = 0.003
 # the measured values above are rounded to 0.01: 1e-6 relative is ~0.01 on 11,000
 MEASURED_RTOL = 1e-6
 
-COST_RTOL = 1e-6  # NLP vs gradient
+COST_RTOL = 1e-9  # NLP vs gradient, reduced vs gradient (issue 15: equal to 1e-9)
 GAIN_RTOL = 1e-4  # NLP vs gradient, relative to the largest gain entry
 
 STATES = ("v", "p", "r", "phi", "delta_a")

@@ -126,4 +126,4 @@ def agree(p: Problem) -> None:
     ok = [r for r in results if r.success]
     if len(ok) == 3:
         costs = np.array([r.fun for r in ok])
-        assert np.ptp(costs) <= 1e-6 * costs.max(), {r.method: r.fun for r in ok}
+        assert np.ptp(costs) <= 1e-9 * costs.max(), {r.method: r.fun for r in ok}

@@ -48,12 +48,18 @@ IPOPT_DEFAULTS: dict[str, Any] = {
     "mumps_permuting_scaling": 0,
     "mumps_scaling": 0,
     "mumps_pivot_order": 6,
+    # no iterative refinement unless the solve's residual asks for it (residual_ratio_max): about
+    # 10 % of a large problem's time, the same iterates
+    "min_refinement_steps": 0,
     "warm_start_init_point": "yes",  # use the exact start multipliers (see Session.start)
 }
 
-#: The direct solve's iteration cap: from a good start it takes 10-40 iterations; one that runs
-#: longer is wandering among unstable gains, and the rounds take over.
-DIRECT_MAX_ITER = 100
+#: The direct solve's iteration cap: from a good start it takes 4-15 iterations; one that runs
+#: longer is wandering among unstable gains, and the rounds take over (a cap of 20 against 100
+#: took 1.4 s against 1.8 s over eight such problems, benchmarks/NLP.md). The coarse subset's solve
+#: starts from the start search's gain, farther away, and is allowed COARSE_MAX_ITER.
+DIRECT_MAX_ITER = 25
+COARSE_MAX_ITER = 40
 #: Coarse to fine: at this many points or more, first solve on a subset of COARSE_POINTS.
 COARSE_MIN_POINTS = 100
 COARSE_POINTS = 25
@@ -326,7 +332,8 @@ class Session:
         # capped when something follows (the rounds, or the reduced method under method="auto");
         # with prox = 0 (the exact problem only, as asked) Ipopt's own limit
         capped = prox or coarse
-        direct_opts = dict(opts, max_iter=min(int(opts["max_iter"]), DIRECT_MAX_ITER)) if capped else opts
+        cap = COARSE_MAX_ITER if coarse else DIRECT_MAX_ITER
+        direct_opts = dict(opts, max_iter=min(int(opts["max_iter"]), cap)) if capped else opts
         it, stats = self._call(g, direct_opts, it0, self.params(g, pts, sigma, J_ref))
         log.append({"stage": "coarse" if coarse else "direct", "rho": 0.0, "status": stats.get("return_status"),
                     "iter": stats.get("iter_count"), "points": pts.N, "seconds": stats["seconds"]})
