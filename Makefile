@@ -35,6 +35,7 @@ bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/compensator.py
 	$(BIN)/python benchmarks/transforms.py
 	$(BIN)/python benchmarks/nlp_options.py
+	$(BIN)/python benchmarks/nlp.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

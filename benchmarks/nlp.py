@@ -181,7 +181,9 @@ def targets(data) -> str:
     rows = []
 
     def add(target, measured, met):
-        rows.append(f"| {target} | {measured} | {'not measured' if met is None else ('met' if met else '**not met**')} |")
+        rows.append(
+            f"| {target} | {measured} | {'not measured' if met is None else ('met' if met else '**not met**')} |"
+        )
 
     n = data.get("n", {})
 
@@ -189,27 +191,53 @@ def targets(data) -> str:
         return (n.get(N, {}).get(m) or {}).get("total")
 
     r = (tot(25, "nlp"), tot(25, "reduced"))
-    add("N = 25: NLP within 1.5 x of the reduced method", f"{r[0] / r[1]:.3g} x" if all(r) else "", r[0] / r[1] <= 1.5 if all(r) else None)
+    add(
+        "N = 25: NLP within 1.5 x of the reduced method",
+        f"{r[0] / r[1]:.3g} x" if all(r) else "",
+        r[0] / r[1] <= 1.5 if all(r) else None,
+    )
     big = [N for N in n if N >= 100 and tot(N, "nlp") and tot(N, "reduced")]
     worst = max((tot(N, "nlp") / tot(N, "reduced"), N) for N in big) if big else None
-    add("N >= 100: NLP no slower than the reduced method", f"worst {worst[0]:.3g} x at N = {worst[1]:,}" if worst else "",
-        worst[0] <= 1.0 if worst else None)  # fmt: skip
+    add(
+        "N >= 100: NLP no slower than the reduced method",
+        f"worst {worst[0]:.3g} x at N = {worst[1]:,}" if worst else "",
+        worst[0] <= 1.0 if worst else None,
+    )
     g = (tot(100, "gradient"), tot(100, "nlp"))
-    add("N = 100: NLP at least 5 x faster than the gradient method", f"{g[0] / g[1]:.3g} x" if all(g) else "", g[0] / g[1] >= 5 if all(g) else None)
+    add(
+        "N = 100: NLP at least 5 x faster than the gradient method",
+        f"{g[0] / g[1]:.3g} x" if all(g) else "",
+        g[0] / g[1] >= 5 if all(g) else None,
+    )
     t = tot(10_000, "nlp")
     add("N = 10,000 by the NLP in under 15 s", f"{t:.3g} s" if t else "", t < 15 if t else None)
     d = data.get("damping", {})
     z = d.get("25/0.1", {})
-    add("min damping 0.1 at N = 25 in under 1 s", f"{z['total']:.3g} s" if "total" in z else "", z.get("total", 99) < 1 if z else None)
+    add(
+        "min damping 0.1 at N = 25 in under 1 s",
+        f"{z['total']:.3g} s" if "total" in z else "",
+        z.get("total", 99) < 1 if z else None,
+    )
     for key in ("25/0.15", "25/0.2"):
         z = d.get(key, {})
         ok = z.get("status") == "optimal" and z.get("meets_spec")
-        add(f"min damping {key.split('/')[1]} at N = 25 succeeds and meets the spec on 101 x 101",
-            f"{z.get('status')}, meets spec {z.get('meets_spec')}, {_fmt(z.get('total'))} s" if z else "", ok if z else None)  # fmt: skip
+        add(
+            f"min damping {key.split('/')[1]} at N = 25 succeeds and meets the spec on 101 x 101",
+            f"{z.get('status')}, meets spec {z.get('meets_spec')}, {_fmt(z.get('total'))} s" if z else "",
+            ok if z else None,
+        )
     z = d.get("100/0.1", {})
-    add("min damping 0.1 at N = 100 in under 5 s", f"{z['total']:.3g} s" if "total" in z else "", z.get("total", 99) < 5 if z else None)
+    add(
+        "min damping 0.1 at N = 100 in under 5 s",
+        f"{z['total']:.3g} s" if "total" in z else "",
+        z.get("total", 99) < 5 if z else None,
+    )
     c = data.get("crossover", {}).get("random 20", {}).get("nlp", {})
-    add("random n = 20, N = 25 by the NLP in under 3 s", f"{c['total']:.3g} s" if "total" in c else "", c.get("total", 99) < 3 if c else None)
+    add(
+        "random n = 20, N = 25 by the NLP in under 3 s",
+        f"{c['total']:.3g} s" if "total" in c else "",
+        c.get("total", 99) < 3 if c else None,
+    )
     return "| target | measured | verdict |\n|---|---|---|\n" + "\n".join(rows)
 
 

@@ -136,7 +136,8 @@ def worker(spec: dict) -> dict:
         out["postcheck_points"] = int(res.postcheck.n_points)
     if res.method == "nlp":
         out["rounds"] = [
-            {k: r.get(k) for k in ("stage", "status", "iter", "points", "seconds")} for r in res.solver_stats.get("rounds", [])
+            {k: r.get(k) for k in ("stage", "status", "iter", "points", "seconds")}
+            for r in res.solver_stats.get("rounds", [])
         ]
     out.update(rss_mb=_rss_mb(), base_rss_mb=base_rss, repeat=spec["repeat"])
     if spec["method"] == "reduced" and spec.get("floor"):

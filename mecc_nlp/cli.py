@@ -119,8 +119,9 @@ def _parser() -> argparse.ArgumentParser:
         "--method",
         choices=method_names(),
         default="auto",
-        help="solver: auto (default: reduced-space Newton, or the full-space NLP when constraints or another "
-        "objective need it), or one of the registered methods: "
+        help="solver: auto (default: the full-space NLP, or reduced-space Newton for the plain problem past the "
+        "crossover in plant size or after a direct NLP solve that did not converge; the report says which and why), "
+        "or one of the registered methods: "
         + "; ".join(f"{name}: {m.summary}" for name, m in available_methods().items()),
     )
     d.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV; default exponential)")

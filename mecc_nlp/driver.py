@@ -58,11 +58,20 @@ def get_method(name: str) -> Method:
     return REGISTRY[name]
 
 
-#: ``method="auto"`` runs the full-space NLP on the plain problem for plants of up to this many
-#: states, the reduced-space method above: the crossover measured by benchmarks/crossover.py
-#: (benchmarks/CROSSOVER.md), past which the NLP's per-point KKT blocks (of order n^2) cost more
-#: than the reduced method's eliminations.
-AUTO_NLP_MAX_STATES = 8
+#: ``method="auto"`` and the plain problem: the crossover measured by benchmarks/nlp.py
+#: (benchmarks/NLP.md, section 3). Per point and iteration the full-space NLP factorises a KKT
+#: block of order n(n+1), about n^6 operations, where the reduced method needs about p n^3 for
+#: its p free gains; so the NLP runs while n^3 / p <= AUTO_NLP_MAX_RATIO, and always up to
+#: AUTO_NLP_ALWAYS_STATES states, where fixed costs dominate (the RPV: n = 5, p = 1 ... 5, NLP /
+#: reduced 0.7-1.2; random full-state families n = 8, 10: 1.04, 0.78 with n^3 / p = 32, 50; n = 12:
+#: 1.75 at 72; three outputs, n = 10: 2.6 at 167).
+AUTO_NLP_ALWAYS_STATES = 5
+AUTO_NLP_MAX_RATIO = 60.0
+
+
+def nlp_within_crossover(n_states: int, n_free: int) -> bool:
+    """Whether the full-space NLP is expected within 1.5 x of the fastest method (see above)."""
+    return n_states <= AUTO_NLP_ALWAYS_STATES or n_states**3 <= AUTO_NLP_MAX_RATIO * max(n_free, 1)
 
 
 def auto_choice(spec: DesignSpec | dict | None = None, problem: Problem | None = None) -> tuple[str, str]:
@@ -70,7 +79,7 @@ def auto_choice(spec: DesignSpec | dict | None = None, problem: Problem | None =
 
     The first automatic candidate (:func:`~mecc_nlp.methods.base.register`'s ``auto_rank``) that
     can treat the objective and constraints: the full-space NLP, except for the plain problem
-    (the mean cost, no constraints) on a plant with more than :data:`AUTO_NLP_MAX_STATES` states,
+    (the mean cost, no constraints) past the measured crossover (:func:`nlp_within_crossover`),
     where the next candidate (the reduced-space method) is faster. Never decided by which
     settings are present.
     """
@@ -85,16 +94,19 @@ def auto_choice(spec: DesignSpec | dict | None = None, problem: Problem | None =
     if not spec.plain:
         what = "decay and damping constraints" if spec.constraints.any else f"the {spec.objective.kind} objective"
         return name, f"auto: {title}, which takes {what}"
-    n = None if problem is None else problem.n_states
-    if name == "nlp" and n is not None and n > AUTO_NLP_MAX_STATES and len(able) > 1:
+    if problem is None or name != "nlp":
+        return name, f"auto: {title}"
+    n, p = problem.n_states, problem.n_free
+    size = f"{n} states and {p} free gains (n^3 / p = {n**3 / max(p, 1):.3g})"
+    if not nlp_within_crossover(n, p) and len(able) > 1:
         other = REGISTRY[able[1]]
         return other.name, (
-            f"auto: {other.long_title or other.title}; with {n} states the plant is past the measured crossover "
-            f"(n = {AUTO_NLP_MAX_STATES}) above which it is faster than the full-space NLP"
+            f"auto: {other.long_title or other.title}; with {size} the plant is past the measured crossover "
+            f"(n^3 / p <= {AUTO_NLP_MAX_RATIO:g}, or n <= {AUTO_NLP_ALWAYS_STATES}) beyond which it is faster "
+            "than the full-space NLP"
         )
     if name == "nlp":
-        size = f" ({n} states, within the measured crossover n <= {AUTO_NLP_MAX_STATES})" if n is not None else ""
-        return name, f"auto: {title}{size}"
+        return name, f"auto: {title} ({size}: within the measured crossover)"
     return name, f"auto: {title}"
 
 
@@ -286,8 +298,15 @@ def design(
             out,
             nit=out.nit + first.nit,
             timings={**{f"nlp_{k}": v for k, v in first.timings.items()}, **out.timings},
-            stats={**out.stats, "nlp_first": {"termination": first.termination, "message": first.message,
-                                               "iterations": first.nit, "rounds": first.stats.get("rounds")}},
+            stats={
+                **out.stats,
+                "nlp_first": {
+                    "termination": first.termination,
+                    "message": first.message,
+                    "iterations": first.nit,
+                    "rounds": first.stats.get("rounds"),
+                },
+            },
         )
         choice = (
             f"{choice}; its direct solve ended '{first.termination}' after {first.nit} iterations from the start, "
@@ -445,6 +464,7 @@ __all__ = [
     "Outcome",
     "StartPoint",
     "auto_choice",
+    "nlp_within_crossover",
     "choose_method",
     "design",
     "get_method",

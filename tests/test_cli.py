@@ -30,7 +30,7 @@ def test_design_json_has_the_documented_fields(capsys):
     assert (
         obj["success"] is True and obj["status"] == "optimal" and obj["method"] == "nlp"
     )  # auto: the full-space NLP for the RPV (5 states)
-    assert obj["choice"].startswith("auto: the full-space NLP (5 states")
+    assert obj["choice"].startswith("auto: the full-space NLP (5 states and 2 free gains")
     assert obj["cost"] == pytest.approx(P_R_COST, rel=1e-6)
     assert obj["gain_columns"] == ["v", "p", "r", "phi", "delta_a"]
     row = obj["gain"][0]

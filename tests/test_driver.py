@@ -141,7 +141,10 @@ def test_the_specification_decides_the_method_never_the_settings_present():
 def test_the_typed_and_the_dictionary_forms_are_the_same_design():
     p = rpv_problem(4, "p,r")
     typed = design(
-        p, DesignSpec(checks=Checks(grid=21, spec=Spec(min_decay=0.0))), method="reduced", settings=ReducedSettings(tol=1e-14)
+        p,
+        DesignSpec(checks=Checks(grid=21, spec=Spec(min_decay=0.0))),
+        method="reduced",
+        settings=ReducedSettings(tol=1e-14),
     )
     plain = design(p, method="reduced", options={"grid": 21, "spec": Spec(min_decay=0.0), "tol": 1e-14})
     assert typed.method == plain.method == "reduced"

@@ -86,7 +86,9 @@ def test_the_hermitian_damping_certificate_is_the_real_one():
     B, H, C = np.ones((n, 1)), np.eye(n), np.zeros((1, n))
     A = Ac + B @ C @ H
     d = np.concatenate([A.reshape(-1, order="F"), B.reshape(-1, order="F"), H.reshape(-1, order="F"), [1.0]])
-    s = np.concatenate([np.eye(n).reshape(-1), [1.0], np.eye(n).reshape(-1), [0.0, 0.0, zeta, 1.0, 0.0], [0.0] * n, [0, 1]])
+    s = np.concatenate(
+        [np.eye(n).reshape(-1), [1.0], np.eye(n).reshape(-1), [0.0, 0.0, zeta, 1.0, 0.0], [0.0] * n, [0, 1]]
+    )
     g = np.asarray(pf.g(np.zeros(n), z, d, s)).ravel()
     cert = g[pf.nt : pf.nt + n * n]  # the Lyapunov part is not solved here, only the certificate
     assert np.abs(cert).max() < 1e-10

@@ -9,8 +9,8 @@ from numpy.testing import assert_allclose
 from scipy.linalg import solve_continuous_lyapunov
 
 from mecc_nlp import OptionError, choose_method, design
+from mecc_nlp.driver import nlp_within_crossover
 from mecc_nlp.lq.lyapunov import EigLyapunov
-from mecc_nlp.driver import AUTO_NLP_MAX_STATES
 from mecc_nlp.methods.base import REGISTRY, Outcome
 from mecc_nlp.methods.reduced import ReducedCost
 
@@ -126,16 +126,20 @@ def test_steps_do_not_jump_into_another_component_of_the_stabilizing_set():
 def test_auto_runs_the_nlp_up_to_the_crossover_in_the_number_of_states():
     assert choose_method(None) == "nlp"
     assert choose_method({"grid": 51, "objective": "mean", "starts": 1, "decay": None}) == "nlp"
-    big = random_plant_problem(AUTO_NLP_MAX_STATES + 1)
-    assert choose_method(None, big) == "reduced"
-    assert choose_method(None, random_plant_problem(AUTO_NLP_MAX_STATES)) == "nlp"
+    big = random_plant_problem(12)  # full state, 2 inputs: n^3 / p = 1728 / 24 = 72
+    assert not nlp_within_crossover(12, 24) and choose_method(None, big) == "reduced"
+    assert nlp_within_crossover(10, 20) and choose_method(None, random_plant_problem(10)) == "nlp"
+    assert nlp_within_crossover(5, 1) and not nlp_within_crossover(10, 6)
     for opts in ({"decay": 0.1}, {"min_damping": 0.2}, {"objective": "max"}):
         assert choose_method(opts) == choose_method(opts, big) == "nlp", opts
     # decided by the specification and the plant's size, never by which settings are present (issue 14)
     assert choose_method({"starts": 3}) == "nlp"
     res = design(rpv_problem(25))
     assert res.method == "nlp" and res.success
-    assert res.choice == f"auto: the full-space NLP (5 states, within the measured crossover n <= {AUTO_NLP_MAX_STATES})"
+    assert (
+        res.choice
+        == "auto: the full-space NLP (5 states and 5 free gains (n^3 / p = 25): within the measured crossover)"
+    )
     res = design(big)
     assert res.method == "reduced" and res.success and "past the measured crossover" in res.choice
     assert design(rpv_problem(4), options={"decay": 0.05}).method == "nlp"

@@ -4,7 +4,6 @@ constraints, refinement, worst-case and blended objectives, several starts."""
 from __future__ import annotations
 
 import json
-
 import re
 
 import numpy as np
@@ -143,7 +142,10 @@ def test_start_search_stabilizes_points_of_small_or_zero_weight():
 def test_a_constraint_the_continuation_cannot_reach_is_no_success():
     res = design(rpv_problem(4), options={"min_damping": 0.7})
     assert not res.success and res.status == "iteration_limit"
-    reached = re.search(r"the continuation's last feasible gain \(levels \[None, ([0-9.]+)\] of the targets \[None, 0.7\]\)", res.message)
+    reached = re.search(
+        r"the continuation's last feasible gain \(levels \[None, ([0-9.]+)\] of the targets \[None, 0.7\]\)",
+        res.message,
+    )
     assert reached and 0.069 < float(reached.group(1)) < 0.7  # beyond the unconstrained optimum's 0.069
     assert res.checks["stable"] and res.postcheck.meets_spec is False
 

@@ -99,8 +99,16 @@ def constrained_solve(problem: Problem, session: Session, C0: np.ndarray, opts: 
         new, stats = session._call(g, ip, it, session.params(g, pts, 0.0, J_ref, levels=lev))
         ok = session._ok(stats, new, pts, 0.0)
         history.append({"levels": list(lev), "status": stats.get("return_status"), "iter": stats.get("iter_count")})
-        log.append({"stage": "continuation", "rho": 0.0, "status": stats.get("return_status"),
-                    "iter": stats.get("iter_count"), "levels": list(lev), "seconds": stats["seconds"]})
+        log.append(
+            {
+                "stage": "continuation",
+                "rho": 0.0,
+                "status": stats.get("return_status"),
+                "iter": stats.get("iter_count"),
+                "levels": list(lev),
+                "seconds": stats["seconds"],
+            }
+        )
         if ok:
             accepted.append((trial, new))
             frac = trial
@@ -118,8 +126,10 @@ def constrained_solve(problem: Problem, session: Session, C0: np.ndarray, opts: 
         return session._finish(accepted[-1][1], stats, "continuation", J_ref, g, log, t, extra)
     reached = at(frac)
     if accepted:
-        path = f"continuation's last feasible gain (levels {[None if v is None else round(v, 4) for v in reached]} " \
-               f"of the targets {list(levels)})"
+        path = (
+            f"continuation's last feasible gain (levels {[None if v is None else round(v, 4) for v in reached]} "
+            f"of the targets {list(levels)})"
+        )
         it = accepted[-1][1]
     else:
         path = "unconstrained optimum (no step of the continuation converged)"

@@ -500,8 +500,24 @@ class NLPGraph:
         return self._solvers[key]
 
     # ------------------------------------------------------------------ data in and out
-    def params(self, As, Bs, Hs, w, Qs, Rs, X0s, Ns=None, *, sigma=0.0, J_ref=1.0, rho=0.0, c_ref=None,
-               levels=(0.0, 0.0), blend=0.0) -> np.ndarray:
+    def params(
+        self,
+        As,
+        Bs,
+        Hs,
+        w,
+        Qs,
+        Rs,
+        X0s,
+        Ns=None,
+        *,
+        sigma=0.0,
+        J_ref=1.0,
+        rho=0.0,
+        c_ref=None,
+        levels=(0.0, 0.0),
+        blend=0.0,
+    ) -> np.ndarray:
         N = As.shape[0]
 
         def cols(M):  # N x r x c -> N x (r*c), each row a column-major vec
@@ -520,7 +536,7 @@ class NLPGraph:
         """The variable vector from scaled free gains, the S_i (or their factors when not direct:
         lower-triangular F_i) and the certificates' factors (real lower triangular for decay,
         complex lower triangular for damping)."""
-        n, N = self.n, self.N
+        n = self.n
         if self.st.direct:
             blocks = [S[:, np.triu_indices(n)[0], np.triu_indices(n)[1]]]
         else:

@@ -177,8 +177,16 @@ class Session:
             t = time.perf_counter()
             p = self.problem
             st = Structure(
-                p.n_states, p.n_inputs, p.n_outputs, tuple(bool(v) for v in p.mask.reshape(-1)), p.dt,
-                self.Ns is not None, region[0], region[1], self.blend is not None, direct,
+                p.n_states,
+                p.n_inputs,
+                p.n_outputs,
+                tuple(bool(v) for v in p.mask.reshape(-1)),
+                p.dt,
+                self.Ns is not None,
+                region[0],
+                region[1],
+                self.blend is not None,
+                direct,
             )
             self._graphs[key] = graph_for(st, N)
             self.t_build += time.perf_counter() - t
@@ -215,8 +223,18 @@ class Session:
     def params(self, g: NLPGraph, pts: Points, sigma, J_ref, rho=0.0, c_ref=None, levels=None):
         lev = self.levels if levels is None else levels
         return g.params(
-            pts.A, pts.B, pts.H, pts.w, self.Qs, self.Rs, self.X0s, self.Ns,
-            sigma=sigma, J_ref=J_ref, rho=rho, c_ref=c_ref,
+            pts.A,
+            pts.B,
+            pts.H,
+            pts.w,
+            self.Qs,
+            self.Rs,
+            self.X0s,
+            self.Ns,
+            sigma=sigma,
+            J_ref=J_ref,
+            rho=rho,
+            c_ref=c_ref,
             levels=tuple(0.0 if v is None else float(v) for v in lev),
             blend=0.0 if self.blend is None else self.blend,
         )
@@ -306,8 +324,16 @@ class Session:
             new, stats = self._call(g, prox_opts, it, self.params(g, pts, sigma, J_ref, rho, c_ref))
             ok = self._ok(stats, new, pts, sigma)
             step = float(np.linalg.norm(new.Cs[self.problem.mask] - c_ref))
-            log.append({"stage": stage, "rho": rho, "status": stats.get("return_status"),
-                        "iter": stats.get("iter_count"), "step": step, "seconds": stats["seconds"]})
+            log.append(
+                {
+                    "stage": stage,
+                    "rho": rho,
+                    "status": stats.get("return_status"),
+                    "iter": stats.get("iter_count"),
+                    "step": step,
+                    "seconds": stats["seconds"],
+                }
+            )
             if not ok:
                 rho *= 10.0  # too long a step: shorten it and retry from the same point
                 if rho > PROX_MAX:
@@ -319,12 +345,20 @@ class Session:
                 break
             rho /= 10.0
         new, stats = self._call(g, opts, it, self.params(g, pts, sigma, J_ref))
-        log.append({"stage": stage, "rho": 0.0, "status": stats.get("return_status"), "iter": stats.get("iter_count"),
-                    "seconds": stats["seconds"]})
+        log.append(
+            {
+                "stage": stage,
+                "rho": 0.0,
+                "status": stats.get("return_status"),
+                "iter": stats.get("iter_count"),
+                "seconds": stats["seconds"],
+            }
+        )
         return (new if self._ok(stats, new, pts, sigma) else it), stats, accepted
 
-    def solve_points(self, pts: Points, Cs0: np.ndarray, sigma: float, opts: dict, prox: float, log: list,
-                     coarse: bool = False):
+    def solve_points(
+        self, pts: Points, Cs0: np.ndarray, sigma: float, opts: dict, prox: float, log: list, coarse: bool = False
+    ):
         """Direct, then rounds, then factored rounds, on one point set. Returns (iterate, stats, path,
         J_ref, graph); the stats' return status is that of the answer's solve."""
         g = self.graph(pts.N, True)
@@ -335,8 +369,16 @@ class Session:
         cap = COARSE_MAX_ITER if coarse else DIRECT_MAX_ITER
         direct_opts = dict(opts, max_iter=min(int(opts["max_iter"]), cap)) if capped else opts
         it, stats = self._call(g, direct_opts, it0, self.params(g, pts, sigma, J_ref))
-        log.append({"stage": "coarse" if coarse else "direct", "rho": 0.0, "status": stats.get("return_status"),
-                    "iter": stats.get("iter_count"), "points": pts.N, "seconds": stats["seconds"]})
+        log.append(
+            {
+                "stage": "coarse" if coarse else "direct",
+                "rho": 0.0,
+                "status": stats.get("return_status"),
+                "iter": stats.get("iter_count"),
+                "points": pts.N,
+                "seconds": stats["seconds"],
+            }
+        )
         if self._ok(stats, it, pts, sigma):
             return it, stats, "coarse" if coarse else "direct", J_ref, g
         if coarse:  # the subset only gives a start: no fallbacks spent on it
@@ -391,7 +433,9 @@ class Session:
             if path in (None, "start"):
                 stats["best_point"] = "the start gain (no round improved on it)"
             elif path.endswith("(last accepted round)"):
-                stats["best_point"] = f"the last accepted proximal round's of the {path.split(' (')[0]} (stabilizing, not optimal)"
+                stats["best_point"] = (
+                    f"the last accepted proximal round's of the {path.split(' (')[0]} (stabilizing, not optimal)"
+                )
             else:
                 stats["best_point"] = f"the {path}"
             return Solve(C, None, None, stats, elapsed, J_ref)
