@@ -7,7 +7,7 @@ the baseline): a seeded random family (benchmarks/scaling.py's) with n states,
 m inputs, m' outputs (p = m m' free gains) and N design points, designed by the
 NLP; the peak resident memory above the baseline is compared with
 ``limits.nlp_memory_mb`` (which includes the imports, :data:`limits.BASE_MB`).
-The fit in mecc_nlp/methods/limits.py was made from these rows; 'estimate / measured'
+The estimate of mecc_nlp/methods/limits.py is an upper bound (MUMPS's workspace); 'estimate / measured'
 above 1 is the refusal's margin. Not part of the test suite.
 """
 

@@ -20,7 +20,7 @@ import pytest
 
 from mecc_nlp import OptionError, ResourceError, ScenarioError, design
 from mecc_nlp.cli import EXIT_INPUT, EXIT_SOLVER, main
-from mecc_nlp.methods.limits import check_nlp_memory, nlp_memory_mb
+from mecc_nlp.methods.limits import BASE_MB, GRAPH_MB, check_nlp_memory, nlp_memory_mb
 from mecc_nlp.model.scenario import build, load
 from mecc_nlp.scenarios import rpv_lateral
 
@@ -337,10 +337,10 @@ def test_ipopt_options_on_the_command_line_are_typed(capsys):
 
 
 def test_a_problem_too_large_for_memory_is_refused_up_front():
-    # n = 40 states at N = 25 points: the graph alone is gigabytes (benchmarks/memory.py)
-    assert nlp_memory_mb(40, 6, 25) > 10_000
-    with pytest.raises(ResourceError, match=re.escape("n = 40 states, 6 free gains and N = 25 design points")) as info:
-        check_nlp_memory(40, 6, 25, limit_mb=8 * 1024)
+    # n = 40 states at N = 100 points: MUMPS's factors of 100 blocks of order 1,646 (benchmarks/memory.py)
+    assert nlp_memory_mb(40, 6, 100) > 10_000
+    with pytest.raises(ResourceError, match=re.escape("n = 40 states, 6 free gains and N = 100 design points")) as info:
+        check_nlp_memory(40, 6, 100, limit_mb=8 * 1024)
     msg = str(info.value)
     assert re.search(r"would need about \d+\.\d GiB of memory", msg)
     assert "8.0 GiB is the limit given" in msg and "method='reduced'" in msg
@@ -353,7 +353,8 @@ def test_a_problem_too_large_for_memory_is_refused_up_front():
 
 def test_the_estimate_grows_with_states_gains_and_points():
     base = nlp_memory_mb(10, 6, 25)
-    assert nlp_memory_mb(20, 6, 25) > 3 * base
+    assert nlp_memory_mb(20, 6, 25) - BASE_MB - GRAPH_MB > 10 * (base - BASE_MB - GRAPH_MB)  # about n^4
     assert nlp_memory_mb(10, 24, 25) > base
     assert nlp_memory_mb(10, 6, 2500) > 10 * (base - 100)
     assert nlp_memory_mb(10, 6, 25, graphs=2) > base
+    assert nlp_memory_mb(10, 6, 25, certificate_unknowns=100) > base

@@ -1,17 +1,18 @@
 """Memory limits: a problem too large for the machine is refused before any work.
 
-The full-space NLP holds CasADi's expression graph of one design point's
-Lyapunov residual with its derivatives (built once, grows with the number of
-Lyapunov unknowns ``nt = n(n+1)/2`` and free gains ``p``), plus per point the
-Jacobian, the Hessian of the Lagrangian and MUMPS' factors of its block. Peak
-resident memory above the imports was measured on random families
-(``benchmarks/memory.py``: n = 4..24, p = 5..32, N = 4..2,500) and fitted by
+The full-space NLP's memory is dominated by MUMPS's factorisation of the KKT matrix. Per
+design point its block has the point's unknowns and their equations (S_i and eq. (7): n(n+1)
+for n states, plus the certificates' n(n+1)/2 for a decay and n^2 for a damping constraint,
+twice) and the border of the p free gains; factorised densely that is ``8 k^2`` bytes for a
+block of order k, and Ipopt lets MUMPS take its own estimate plus ``mumps_mem_percent`` (1,000 %
+by default) as workspace. So the estimate is
 
-    MB  =  0.00938 nt^1.842 p^0.723  +  N * 0.00203 nt^1.492 p^0.647,
+    MB  =  BASE_MB + GRAPH_MB + graphs * N * 8 * MUMPS_WORKSPACE * k^2 / 2^20,
+    k   =  2 (n(n+1)/2 + certificate unknowns) + p,
 
-within -25 % / +27 % of every measurement. Out of the fit, n = 30, N = 4 took
-2,420 MB against 3,052 predicted. The estimate used for the refusal is
-:data:`SAFETY` times that, plus the imports (:data:`BASE_MB`).
+an upper bound: measured (``benchmarks/memory.py``, n = 6 ... 40, p = 6 and 32, N = 4 ... 2,500)
+from 1.1 times (n = 30, N = 16: 1,117 MB, a direct solve that ran to indefinite S_i) to
+about 30 times the peak resident memory above the imports.
 
 The reduced method needs no such check: its batches are cut to fit
 :data:`mecc_nlp.methods.reduced.HESSIAN_BATCH_BYTES`.
@@ -24,26 +25,24 @@ import resource
 
 from mecc_nlp.errors import ResourceError
 
-#: Fitted coefficients of the NLP's memory (MB): graph ``a nt^p1 p^q1``, per point ``b nt^p2 p^q2``.
-NLP_GRAPH = (0.009377, 1.8419, 0.7231)
-NLP_PER_POINT = (0.0020297, 1.4918, 0.6473)
-#: Margin over the fit (it under-predicted one measurement by 25 %).
-SAFETY = 1.35
+#: MUMPS's workspace over the dense factor of a block: its estimate plus Ipopt's mumps_mem_percent (1,000 %).
+MUMPS_WORKSPACE = 11.0
+#: The per-structure CasADi functions and Ipopt's own vectors (MB).
+GRAPH_MB = 50.0
 #: Python, numpy, scipy and CasADi imported (MB).
 BASE_MB = 100.0
 
 
-def nlp_memory_mb(n: int, n_free: int, n_points: int, graphs: int = 1) -> float:
-    """Estimated peak resident memory (MB) of the full-space NLP, imports included.
+def nlp_memory_mb(n: int, n_free: int, n_points: int, graphs: int = 1, certificate_unknowns: int = 0) -> float:
+    """Estimated peak resident memory (MB) of the full-space NLP, imports included (an upper bound).
 
-    ``graphs``: how many NLPs are built (2 when a constrained solve also builds the
-    plain problem for its start; the NLP method's check passes 2 for max and blend too).
+    ``graphs``: how many NLPs are solved (2 when a constrained solve also solves the plain problem
+    for its start); ``certificate_unknowns``: a design point's decay and damping certificate
+    unknowns (n(n+1)/2 and n^2).
     """
-    nt = n * (n + 1) / 2
-    p = max(n_free, 1)
-    a, p1, q1 = NLP_GRAPH
-    b, p2, q2 = NLP_PER_POINT
-    return BASE_MB + SAFETY * graphs * (a * nt**p1 * p**q1 + n_points * b * nt**p2 * p**q2)
+    k = 2 * (n * (n + 1) / 2 + certificate_unknowns) + max(n_free, 1)
+    per_point = 8.0 * MUMPS_WORKSPACE * k * k / 2**20
+    return BASE_MB + GRAPH_MB + graphs * n_points * per_point
 
 
 def available_mb() -> float:
@@ -72,17 +71,19 @@ def _fmt_mb(mb: float) -> str:
     return f"{mb / 1024:.1f} GiB" if mb >= 1024 else f"{mb:.0f} MB"
 
 
-def check_nlp_memory(n: int, n_free: int, n_points: int, limit_mb: float | None = None, graphs: int = 1) -> float:
+def check_nlp_memory(
+    n: int, n_free: int, n_points: int, limit_mb: float | None = None, graphs: int = 1, certificate_unknowns: int = 0
+) -> float:
     """Raise :class:`ResourceError` if the NLP's estimate exceeds ``limit_mb`` (default: what is available).
 
     Returns the estimate (MB).
     """
-    need = nlp_memory_mb(n, n_free, n_points, graphs)
+    need = nlp_memory_mb(n, n_free, n_points, graphs, certificate_unknowns)
     limit = available_mb() if limit_mb is None else float(limit_mb)
     if need > limit:
         raise ResourceError(
             f"the full-space NLP for n = {n} states, {n_free} free gains and N = {n_points} design points "
-            f"would need about {_fmt_mb(need)} of memory (estimate of mecc_nlp.methods.limits, +-30 %); "
+            f"would need about {_fmt_mb(need)} of memory (an upper bound, mecc_nlp.methods.limits); "
             f"{_fmt_mb(limit)} {'is available' if limit_mb is None else 'is the limit given'}. "
             "Use method='reduced' (the Lyapunov matrices eliminated: megabytes, not gigabytes), "
             "fewer design points, or options={'max_memory_mb': ...} to try anyway"

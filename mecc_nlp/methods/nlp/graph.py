@@ -356,6 +356,29 @@ def graph_for(st: Structure, N: int) -> NLPGraph:
     return g
 
 
+#: Points per mapped call: CasADi's set-up of one map grows faster than its size (0.02 s at
+#: 2,500 points, 0.2-0.3 s at 10,000), so larger point sets call a map of this size in turn.
+MAP_CHUNK = 1000
+
+
+def _mapped(fn, N: int, *args):
+    """``fn`` mapped over N points (the arguments with N columns; the others shared), in chunks of
+    at most MAP_CHUNK points; the outputs side by side, one column per point."""
+    if N <= MAP_CHUNK:
+        out = fn.map(N, "serial")(*args)
+        return out if isinstance(out, (list, tuple)) else [out]
+    maps = {}
+    parts = []
+    for a in range(0, N, MAP_CHUNK):
+        b = min(N, a + MAP_CHUNK)
+        if b - a not in maps:
+            maps[b - a] = fn.map(b - a, "serial")
+        chunk = [x[:, a:b] if x.shape[1] == N else x for x in args]
+        out = maps[b - a](*chunk)
+        parts.append(out if isinstance(out, (list, tuple)) else [out])
+    return [ca.horzcat(*[p[k] for p in parts]) for k in range(len(parts[0]))]
+
+
 def _nonzeros(M):
     nz = M.nonzeros()
     return ca.vertcat(*nz) if nz else ca.SX(0, 1)
@@ -436,17 +459,17 @@ class NLPGraph:
         u = x[N * nz :]
         D = ca.reshape(p[: nd * N], nd, N)
         s = p[nd * N :]
-        F = pf.f.map(N, "serial")(u, Z, D, s)
-        G = pf.g.map(N, "serial")(u, Z, D, s)
+        (F,) = _mapped(pf.f, N, u, Z, D, s)
+        (G,) = _mapped(pf.g, N, u, Z, D, s)
         self.oracle = {"x": x, "p": p, "f": ca.sum2(F), "g": ca.vec(G)}
 
         # gradient: the points' parts in order, the shared part summed
-        f, gz, gu = pf.grad.map(N, "serial")(u, Z, D, s)
+        f, gz, gu = _mapped(pf.grad, N, u, Z, D, s)
         grad_f = ca.Function("grad_f", [x, p], [ca.sum2(f), ca.vertcat(ca.vec(gz), ca.sum2(gu))])
 
         # Jacobian: every row belongs to one point
         spz, spu = pf.jac_sp
-        g_all, Jz, Ju = pf.jac.map(N, "serial")(u, Z, D, s)
+        g_all, Jz, Ju = _mapped(pf.jac, N, u, Z, D, s)
         jac_sp = self._pattern(spz, spu)
         parts = [ca.vec(Jz)] + [ca.vec(b) for b in _slices(Ju, spu)]
         jac = ca.MX(jac_sp, ca.vertcat(*parts)) if jac_sp.nnz() else ca.MX(self.ng, self.nx)
@@ -455,7 +478,7 @@ class NLPGraph:
         # Hessian of the Lagrangian (upper triangle): the shared block summed over the points
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", self.ng)
-        Hzz, Hzu, Huu = pf.hess.map(N, "serial")(u, Z, D, s, lam_f, ca.reshape(lam_g, ng, N))
+        Hzz, Hzu, Huu = _mapped(pf.hess, N, u, Z, D, s, lam_f, ca.reshape(lam_g, ng, N))
         spzz, spzu, spuu = pf.hess_sp
         hess_sp = self._pattern(spzz, spzu, spuu)
         parts = [ca.vec(Hzz)]

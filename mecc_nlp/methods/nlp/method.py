@@ -87,7 +87,10 @@ class NLPMethod(Method):
         # a second graph for the unconstrained solve that precedes a constrained one (the start search
         # needs no NLP graph: its stages are reduced-space solves)
         graphs = 2 if spec.constraints.any else 1
-        check_nlp_memory(problem.n_states, problem.n_free, problem.n_points, settings.max_memory_mb, graphs=graphs)
+        n = problem.n_states
+        alpha, zeta = spec.constraints.levels
+        cert = (n * (n + 1) // 2 if alpha is not None else 0) + (n * n if zeta is not None else 0)
+        check_nlp_memory(n, problem.n_free, problem.n_points, settings.max_memory_mb, graphs, cert)
 
     def solve(self, problem: Problem, start: StartPoint, spec: DesignSpec, settings: NLPSettings) -> Outcome:
         opts = {"ipopt": settings.ipopt, "verbose": settings.verbose, "prox": settings.prox, "rounds": settings.rounds}
