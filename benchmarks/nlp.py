@@ -90,7 +90,7 @@ def section_n(args):
             if method == "gradient" and N > 2_500:
                 results[N][method] = {"stopped": "not run (over a minute)"}
                 continue
-            repeat = 1 if args.quick or N >= 2_500 else 3
+            repeat = 1 if args.quick or N >= 2_500 else 5
             print(f"  RPV N = {N}, {method} ...", file=sys.stderr, flush=True)
             results[N][method] = measure({"kind": "rpv", "N": N, "method": method, "repeat": repeat}, args.timeout)
         nlp, red, grad = (results[N].get(m, {}) for m in ("nlp", "reduced", "gradient"))

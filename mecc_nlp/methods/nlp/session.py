@@ -60,6 +60,7 @@ IPOPT_DEFAULTS: dict[str, Any] = {
 #: starts from the start search's gain, farther away, and is allowed COARSE_MAX_ITER.
 DIRECT_MAX_ITER = 25
 COARSE_MAX_ITER = 40
+COARSE_TOL = 1e-6
 #: Coarse to fine: at this many points or more, first solve on a subset of COARSE_POINTS.
 COARSE_MIN_POINTS = 100
 COARSE_POINTS = 25
@@ -368,6 +369,8 @@ class Session:
         capped = prox or coarse
         cap = COARSE_MAX_ITER if coarse else DIRECT_MAX_ITER
         direct_opts = dict(opts, max_iter=min(int(opts["max_iter"]), cap)) if capped else opts
+        if coarse:  # only a start for the full set, whose own solve is to the full tolerance
+            direct_opts = dict(direct_opts, tol=max(float(opts["tol"]), COARSE_TOL))
         it, stats = self._call(g, direct_opts, it0, self.params(g, pts, sigma, J_ref))
         log.append(
             {
