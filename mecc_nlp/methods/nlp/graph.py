@@ -172,7 +172,8 @@ class PointFunctions:
         I = ca.SX.eye(n)
         if st.dt is None:
             Ac = A - ca.mtimes([B, Cm, H]) - sigma * I
-            Res = ca.mtimes(S, Ac) + ca.mtimes(Ac.T, S)
+            SA = ca.mtimes(S, Ac)  # Ac' S = (S Ac)' for the symmetric S: one product
+            Res = SA + SA.T
         else:  # Stein: Ac' S Ac - S + M, Ac the shifted one-step map
             Ac = (A - ca.mtimes([B, Cm, H])) * ca.exp(-sigma * st.dt)
             Res = ca.mtimes([Ac.T, S, Ac]) - S

@@ -443,9 +443,9 @@ class Session:
                 stats["best_point"] = f"the {path}"
             return Solve(C, None, None, stats, elapsed, J_ref)
         _, S = g.unpack(it.x)
-        S = np.stack([self.sc.S_from_scaled(Si) for Si in S])
+        S = self.sc.S_from_scaled(S)  # diagonal scalings: they broadcast over the points
         Lam = g.multipliers(it.lam_g)
-        L_mult = np.stack([self.sc.L_from_scaled(Li) for Li in Lam]) * J_ref
+        L_mult = self.sc.L_from_scaled(Lam) * J_ref
         with np.errstate(divide="ignore", invalid="ignore"):
             L_mult = L_mult / p.weights[:, None, None]
         return Solve(C, S, L_mult, stats, elapsed, J_ref)
