@@ -8,7 +8,9 @@ design at N = 4 of the same structure, then repeated designs, medians; "first" i
 design's time in that process, which includes building the NLP's graph for that N).
 
 1. RPV full state, N = 25, 100, 400, 2,500, 10,000: the three methods, the design call's total
-   time, the ratios NLP / reduced and gradient / NLP, and for the NLP its last Ipopt call on the
+   time (the NLP and the reduced method in alternating processes, three rounds, the median
+   round reported, every round's total in the JSON), the ratios NLP / reduced and
+   gradient / NLP, and for the NLP its last Ipopt call on the
    full point set: iterations and time per iteration, beside the floor of one iteration: a
    batched dense factorisation of the N per-point KKT blocks (order 2 n(n+1)/2, with the border
    of the free gains as right-hand sides), timed here with numpy.
@@ -38,6 +40,7 @@ sys.path.insert(0, str(HERE))
 from scaling import measure  # noqa: E402  (the worker, one process per measurement)
 
 N_VALUES = (25, 100, 400, 2_500, 10_000)
+ROUNDS = 3
 DAMPING = ((25, 0.1), (25, 0.15), (25, 0.2), (100, 0.1))
 FULL_SIZES = (3, 4, 5, 6, 8, 10, 12)
 OUTPUT_SIZES = (5, 10, 20)
@@ -86,13 +89,30 @@ def section_n(args):
     results, rows = {}, []
     for N in Ns:
         results[N] = {}
+        # the NLP and the reduced method in alternation, ROUNDS processes each: a shared machine's
+        # load drifts between processes, and the ratio is taken of the medians over the rounds
+        rounds = 1 if args.quick else ROUNDS
+        repeat = 1 if args.quick or N >= 2_500 else 5
         for method in ("nlp", "reduced", "gradient"):
-            if method == "gradient" and N > 2_500:
-                results[N][method] = {"stopped": "not run (over a minute)"}
+            results[N][method] = None
+        runs: dict = {"nlp": [], "reduced": []}
+        for k in range(rounds):
+            for method in ("nlp", "reduced"):
+                print(f"  RPV N = {N}, {method} (round {k + 1} of {rounds}) ...", file=sys.stderr, flush=True)
+                runs[method].append(measure({"kind": "rpv", "N": N, "method": method, "repeat": repeat}, args.timeout))
+        for method, rs in runs.items():
+            ok = [r for r in rs if "total" in r]
+            if not ok:
+                results[N][method] = rs[-1]
                 continue
-            repeat = 1 if args.quick or N >= 2_500 else 5
-            print(f"  RPV N = {N}, {method} ...", file=sys.stderr, flush=True)
-            results[N][method] = measure({"kind": "rpv", "N": N, "method": method, "repeat": repeat}, args.timeout)
+            best = sorted(ok, key=lambda r: r["total"])[len(ok) // 2]  # the median round
+            results[N][method] = dict(best, round_totals=[r["total"] for r in ok])
+        if N > 2_500:
+            results[N]["gradient"] = {"stopped": "not run (over a minute)"}
+        else:
+            print(f"  RPV N = {N}, gradient ...", file=sys.stderr, flush=True)
+            spec = {"kind": "rpv", "N": N, "method": "gradient", "repeat": repeat}
+            results[N]["gradient"] = measure(spec, args.timeout)
         nlp, red, grad = (results[N].get(m, {}) for m in ("nlp", "reduced", "gradient"))
         last = _last_full(nlp.get("rounds"), N)
         floor = kkt_floor(5, 5, N)

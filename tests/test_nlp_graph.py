@@ -139,3 +139,17 @@ def test_a_session_solve_returns_the_lyapunov_solutions_and_the_eq14_multipliers
     ev = evaluate(p, out.gain, gradient=True)
     assert_allclose(out.S, ev.S, rtol=1e-7, atol=1e-9 * np.abs(ev.S).max())
     assert_allclose(out.multipliers, ev.L, rtol=1e-6, atol=1e-8 * np.abs(ev.L).max())
+
+
+def test_points_in_chunks_give_the_same_nlp(monkeypatch):
+    import mecc_nlp.methods.nlp.graph as graph
+
+    p = rpv_problem(25)
+    whole = Session(p, {"verbose": False, "ipopt": None}).solve(design(p, method="reduced").gain * 1.02)
+    monkeypatch.setattr(graph, "MAP_CHUNK", 7)  # 25 points as 7 + 7 + 7 + 4
+    monkeypatch.setattr(graph, "_GRAPHS", graph.OrderedDict())
+    chunked = Session(p, {"verbose": False, "ipopt": None}).solve(design(p, method="reduced").gain * 1.02)
+    assert chunked.converged and whole.converged
+    assert chunked.stats["iter_count"] == whole.stats["iter_count"]
+    assert_allclose(chunked.gain, whole.gain, rtol=1e-10)
+    assert_allclose(chunked.S, whole.S, rtol=1e-9, atol=1e-12 * np.abs(whole.S).max())

@@ -357,27 +357,10 @@ def graph_for(st: Structure, N: int) -> NLPGraph:
     return g
 
 
-#: Points per mapped call: CasADi's set-up of one map grows faster than its size (0.02 s at
-#: 2,500 points, 0.2-0.3 s at 10,000), so larger point sets call a map of this size in turn.
+#: Points per mapped call: CasADi's set-up of one map, and of the matrices of its outputs, grows
+#: faster than its size (0.02 s at 2,500 points, 0.2-0.3 s at 10,000), so larger point sets call
+#: a map of this size in turn and gather its outputs chunk by chunk.
 MAP_CHUNK = 1000
-
-
-def _mapped(fn, N: int, *args):
-    """``fn`` mapped over N points (the arguments with N columns; the others shared), in chunks of
-    at most MAP_CHUNK points; the outputs side by side, one column per point."""
-    if N <= MAP_CHUNK:
-        out = fn.map(N, "serial")(*args)
-        return out if isinstance(out, (list, tuple)) else [out]
-    maps = {}
-    parts = []
-    for a in range(0, N, MAP_CHUNK):
-        b = min(N, a + MAP_CHUNK)
-        if b - a not in maps:
-            maps[b - a] = fn.map(b - a, "serial")
-        chunk = [x[:, a:b] if x.shape[1] == N else x for x in args]
-        out = maps[b - a](*chunk)
-        parts.append(out if isinstance(out, (list, tuple)) else [out])
-    return [ca.horzcat(*[p[k] for p in parts]) for k in range(len(parts[0]))]
 
 
 def _nonzeros(M):
@@ -456,35 +439,66 @@ class NLPGraph:
         self.ng = N * ng
         x = ca.MX.sym("x", self.nx)
         p = ca.MX.sym("p", nd * N + pf.ns)
-        Z = ca.reshape(x[: N * nz], nz, N)
-        u = x[N * nz :]
-        D = ca.reshape(p[: nd * N], nd, N)
-        s = p[nd * N :]
-        (F,) = _mapped(pf.f, N, u, Z, D, s)
-        (G,) = _mapped(pf.g, N, u, Z, D, s)
-        self.oracle = {"x": x, "p": p, "f": ca.sum2(F), "g": ca.vec(G)}
-
-        # gradient: the points' parts in order, the shared part summed
-        f, gz, gu = _mapped(pf.grad, N, u, Z, D, s)
-        grad_f = ca.Function("grad_f", [x, p], [ca.sum2(f), ca.vertcat(ca.vec(gz), ca.sum2(gu))])
-
-        # Jacobian: every row belongs to one point
-        spz, spu = pf.jac_sp
-        g_all, Jz, Ju = _mapped(pf.jac, N, u, Z, D, s)
-        jac_sp = self._pattern(spz, spu)
-        parts = [ca.vec(Jz)] + [ca.vec(b) for b in _slices(Ju, spu)]
-        jac = ca.MX(jac_sp, ca.vertcat(*parts)) if jac_sp.nnz() else ca.MX(self.ng, self.nx)
-        jac_g = ca.Function("jac_g", [x, p], [ca.vec(g_all), jac])
-
-        # Hessian of the Lagrangian (upper triangle): the shared block summed over the points
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", self.ng)
-        Hzz, Hzu, Huu = _mapped(pf.hess, N, u, Z, D, s, lam_f, ca.reshape(lam_g, ng, N))
+        u = x[N * nz :]
+        s = p[nd * N :]
+        # the points in chunks of at most MAP_CHUNK, each chunk's arguments sliced from x, p and
+        # lam_g directly; every output is gathered chunk by chunk, so no matrix of size N is formed
+        bounds = [(a, min(N, a + MAP_CHUNK)) for a in range(0, N, MAP_CHUNK)]
+        maps: dict = {}
+
+        def mapped(fn, *extra):
+            out = []
+            for a, b in bounds:
+                key = (fn.name(), b - a)
+                if key not in maps:
+                    maps[key] = fn.map(b - a, "serial")
+                Z = ca.reshape(x[a * nz : b * nz], nz, b - a)
+                D = ca.reshape(p[a * nd : b * nd], nd, b - a)
+                lam = [ca.reshape(lam_g[a * ng : b * ng], ng, b - a)] if extra else []
+                res = maps[key](u, Z, D, s, *extra, *lam)
+                out.append(res if isinstance(res, (list, tuple)) else [res])
+            return out
+
+        def summed(parts):
+            return parts[0] if len(parts) == 1 else sum(parts[1:], parts[0])
+
+        F = mapped(pf.f)
+        G = mapped(pf.g)
+        self.oracle = {
+            "x": x,
+            "p": p,
+            "f": summed([ca.sum2(c[0]) for c in F]),
+            "g": ca.vertcat(*[ca.vec(c[0]) for c in G]),
+        }
+
+        # gradient: the points' parts in order, the shared part summed
+        gc = mapped(pf.grad)
+        grad = ca.vertcat(*[ca.vec(c[1]) for c in gc], summed([ca.sum2(c[2]) for c in gc]))
+        grad_f = ca.Function("grad_f", [x, p], [summed([ca.sum2(c[0]) for c in gc]), grad])
+
+        # Jacobian: every row belongs to one point; each shared column holds every point's rows in turn
+        spz, spu = pf.jac_sp
+        jc = mapped(pf.jac)
+        jac_sp = self._pattern(spz, spu)
+        parts = [ca.vec(c[1]) for c in jc]
+        blocks = [_slices(c[2], spu) for c in jc]
+        for k in range(nu):
+            parts += [ca.vec(bl[k]) for bl in blocks]
+        jac = ca.MX(jac_sp, ca.vertcat(*parts)) if jac_sp.nnz() else ca.MX(self.ng, self.nx)
+        jac_g = ca.Function("jac_g", [x, p], [ca.vertcat(*[ca.vec(c[0]) for c in jc]), jac])
+
+        # Hessian of the Lagrangian (upper triangle): the shared block summed over the points
+        hc = mapped(pf.hess, lam_f)
         spzz, spzu, spuu = pf.hess_sp
         hess_sp = self._pattern(spzz, spzu, spuu)
-        parts = [ca.vec(Hzz)]
-        for bz, bu in zip(_slices(Hzu, spzu), _slices(Huu, spuu)):
-            parts += [ca.vec(bz), ca.sum2(bu)]
+        parts = [ca.vec(c[0]) for c in hc]
+        zu = [_slices(c[1], spzu) for c in hc]
+        uu = [_slices(c[2], spuu) for c in hc]
+        for k in range(nu):
+            parts += [ca.vec(bl[k]) for bl in zu]
+            parts.append(summed([ca.sum2(bl[k]) for bl in uu]))
         hess = ca.MX(hess_sp, ca.vertcat(*parts)) if hess_sp.nnz() else ca.MX(self.nx, self.nx)
         hess_lag = ca.Function("hess_lag", [x, p, lam_f, lam_g], [hess])
         self.derivatives = {"grad_f": grad_f, "jac_g": jac_g, "hess_lag": hess_lag}
