@@ -8,8 +8,8 @@ design at N = 4 of the same structure, then repeated designs, medians; "first" i
 design's time in that process, which includes building the NLP's graph for that N).
 
 1. RPV full state, N = 25, 100, 400, 2,500, 10,000: the three methods, the design call's total
-   time (the NLP and the reduced method in alternating processes, three rounds, the median
-   round reported, every round's total in the JSON), the ratios NLP / reduced and
+   time (the NLP and the reduced method in alternating processes, five rounds up to N = 400 and
+   three above, the median round reported, every round's total in the JSON), the ratios NLP / reduced and
    gradient / NLP, and for the NLP its last Ipopt call on the
    full point set: iterations and time per iteration, beside the floor of one iteration: a
    batched dense factorisation of the N per-point KKT blocks (order 2 n(n+1)/2, with the border
@@ -91,7 +91,7 @@ def section_n(args):
         results[N] = {}
         # the NLP and the reduced method in alternation, ROUNDS processes each: a shared machine's
         # load drifts between processes, and the ratio is taken of the medians over the rounds
-        rounds = 1 if args.quick else ROUNDS
+        rounds = 1 if args.quick else (ROUNDS + 2 if N <= 400 else ROUNDS)
         repeat = 1 if args.quick or N >= 2_500 else 5
         for method in ("nlp", "reduced", "gradient"):
             results[N][method] = None
