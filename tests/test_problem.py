@@ -1,7 +1,7 @@
 """Validation of problems, plants and point sets: every bad input gets a clear error.
 
 Messages are checked with ``pytest.raises(match=...)``: they name the matrix, the
-design point and the shapes (STYLE.md, "Problem and result").
+design point and the shapes (the house rule for errors: say what is wrong and what to do).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The result type, its serialisation, options, starts, and the status vocabulary.
 
-"An inaccurate or failed solve is never reported as success" (STYLE.md): every
+An inaccurate or failed solve is never reported as success (the project's rule): every
 non-optimal path below is checked for ``success is False``.
 """
 
