@@ -413,9 +413,9 @@ class Session:
             if it is not None and self.stable(it.Cs, self.all, sigma):
                 start = it.Cs
         it, stats, path, J_ref, g = self.solve_points(self.all, start, sigma, opts, prox_start, log)
-        if start is not Cs0 and path not in ("direct",):  # from the subset's gain it failed: try the start
+        if start is not Cs0 and path not in CONVERGED_PATHS:  # from the subset's gain it failed: the start
             alt = self.solve_points(self.all, Cs0, sigma, opts, prox_start, log)
-            if alt[2] in ("direct", "rounds", "factored rounds") or path is None:
+            if alt[2] in CONVERGED_PATHS:
                 it, stats, path, J_ref, g = alt
         return self._finish(it, stats, path, J_ref, g, log, t)
 
