@@ -1,4 +1,5 @@
-"""Issue 7's performance targets, judged from the measurements of benchmarks/scaling.py.
+"""Issue 7's performance targets, judged from the measurements of benchmarks/scaling.py
+(for the default method, the full-space NLP since issue 15, and for the reduced method).
 
     python benchmarks/targets.py [benchmarks/RESULTS.json]
 
@@ -37,46 +38,48 @@ def table(data: dict) -> str:
         rows.append(f"| {target} | {measured} | {verdict} |")
 
     n = data.get("n", {})
-    red100, grad100, nlp100 = (_get(n, 100, m) or {} for m in ("reduced", "gradient", "nlp"))
-    if "total" in red100:
-        core = sum(red100.get(k, 0.0) for k in ("build", "start", "solve", "postcheck"))
-        add(
-            "N = 100 full state: build + solve + post-check <= 0.1 s (default method)",
-            f"{core:.3g} s (start {red100.get('start', 0):.3g} + solve {red100.get('solve', 0):.3g} + post-check "
-            f"{red100.get('postcheck', 0):.3g}); whole design call with envelope cost and verification "
-            f"{red100['total']:.3g} s",
-            core <= 0.1,
-        )
-    if "total" in red100 and "total" in grad100:
-        ratio = grad100["total"] / red100["total"]
-        add("N = 100: at least 5 x faster than the gradient method (same run)", f"{ratio:.3g} x", ratio >= 5)
-    if "total" in nlp100 and "total" in grad100:
-        ratio = grad100["total"] / nlp100["total"]
-        add("(the full-space NLP alone, for comparison)", f"{ratio:.3g} x", ratio >= 5)
+    grad100 = _get(n, 100, "gradient") or {}
+    # issue 7's targets were set for the default method; since issue 15 that is the full-space NLP
+    # (method="auto" on the RPV), and the reduced method is judged beside it
+    for method, label in (("nlp", "the NLP, the default"), ("reduced", "the reduced method")):
+        r100 = _get(n, 100, method) or {}
+        if "total" in r100:
+            core = sum(r100.get(k, 0.0) for k in ("build", "start", "solve", "postcheck"))
+            add(
+                f"N = 100 full state: build + solve + post-check <= 0.1 s ({label})",
+                f"{core:.3g} s (build {r100.get('build', 0):.3g} + start {r100.get('start', 0):.3g} + solve "
+                f"{r100.get('solve', 0):.3g} + post-check {r100.get('postcheck', 0):.3g}); whole design call with "
+                f"envelope cost and verification {r100['total']:.3g} s",
+                core <= 0.1,
+            )
+        if "total" in r100 and "total" in grad100:
+            ratio = grad100["total"] / r100["total"]
+            target = f"N = 100: at least 5 x faster than the gradient method, same run ({label})"
+            add(target, f"{ratio:.3g} x", ratio >= 5)
     builds = {int(k): v.get("nlp", {}).get("build") for k, v in n.items() if "build" in v.get("nlp", {})}
+    if builds:
+        lo, hi = min(builds), max(builds)
+        add(
+            "Building costs about the same for N = 4 and N = 10,000 (the NLP, the default)",
+            f"{builds[lo]:.3g} s at N = {lo:,}, {builds[hi]:.3g} s at N = {hi:,}: linear in N (the sparsity "
+            "patterns and Ipopt's set-up for N per-point blocks; once per process and N, then cached)",
+            builds[hi] <= 10 * max(builds[lo], 0.01) and hi >= 10_000,
+        )
     reds = {int(k): v.get("reduced", {}).get("build", 0.0) for k, v in n.items() if "total" in v.get("reduced", {})}
     if reds:
         hi = max(reds)
         add(
-            "Building costs about the same for N = 4 and N = 10,000 (default method)",
-            f"the reduced method has no build step (0 s up to N = {hi:,}: nothing is generated per N)",
+            "Building costs about the same for N = 4 and N = 10,000 (the reduced method)",
+            f"no build step (0 s up to N = {hi:,}: nothing is generated per N)",
             max(reds.values()) == 0.0 and hi >= 10_000,
         )
-    if builds:
-        lo, hi = min(builds), max(builds)
-        add(
-            f"(the full-space NLP's build, largest N measured {hi:,})",
-            f"{builds[lo]:.3g} s at N = {lo:,}, {builds[hi]:.3g} s at N = {hi:,}: linear in N (CasADi's "
-            "derivative and sparsity generation for N (p + n(n+1)/2) variables; the Python graph is mapped)",
-            None,
-        )
-    red10k = _get(n, 10_000, "reduced") or {}
-    if "total" in red10k:
-        add("N = 10,000: <= 20 s", _fmt(red10k["total"]), red10k["total"] <= 20)
-        add("N = 10,000: <= 2 GiB peak memory", _fmt(red10k["rss_mb"], "MB"), red10k["rss_mb"] <= 2048)
-    nlp10k = _get(n, 10_000, "nlp") or {}
-    if nlp10k:
-        add("(the full-space NLP at N = 10,000)", nlp10k.get("stopped") or _fmt(nlp10k.get("total")), None)
+    for method, label in (("nlp", "the NLP, the default"), ("reduced", "the reduced method")):
+        r10k = _get(n, 10_000, method) or {}
+        if "total" in r10k:
+            add(f"N = 10,000: <= 20 s ({label})", _fmt(r10k["total"]), r10k["total"] <= 20)
+            add(f"N = 10,000: <= 2 GiB peak memory ({label})", _fmt(r10k["rss_mb"], "MB"), r10k["rss_mb"] <= 2048)
+        elif r10k:
+            add(f"N = 10,000 ({label})", r10k.get("stopped", "not measured"), False)
     pc = data.get("postcheck", {})
     t6 = pc.get("1000000", pc.get(1_000_000))
     add("post-check of 10^6 points <= 3 s", _fmt(t6), None if t6 is None else t6 <= 3)
