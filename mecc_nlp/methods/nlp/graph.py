@@ -280,53 +280,71 @@ def _residual_derivatives(Ac, W, B, H, R, lam, mask, nz: int, nu: int):
     """Jacobian (nt x (nz + nu)) and Lagrangian Hessian ((nz + nu) square, both triangles) of the
     upper triangle of ``Res = S Ac + Ac' S + M(C)`` in the variables ``v = [s; (rest of z); c; (t)]``.
 
-    With ``s_q = S_ab = S_ba`` (a <= b) and ``c_q = C_ab``:
+    With ``s_q = S_ab = S_ba`` (a <= b) and ``c_q = C_ab``, and vec column-major:
 
-    - ``d Res_jk / d s_q = [j=a] Ac_bk + [j=b, a!=b] Ac_ak + [k=b] Ac_aj + [k=a, a!=b] Ac_bj``;
+    - ``d vec(S Ac + Ac' S) / d vec(S) = kron(Ac', I) + kron(I, Ac')``, taken on the upper
+      triangle of the residual (``Up``) and the symmetric S (``Sym``);
     - ``d Res / d C_ab = h_b' w_a + w_a' h_b``, h_b the row b of H, w_a the row a of
       ``W = R C H - B' S - N'``;
     - ``lam' Res = tr(Lam Res)`` (Lam symmetric, off-diagonal lam / 2) is linear in S, so its
       Hessian has the S-C block ``-2 [(H Lam)_da B_bc + [a!=b] (H Lam)_db B_ac]`` (for s_(a,b) and
       C_cd) and the C-C block ``2 R_ac (H Lam H')_bd`` (for C_ab, C_cd); nothing in S-S.
+
+    Built from matrix operations with constant selection matrices, so that a new structure
+    costs a few dozen CasADi calls rather than one per entry.
     """
     n = Ac.shape[0]
+    m = B.shape[1]
     iu, ju = np.triu_indices(n)
     nt = iu.size
     free = [(int(a), int(b)) for a, b in np.argwhere(mask)]
+    nf = len(free)
+    up, sym = _selections(n)
+    eye = ca.DM.eye(n)
+    K = ca.kron(Ac.T, eye) + ca.kron(eye, Ac.T)
+    J_S = ca.mtimes([up, K, sym.T])
+    cols = []
+    for a, b in free:
+        M = ca.mtimes(H[b, :].T, W[a, :])
+        cols.append(ca.vec(M + M.T))
     J = ca.SX(nt, nz + nu)
-    for r, (j, k) in enumerate(zip(iu.tolist(), ju.tolist())):
-        for q, (a, b) in enumerate(zip(iu.tolist(), ju.tolist())):
-            e = 0
-            if j == a:
-                e = e + Ac[b, k]
-            if j == b and a != b:
-                e = e + Ac[a, k]
-            if k == b:
-                e = e + Ac[a, j]
-            if k == a and a != b:
-                e = e + Ac[b, j]
-            if not (isinstance(e, int) and e == 0):
-                J[r, q] = e
-        for q, (a, b) in enumerate(free):
-            J[r, nz + q] = H[b, j] * W[a, k] + W[a, j] * H[b, k]
-    Lam = ca.SX(n, n)
-    for r, (j, k) in enumerate(zip(iu.tolist(), ju.tolist())):
-        Lam[j, k] = lam[r] if j == k else 0.5 * lam[r]
-        Lam[k, j] = Lam[j, k]
+    J[:, :nt] = J_S
+    if nf:
+        J[:, nz : nz + nf] = ca.mtimes(up, ca.horzcat(*cols))
+    Lam = ca.mtimes([sym.T, ca.diag(ca.DM(np.where(iu == ju, 1.0, 0.5))), lam])
+    Lam = ca.reshape(Lam, n, n)
     HL = ca.mtimes(H, Lam)
     G = ca.mtimes(HL, H.T)
     Hs = ca.SX(nz + nu, nz + nu)
-    for q, (a, b) in enumerate(zip(iu.tolist(), ju.tolist())):
-        for p, (c, d) in enumerate(free):
-            e = HL[d, a] * B[b, c]
-            if a != b:
-                e = e + HL[d, b] * B[a, c]
-            Hs[q, nz + p] = -2 * e
-            Hs[nz + p, q] = -2 * e
-    for p, (a, b) in enumerate(free):
-        for p2, (c, d) in enumerate(free):
-            Hs[nz + p, nz + p2] = 2 * R[a, c] * G[b, d]
+    if nf:
+        ks = [ca.vec(ca.mtimes(HL[d, :].T, B[:, c].T)) for c, d in free]
+        H_SC = -2 * ca.mtimes(sym, ca.horzcat(*ks))
+        Hs[:nt, nz : nz + nf] = H_SC
+        Hs[nz : nz + nf, :nt] = H_SC.T
+        idx = [a + b * m for a, b in free]
+        H_CC = 2 * ca.kron(G, R)[idx, idx]
+        Hs[nz : nz + nf, nz : nz + nf] = H_CC
     return J, Hs
+
+
+@functools.cache
+def _selections(n: int):
+    """Constant selection matrices for n x n matrices (vec column-major): ``up`` (nt x n^2) picks
+    the upper triangle in numpy's triu order; ``sym`` (nt x n^2) has for (a, b) ones at (a, b)
+    and (b, a), so that ``sym' s = vec(S)`` for the symmetric S with upper triangle s."""
+    iu, ju = np.triu_indices(n)
+    nt = iu.size
+    rows = list(range(nt))
+    up = ca.DM(ca.Sparsity.triplet(nt, n * n, rows, [int(j + k * n) for j, k in zip(iu, ju)]), 1.0)
+    r, c = [], []
+    for q, (a, b) in enumerate(zip(iu.tolist(), ju.tolist())):
+        r.append(q)
+        c.append(a + b * n)
+        if a != b:
+            r.append(q)
+            c.append(b + a * n)
+    sym = ca.DM(ca.Sparsity.triplet(nt, n * n, r, c), 1.0)
+    return up, sym
 
 
 @functools.lru_cache(maxsize=64)
