@@ -50,7 +50,7 @@ def test_the_derivatives_by_formula_are_casadis_automatic_ones(n, m, mp, cross, 
     u, z, d, s = _random_point(pf, st, rng)
     lam, lam_f = rng.standard_normal(pf.ng), 0.7
     U, Z, D, S = (ca.SX.sym(k, len(x)) for k, x in (("u", u), ("z", z), ("d", d), ("s", s)))
-    f, g = pf.fg(U, Z, D, S)
+    f, g = pf.f(U, Z, D, S), pf.g(U, Z, D, S)
     v = ca.vertcat(Z, U)
     J_ad = ca.Function("j", [U, Z, D, S], [ca.jacobian(g, v)])(u, z, d, s).full()
     H_ad = ca.Function("h", [U, Z, D, S], [ca.triu(ca.hessian(lam_f * f + ca.dot(ca.DM(lam), g), v)[0])])

@@ -99,16 +99,7 @@ def constrained_solve(problem: Problem, session: Session, C0: np.ndarray, opts: 
         new, stats = session._call(g, ip, it, session.params(g, pts, 0.0, J_ref, levels=lev))
         ok = session._ok(stats, new, pts, 0.0)
         history.append({"levels": list(lev), "status": stats.get("return_status"), "iter": stats.get("iter_count")})
-        log.append(
-            {
-                "stage": "continuation",
-                "rho": 0.0,
-                "status": stats.get("return_status"),
-                "iter": stats.get("iter_count"),
-                "levels": list(lev),
-                "seconds": stats["seconds"],
-            }
-        )
+        log.append(session.record("continuation", stats, levels=list(lev)))
         if ok:
             accepted.append((trial, new))
             frac = trial

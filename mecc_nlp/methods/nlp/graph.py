@@ -136,10 +136,8 @@ class PointFunctions:
             sizes.append(nt)
         if st.damping:
             sizes.append(n * n)
-        self.sizes = sizes
         self.nz = int(sum(sizes))
         nq = 2 * n * n + m * m + (n * m if st.cross else 0)
-        self.nq = nq
         self.nd = n * n + n * m + mp * n + 1
         self.ns = nq + 5 + nf + 2
 
@@ -232,7 +230,6 @@ class PointFunctions:
         # f and g apart: Ipopt asks for them separately, and f is cheap (linear in S)
         self.f = ca.Function("point_f", args, [f])
         self.g = ca.Function("point_g", args, [g])
-        self.fg = ca.Function("point_fg", args, [f, g])
         gf = ca.gradient(f, v)
         self.grad = ca.Function("point_grad", args, [f, gf[: self.nz], gf[self.nz :]])
         lam_f = ca.SX.sym("lam_f")
@@ -609,6 +606,11 @@ class NLPGraph:
         u = np.concatenate([c, [t]]) if self.st.epigraph else np.asarray(c, dtype=float)
         return np.concatenate([Z.reshape(-1), u])
 
+    def free_gains(self, x: np.ndarray) -> np.ndarray:
+        """The scaled free gains of a variable vector."""
+        k = self.N * self.nz
+        return np.asarray(x, dtype=float).reshape(-1)[k : k + self.nf]
+
     def unpack(self, x: np.ndarray):
         """Scaled free gains and the S_i (symmetric, from the variables or their factors)."""
         x = np.asarray(x, dtype=float).reshape(-1)
@@ -624,7 +626,7 @@ class NLPGraph:
             F = np.zeros((N, n, n))
             F[:, il, jl] = Z[:, : self.nt]
             S = F @ np.swapaxes(F, 1, 2)
-        return x[N * self.nz : N * self.nz + self.nf], S
+        return self.free_gains(x), S
 
     def lam_g(self, Lam: np.ndarray) -> np.ndarray:
         """Constraint multipliers from symmetric matrices (eq. (7)'s, upper triangles with the

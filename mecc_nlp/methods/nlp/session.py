@@ -306,10 +306,21 @@ class Session:
         if g.divergence.fired and stats.get("return_status") == "User_Requested_Stop":
             stats["return_status"] = "Diverging_Iterates"  # the objective went negative: indefinite S_i
         x = sol["x"].full().reshape(-1)
-        cs, _ = g.unpack(x)
         Cs = np.zeros(self.problem.mask.shape)
-        Cs[self.problem.mask] = cs
+        Cs[self.problem.mask] = g.free_gains(x)
         return Iterate(x, sol["lam_g"].full().reshape(-1), sol["lam_x"].full().reshape(-1), Cs), stats
+
+    @staticmethod
+    def record(stage: str, stats: dict, rho: float = 0.0, **extra) -> dict:
+        """The log entry of one Ipopt call (``stats["rounds"]``)."""
+        return {
+            "stage": stage,
+            "rho": rho,
+            "status": stats.get("return_status"),
+            "iter": stats.get("iter_count"),
+            **extra,
+            "seconds": stats["seconds"],
+        }
 
     def _ok(self, stats: dict, it: Iterate, pts: Points, sigma: float) -> bool:
         return stats.get("return_status") == "Solve_Succeeded" and self.stable(it.Cs, pts, sigma)
@@ -325,16 +336,7 @@ class Session:
             new, stats = self._call(g, prox_opts, it, self.params(g, pts, sigma, J_ref, rho, c_ref))
             ok = self._ok(stats, new, pts, sigma)
             step = float(np.linalg.norm(new.Cs[self.problem.mask] - c_ref))
-            log.append(
-                {
-                    "stage": stage,
-                    "rho": rho,
-                    "status": stats.get("return_status"),
-                    "iter": stats.get("iter_count"),
-                    "step": step,
-                    "seconds": stats["seconds"],
-                }
-            )
+            log.append(self.record(stage, stats, rho, step=step))
             if not ok:
                 rho *= 10.0  # too long a step: shorten it and retry from the same point
                 if rho > PROX_MAX:
@@ -346,15 +348,7 @@ class Session:
                 break
             rho /= 10.0
         new, stats = self._call(g, opts, it, self.params(g, pts, sigma, J_ref))
-        log.append(
-            {
-                "stage": stage,
-                "rho": 0.0,
-                "status": stats.get("return_status"),
-                "iter": stats.get("iter_count"),
-                "seconds": stats["seconds"],
-            }
-        )
+        log.append(self.record(stage, stats))
         return (new if self._ok(stats, new, pts, sigma) else it), stats, accepted
 
     def solve_points(
@@ -372,16 +366,7 @@ class Session:
         if coarse:  # only a start for the full set, whose own solve is to the full tolerance
             direct_opts = dict(direct_opts, tol=max(float(opts["tol"]), COARSE_TOL))
         it, stats = self._call(g, direct_opts, it0, self.params(g, pts, sigma, J_ref))
-        log.append(
-            {
-                "stage": "coarse" if coarse else "direct",
-                "rho": 0.0,
-                "status": stats.get("return_status"),
-                "iter": stats.get("iter_count"),
-                "points": pts.N,
-                "seconds": stats["seconds"],
-            }
-        )
+        log.append(self.record("coarse" if coarse else "direct", stats, points=pts.N))
         if self._ok(stats, it, pts, sigma):
             return it, stats, "coarse" if coarse else "direct", J_ref, g
         if coarse:  # the subset only gives a start: no fallbacks spent on it
@@ -393,7 +378,7 @@ class Session:
             g = self.graph(pts.N, direct)
             it0, J_ref = self.start(g, Cs0, pts, sigma)
             it, stats, accepted = self._rounds(g, pts, it0, J_ref, sigma, opts, prox, log, stage)
-            if stats.get("return_status") == "Solve_Succeeded" and self.stable(it.Cs, pts, sigma):
+            if self._ok(stats, it, pts, sigma):
                 return it, stats, stage, J_ref, g
             if accepted and best[2] == "start":
                 best = (it, stats, f"{stage} (last accepted round)", J_ref, g)
