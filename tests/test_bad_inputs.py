@@ -163,6 +163,12 @@ CATALOGUE = [
     ("a problem too large for memory (estimate)", ["test_a_problem_too_large_for_memory_is_refused_up_front"]),
 ]
 
+#: Issue 16's kinds, each module's own list in the same form ("module::test" refers to tests/):
+#: sweeps and their records, the command line's inputs and outputs, the Python API and the model.
+FAULT_MODULES = ("test_faults_sweep", "test_faults_cli", "test_faults_api")
+for _name in FAULT_MODULES:
+    CATALOGUE += importlib.import_module(f"tests.{_name}").KINDS
+
 
 def test_the_catalogue_points_at_real_tests():
     ids = {case[0] for case in CLI_CASES}
@@ -177,6 +183,18 @@ def test_the_catalogue_points_at_real_tests():
             else:
                 assert ref in here, f"{what}: no test {ref} here"
     assert len(CATALOGUE) >= 30
+    whats = [what for what, _ in CATALOGUE]
+    assert len(whats) == len(set(whats)), "a kind listed twice"
+
+
+def kinds() -> list[str]:
+    """The catalogue's kinds, one line each (``python -m tests.test_bad_inputs`` prints them)."""
+    return [f"{i + 1:3d}. {what}" for i, (what, _) in enumerate(CATALOGUE)]
+
+
+if __name__ == "__main__":
+    print("\n".join(kinds()))
+    print(f"{len(CATALOGUE)} kinds of bad input and fault")
 
 
 # ------------------------------------------------------------- the command line

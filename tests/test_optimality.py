@@ -18,7 +18,7 @@ from numpy.testing import assert_allclose
 from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov
 
 from mecc_nlp import MeccWarning, Problem, design
-from mecc_nlp.lq.cost import evaluate
+from mecc_nlp.lq.cost import evaluate, lyapunov_residuals
 from mecc_nlp.scenarios import rpv_lateral
 
 from .helpers import rpv_design, rpv_problem
@@ -241,3 +241,29 @@ def test_scaling_X0_scales_the_cost_only(factor):
     assert res.success, res.message
     assert_allclose(res.fun, factor * base.fun, rtol=1e-8)
     assert_allclose(res.gain, base.gain, rtol=1e-5, atol=1e-5 * np.abs(base.gain).max())
+
+
+@pytest.mark.parametrize("dt", [None, 0.05], ids=["continuous", "discrete"])
+def test_lyapunov_residuals_match_the_point_by_point_formula(dt):
+    """The batched relative residual of eq. (7) (or its Stein form) equals the per-point formula,
+    for S_i that do not solve it (perturbed) and at a zero S_i."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeccWarning)
+        p = rpv_lateral.problem(points=9, dt=dt)
+    C = design(p, method="reduced").gain
+    rng = np.random.default_rng(3)
+    S = evaluate(p, C).S + 1e-3 * rng.standard_normal((p.n_points, p.n_states, p.n_states))
+    S[4] = 0.0
+    Ac, M = p.closed_loop(C), p.closed_loop_weight(C)
+    want = []
+    for i in range(p.n_points):
+        if dt is None:
+            r = S[i] @ Ac[i] + Ac[i].T @ S[i] + M[i]
+            den = 2 * np.linalg.norm(S[i]) * np.linalg.norm(Ac[i]) + np.linalg.norm(M[i])
+        else:
+            r = Ac[i].T @ S[i] @ Ac[i] - S[i] + M[i]
+            den = np.linalg.norm(S[i]) * (np.linalg.norm(Ac[i]) ** 2 + 1) + np.linalg.norm(M[i])
+        want.append(np.linalg.norm(r) / den)
+    got = lyapunov_residuals(p, C, S)
+    assert_allclose(got, want, rtol=1e-12)
+    assert got[4] == pytest.approx(1.0)  # S = 0 leaves M: the residual's whole size

@@ -156,19 +156,24 @@ def lyapunov_residuals(problem: Problem, C: np.ndarray, S: np.ndarray) -> np.nda
     backward-stable solve whatever the scaling of the problem.
     """
     C = np.asarray(C, dtype=float)
+    S = np.asarray(S, dtype=float)
     Ac = problem.closed_loop(C)
-    out = np.empty(problem.n_points)
-    Mw = problem.closed_loop_weight(C)
-    for i in range(problem.n_points):
-        M = Mw[i]
-        if problem.discrete:  # Stein: Ac' S Ac - S + M
-            res = Ac[i].T @ S[i] @ Ac[i] - S[i] + M
-            den = np.linalg.norm(S[i]) * (np.linalg.norm(Ac[i]) ** 2 + 1) + np.linalg.norm(M)
-        else:
-            res = S[i] @ Ac[i] + Ac[i].T @ S[i] + M
-            den = 2 * np.linalg.norm(S[i]) * np.linalg.norm(Ac[i]) + np.linalg.norm(M)
-        out[i] = np.linalg.norm(res) / den if den > 0 else np.linalg.norm(res)
-    return out
+    M = problem.closed_loop_weight(C)
+    AcT = np.swapaxes(Ac, -1, -2)
+    nS, nA, nM = _frobenius(S), _frobenius(Ac), _frobenius(M)
+    if problem.discrete:  # Stein: Ac' S Ac - S + M
+        res = AcT @ S @ Ac - S + M
+        den = nS * (nA**2 + 1) + nM
+    else:
+        res = S @ Ac + AcT @ S + M
+        den = 2 * nS * nA + nM
+    r = _frobenius(res)
+    return np.where(den > 0, r / np.where(den > 0, den, 1.0), r)
+
+
+def _frobenius(X: np.ndarray) -> np.ndarray:
+    """The Frobenius norm of every matrix of a stack (N,)."""
+    return np.sqrt(np.einsum("ijk,ijk->i", X, X))
 
 
 def lqr_gain(A, B, Q, R, N=None, discrete: bool = False) -> np.ndarray:
