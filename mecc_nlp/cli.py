@@ -206,7 +206,7 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--rule", choices=["uniform", "gauss", "sobol"], help="point rule (default the scenario's)")
     w.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV)")
     w.add_argument("--method", choices=method_names(), default="auto")
-    w.add_argument("--jobs", type=int, help="worker processes (default: the number of cores)")
+    w.add_argument("--jobs", type=int, help="worker processes (default: the cores; at most one per structure)")
     w.add_argument("--executor", choices=["process", "dask"], default="process", help="process pool or Dask cluster")
     w.add_argument("--scheduler", help="a Dask scheduler's address (default: a local cluster of --jobs workers)")
     w.add_argument("--out", default="sweep", help="results folder (default ./sweep); rerun to resume")
@@ -482,10 +482,26 @@ def _sweep(args) -> int:
         progress=_progress(args),
         executor=args.executor,
         scheduler=args.scheduler,
+        note=_note,
     )
-    print(json.dumps(records, indent=2) if args.json else sweep.terminal(records))
+    print(sweep.dumps(records, indent=2) if args.json else sweep.terminal(records))
     _note(f"wrote {Path(args.out) / 'results.jsonl'}, table.md, table.csv")
-    return EXIT_OK if all(r["status"] != "error" for r in records) else EXIT_FAILED
+    _note(sweep.summary(records))
+    return _sweep_exit(records)
+
+
+def _sweep_exit(records: list[dict]) -> int:
+    """A sweep's exit code, its worst row's: 1 if a row failed a check or ended in an error, else 4 if
+    a row's solver failed, else 3 if no row found a stabilizing gain, else 0 (a not_stabilizing row
+    among verified ones is a verdict on its structure, not a failure)."""
+    statuses = [r["status"] for r in records]
+    if any(s in _CHECK_FAILED or s == "error" for s in statuses):
+        return EXIT_FAILED
+    if any(not r.get("success") and r["status"] != "not_stabilizing" for r in records):
+        return EXIT_SOLVER
+    if records and all(s == "not_stabilizing" for s in statuses):
+        return EXIT_NOT_STABILIZING
+    return EXIT_OK
 
 
 def _response(args) -> int:
