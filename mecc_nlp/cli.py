@@ -484,7 +484,8 @@ def _sweep(args) -> int:
         scheduler=args.scheduler,
         note=_note,
     )
-    print(sweep.dumps(records, indent=2) if args.json else sweep.terminal(records))
+    shown = [{k: v for k, v in r.items() if k != "traceback"} for r in records]  # results.jsonl keeps it
+    print(sweep.dumps(shown, indent=2) if args.json else sweep.terminal(records))
     _note(f"wrote {Path(args.out) / 'results.jsonl'}, table.md, table.csv")
     _note(sweep.summary(records))
     return _sweep_exit(records)

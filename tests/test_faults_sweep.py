@@ -98,7 +98,13 @@ KINDS: list[tuple[str, list[str]]] = [
             "test_faults_sweep::test_a_real_unreachable_scheduler_is_a_clean_error",
         ],
     ),
-    ("bad sweep inputs of every kind (a traceback)", ["test_faults_sweep::test_no_sweep_input_prints_a_traceback"]),
+    (
+        "bad sweep inputs of every kind, a scenario raising for one structure (a traceback)",
+        [
+            "test_faults_sweep::test_no_sweep_input_prints_a_traceback",
+            "test_faults_sweep::test_a_scenario_that_raises_or_exits_for_a_structure_is_that_row_s_error",
+        ],
+    ),
     (
         "non-finite numbers in a sweep's JSON (not strict JSON)",
         ["test_faults_sweep::test_every_json_the_sweep_writes_is_strict"],
@@ -374,7 +380,7 @@ def test_resume_keys_cover_the_package_and_the_options(small, monkeypatch):
     source = Path(load("rpv_lateral").__file__).read_bytes()
     import hashlib
 
-    assert hashlib.sha256(source).hexdigest() in bundled and mecc_nlp.__version__ in bundled
+    assert hashlib.sha256(source).hexdigest() in bundled and bundled[-1].startswith(mecc_nlp.__version__ + " ")
     a = sw._key(bundled, "v,p", {"points": 4}, {"method": "auto"})
     assert a == sw._key(bundled, "p,v", {"points": 4}, {"method": "auto"})  # a set of states
     assert a != sw._key(bundled, "v,p", {"points": 9}, {"method": "auto"})
@@ -409,6 +415,11 @@ def test_unknown_states_are_refused_up_front(small, tmp_path, capsys):
         assert "unknown state" in cap.err and "has: x1, x2, x3" in cap.err
         assert ("'zz'" if "zz" in more[1] else "'q'") in cap.err
         assert not out.exists()  # refused before any design
+    # a scenario whose structures name outputs, not states (COMPleib's AC15: x1..x4 measured as y1..y3)
+    assert main(["sweep", "compleib", "--states", "y1,x1", "--out", str(tmp_path / "c")]) == EXIT_INPUT
+    cap = capsys.readouterr()
+    assert "structure 'x1'" in cap.err and "y1, y2, y3" in cap.err and "Traceback" not in cap.err
+    assert not (tmp_path / "c").exists()
 
 
 def test_a_structure_is_a_set_of_states(small, tmp_path, capsys):
@@ -523,6 +534,25 @@ def test_no_sweep_input_prints_a_traceback(case, small, tmp_path, capsys):
     for missing in ("missing.py", "rpv_latteral"):
         assert main(["sweep", missing, "--states", "v"]) == EXIT_INPUT
         assert "Traceback" not in capsys.readouterr().err
+
+
+def test_a_scenario_that_raises_or_exits_for_a_structure_is_that_row_s_error(tmp_path, capsys):
+    f = tmp_path / "raising.py"
+    hook = "    if feedback == 'x3':\n        raise RuntimeError('no x3 here')\n"
+    hook += "    if feedback == 'x2':\n        raise SystemExit(5)\n"
+    f.write_text(SMALL.replace("    time.sleep(", hook + "    time.sleep(", 1))
+    for jobs in ("1", "2"):
+        out = tmp_path / f"r{jobs}"
+        argv = ["sweep", str(f), "--states", "x1,x2,x3", "--jobs", jobs, "--out", str(out), "--json"]
+        assert main(argv) == EXIT_FAILED
+        cap = capsys.readouterr()
+        assert "Traceback" not in cap.out + cap.err
+        rows = {r["structure"]: r for r in _strict(cap.out)}
+        assert rows["x3"]["status"] == "error" and rows["x3"]["message"] == "RuntimeError: no x3 here"
+        assert rows["x2"]["status"] == "error" and rows["x2"]["message"].startswith("SystemExit")
+        assert sum(r["status"] == "error" for r in rows.values()) == 2
+        logged = {r["structure"]: r for r in _lines(out)}
+        assert "RuntimeError: no x3 here" in logged["x3"]["traceback"]  # the file keeps where it failed
 
 
 def test_every_json_the_sweep_writes_is_strict(small, tmp_path, capsys, monkeypatch):

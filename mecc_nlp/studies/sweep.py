@@ -96,42 +96,61 @@ def check_states(scenario: str, feedbacks: Sequence[str], scenario_options: dict
     """Refuse, before any design, structures that name signals the scenario does not have.
 
     The scenario is built once without a structure: its output names are the names a
-    structure may use. A bad scenario option is refused here too. A scenario that fails
-    to build for another reason is left to the rows (each records its error).
+    structure may use; a name that is neither an output nor a state is refused (a scenario
+    that ignored it would design another structure under its name), and a structure naming
+    a state that is not an output is built on its own, refused if the scenario refuses it.
+    A bad scenario option is refused here too; a scenario that fails to build for another
+    reason is left to the rows (each records its error).
     """
     from mecc_nlp.model.scenario import build, load
 
-    try:
+    module = load(scenario)
+
+    def probe(**feedback):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", MeccWarning)
-            problem = build(load(scenario), **scenario_options)
+            return build(module, **feedback, **scenario_options)
+
+    try:
+        problem = probe()
     except MeccError:
         raise
     except Exception:  # noqa: BLE001 - the rows will record it, one by one
         return
     valid = list(problem.output_names)
-    unknown = list(dict.fromkeys(n for fb in feedbacks for n in _names(fb) if n not in valid))
-    if unknown:
-        from mecc_nlp.errors import did_you_mean
+    for fb in feedbacks:
+        unknown = [n for n in _names(fb) if n not in valid and n not in problem.state_names]
+        if unknown:
+            from mecc_nlp.errors import did_you_mean
 
-        raise ProblemError(
-            f"unknown state{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} in the sweep's "
-            f"structures{did_you_mean(unknown, valid)}; scenario {scenario!r} has: {', '.join(valid)}"
-        )
+            raise ProblemError(
+                f"unknown state{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} in the sweep's "
+                f"structure {fb!r}{did_you_mean(unknown, valid)}; scenario {scenario!r} has: {', '.join(valid)}"
+            )
+        if any(n not in valid for n in _names(fb)):  # a state that is not an output: the scenario decides
+            try:
+                probe(feedback=fb)
+            except MeccError as exc:
+                raise ProblemError(f"structure {fb!r}: {exc}") from None
+            except Exception:  # noqa: BLE001 - as above
+                continue
 
 
 def scenario_identity(scenario: str) -> list:
     """What the records' keys know of the scenario: a file's content, or a bundled scenario's
     name, source and the package version (a changed file or a new version is designed anew)."""
-    from mecc_nlp import __version__
+    import casadi
 
+    import mecc_nlp
+
+    versions = f"{mecc_nlp.__version__} casadi {casadi.__version__}"  # the solver too
     if scenario.endswith(".py") or "/" in scenario or "\\" in scenario:
-        return ["file", hashlib.sha256(Path(scenario).read_bytes()).hexdigest(), __version__]
+        return ["file", hashlib.sha256(Path(scenario).read_bytes()).hexdigest(), versions]
     import importlib
 
     module = importlib.import_module(f"mecc_nlp.scenarios.{scenario}")
     source = Path(module.__file__).read_bytes() if getattr(module, "__file__", None) else b""
-    return ["bundled", scenario, hashlib.sha256(source).hexdigest(), __version__]
+    return ["bundled", scenario, hashlib.sha256(source).hexdigest(), versions]
 
 
 def _key(identity: list, feedback: str, scenario_options: dict, design_options: dict) -> str:
@@ -187,7 +206,7 @@ def run_one(scenario: str, feedback: str, scenario_options: dict, design_options
             meets_spec=None if pc is None else pc.meets_spec,
             iterations=int(res.nit),
         )
-    except Exception as exc:  # one failing combination never stops the others
+    except (Exception, SystemExit) as exc:  # one failing combination never stops the others
         rec.update(
             status="error",
             success=False,
@@ -403,12 +422,11 @@ def _killed_message(exitcode: int | None) -> str:
             how = f"by {signal.Signals(-exitcode).name}"
         except ValueError:
             how = f"by signal {-exitcode}"
-    else:
-        how = f"(exit code {exitcode})"
-    return (
-        f"worker killed {how} while designing this structure (out of memory? the kernel's OOM killer "
-        "sends SIGKILL); rerun the same command to retry it"
-    )
+        return (
+            f"worker killed {how} while designing this structure (out of memory? the kernel's OOM killer "
+            "sends SIGKILL); rerun the same command to retry it"
+        )
+    return f"worker exited (exit code {exitcode}) while designing this structure; rerun the same command to retry it"
 
 
 def _pool(tasks: list[tuple], jobs: int, lock_fd: int | None) -> Iterator[dict]:
