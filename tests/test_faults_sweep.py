@@ -344,6 +344,8 @@ def test_malformed_records_are_skipped_with_their_line_numbers(small, tmp_path, 
         json.dumps({**rec, "key": "typed", "cost": "high"}),
         nan,
         '"a string"',
+        json.dumps({**rec, "key": "liar", "status": "error", "success": True}),
+        json.dumps({**rec, "status": "error", "success": False, "message": "an older run's error"}),
     ]
     log.write_text("\n".join(lines) + "\n")
     capsys.readouterr()
@@ -351,15 +353,16 @@ def test_malformed_records_are_skipped_with_their_line_numbers(small, tmp_path, 
     err = capsys.readouterr().err
     assert "Traceback" not in err
     whys = ["not JSON", "a JSON list", "a record without structure", None, "a record whose cost has the wrong type"]
-    for n, why in [*enumerate(whys, 1), (7, "a JSON str")]:
+    for n, why in [*enumerate(whys, 1), (7, "a JSON str"), (8, "a record claiming success with status 'error'")]:
         if why is None:
             continue
         assert f"line {n}: {why}" in err
-    assert "line 4" not in err and "line 6" not in err
+    assert "line 4" not in err and "line 6" not in err and "line 9" not in err and "retrying" not in err
     kept = {r["key"]: r for r in _lines(out)}  # strict JSON again: the NaN became null
-    assert kept[rec["key"]]["time_s"] == rec["time_s"]  # the good record was reused, not redesigned
+    assert kept[rec["key"]] == rec  # the design, not the error after it, reused and not redesigned
     assert kept["nan-record"]["max_real_eig"] is None
-    assert len((out / sw.REJECTED_NAME).read_text().splitlines()) == 5
+    assert len((out / sw.REJECTED_NAME).read_text().splitlines()) == 6
+    assert len(_lines(out)) == 4  # one line per key: x1, x2, x1,x2 and the NaN record
 
 
 def test_resume_keys_cover_the_scenario_content(small, tmp_path, capsys):
@@ -512,6 +515,7 @@ BAD = {
     "unknown scenario option": ["--set", "bogus=1"],
     "out is a file": ["--out", "FILE"],
     "unknown method": ["--method", "magic"],
+    "too many states": ["--states", ",".join(f"s{i}" for i in range(17))],
 }
 
 

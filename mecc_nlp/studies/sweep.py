@@ -53,6 +53,7 @@ from mecc_nlp.report.text import atomic_write, markdown_table, progress_bar, tab
 
 LOCK_NAME = ".sweep.lock"
 REJECTED_NAME = "results.rejected.txt"
+MAX_STATES = 16  # --states: at most 65,535 structures
 KILL_HOOK = "MECC_NLP_TEST_KILL_STRUCTURE"  # tests only: see the module's docstring
 
 #: The fields every record has, and their types (a line without them is skipped on resume).
@@ -82,6 +83,11 @@ def structures(states: Sequence[str], explicit: Sequence[str] = ()) -> list[str]
         raise ProblemError("a sweep needs states to combine (--states) or structures (--structures)")
     if len(set(states)) != len(states):
         raise ProblemError(f"--states names a state twice: {states}")
+    if len(states) > MAX_STATES:
+        raise ProblemError(
+            f"--states names {len(states)} states, {2 ** len(states) - 1:,} structures; a sweep combines at most "
+            f"{MAX_STATES} ({2**MAX_STATES - 1:,} structures): give fewer states, or list --structures"
+        )
     out = [",".join(c) for k in range(1, len(states) + 1) for c in itertools.combinations(states, k)]
     seen = {frozenset(s.split(",")) for s in out}
     for s in explicit:
@@ -237,6 +243,8 @@ def _invalid(rec) -> str | None:
     wrong += [k for k in ("gain",) if rec.get(k) is not None and not isinstance(rec[k], list)]
     if wrong or isinstance(rec.get("cost"), bool):
         return f"a record whose {', '.join(wrong) or 'cost'} has the wrong type"
+    if rec["success"] and rec["status"] in ("error", "not_stabilizing", *_CHECK_FAILED):
+        return f"a record claiming success with status {rec['status']!r}"
     return None
 
 
@@ -280,8 +288,10 @@ def scan(path: Path, note: Callable[[str], None] | None = None) -> tuple[dict[st
             rejected.append(raw)
             dirty = True
             continue
-        dirty |= not strict or rec["key"] in done
-        done[rec["key"]] = rec
+        old = done.get(rec["key"])
+        dirty |= not strict or old is not None
+        if old is None or old["status"] == "error" or rec["status"] != "error":  # a design beats an error
+            done[rec["key"]] = rec
     if tail.strip():
         dirty = True
         rec, _why, _strict = _parse(tail)
@@ -365,8 +375,9 @@ def _locked(out: Path) -> Iterator[int | None]:
             "or give this sweep another --out"
         ) from None
     try:
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
+        with contextlib.suppress(OSError):  # who holds it, for people (a full disk does not matter here)
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
         yield fd
     finally:
         os.close(fd)
@@ -470,7 +481,7 @@ def _pool(tasks: list[tuple], jobs: int, lock_fd: int | None) -> Iterator[dict]:
                     continue
                 try:
                     rec = conn.recv() if conn.poll() else None
-                except (EOFError, OSError):
+                except Exception:  # noqa: BLE001 - EOF, or a message cut short by the worker's death
                     rec = None
                 if rec is None and proc.is_alive() and proc.sentinel not in ready:
                     continue
