@@ -51,7 +51,10 @@ KINDS: list[tuple[str, list[str]]] = [
     ),
     (
         "a sweep worker killed with SIGKILL (BrokenProcessPool ended the sweep)",
-        ["test_faults_sweep::test_a_killed_worker_is_an_error_row_and_the_rest_go_on"],
+        [
+            "test_faults_sweep::test_a_killed_worker_is_an_error_row_and_the_rest_go_on",
+            "test_faults_sweep::test_a_worker_killed_from_outside_is_its_row_s_error",
+        ],
     ),
     (
         "a sweep's main process killed with SIGKILL (its workers ran on)",
@@ -277,6 +280,29 @@ def test_a_killed_worker_is_an_error_row_and_the_rest_go_on(small, tmp_path, cap
     assert main(_argv(small, out, "x1,x2,x3", "--jobs", "2")) == EXIT_OK  # the error row is retried
     assert "retrying 1 structure that ended in an error last time: x2" in capsys.readouterr().err
     assert {r["structure"]: r["status"] for r in _one_each(out, 7)}["x2"] == "not_stabilizing"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads worker pids from /proc (Linux)")
+def test_a_worker_killed_from_outside_is_its_row_s_error(small, tmp_path, capsys):
+    out = tmp_path / "outside"
+    env = _env(MECC_TEST_SLOW="1")
+    proc = subprocess.Popen(_cli(small, out, "--jobs", "2"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    deadline = time.time() + 60
+    while time.time() < deadline and len(_children(proc.pid)) < 2:
+        time.sleep(0.05)
+    time.sleep(0.5)  # inside its first design
+    os.kill(_children(proc.pid)[0], signal.SIGKILL)  # as the OOM killer does
+    code = proc.wait(timeout=120)
+    err = proc.stderr.read().decode()
+    assert "Traceback" not in err
+    rows = _lines(out)
+    errors = [r for r in rows if r["status"] == "error"]
+    assert len(rows) == 7 and len(errors) == 1 and code == EXIT_FAILED
+    assert errors[0]["message"].startswith("worker killed by SIGKILL")
+    assert main(_argv(small, out)) == EXIT_OK  # retried
+    capsys.readouterr()
+    _one_each(out, 7)
 
 
 def _children(pid: int) -> list[int]:

@@ -368,12 +368,14 @@ def _locked(out: Path) -> Iterator[int | None]:
         raise SweepError(f"cannot write in the sweep's folder {out}: {_why(exc)}; give another --out") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
+    except BlockingIOError:
         os.close(fd)
         raise SweepError(
             f"another sweep is writing to {out} (it holds {path}); wait for it to finish, "
             "or give this sweep another --out"
         ) from None
+    except OSError:  # a file system without locks (ENOLCK): go on unlocked
+        pass
     try:
         with contextlib.suppress(OSError):  # who holds it, for people (a full disk does not matter here)
             os.ftruncate(fd, 0)
