@@ -32,7 +32,7 @@ from mecc_nlp.analysis.verify import build_result
 from mecc_nlp.driver import available_methods, method_names
 from mecc_nlp.driver import design as run_design
 from mecc_nlp.errors import MeccError, MeccWarning, OptionError, ProblemError
-from mecc_nlp.model.points import PointSet
+from mecc_nlp.model.points import PointSet, normalise_weights
 from mecc_nlp.model.scenario import ScenarioImportError, available, build, load
 from mecc_nlp.report.text import atomic_write, table, text_report
 from mecc_nlp.studies.baseline import nominal_lqr
@@ -300,7 +300,7 @@ def _points_from_file(problem, path: str):
             )
         if raw.sum() <= 0:
             raise ProblemError(f"points file {path!r}: the weights sum to zero; give at least one positive weight")
-        weights = raw / raw.sum()
+        weights = normalise_weights(raw, f"points file {path!r}: the weights")
     w = np.asarray(env.to_w(coords), dtype=float)
     pts = PointSet(w, weights, coords, env.names, env.units, rule=f"file {path}")
     return problem._replace(points=pts, info={**problem.info, "rule": "file"})
@@ -508,7 +508,7 @@ def _response(args) -> int:
     gains = []
     for g in args.gain:
         if g.strip().lower() == "lqr":
-            gains.append(("LQR", nominal_lqr(problem).gain))
+            gains.append(("LQR", nominal_lqr(problem).judged_gain))
         elif g.strip().lower() == "design":
             res = run_design(problem)
             if not res.success:

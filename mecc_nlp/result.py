@@ -100,6 +100,34 @@ def derive_status(termination: Termination, verdict: Verdict) -> tuple[bool, str
     return False, verdict.word
 
 
+def strict_json(v: Any, path: str = "", non_finite: dict | None = None) -> Any:
+    """``v`` with numpy values made plain and every NaN or infinity replaced by None (strict JSON),
+    each recorded as ``non_finite[path] = "inf" | "-inf" | "nan"``; objects JSON cannot hold
+    (a callable in a problem's info, say) become their ``str``."""
+    if isinstance(v, dict):
+        return {str(k): strict_json(x, f"{path}.{k}" if path else str(k), non_finite) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [strict_json(x, f"{path}[{i}]", non_finite) for i, x in enumerate(v)]
+    if isinstance(v, np.ndarray):
+        return strict_json(v.tolist(), path, non_finite)
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        x = float(v)
+        if np.isfinite(x):
+            return x
+        if non_finite is not None:
+            non_finite[path] = "nan" if np.isnan(x) else ("inf" if x > 0 else "-inf")
+        return None
+    if v is None or isinstance(v, str):
+        return v
+    if hasattr(v, "to_dict"):
+        return strict_json(v.to_dict(), path, non_finite)
+    return str(v)
+
+
 def _readonly(a):
     if a is None:
         return None
@@ -112,11 +140,20 @@ def _readonly(a):
 class Result:
     """A design (or baseline) gain with its costs, checks and solver record.
 
-    Shaped like scipy's ``OptimizeResult`` (``success``, ``status``,
-    ``message``, ``fun``, ``nit``) plus the domain fields. The gain is in the
-    problem's physical units, rows the inputs and columns the outputs, with
-    structural zeros exactly 0. Frozen, arrays read-only: a study that changes
-    a result builds a new one (``dataclasses.replace``).
+    One vocabulary in Python and in JSON (:meth:`to_dict`): ``cost`` (the
+    expected cost J) and ``iterations`` are the names; ``fun`` and ``nit``
+    are the same values under scipy's ``OptimizeResult`` names (aliases, kept
+    for scipy familiarity: ``success``, ``status``, ``message``, ``fun``,
+    ``nit``). The gain is in the problem's physical units, rows the inputs
+    and columns the outputs, with structural zeros exactly 0. Frozen, arrays
+    read-only: a study that changes a result builds a new one
+    (``dataclasses.replace``).
+
+    ``gain`` is None when the status is ``not_stabilizing`` (no gain on the
+    structure stabilizes every design point, or a given gain does not):
+    ``best_gain`` then holds the gain judged (the best the start search
+    reached, or the gain given), never offered as a design; it is None
+    otherwise. ``cost`` is then infinite (null in JSON, with ``cost_note``).
 
     ``termination`` (what the method said) and ``verdict`` (what the
     independent checks said) are kept apart; ``success`` and ``status`` are
@@ -149,14 +186,33 @@ class Result:
     compensator: Any = field(default=None, repr=False)
     #: Why ``method`` ran, when ``method="auto"`` chose it (:func:`mecc_nlp.driver.auto_choice`); "" when named.
     choice: str = ""
+    #: The gain judged when it does not stabilize every design point (status ``not_stabilizing``;
+    #: ``gain`` is then None); None otherwise.
+    best_gain: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        for name in ("gain", "per_point_cost", "S", "eigenvalues", "multipliers"):
+        if self.status == "not_stabilizing" and self.gain is not None:  # never offered as a design
+            if self.best_gain is None:
+                object.__setattr__(self, "best_gain", self.gain)
+            object.__setattr__(self, "gain", None)
+        for name in ("gain", "best_gain", "per_point_cost", "S", "eigenvalues", "multipliers"):
             object.__setattr__(self, name, _readonly(getattr(self, name)))
 
     @property
     def cost(self) -> float:
+        """The expected cost J = sum_i p_i Tr(S_i X0) of the gain (inf when it does not stabilize);
+        ``fun`` is its scipy name."""
         return self.fun
+
+    @property
+    def iterations(self) -> int:
+        """The method's iterations (every solve's, summed); ``nit`` is its scipy name."""
+        return self.nit
+
+    @property
+    def judged_gain(self) -> np.ndarray:
+        """The gain the checks judged: ``gain``, or ``best_gain`` when none stabilizes."""
+        return self.gain if self.gain is not None else self.best_gain
 
     @property
     def spectral_abscissa(self) -> np.ndarray:
@@ -167,7 +223,7 @@ class Result:
     def __repr__(self) -> str:
         return (
             f"Result(success={self.success}, cost={self.fun:.6g}, status={self.status!r}, "
-            f"message={self.message!r}, method={self.method!r}, nit={self.nit})"
+            f"message={self.message!r}, method={self.method!r}, iterations={self.nit})"
         )
 
     def closed_loops(self, *, w=None, at=None) -> list:
@@ -179,37 +235,29 @@ class Result:
         """
         from mecc_nlp.forms.interop import closed_loops
 
-        return closed_loops(self.problem, self.gain, w=w, at=at)
+        return closed_loops(self.problem, self.judged_gain, w=w, at=at)
 
     def gain_table(self) -> dict:
-        """The gain as ``{input: {output: value}}``."""
+        """The gain as ``{input: {output: value}}`` (``best_gain`` when none stabilizes)."""
         p = self.problem
-        return {
-            u: {y: float(self.gain[i, j]) for j, y in enumerate(p.output_names)} for i, u in enumerate(p.input_names)
-        }
+        C = self.judged_gain
+        return {u: {y: float(C[i, j]) for j, y in enumerate(p.output_names)} for i, u in enumerate(p.input_names)}
 
     def to_dict(self) -> dict:
-        """A JSON-ready dictionary; timings are kept in their own field."""
+        """A strict-JSON dictionary (``json.dumps(..., allow_nan=False)`` accepts it); timings are
+        kept in their own field.
+
+        The keys are the attributes' names (``cost``, ``iterations``, ``gain``, ``best_gain``, ...).
+        No value is NaN or infinite: an infinite cost is ``null`` with ``cost_note`` saying why, an
+        infinite per-point cost ``null`` (the closed loop is unstable there, ``per_point_cost_note``),
+        and any other non-finite number deeper down is ``null`` with its path and value listed in
+        ``non_finite`` (e.g. ``{"checks.gradient_norm": "inf"}``).
+        """
         p = self.problem
-
-        def num(x):
-            x = float(x)
-            return x if np.isfinite(x) else (None if np.isnan(x) else ("inf" if x > 0 else "-inf"))
-
-        def plain(v):
-            if isinstance(v, dict):
-                return {k: plain(x) for k, x in v.items()}
-            if isinstance(v, (list, tuple)):
-                return [plain(x) for x in v]
-            if isinstance(v, (float, np.floating)):
-                return num(v)
-            if isinstance(v, np.integer):
-                return int(v)
-            if isinstance(v, np.bool_):
-                return bool(v)
-            return v
-
-        gain = [[float(v) for v in row] for row in self.gain]
+        gain = None if self.gain is None else [[float(v) for v in row] for row in self.gain]
+        best = None if self.best_gain is None else [[float(v) for v in row] for row in self.best_gain]
+        cost = float(self.fun)
+        per = [float(v) for v in self.per_point_cost]
         out = {
             "success": bool(self.success),
             "status": self.status,
@@ -218,31 +266,45 @@ class Result:
             "choice": self.choice,
             "termination": self.termination.to_dict(),
             "verdict": self.verdict.to_dict(),
-            "cost": num(self.fun),
+            "cost": cost if np.isfinite(cost) else None,
             # no gain is offered as a design when none stabilizes the points
-            "gain": None if self.status == "not_stabilizing" else gain,
-            "best_gain_reached": gain if self.status == "not_stabilizing" else None,
+            "gain": gain,
+            "best_gain": best,
             "gain_rows": list(p.input_names),
             "gain_columns": list(p.output_names),
-            "per_point_cost": [num(v) for v in self.per_point_cost],
+            "per_point_cost": [v if np.isfinite(v) else None for v in per],
             "points": [
                 {name: float(v) for name, v in zip(p.points.coord_names, p.points.coords[i])} for i in range(p.n_points)
             ],
             "weights": [float(v) for v in p.weights],
             "eigenvalues": [[[float(z.real), float(z.imag)] for z in row] for row in self.eigenvalues],
             "iterations": int(self.nit),
-            "checks": plain(self.checks),
-            "start": plain(self.start),
+            "checks": self.checks,
+            "start": self.start,
             "postcheck": None if self.postcheck is None else self.postcheck.to_dict(),
-            "envelope_cost": None if self.envelope_cost is None else num(self.envelope_cost.value),
-            "envelope_cost_error": None if self.envelope_cost is None else num(self.envelope_cost.error),
+            "envelope_cost": None if self.envelope_cost is None else self.envelope_cost.value,
+            "envelope_cost_error": None if self.envelope_cost is None else self.envelope_cost.error,
             "refinement": self.refinement,
-            "objective": plain(self.objective),
+            "objective": self.objective,
             "problem": p.describe(),
             "timings": {k: float(v) for k, v in self.timings.items()},
         }
+        if not np.isfinite(cost):
+            out["cost_note"] = (
+                "no stabilizing gain: the cost is infinite"
+                if self.status == "not_stabilizing"
+                else "the gain does not stabilize every design point: the cost is infinite"
+            )
+        if not all(np.isfinite(per)):
+            out["per_point_cost_note"] = "null where the closed loop is unstable (an infinite cost)"
+        if self.envelope_cost is not None and not np.isfinite(self.envelope_cost.value):
+            out["envelope_cost_note"] = self.envelope_cost.note
         if self.compensator is not None:
             out["compensator"] = self.compensator.to_dict()
+        non_finite: dict = {}
+        out = strict_json(out, "", non_finite)
+        if non_finite:
+            out["non_finite"] = non_finite
         return out
 
     def to_json(self, **kw) -> str:

@@ -58,7 +58,7 @@ def test_an_optimum_that_fails_the_postcheck_has_its_own_status():
     res = design(p)
     assert res.status == "postcheck_failed" and res.success is False
     assert res.checks["stable"] and res.checks["gradient_norm"] < 1e-5  # it is optimal at its point
-    assert "optimal at the 1 design points, but fails the specification: unstable on" in res.message
+    assert "optimal at the design point, but fails the specification: unstable on" in res.message
     d = res.to_dict()["postcheck"]
     for key in ("max_real_eig", "max_real_eig_at", "min_damping", "min_damping_at", "unstable_fraction", "grid"):
         assert key in d

@@ -56,7 +56,7 @@ def test_closed_loops_match_our_eigenvalues_and_show_the_lqr_instability():
     res = rpv_design(25)
     p = res.problem
     lqr = nominal_lqr(p)
-    [cl_lqr] = closed_loops(p, lqr.gain, at=[(290.0, 36_000.0)])
+    [cl_lqr] = closed_loops(p, lqr.judged_gain, at=[(290.0, 36_000.0)])
     assert max(control.poles(cl_lqr).real) == pytest.approx(0.0105, abs=5e-4)  # the unstable corner
     loops = res.closed_loops(at=rpv_lateral.FLIGHT_CONDITIONS)
     assert len(loops) == 5 and "290 kt, 36,000 ft" in loops[2].name

@@ -82,7 +82,7 @@ def test_table2_eigenvalues(results, tmp_path):
     by_key = dict(zip(("lqr", "mdec"), results))
     ours = {
         c: {
-            k: closed_loop_eigenvalues_at(r.problem, r.gain, rpv_lateral.omega(*c)[None, :])[0]
+            k: closed_loop_eigenvalues_at(r.problem, r.judged_gain, rpv_lateral.omega(*c)[None, :])[0]
             for k, r in by_key.items()
         }
         for c in rpv_lateral.FLIGHT_CONDITIONS

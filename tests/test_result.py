@@ -64,7 +64,8 @@ def test_to_dict_of_failed_results_is_strict_json():
         d = _json_roundtrip(res)
         assert d["success"] is False
         assert d["status"] == "not_stabilizing"
-        assert d["cost"] == "inf"
+        assert d["cost"] is None and "infinite" in d["cost_note"]  # strict JSON: null, and why
+        assert d["gain"] is None and res.gain is None and d["best_gain"] == res.best_gain.tolist()
 
 
 def test_repr_leads_with_success_cost_and_message():
@@ -245,7 +246,7 @@ def test_unstabilizable_structure_is_diagnosed(method):
     assert "tried: " in res.message and "minimising the worst spectral abscissa from" in res.message
     assert "add measured states" not in res.message  # r is seen and controllable: no proven advice
     assert res.spectral_abscissa.max() == pytest.approx(0.076, abs=0.01)
-    assert np.all(res.gain[~res.problem.mask] == 0.0)
+    assert np.all(res.best_gain[~res.problem.mask] == 0.0)
 
 
 def test_failed_start_search_reports_the_best_gain_seen():

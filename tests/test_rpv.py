@@ -174,11 +174,11 @@ def test_lqr_eigenvalues_match_table2(condition):
 
 def test_lqr_eigenvalues_are_those_of_the_closed_loop():
     p, res = _lqr_at_conditions()
-    Acl = p.A - p.B @ res.gain @ p.H
+    Acl = p.A - p.B @ res.judged_gain @ p.H
     for i in range(p.n_points):
         ev = np.sort_complex(np.linalg.eigvals(Acl[i]))
         assert_allclose(np.sort_complex(res.eigenvalues[i]), ev, rtol=1e-10)
-    assert_allclose(closed_loop_eigenvalues(p, res.gain), res.eigenvalues, rtol=1e-12)
+    assert_allclose(closed_loop_eigenvalues(p, res.judged_gain), res.eigenvalues, rtol=1e-12)
 
 
 def test_mecc_design_is_stable_with_margin_at_table2_conditions():
@@ -187,7 +187,7 @@ def test_mecc_design_is_stable_with_margin_at_table2_conditions():
     # -.139 +- 1.91j; ours -0.133 +- 1.92j).
     res = rpv_design(25)
     p5 = rpv_problem(points=rpv_lateral.explicit_points(rpv_lateral.FLIGHT_CONDITIONS))
-    absc = closed_loop_eigenvalues(p5, res.gain).real.max(axis=1)
+    absc = closed_loop_eigenvalues(p5, res.judged_gain).real.max(axis=1)
     assert np.all(absc < -0.1)
     assert int(np.argmax(absc)) == rpv_lateral.FLIGHT_CONDITIONS.index((290.0, 36_000.0))
     assert res.spectral_abscissa.max() < -0.1

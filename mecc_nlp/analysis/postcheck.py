@@ -14,14 +14,16 @@ points that are unstable, and a verdict against a :class:`Spec`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from mecc_nlp.errors import OptionError, ProblemError
-from mecc_nlp.model.points import DEFAULT_GRID, format_point
+from mecc_nlp.errors import DimensionError, MeccError, OptionError, ProblemError, ResourceError
+from mecc_nlp.model.plant import real_array, relocate
+from mecc_nlp.model.points import DEFAULT_GRID, format_point, normalise_weights
 
 #: A mode counts as oscillatory when |Im(lambda)| exceeds this fraction of |lambda|.
 OSCILLATORY_TOL = 1e-9
@@ -72,19 +74,36 @@ class PostCheck:
     abscissa: np.ndarray = field(repr=False)  # per grid point
     damping: np.ndarray = field(repr=False)  # per grid point (1 where no oscillatory mode)
     labels: dict = field(default_factory=dict, repr=False)
+    #: "tensor" (a grid of ``grid`` points per coordinate) or "sobol" (the default beyond
+    #: SOBOL_FROM_DIMENSION coordinates: a scrambled Sobol set and the box's corners; ``grid`` = [points])
+    rule: str = "tensor"
+
+    def describe_grid(self) -> str:
+        """``101x101 grid``, ``32,768-point Sobol set and 16 corners`` or ``4 design points``."""
+        if self.where != "envelope":
+            return _count(self.n_points, "design point")
+        if self.rule == "sobol":
+            corners = self.n_points - int(self.grid[0])
+            return f"{int(self.grid[0]):,}-point Sobol set and {_count(corners, 'corner')}"
+        return f"{'x'.join(map(str, self.grid))} grid"
+
+    def _where_points(self) -> str:
+        if self.where != "envelope":
+            return "at the design point" if self.n_points == 1 else f"at all {self.n_points:,} design points"
+        return f"on all {self.n_points:,} envelope {'grid ' if self.rule == 'tensor' else ''}points"
 
     def verdict(self) -> str:
         """One sentence: what was checked and what came out."""
         if self.meets_spec:
             return (
-                f"meets the specification ({self.spec.describe()}) on all {self.n_points:,} {self.where} grid points; "
-                f"max Re(eig) {self.max_real_eig:+.4g} at {self.labels['max']}"
+                f"meets the specification ({self.spec.describe()}) {self._where_points()}; "
+                f"max Re(eig) {_re(self.max_real_eig)} at {self.labels['max']}"
             )
         reasons = []
         if self.unstable_fraction > 0:
             reasons.append(
                 f"unstable on {100 * self.unstable_fraction:.3g} % of the {self.where} "
-                f"(max Re(eig) {self.max_real_eig:+.4g} at {self.labels['max']})"
+                f"(max Re(eig) {_re(self.max_real_eig)} at {self.labels['max']})"
             )
         if self.spec.min_decay and self.max_real_eig > -self.spec.min_decay:
             reasons.append(f"decay rate {-self.max_real_eig:.4g} < {self.spec.min_decay:g} at {self.labels['max']}")
@@ -93,8 +112,13 @@ class PostCheck:
         return "fails the specification: " + "; ".join(reasons)
 
     def to_dict(self) -> dict:
+        """A strict-JSON dictionary: ``max_real_eig`` is null when every closed-loop eigenvalue is
+        at z = 0 (a deadbeat loop of a discrete plant: infinitely fast), said in ``max_real_eig_note``."""
+        finite = bool(np.isfinite(self.max_real_eig))
         return {
-            "max_real_eig": float(self.max_real_eig),
+            "max_real_eig": float(self.max_real_eig) if finite else None,
+            **({} if finite else {"max_real_eig_note": DEADBEAT_NOTE}),
+            "rule": self.rule,
             "max_real_eig_at": self.max_real_eig_at,
             "min_damping": None if self.min_damping is None else float(self.min_damping),
             "min_damping_at": self.min_damping_at,
@@ -121,14 +145,72 @@ EIG_BATCH_BYTES = 2**28
 EIG_BYTES_PER_ENTRY = 32
 
 
-def _stack_cached(problem, w: np.ndarray, key) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+DEADBEAT_NOTE = "every closed-loop eigenvalue is at z = 0 (deadbeat): infinitely fast, Re(eig) = -inf"
+
+
+def _count(k: int, noun: str) -> str:
+    return f"{k:,} {noun}{'' if k == 1 else 's'}"
+
+
+def _re(x: float) -> str:
+    return f"{x:+.4g}" if np.isfinite(x) else "-inf (deadbeat: every eigenvalue at z = 0)"
+
+
+#: The default post-check grid: DEFAULT_GRID (101) points per coordinate while the tensor grid
+#: holds at most DEFAULT_GRID_POINTS points (101 x 101 in 2-D), fewer per axis beyond (32^3 in 3-D);
+#: from SOBOL_FROM_DIMENSION coordinates on, a scrambled Sobol set of DEFAULT_GRID_POINTS points
+#: (seeded) and the 2^d corners of the box (where the extremes of an affine family often lie).
+DEFAULT_GRID_POINTS = 2**15
+SOBOL_FROM_DIMENSION = 4
+#: Corners are added to the Sobol set up to this dimension (2^12 corners).
+MAX_CORNER_DIMENSION = 12
+#: An explicit post-check grid of more points than this is refused up front (ResourceError): about
+#: 12 s and 1 GB for a 5-state plant on 2 cores; give fewer points per coordinate.
+MAX_GRID_POINTS = 5_000_000
+SOBOL_SEED = 20261216
+
+
+def default_per_axis(d: int) -> int:
+    """Points per coordinate of the default tensor grid in d coordinates (d < SOBOL_FROM_DIMENSION)."""
+    k = DEFAULT_GRID
+    while k > 2 and k**d > DEFAULT_GRID_POINTS:
+        k -= 1
+    return k
+
+
+def _sobol_and_corners(bounds) -> tuple[np.ndarray, int]:
+    """The default post-check set of an envelope of many coordinates: its corners, then a seeded
+    scrambled Sobol set of DEFAULT_GRID_POINTS points; returns the points and the Sobol count."""
+    from mecc_nlp.model.points import sobol
+
+    d = len(bounds)
+    pts = sobol(bounds, DEFAULT_GRID_POINTS, seed=SOBOL_SEED)
+    if d > MAX_CORNER_DIMENSION:
+        return pts, DEFAULT_GRID_POINTS
+    lo = np.array([b[0] for b in bounds])
+    hi = np.array([b[1] for b in bounds])
+    bits = (np.arange(2**d)[:, None] >> np.arange(d)[None, :]) & 1
+    corners = np.where(bits[:, ::-1] == 1, hi, lo)
+    return np.vstack([corners, pts]), DEFAULT_GRID_POINTS
+
+
+def _stack_cached(problem, w: np.ndarray, key, locate=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``problem.plant.stack(w)``, kept on the problem for a grid it is asked for again."""
+
+    def stack():
+        try:
+            return problem.plant.stack(w)
+        except MeccError as err:
+            if locate is None:
+                raise
+            raise relocate(err, 0, locate) from None
+
     if key is None or w.shape[0] > GRID_CACHE_POINTS:
-        return problem.plant.stack(w)
+        return stack()
     cache = problem.__dict__.setdefault("_grid_plants", {})
     if key not in cache:
         cache.clear()  # one grid at a time
-        cache[key] = problem.plant.stack(w)
+        cache[key] = stack()
     return cache[key]
 
 
@@ -138,7 +220,7 @@ def _pure_numpy(plant) -> bool:
     return plant.thread_safe
 
 
-def _batched(problem, C: np.ndarray, w: np.ndarray, fn: Callable, cache_key=None) -> list:
+def _batched(problem, C: np.ndarray, w: np.ndarray, fn: Callable, cache_key=None, locate=None) -> list:
     """``fn(A_cl)`` over batches of the points ``w``, a thread per core, results in order.
 
     ``A_cl`` are the closed loops of the gain C (:meth:`Plant.closed_loops`).
@@ -154,12 +236,27 @@ def _batched(problem, C: np.ndarray, w: np.ndarray, fn: Callable, cache_key=None
     M = w.shape[0]
     workers = max(1, min(os.cpu_count() or 1, 8))
     cached = cache_key is not None and M <= GRID_CACHE_POINTS and problem.plant.expensive
-    full = _stack_cached(problem, w, cache_key) if cached else None
+    full = _stack_cached(problem, w, cache_key, locate) if cached else None
 
     def closed(lo: int, hi: int) -> np.ndarray:
-        if full is not None:
-            return full[0][lo:hi] - full[1][lo:hi] @ C @ full[2][lo:hi]
-        return problem.plant.closed_loops(w[lo:hi], C)
+        try:
+            if full is not None:
+                Acl = full[0][lo:hi] - full[1][lo:hi] @ C @ full[2][lo:hi]
+            else:
+                Acl = problem.plant.closed_loops(w[lo:hi], C)
+        except MeccError as err:  # "A at point i" of this batch: say which point of the grid
+            if locate is None:
+                raise
+            raise relocate(err, lo, locate) from None
+        bad = ~np.isfinite(Acl).reshape(Acl.shape[0], -1).all(axis=1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            where = locate(lo + i) if locate is not None else f"at point {lo + i}"
+            raise ProblemError(
+                f"the plant is not finite {where} (A, B or H has a NaN or Inf entry there, w = "
+                f"{np.round(w[lo + i], 12).tolist()}); check the plant's model over the whole envelope"
+            )
+        return Acl
 
     n = problem.n_states
     chunk = max(1, min(EIG_CHUNK, EIG_BATCH_BYTES // (EIG_BYTES_PER_ENTRY * n * n)))
@@ -189,17 +286,19 @@ def closed_loop_eigenvalues_at(problem, C: np.ndarray, w: np.ndarray, *, cache_k
     return np.concatenate(_batched(problem, C, w, np.linalg.eigvals, cache_key))
 
 
-def _abscissa_damping_at(problem, C: np.ndarray, w: np.ndarray, cache_key=None):
-    """Per point: spectral abscissa, smallest damping ratio, has an oscillatory mode; and all finite."""
+def _abscissa_damping_at(problem, C: np.ndarray, w: np.ndarray, cache_key=None, locate=None):
+    """Per point: spectral abscissa, smallest damping ratio, has an oscillatory mode; and all finite
+    (an eigenvalue z = 0 of a discrete loop, Re = -inf in the s-plane, counts as finite: deadbeat)."""
     C = np.asarray(C, dtype=float)
 
     def fn(Acl):
         ev = problem.loop_eigvals(Acl)  # discrete time: ln(z) / dt
         absc = ev.real.max(axis=1)
         zeta, has = damping_ratios(ev)
-        return absc, zeta, has, bool(np.isfinite(absc).all() and np.isfinite(ev.imag).all())
+        ok = (np.isfinite(ev.real) | (ev.real == -np.inf)).all() and np.isfinite(ev.imag).all()
+        return absc, zeta, has, bool(ok)
 
-    parts = _batched(problem, C, w, fn, cache_key)
+    parts = _batched(problem, C, w, fn, cache_key, locate)
     return (
         np.concatenate([p[0] for p in parts]),
         np.concatenate([p[1] for p in parts]),
@@ -230,13 +329,18 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
         its design points only (and the result says so).
     C : array_like, m x m'
     grid : int or sequence of int, optional
-        Points per envelope coordinate (default 101).
+        Points per envelope coordinate. Default: chosen from a point budget and the
+        dimension (:data:`DEFAULT_GRID_POINTS`): 101 per coordinate in 1-D and 2-D,
+        32 in 3-D, and from 4 coordinates on a seeded scrambled Sobol set of
+        32,768 points with the box's corners. A grid of more than
+        :data:`MAX_GRID_POINTS` points is refused (:class:`~mecc_nlp.ResourceError`).
     spec : Spec, optional
         Default: stable everywhere.
     """
     spec = Spec() if spec is None else spec
     C = np.asarray(C, dtype=float)
     env = problem.envelope
+    rule = "tensor"
     if env is None:
         coords = problem.points.coords
         w = problem.points.w
@@ -244,16 +348,33 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
         where = "design points"
         names, units = problem.points.coord_names, problem.points.coord_units
     else:
-        per = DEFAULT_GRID if grid is None else grid
-        per_list = [int(per)] * len(env.bounds) if np.isscalar(per) else [int(k) for k in per]
-        if any(k < 2 for k in per_list):
-            raise OptionError(f"the post-check grid needs at least 2 points per coordinate; got {per_list}")
-        coords = env.grid(per_list)
-        w = np.asarray(env.to_w(coords), dtype=float)
-        shape = per_list
+        d = len(env.bounds)
+        if grid is None and d >= SOBOL_FROM_DIMENSION:
+            coords, n_sobol = _sobol_and_corners(env.bounds)
+            shape, rule = [n_sobol], "sobol"
+        else:
+            per_list = _grid_counts(grid, d)
+            coords = env.grid(per_list)
+            shape = per_list
+        w = real_array("the envelope's to_w(coords)", env.to_w(coords), what="an M x k array of numbers")
+        if w.ndim == 1:
+            w = w.reshape(-1, 1)
+        if w.ndim != 2 or w.shape[0] != coords.shape[0]:
+            raise DimensionError(
+                f"the envelope's to_w must map the {coords.shape[0]:,} x {d} grid to one parameter vector per "
+                f"point; got shape {w.shape}"
+            )
         where = "envelope"
         names, units = env.names, env.units
-    absc, zeta, has_osc, finite = _abscissa_damping_at(problem, C, w, ("postcheck", tuple(shape), where))
+    M = coords.shape[0]
+
+    def locate(i: int) -> str:
+        kind = "design point" if where != "envelope" else "post-check grid point"
+        at = format_point(coords[i], units) or "the one model"
+        return f"at the {kind} {at} ({i + 1:,} of {M:,})"
+
+    key = ("postcheck", tuple(shape), where, rule)
+    absc, zeta, has_osc, finite = _abscissa_damping_at(problem, C, w, key, locate)
     if not finite:
         raise ProblemError("the closed loop has non-finite eigenvalues on the grid; check the plant and the gain")
     i_max = int(np.argmax(absc))
@@ -276,7 +397,7 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
         meets &= bool(absc.max() <= -spec.min_decay)
     if spec.min_damping and min_damping is not None:
         meets &= bool(min_damping >= spec.min_damping)
-    return PostCheck(
+    pc = PostCheck(
         max_real_eig=float(absc[i_max]),
         max_real_eig_at=at,
         min_damping=min_damping,
@@ -291,7 +412,34 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
         abscissa=absc,
         damping=zeta,
         labels=labels,
+        rule=rule,
     )
+    return pc
+
+
+def _grid_counts(grid, d: int) -> list[int]:
+    """Points per coordinate of a post-check grid: the default (:func:`default_per_axis`) or the
+    one given, checked (whole numbers >= 2, one per coordinate, at most MAX_GRID_POINTS in all)."""
+    if grid is None:
+        return [default_per_axis(d)] * d
+    given = [grid] * d if np.isscalar(grid) else list(grid)
+    if len(given) != d:
+        raise DimensionError(f"the post-check grid needs one count per envelope coordinate ({d}); got {len(given)}")
+    for k in given:
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
+            raise OptionError(f"the post-check grid takes whole numbers of points per coordinate; got {k!r}")
+    per = [int(k) for k in given]
+    if any(k < 2 for k in per):
+        raise OptionError(f"the post-check grid needs at least 2 points per coordinate; got {per}")
+    total = math.prod(per)
+    if total > MAX_GRID_POINTS:
+        raise ResourceError(
+            f"the post-check grid {'x'.join(map(str, per))} has {total:,} points, more than the limit of "
+            f"{MAX_GRID_POINTS:,} (mecc_nlp.analysis.postcheck.MAX_GRID_POINTS: about 12 s and 1 GB for 5 states "
+            f"on 2 cores); give fewer points per coordinate (at most {math.floor(MAX_GRID_POINTS ** (1 / d)):,} in "
+            f"{d} coordinate{'s' if d != 1 else ''})"
+        )
+    return per
 
 
 #: Gauss-Legendre nodes per axis of the two rules the envelope cost compares.
@@ -309,8 +457,8 @@ class EnvelopeCost:
     note: str
 
     def to_dict(self) -> dict:
-        def num(x):
-            return float(x) if np.isfinite(x) else "inf"
+        def num(x):  # strict JSON: an infinite cost is null, the note says why
+            return float(x) if np.isfinite(x) else None
 
         return {"value": num(self.value), "error": num(self.error), "orders": list(self.orders), "note": self.note}
 
@@ -336,8 +484,8 @@ def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: P
     for k in (lo_k, hi_k):
         coords, w = gauss_legendre(env.bounds, k)
         if env.density is not None:
-            w = w * np.asarray(env.density(coords), dtype=float).reshape(-1)
-            w = w / w.sum()
+            dens = real_array("the envelope's density", env.density(coords), what="numbers").reshape(-1)
+            w = normalise_weights(w * (dens / max(dens.max(initial=0.0), np.finfo(float).tiny)), "density weights")
         A, B, H = problem.plant.stack(np.asarray(env.to_w(coords), dtype=float))
         per = lq_costs(A, B, H, C, problem.Q, problem.R, problem.X0, problem.cross, problem.dt)
         n_nodes += coords.shape[0]

@@ -147,7 +147,7 @@ def assess(
     if pc is not None:
         checked.append("postcheck")
     if pc is not None and success and not pc.meets_spec:
-        where = f"{problem.n_points} design points"
+        where = "design point" if problem.n_points == 1 else f"{problem.n_points} design points"
         message = f"{message}; {'optimal' if status == 'optimal' else 'stabilizing'} at the {where}, but {pc.verdict()}"
         word = "postcheck_failed"
         problems.append(pc.verdict())

@@ -333,7 +333,7 @@ def design_compensator(problem: Problem, order: int, *, method: str | None = Non
     aug = compensator_problem(problem, order, **masks)
     if order == 0:
         res = design(aug, method=method, options=options)
-        return dataclasses.replace(res, compensator=compensator_of(aug, res.gain))
+        return dataclasses.replace(res, compensator=None if res.gain is None else compensator_of(aug, res.gain))
     static = design(problem, method="reduced")
     start = static_start(aug, static.gain) if static.status != "not_stabilizing" else None
     if start is not None and spectral_abscissa(aug, start).max() >= 0:
@@ -356,7 +356,8 @@ def design_compensator(problem: Problem, order: int, *, method: str | None = Non
         res = again.counting(res)  # the effort of every solve, not only the last
         how = "a balanced restart of the previous solve (compensator.balanced)"
     start_record = res.start if how is None else {**res.start, "how": how}
-    return dataclasses.replace(res, start=start_record, compensator=compensator_of(aug, res.gain))
+    compensator = None if res.gain is None else compensator_of(aug, res.gain)
+    return dataclasses.replace(res, start=start_record, compensator=compensator)
 
 
 #: Restarts of design_compensator from the balanced realisation of an unconverged solve.

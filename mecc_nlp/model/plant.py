@@ -12,13 +12,103 @@ signal names, units and sample time of the model.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence, Sized
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
-from mecc_nlp.errors import DimensionError, ProblemError
+from mecc_nlp.errors import DimensionError, MeccError, ProblemError
+
+#: The largest magnitude of a matrix entry the computations carry: the cost, its gradient and the
+#: Newton steps multiply the plant and weight matrices together (squares and higher products), so
+#: an entry beyond about 1e100 overflows double precision (1.8e308) on the way. Rescale the states,
+#: inputs or time instead (the optimal gain scales with them).
+MAX_ENTRY = 1e100
+
+
+def real_array(name: str, value: Any, where: str = "", what: str = "a real matrix") -> np.ndarray:
+    """``value`` as a float array, refused with a message naming ``name`` when it is not real numbers.
+
+    Refused: complex values (a complex numpy array is never cast to its real part), ragged nested
+    lists (rows of unequal length), generators and iterators (give a list or an array), strings,
+    and anything else numpy cannot read as real numbers.
+    """
+    if isinstance(value, (str, bytes)):
+        raise ProblemError(f"{name}{where} must be {what}; got a string {value!r}")
+    if not isinstance(value, np.ndarray) and (
+        isinstance(value, Iterator) or (isinstance(value, Iterable) and not isinstance(value, Sized))
+    ):
+        raise ProblemError(
+            f"{name}{where} must be {what}; got a {type(value).__name__}, which numpy cannot read "
+            "(give a list or a numpy array, e.g. list(...))"
+        )
+    try:
+        a = np.asarray(value)
+        if a.dtype == object:  # numbers of other types (Fraction, Decimal, None, ...): read them as real
+            a = np.asarray(value, dtype=complex if any(isinstance(v, complex) for v in a.reshape(-1)) else float)
+    except (TypeError, ValueError) as exc:
+        text = str(exc)
+        ragged = "inhomogeneous" in text or "sequence" in text
+        hint = "its rows have unequal lengths: every row must have the same number of entries" if ragged else text
+        raise ProblemError(f"{name}{where} must be {what}; got a {type(value).__name__} ({hint})") from None
+    if np.iscomplexobj(a):
+        flat = a.reshape(-1)
+        bad = np.flatnonzero(flat.imag != 0)
+        detail = (
+            f"entry {tuple(int(i) for i in np.unravel_index(bad[0], a.shape))} is {flat[bad[0]]}"
+            if bad.size
+            else "an array of complex type"
+        )
+        raise ProblemError(
+            f"{name}{where} must be {what}; got complex values ({detail}). Give real numbers: a complex "
+            "array is not cast to its real part (for a complex model give its real form)"
+        )
+    if a.dtype.kind not in "biuf":
+        raise ProblemError(f"{name}{where} must be {what}; got an array of {a.dtype} values")
+    return np.asarray(a, dtype=float)
+
+
+def check_scale(name: str, a: np.ndarray, where: str = "") -> None:
+    """Refuse entries beyond :data:`MAX_ENTRY` in magnitude, naming the matrix and the entry."""
+    big = np.abs(a) > MAX_ENTRY
+    if big.any():
+        idx = tuple(int(i) for i in np.argwhere(big)[0])
+        raise ProblemError(
+            f"{name}{where} has an entry {a[idx]:.3g} at {idx}, beyond what double precision carries through "
+            f"the cost's products (|entry| <= {MAX_ENTRY:.0e}: squares and products overflow 1.8e308); "
+            "rescale the states, inputs or weights (the optimal gain scales with them)"
+        )
+
+
+@contextmanager
+def _at_point(i: int):
+    """Mark an error raised while evaluating the plant at row ``i`` of W with ``err.point = i``, so
+    that a caller evaluating other points than the design points (the post-check's grid) can name
+    the point in its own terms (:func:`relocate`)."""
+    try:
+        yield
+    except MeccError as err:
+        if getattr(err, "point", None) is None:
+            err.point = i
+        raise
+
+
+def relocate(err: MeccError, offset: int, label: Callable[[int], str]) -> MeccError:
+    """The error ``err`` of a plant evaluated at rows ``offset + err.point`` of some W, its
+    "at point i" replaced by ``label(offset + i)`` (the post-check: a grid point by its
+    coordinates, not a design point's number); ``err`` itself when it names no point."""
+    import re
+
+    i = getattr(err, "point", None)
+    if i is None:
+        return err
+    text = re.sub(rf" at point {i}\b( \(w = \[[^\]]*\]\))?", "", str(err), count=1)
+    text = text.replace(f"at point {i} it", "there it")
+    new = type(err)(f"{label(offset + i)}: {text}")
+    new.point = offset + i
+    return new
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -32,10 +122,7 @@ def _shape(a: np.ndarray) -> str:
 
 
 def _matrix(name: str, value: Any, where: str = "") -> np.ndarray:
-    try:
-        a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ProblemError(f"{name}{where} must be a real matrix; got {type(value).__name__} ({exc})") from None
+    a = real_array(name, value, where)
     if a.ndim == 0:
         a = a.reshape(1, 1)
     if a.ndim != 2:
@@ -45,6 +132,7 @@ def _matrix(name: str, value: Any, where: str = "") -> np.ndarray:
         raise ProblemError(
             f"{name}{where} has a non-finite entry {a[bad]} at {bad}; every entry must be a finite number"
         )
+    check_scale(name, a, where)
     return a
 
 
@@ -142,11 +230,12 @@ class ByModel(Stacked):
         # anything irregular (not numbers, a scalar, a shape changing between models, a non-finite
         # entry) goes the per-point way of _stack_spec, whose messages name the matrix and the point
         try:
-            arrays = [np.asarray(M, dtype=float) for M in self.matrices]
-        except (TypeError, ValueError):
+            arrays = [real_array(name, M) for M in self.matrices]
+        except ProblemError:
             arrays = []
         uniform = bool(arrays) and all(a.ndim == 2 and a.shape == arrays[0].shape for a in arrays)
-        self._stacked = np.stack(arrays) if uniform and all(np.isfinite(a).all() for a in arrays) else None
+        regular = uniform and all(np.isfinite(a).all() and not (np.abs(a) > MAX_ENTRY).any() for a in arrays)
+        self._stacked = np.stack(arrays) if regular else None
 
     def __call__(self, w: Any) -> Any:
         return self.matrices[int(round(float(np.asarray(w, dtype=float).reshape(-1)[0])))]
@@ -180,7 +269,7 @@ def _stack_spec(name: str, spec: MatrixSpec, W: np.ndarray) -> np.ndarray:
         return spec.stack(W)
     if isinstance(spec, Stacked):
         try:
-            M = np.asarray(spec.stack(W), dtype=float)
+            M = real_array(f"{name}.stack(W)", spec.stack(W), what="a real array")
         except (DimensionError, ProblemError):
             raise
         except Exception as exc:  # the user's stack failed: say which matrix
@@ -193,15 +282,18 @@ def _stack_spec(name: str, spec: MatrixSpec, W: np.ndarray) -> np.ndarray:
     if callable(spec):
         out = []
         for i in range(N):
-            try:
-                value = spec(W[i].copy())
-            except Exception as exc:  # the user's function failed: say where
-                raise ProblemError(
-                    f"{name}(w) raised {type(exc).__name__} at point {i} (w = {W[i].tolist()}): {exc}"
-                ) from exc
-            M = _matrix(name, value, f" at point {i}")
-            if out and M.shape != out[0].shape:
-                raise DimensionError(f"{name} at point {i} must be {_shape(out[0])} like at point 0; got {_shape(M)}")
+            with _at_point(i):
+                try:
+                    value = spec(W[i].copy())
+                except Exception as exc:  # the user's function failed: say where
+                    raise ProblemError(
+                        f"{name}(w) raised {type(exc).__name__} at point {i} (w = {W[i].tolist()}): {exc}"
+                    ) from exc
+                M = _matrix(name, value, f" at point {i}")
+                if out and M.shape != out[0].shape:
+                    raise DimensionError(
+                        f"{name} at point {i} must be {_shape(out[0])} like at point 0; got {_shape(M)}"
+                    )
             out.append(M)
         return np.stack(out)
     M = _matrix(name, spec)
@@ -246,24 +338,25 @@ class _Joint(PlantModel):
     def stack(self, W: np.ndarray) -> list[np.ndarray]:
         parts: list[list[np.ndarray]] = [[], [], []]
         for i in range(W.shape[0]):
-            try:
-                value = self.function(W[i].copy())
-            except Exception as exc:  # the user's function failed: say where
-                raise ProblemError(
-                    f"the plant function raised {type(exc).__name__} at point {i} (w = {W[i].tolist()}): {exc}"
-                ) from exc
-            if not isinstance(value, tuple | list) or len(value) not in (2, 3):
-                raise ProblemError(
-                    f"the plant function must return (A, B) or (A, B, H); at point {i} it returned "
-                    f"{type(value).__name__}"
-                )
-            for k, name in enumerate("ABH"[: len(value)]):
-                M = _matrix(name, value[k], f" at point {i}")
-                if parts[k] and M.shape != parts[k][0].shape:
-                    raise DimensionError(
-                        f"{name} at point {i} must be {_shape(parts[k][0])} like at point 0; got {_shape(M)}"
+            with _at_point(i):
+                try:
+                    value = self.function(W[i].copy())
+                except Exception as exc:  # the user's function failed: say where
+                    raise ProblemError(
+                        f"the plant function raised {type(exc).__name__} at point {i} (w = {W[i].tolist()}): {exc}"
+                    ) from exc
+                if not isinstance(value, tuple | list) or len(value) not in (2, 3):
+                    raise ProblemError(
+                        f"the plant function must return (A, B) or (A, B, H); at point {i} it returned "
+                        f"{type(value).__name__}"
                     )
-                parts[k].append(M)
+                for k, name in enumerate("ABH"[: len(value)]):
+                    M = _matrix(name, value[k], f" at point {i}")
+                    if parts[k] and M.shape != parts[k][0].shape:
+                        raise DimensionError(
+                            f"{name} at point {i} must be {_shape(parts[k][0])} like at point 0; got {_shape(M)}"
+                        )
+                    parts[k].append(M)
         if parts[2] and len(parts[2]) != W.shape[0]:
             raise ProblemError("the plant function returned H at some points but not at others")
         return [np.stack(p) if p else None for p in parts]
@@ -415,6 +508,8 @@ class Plant:
 
     @staticmethod
     def _checked(A: np.ndarray, B: np.ndarray, H: np.ndarray | None, N: int):
+        A, B = real_array("A", A, what="a real array"), real_array("B", B, what="a real array")
+        H = None if H is None else real_array("H", H, what="a real array")
         _, n, n2 = A.shape
         if n != n2:
             raise DimensionError(f"A at point 0 must be square (n x n); got {n}x{n2}")

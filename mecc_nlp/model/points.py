@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from mecc_nlp.errors import DimensionError, ProblemError
+from mecc_nlp.errors import DimensionError, ProblemError, ResourceError
+from mecc_nlp.model.plant import real_array
 
 #: Tolerance on ``sum(weights) == 1``.
 WEIGHT_SUM_TOL = 1e-9
@@ -54,7 +55,7 @@ class PointSet:
     rule: str = "explicit"
 
     def __post_init__(self) -> None:
-        w = np.asarray(self.w, dtype=float)
+        w = real_array("design points w", self.w, what="an N x k array of numbers (one row a point)")
         if w.ndim == 1:
             w = w.reshape(-1, 1)
         if w.ndim != 2:
@@ -67,7 +68,7 @@ class PointSet:
         if self.weights is None:
             p = np.full(N, 1.0 / N)
         else:
-            p = np.asarray(self.weights, dtype=float).reshape(-1)
+            p = real_array("weights", self.weights, what="N numbers (one per design point)").reshape(-1)
             if p.size != N:
                 raise DimensionError(f"weights must number {N} (one per design point); got {p.size}")
             if not np.isfinite(p).all():
@@ -75,10 +76,17 @@ class PointSet:
             if (p < 0).any():
                 i = int(np.argmax(p < 0))
                 raise ProblemError(f"weights must be non-negative; weight {i} is {p[i]:.6g}")
-            total = p.sum()
+            with np.errstate(over="ignore"):
+                total = p.sum()
+            if not np.isfinite(total):
+                raise ProblemError(
+                    f"weights must sum to one; their sum overflows double precision (largest weight {p.max():.6g}); "
+                    "give relative weights normalised by mecc_nlp.model.points.normalise_weights(w), which "
+                    "divides by the largest first"
+                )
             if abs(total - 1.0) > WEIGHT_SUM_TOL:
                 raise ProblemError(f"weights must sum to one; they sum to {total:.12g} (divide them by their sum)")
-        coords = w if self.coords is None else np.asarray(self.coords, dtype=float)
+        coords = w if self.coords is None else real_array("coords", self.coords, what="an N x d array of numbers")
         if coords.ndim == 1:
             coords = coords.reshape(-1, 1)
         if coords.shape[0] != N:
@@ -98,7 +106,10 @@ class PointSet:
         return self.w.shape[0]
 
     def label(self, i: int) -> str:
-        """A readable name of point i in physical coordinates, e.g. ``290 kt, 36,000 ft``."""
+        """A readable name of point i in physical coordinates, e.g. ``290 kt, 36,000 ft``
+        (``the one model`` for a point set without coordinates)."""
+        if self.coords.shape[1] == 0:
+            return "the one model"
         return format_point(self.coords[i], self.coord_units)
 
     def repeated(self, times: int) -> PointSet:
@@ -110,6 +121,73 @@ class PointSet:
             self.coord_names,
             self.coord_units,
             rule=f"{self.rule} x{times}",
+        )
+
+
+def normalise_weights(raw: Any, what: str = "weights") -> np.ndarray:
+    """Relative weights (finite, non-negative, not all zero) divided by their sum, without overflow:
+    divided by the largest first, so that weights near the largest double (1e308) normalise too."""
+    p = real_array(what, raw, what="numbers").reshape(-1)
+    bad = np.flatnonzero(~np.isfinite(p) | (p < 0))
+    if bad.size:
+        raise ProblemError(f"{what}: weight {bad[0]} is {p[bad[0]]:g}; weights must be finite and >= 0")
+    top = p.max(initial=0.0)
+    if not top > 0:
+        raise ProblemError(f"{what} are all zero; give at least one positive weight")
+    with np.errstate(over="ignore"):
+        total = p.sum()
+    if not np.isfinite(total):  # the sum overflows: divide by the largest first
+        p = p / top
+        total = p.sum()
+    return p / total
+
+
+#: Bytes per design point and matrix entry that building a problem holds at once: the stacked
+#: plant (A, B, H), its read-only copies, and the closed loops and Lyapunov matrices of a solve.
+PROBLEM_BYTES_PER_ENTRY = 8 * 6
+#: Bytes per point and coordinate of building a point set (the grid, its mesh, w, coords, copies).
+POINT_BYTES_PER_COORD = 8 * 8
+
+
+def _fmt_bytes(b: float) -> str:
+    return f"{b / 2**30:.1f} GiB" if b >= 2**30 else f"{b / 2**20:.0f} MB"
+
+
+def _available_bytes() -> float:
+    from mecc_nlp.methods.limits import available_mb
+
+    return available_mb() * 2**20
+
+
+def check_points_memory(N: int, d: int, what: str = "the point set") -> None:
+    """Refuse (:class:`ResourceError`) a point set of N points in d coordinates whose arrays would
+    not fit in the memory available, before any is allocated."""
+    need = float(N) * max(d, 1) * POINT_BYTES_PER_COORD
+    avail = _available_bytes()
+    if need > avail:
+        raise ResourceError(
+            f"{what} of N = {N:,} points in {d} coordinate{'s' if d != 1 else ''} would need about "
+            f"{_fmt_bytes(need)} of memory; {_fmt_bytes(avail)} is available. Give fewer design points"
+        )
+
+
+def check_problem_memory(plant, points) -> None:
+    """Refuse (:class:`ResourceError`) a problem whose stacked plant at the design points would not
+    fit in the memory available, before stacking it: the plant is evaluated at the first point for
+    its sizes, and ``N (n^2 + n m + m' n)`` entries are needed several times over."""
+    N = len(points)
+    if N < 10_000:
+        return
+    A, B, H = plant.stack(points.w[:1])
+    n, m, mp = A.shape[1], B.shape[2], H.shape[1]
+    need = float(N) * (n * n + n * m + mp * n) * PROBLEM_BYTES_PER_ENTRY
+    avail = _available_bytes()
+    if need > avail:
+        raise ResourceError(
+            f"the problem at N = {N:,} design points ({n} states, {m} input{'s' if m != 1 else ''}, {mp} "
+            f"output{'s' if mp != 1 else ''}) would need about {_fmt_bytes(need)} of memory for its plant "
+            f"matrices alone; {_fmt_bytes(avail)} is available. Give fewer design points (the expected cost "
+            "converges with a few dozen to a few hundred: mecc-nlp convergence)"
         )
 
 
@@ -161,10 +239,12 @@ def uniform_grid(bounds: Sequence[tuple[float, float]], per_axis: int | Sequence
         per_axis = [int(per_axis)] * len(bounds)
     if len(per_axis) != len(bounds):
         raise DimensionError(f"per_axis must have {len(bounds)} entries (one per coordinate); got {len(per_axis)}")
+    for k in per_axis:
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+            raise ProblemError(f"each axis needs at least one point (a whole number); got {k!r}")
+    check_points_memory(math.prod(int(k) for k in per_axis), len(bounds), "a tensor grid")
     axes = []
     for (lo, hi), k in zip(bounds, per_axis):
-        if k < 1:
-            raise ProblemError(f"each axis needs at least one point; got {k}")
         axes.append(np.array([(lo + hi) / 2]) if k == 1 else np.linspace(lo, hi, k))
     mesh = np.meshgrid(*axes, indexing="ij")
     return np.column_stack([g.reshape(-1) for g in mesh])
@@ -198,6 +278,7 @@ def gauss_legendre(bounds: Sequence[tuple[float, float]], per_axis: int | Sequen
     bounds = [tuple(map(float, b)) for b in bounds]
     if isinstance(per_axis, (int, np.integer)):
         per_axis = [int(per_axis)] * len(bounds)
+    check_points_memory(math.prod(int(k) for k in per_axis), len(bounds), "a Gauss-Legendre rule")
     nodes, weights = [], []
     for (lo, hi), k in zip(bounds, per_axis):
         if k < 1:
@@ -224,6 +305,7 @@ def sobol(bounds: Sequence[tuple[float, float]], N: int, seed: int = 0) -> np.nd
     hi = np.array([b[1] for b in bounds], dtype=float)
     if (lo > hi).any():
         raise ProblemError("a bound is reversed: give (low, high) for every coordinate")
+    check_points_memory(int(N), len(bounds), "a Sobol set")
     engine = qmc.Sobol(d=len(bounds), scramble=True, seed=seed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # balance properties need N = 2^k; any N is allowed
@@ -271,8 +353,7 @@ def box_rule(bounds, N: int, rule: str = "uniform", density=None, seed: int = 0)
             raise ProblemError("the density must give one finite, non-negative value per point")
         if dens.sum() <= 0:
             raise ProblemError("the density is zero at every point of the rule; check it covers the envelope")
-        w = w * dens
-        w = w / w.sum()
+        w = normalise_weights(w * (dens / dens.max()), "the density's weights")
     return coords, w
 
 

@@ -31,8 +31,20 @@ from typing import Any
 import numpy as np
 
 from mecc_nlp.errors import DimensionError, MeccWarning, OptionError, ProblemError
-from mecc_nlp.model.plant import PLANT_LABELS, Plant, _matrix, _readonly, _shape, nearest_psd
-from mecc_nlp.model.points import Envelope, PointSet
+from mecc_nlp.model.plant import (
+    MAX_ENTRY,
+    PLANT_LABELS,
+    Affine,
+    Plant,
+    Stacked,
+    _matrix,
+    _readonly,
+    _shape,
+    check_scale,
+    nearest_psd,
+    real_array,
+)
+from mecc_nlp.model.points import Envelope, PointSet, check_problem_memory
 
 #: Q counts as "indefinite by rounding" (warning, not error) when its smallest
 #: eigenvalue is at least ``-Q_ROUNDING_TOL`` times its largest: a matrix printed
@@ -87,6 +99,22 @@ def _names(
     return names
 
 
+def _single_model(plant: Plant) -> PointSet:
+    """The point set of a problem given without one: its plant's one model, weight 1 (a plant
+    of constant matrices; a plant that depends on parameters needs its design points)."""
+
+    def constant(M) -> bool:
+        return (isinstance(M, Affine) and M.n_params == 0) or not (callable(M) or isinstance(M, Stacked))
+
+    if plant.model is not None or not all(constant(M) for M in (plant.A, plant.B, plant.H)):
+        raise ProblemError(
+            "points is needed: the plant depends on parameters (affine, callable or a plant model), so give the "
+            "design points, e.g. points=PointSet(w=[[...], ...]); a plant of constant matrices may leave it out "
+            "(one design point of weight 1)"
+        )
+    return PointSet(np.zeros((1, 0)), rule="one model")
+
+
 @dataclass(frozen=True)
 class Problem:
     """A minimum (discrete) expected cost design problem.
@@ -100,8 +128,11 @@ class Problem:
         (m x m, symmetric positive definite), initial-state covariance (n x n,
         symmetric positive semidefinite and non-zero, a singular one with a warning;
         the paper's choice is the identity).
-    points : PointSet
-        Design points and their weights.
+    points : PointSet, optional
+        Design points and their weights. Optional for a single model: a plant of
+        constant matrices without points is one design point of weight 1
+        (``PointSet(np.zeros((1, 0)))``, no parameters); a plant that depends on
+        parameters needs them.
     mask : array_like of bool, optional
         m x m' gain structure; False entries are structural zeros of C.
         Default: every entry free.
@@ -147,7 +178,7 @@ class Problem:
     Q: Any
     R: Any
     X0: Any
-    points: PointSet
+    points: PointSet | None = None
     mask: Any = None
     state_names: Sequence[str] | None = None
     input_names: Sequence[str] | None = None
@@ -186,6 +217,8 @@ class Problem:
             if dt is None or not np.isfinite(dt) or dt <= 0:
                 raise ProblemError(f"dt must be a sample time > 0 in seconds (None: continuous time); got {raw!r}")
             put("dt", dt)
+        if self.points is None:
+            put("points", _single_model(self.plant))
         if not isinstance(self.points, PointSet):
             raise ProblemError(f"points must be a mecc_nlp.PointSet; got {type(self.points).__name__}")
         env = self.envelope
@@ -198,6 +231,7 @@ class Problem:
                     i = int(np.argmax(outside))
                     box = " by ".join(f"{lo:,.6g}-{hi:,.6g} {u}".strip() for (lo, hi), u in zip(env.bounds, env.units))
                     raise ProblemError(f"design point {i} ({self.points.label(i)}) lies outside the envelope {box}")
+        check_problem_memory(self.plant, self.points)
         A, B, H = self.plant.stack(self.points.w)
         N, n, m = B.shape
         mp = H.shape[1]
@@ -205,6 +239,10 @@ class Problem:
             bad = ~np.isfinite(M).reshape(N, -1).all(axis=1)
             if bad.any():
                 raise ProblemError(f"{name} at point {int(np.argmax(bad))} has non-finite entries")
+            big = (np.abs(M) > MAX_ENTRY).reshape(N, -1).any(axis=1)
+            if big.any():
+                i = int(np.argmax(big))
+                check_scale(name, M[i], f" at point {i}" if N > 1 else "")
         put("A", _readonly(A))
         put("B", _readonly(B))
         put("H", _readonly(H))
@@ -298,7 +336,10 @@ class Problem:
         if self.mask is None:
             mask = np.ones((m, mp), dtype=bool)
         else:
-            mask = np.asarray(self.mask)
+            if isinstance(self.mask, np.ndarray) and self.mask.dtype == bool:
+                mask = self.mask
+            else:
+                mask = real_array("mask", self.mask, what="an m x m' array of booleans (True = free gain entry)")
             if mask.dtype != bool:
                 if not np.isin(mask, (0, 1)).all():
                     raise ProblemError("mask must hold booleans (True = free gain entry, False = structural zero)")

@@ -127,19 +127,23 @@ def text_report(res: Result) -> str:
             lines.append(f"  envelope cost {ec.note}")
     if res.postcheck is not None:
         lines.append(
-            f"  envelope post-check ({'x'.join(map(str, res.postcheck.grid))} grid): {res.postcheck.verdict()}"
+            f"  {'envelope ' if res.postcheck.where == 'envelope' else ''}post-check "
+            f"({res.postcheck.describe_grid()}): {res.postcheck.verdict()}"
         )
         if res.postcheck.min_damping is not None:
             lines.append(f"  smallest damping ratio {res.postcheck.min_damping:.3g} at {res.postcheck.labels['damp']}")
     lines.append("")
+    C = res.judged_gain
     if res.success:
         lines.append("Gain C (u = -C y):")
+    elif res.gain is None:
+        lines.append("Best gain reached (u = -C y; best_gain) -- it does NOT stabilize every design point:")
     else:
         lines.append("Last gain reached (u = -C y) -- NOT a verified design, do not use it as one:")
     headers = ["input"] + [f"{y} [{u}]" if u else y for y, u in zip(p.output_names, p.output_units)]
     rows = []
     for i, u in enumerate(p.input_names):
-        rows.append([u] + [("0" if not p.mask[i, j] else f"{res.gain[i, j]:.5g}") for j in range(p.n_outputs)])
+        rows.append([u] + [("0" if not p.mask[i, j] else f"{C[i, j]:.5g}") for j in range(p.n_outputs)])
     lines.append(table(headers, rows))
     lines.append("")
     lines.append("Design points:")

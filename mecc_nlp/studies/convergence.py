@@ -49,7 +49,7 @@ def study(module, rules, Ns, *, method: str | None = None, progress: bool = Fals
                     "design_cost": float(res.fun),
                     "envelope_cost": float(ec.value) if ec is not None and np.isfinite(ec.value) else None,
                     "envelope_cost_error": float(ec.error) if ec is not None and np.isfinite(ec.error) else None,
-                    "gain": res.gain.tolist(),
+                    "gain": None if res.gain is None else res.gain.tolist(),
                     "time_s": time.perf_counter() - t,
                 }
             )
