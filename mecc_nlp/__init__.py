@@ -2,7 +2,9 @@
 
 Design one constant gain C (u = -C y, with structural zeros for partial state
 feedback) for a family of linear plants over a set of design points, by
-minimising the weighted mean of the LQ costs Tr(S_i X0).
+minimising the weighted mean of the LQ costs Tr(S_i X0): ``design(problem)``.
+``evaluate(problem, gain)`` gives the expected cost of any given gain (a
+:class:`CostEvaluation`).
 """
 
 from mecc_nlp.analysis.postcheck import PostCheck, Spec, postcheck
@@ -17,6 +19,8 @@ from mecc_nlp.errors import (
     ScenarioError,
     StartError,
 )
+from mecc_nlp.lq.cost import CostEvaluation
+from mecc_nlp.lq.cost import evaluate_gain as evaluate
 from mecc_nlp.methods.base import Method, Outcome, StartPoint, register, unregister
 from mecc_nlp.model.plant import Affine, Plant, nearest_psd
 from mecc_nlp.model.points import Envelope, PointSet, uniform_grid
@@ -29,6 +33,7 @@ __version__ = "0.1.0"
 __all__ = [
     "Affine",
     "Checks",
+    "CostEvaluation",
     "Constraints",
     "DesignSpec",
     "Method",
@@ -58,6 +63,7 @@ __all__ = [
     "StartError",
     "choose_method",
     "design",
+    "evaluate",
     "nearest_psd",
     "postcheck",
     "uniform_grid",

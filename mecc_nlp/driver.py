@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from mecc_nlp.analysis.curvature import SecondOrder, escape_saddle, second_order
+from mecc_nlp.analysis.postcheck import check_grid
 from mecc_nlp.analysis.verify import GRADIENT_TOL, assess
 from mecc_nlp.errors import OptionError, did_you_mean
 from mecc_nlp.lq.cost import evaluate, spectral_abscissa
@@ -224,7 +225,7 @@ def design(
     spec : DesignSpec, optional
         Objective, constraints, post-check, number of starts and of saddle
         escapes (default: the paper's problem, the mean cost, post-checked for
-        stability on a 101-point-per-axis grid, 3 escapes).
+        stability on the default grid (101 x 101 in 2-D), 3 escapes).
     method : str, optional
         ``"auto"`` (default: the first registered method that can treat the
         specification, :func:`choose_method`), or a registered method's name:
@@ -247,8 +248,11 @@ def design(
     -------
     Result
         Success only when the method converged and the independent checks
-        (stability, Lyapunov residuals, first- and second-order conditions)
-        and the envelope post-check passed.
+        passed: stability at every design point, the solver's Lyapunov
+        residuals (when it has S), the envelope post-check, and for the plain
+        problem (the mean cost without constraints) the first- and
+        second-order conditions too (constrained and max/blend designs skip
+        those two; ``res.verdict.checked`` lists what was checked).
 
     Examples
     --------
@@ -268,6 +272,7 @@ def design(
     else:
         handover = False
     m.check(problem, spec, settings)
+    check_grid(problem, spec.checks.grid)  # a post-check grid too large is refused before the solve
     t0 = time.perf_counter()
     try:
         C0, info = obtain_start(problem, start, _stage)

@@ -90,7 +90,8 @@ class Constraints:
 
 @dataclass(frozen=True)
 class Checks:
-    """The envelope post-check: grid points per envelope coordinate (default 101) and the
+    """The envelope post-check: grid points per envelope coordinate (default from a point budget:
+    101 x 101 in 2-D, a Sobol set from 4 coordinates, :func:`mecc_nlp.analysis.postcheck.postcheck`) and the
     specification the closed loop must meet on it (default: stable everywhere; with
     constraints, what they impose)."""
 

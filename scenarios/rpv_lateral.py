@@ -16,6 +16,7 @@ and altitude, corners included, equal weights.
 
 from __future__ import annotations
 
+import functools
 import warnings
 from collections.abc import Sequence
 
@@ -24,7 +25,7 @@ import numpy as np
 from mecc_nlp import Envelope, MeccWarning, Plant, PointSet, Problem
 from mecc_nlp.errors import OptionError, ProblemError
 from mecc_nlp.forms.discrete import discretize
-from mecc_nlp.model.points import grid_side, uniform_grid
+from mecc_nlp.model.points import check_problem_size, grid_side, uniform_grid
 from mecc_nlp.model.scenario import feedback_mask
 from mecc_nlp.scenarios.atmosphere import density_ratio
 
@@ -194,13 +195,20 @@ def resolve_density(density):
     raise ProblemError(f"unknown density {density!r}; choose one of: {', '.join(DENSITIES)}, or give module:function")
 
 
+def envelope_to_w(coords, atmosphere: str = "exponential") -> np.ndarray:
+    """w of eqs. (21)-(22) at M x 2 (airspeed kt, altitude ft) points: the envelope's map (a module
+    function, so that problems and results pickle: a process pool can take them)."""
+    c = np.atleast_2d(coords)
+    return omega(c[:, 0], c[:, 1], atmosphere)
+
+
 def envelope(atmosphere: str = "exponential", density=None) -> Envelope:
     """The flight envelope 290-425 kt by 20,000-36,000 ft, mapped to w by eqs. (21)-(22)."""
     return Envelope(
         COORD_NAMES,
         COORD_UNITS,
         (AIRSPEED_KT, ALTITUDE_FT),
-        lambda c: omega(c[:, 0], c[:, 1], atmosphere),
+        functools.partial(envelope_to_w, atmosphere=atmosphere),
         resolve_density(density),
     )
 
@@ -288,6 +296,8 @@ def problem(
         raise OptionError(f"q must be one of: {', '.join(Q_CHOICES)}; got {q!r}")
     if points is None:
         points = 25
+    if isinstance(points, (int, np.integer)) and not isinstance(points, bool) and points > 0:
+        check_problem_size(int(points), len(STATES), len(INPUTS), len(STATES))  # before any point is built
     dens = resolve_density(density)
     if isinstance(points, PointSet):
         pts = points

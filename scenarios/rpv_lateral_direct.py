@@ -9,10 +9,13 @@ machinery. The designs equal those of :mod:`mecc_nlp.scenarios.rpv_lateral` (sam
 
 from __future__ import annotations
 
+import functools
 import warnings
 
+import numpy as np
+
 from mecc_nlp import Envelope, MeccWarning, Plant, PointSet, Problem
-from mecc_nlp.model.points import box_rule
+from mecc_nlp.model.points import box_rule, check_problem_size
 from mecc_nlp.scenarios import rpv_lateral as affine
 
 COMMANDS = affine.COMMANDS
@@ -20,14 +23,21 @@ COMMANDS = affine.COMMANDS
 NAME = "rpv_lateral_direct"
 
 
+def state_matrix(w, atmosphere: str = "exponential") -> np.ndarray:
+    """A at w = (airspeed kt, altitude ft) through eqs. (16)-(22) (a module function, so that the
+    problem pickles)."""
+    w1, w2 = affine.omega(w[0], w[1], atmosphere)
+    return affine.A0 + w1 * affine.A1 + w2 * affine.A2
+
+
+def physical(coords):
+    """The envelope's map: the parameters are the physical coordinates themselves."""
+    return coords
+
+
 def plant(atmosphere: str = "exponential") -> Plant:
     """A(airspeed, altitude) through eqs. (16)-(22); B constant; all states measured."""
-
-    def A(w):
-        w1, w2 = affine.omega(w[0], w[1], atmosphere)
-        return affine.A0 + w1 * affine.A1 + w2 * affine.A2
-
-    return Plant(A, affine.B)
+    return Plant(functools.partial(state_matrix, atmosphere=atmosphere), affine.B)
 
 
 def problem(
@@ -42,8 +52,10 @@ def problem(
     """As :func:`mecc_nlp.scenarios.rpv_lateral.problem` (without ``dt``), with w = (airspeed kt, altitude ft)."""
     atmosphere = "exponential" if atmosphere is None else atmosphere
     q = "printed" if q is None else q
+    if isinstance(points, (int, np.integer)) and not isinstance(points, bool) and points > 0:
+        check_problem_size(int(points), len(affine.STATES), len(affine.INPUTS), len(affine.STATES))
     dens = affine.resolve_density(density)
-    env = Envelope(affine.COORD_NAMES, affine.COORD_UNITS, (affine.AIRSPEED_KT, affine.ALTITUDE_FT), lambda c: c, dens)
+    env = Envelope(affine.COORD_NAMES, affine.COORD_UNITS, (affine.AIRSPEED_KT, affine.ALTITUDE_FT), physical, dens)
     if isinstance(points, PointSet):
         pts = points
     else:

@@ -8,4 +8,559 @@ tests that check it, "module::test" or a test of this module by name).
 
 from __future__ import annotations
 
-KINDS: list[tuple[str, list[str]]] = []
+import json
+import pickle
+import re
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import mecc_nlp
+from mecc_nlp import (
+    Affine,
+    Constraints,
+    DesignSpec,
+    DimensionError,
+    Envelope,
+    MeccError,
+    OptionError,
+    Plant,
+    PointSet,
+    Problem,
+    ProblemError,
+    ResourceError,
+    Spec,
+    StartError,
+    design,
+    postcheck,
+)
+from mecc_nlp.analysis.postcheck import DEFAULT_GRID_POINTS, MAX_GRID_POINTS
+from mecc_nlp.analysis.verify import build_result
+from mecc_nlp.cli import EXIT_FAILED, EXIT_INPUT, EXIT_NOT_STABILIZING, EXIT_OK, EXIT_SOLVER, exit_code, main
+from mecc_nlp.forms.discrete import discretize
+from mecc_nlp.forms.h2 import h2_norm_squared, h2_norms_squared
+from mecc_nlp.methods.limits import check_nlp_memory
+from mecc_nlp.model.plant import ByModel, Stacked
+from mecc_nlp.model.points import normalise_weights
+from mecc_nlp.scenarios import compleib, rpv_lateral, rpv_lateral_direct
+from mecc_nlp.studies.baseline import nominal_lqr
+
+from .helpers import rpv_problem
+
+ROOT = Path(__file__).resolve().parents[1]
+
+KINDS: list[tuple[str, list[str]]] = [
+    (
+        "a complex numpy array or list in any matrix input (was cast to real with a ComplexWarning)",
+        ["test_faults_api::test_complex_values_are_refused_on_every_input_path"],
+    ),
+    (
+        "a ragged mask or start, weights or points as a generator, options not a dict, a spec not a DesignSpec",
+        [
+            "test_faults_api::test_ragged_and_generator_inputs_are_refused_by_name",
+            "test_faults_api::test_options_and_spec_of_the_wrong_type",
+        ],
+    ),
+    (
+        "an entry beyond double precision (Q = 1e300, A x 1e200, R = 1e300) or extreme weights (traceback, "
+        "'uncontrollable', 'add measured states')",
+        ["test_faults_api::test_extreme_scales_are_refused_with_the_reason"],
+    ),
+    (
+        "weights that overflow when summed (1e308: 'they sum to 0')",
+        ["test_faults_api::test_weights_that_overflow_are_said_so_and_normalise_safely"],
+    ),
+    (
+        "a post-check grid or a point count too large for memory (allocated before any refusal)",
+        [
+            "test_faults_api::test_a_huge_post_check_grid_is_refused_before_the_design",
+            "test_faults_api::test_a_point_count_that_cannot_fit_is_refused_before_allocating",
+        ],
+    ),
+    (
+        "the default post-check grid of a 4- or 5-parameter envelope (101^d points: minutes, gigabytes)",
+        ["test_faults_api::test_the_default_post_check_grid_follows_a_point_budget"],
+    ),
+    (
+        "the NLP's memory refusal advising method='reduced' for a constrained design",
+        ["test_faults_api::test_the_memory_refusal_advises_what_works_for_the_specification"],
+    ),
+    (
+        "a discrete deadbeat optimum (z = 0) refused as 'non-finite eigenvalues'",
+        ["test_faults_api::test_a_deadbeat_discrete_loop_is_stable_not_non_finite"],
+    ),
+    (
+        "a sample time far too long named as uncontrollable modes",
+        ["test_faults_api::test_a_sample_time_too_long_is_named_as_such"],
+    ),
+    (
+        "a post-check grid point named as a design point ('A at point 81')",
+        ["test_faults_api::test_a_plant_failing_on_the_grid_is_located_by_its_coordinates"],
+    ),
+    (
+        "bundled problems and results that cannot be pickled (a process pool fails)",
+        ["test_faults_api::test_bundled_problems_and_results_pickle_and_design_alike"],
+    ),
+    (
+        "a single model needing a dummy PointSet",
+        ["test_faults_api::test_one_model_needs_no_points"],
+    ),
+    (
+        "Result attributes and JSON keys that differ (fun/nit against cost/iterations, gain against null)",
+        [
+            "test_faults_api::test_result_and_json_share_one_vocabulary",
+            "test_faults_api::test_not_stabilizing_has_no_gain_in_python_or_json",
+        ],
+    ),
+    (
+        "non-strict JSON from to_dict ('inf' strings, NaN)",
+        ["test_faults_api::test_every_to_dict_is_strict_json"],
+    ),
+    (
+        "no public evaluation of a given gain; the H2 norm only from seven matrices",
+        ["test_faults_api::test_evaluate_and_the_h2_norm_take_a_problem"],
+    ),
+    (
+        "wording: '1 design points grid points', the README's exit codes and what success requires",
+        [
+            "test_faults_api::test_counts_are_worded_in_the_singular_and_once",
+            "test_faults_api::test_the_readme_states_exit_codes_and_success_as_the_code_does",
+        ],
+    ),
+]
+
+
+def _small():
+    A = np.array([[0.0, 1.0], [-2.0, -0.5]])
+    B = np.array([[0.0], [1.0]])
+    return A, B
+
+
+def _problem(**kw):
+    A, B = _small()
+    args = {"plant": Plant(A, B), "Q": np.eye(2), "R": np.eye(1), "X0": np.eye(2)}
+    args.update(kw)
+    return Problem(**args)
+
+
+# ------------------------------------------------------------------ complex values
+
+
+def _complex_cases():
+    A, B = _small()
+    Ac = A.astype(complex)
+    pts = PointSet([0.0, 1.0])
+
+    class ComplexStack(Stacked):
+        def stack(self, W):
+            return np.broadcast_to(Ac, (W.shape[0], 2, 2)).copy()
+
+    return {
+        "A": lambda: _problem(plant=Plant(Ac, B)),
+        "B": lambda: _problem(plant=Plant(A, B + 0j)),
+        "H": lambda: _problem(plant=Plant(A, B, np.eye(2) * (1 + 0j))),
+        "Q": lambda: _problem(Q=np.eye(2) + 0j),
+        "R": lambda: _problem(R=np.array([[1 + 1j]])),
+        "X0": lambda: _problem(X0=np.eye(2) + 0j),
+        "cross": lambda: _problem(cross=np.zeros((2, 1)) + 0.1j),
+        "M1": lambda: _problem(plant=Plant(Affine(A, A * 1j), B), points=pts),
+        "A (callable)": lambda: _problem(plant=Plant(lambda w: Ac, B), points=pts),
+        "A.stack(W)": lambda: _problem(plant=Plant(ComplexStack(), B), points=pts),
+        "A (by model)": lambda: _problem(plant=Plant(ByModel([Ac, Ac], "A"), B), points=pts),
+        "A (function)": lambda: _problem(plant=Plant.from_function(lambda w: (Ac, B)), points=pts),
+        "A as a list": lambda: _problem(plant=Plant([[0, 1j], [-2, -0.5]], B)),
+        "weights": lambda: PointSet([0.0, 1.0], np.array([0.5, 0.5], dtype=complex)),
+        "design points w": lambda: PointSet(np.array([0.0, 1.0j])),
+        "coords": lambda: PointSet([0.0, 1.0], None, np.array([0.0, 1.0]) + 0j),
+        "start gain": lambda: design(_problem(), start=np.zeros((1, 2)) + 0j),
+        "gain": lambda: mecc_nlp.evaluate(_problem(), np.array([[1.0, 1.0j]])),
+        "K": lambda: h2_norms_squared(_problem(), np.zeros((1, 2), dtype=complex)),
+        "B1": lambda: h2_norm_squared(A, np.eye(2) + 0j, B, np.eye(2), np.eye(2), np.zeros((2, 1)), np.zeros((1, 2))),
+    }
+
+
+@pytest.mark.parametrize("name", list(_complex_cases()))
+def test_complex_values_are_refused_on_every_input_path(name):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a ComplexWarning (a silent cast) would fail here
+        with pytest.raises(MeccError) as info:
+            _complex_cases()[name]()
+    msg = str(info.value)
+    assert msg.startswith(name.split(" (")[0].replace(" as a list", "")), msg  # names the input
+    assert "complex" in msg and "not cast to its real part" in msg
+
+
+# ------------------------------------------------------------------ ragged and generators
+
+
+def test_ragged_and_generator_inputs_are_refused_by_name():
+    p = rpv_problem(points=4)
+    with pytest.raises(ProblemError, match=r"^mask .*rows have unequal lengths"):
+        _problem(mask=[[1], [1, 0]])
+    with pytest.raises(ProblemError, match=r"^start gain .*rows have unequal lengths"):
+        design(p, start=[[1, 2], [3]])
+    with pytest.raises(ProblemError, match=r"^weights .*generator.*list\("):
+        PointSet([0.0, 1.0], (x for x in [0.5, 0.5]))
+    with pytest.raises(ProblemError, match=r"^design points w .*generator"):
+        PointSet(x for x in [0.0, 1.0])
+    with pytest.raises(ProblemError, match=r"^A .*rows have unequal lengths"):
+        _problem(plant=Plant([[0.0, 1.0], [-2.0]], _small()[1]))
+    with pytest.raises(ProblemError, match=r"^gain .*string"):
+        mecc_nlp.evaluate(_problem(), "1, 2")
+    not_stab = design(rpv_problem(points=4, feedback="r"))
+    with pytest.raises(StartError, match="has no gain"):
+        design(p, start=not_stab)
+
+
+def test_options_and_spec_of_the_wrong_type():
+    p = rpv_problem(points=4)
+    with pytest.raises(OptionError, match="options must be a dict; got list"):
+        design(p, options=[("grid", 11)])
+    with pytest.raises(OptionError, match="spec must be a mecc_nlp.DesignSpec; got Spec"):
+        design(p, Spec(min_decay=0.1))
+    with pytest.raises(OptionError, match="the post-check spec must be a mecc_nlp.Spec; got str"):
+        design(p, options={"spec": "stable"})
+
+
+# ------------------------------------------------------------------ extreme scales
+
+
+def test_extreme_scales_are_refused_with_the_reason():
+    p = rpv_problem(points=4)
+    with pytest.raises(ProblemError, match=r"^Q has an entry .*beyond what double precision carries"):
+        design(p._replace(Q=p.Q * 1e300), method="reduced")
+    with pytest.raises(ProblemError, match=r"^R has an entry .*double precision") as info:
+        p._replace(R=p.R * 1e300)
+    assert "add measured states" not in str(info.value)
+    with pytest.raises(ProblemError, match=r"^A has an entry .*double precision") as info:
+        Problem(Plant(rpv_lateral.A0 * 1e200, rpv_lateral.B), rpv_lateral.Q_PRINTED, rpv_lateral.R, rpv_lateral.X0)
+    assert "uncontrollable" not in str(info.value)
+    with pytest.raises(ProblemError, match=r"^A at point 1 has an entry"):  # a plant that blows up at one point
+        _problem(plant=Plant(lambda w: _small()[0] * 10.0 ** (200 * w[0]), _small()[1]), points=PointSet([0.0, 1.0]))
+    # weights in range each but extreme against each other: said so, not a ValueError traceback
+    with pytest.raises(ProblemError, match="the weights are extreme: Q outweighs R by a factor of about 1.8e"):
+        design(p._replace(Q=p.Q * 1e30))
+    assert p.weight_note() == "" and 1e-3 < p.weight_ratio() < 1e3
+
+
+def test_weights_that_overflow_are_said_so_and_normalise_safely(tmp_path, capsys):
+    with pytest.raises(ProblemError, match="their sum overflows double precision") as info:
+        PointSet([0.0, 1.0], [1e308, 1e308])
+    assert "sum to 0" not in str(info.value)
+    assert normalise_weights([1e308, 1e308]).tolist() == [0.5, 0.5]
+    assert normalise_weights([1.0, 3.0, 6.0]).tolist() == [0.1, 0.3, 0.6]
+    with pytest.raises(ProblemError, match="all zero"):
+        normalise_weights([0.0, 0.0])
+    f = tmp_path / "points.csv"
+    f.write_text("290,36000,1e308\n425,20000,1e308\n")
+    code = main(["design", "rpv_lateral", "--rule", "file", "--points-file", str(f), "--json", "-q"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == EXIT_OK and out["weights"] == [0.5, 0.5]
+
+
+# ------------------------------------------------------------------ memory
+
+
+def test_a_huge_post_check_grid_is_refused_before_the_design(monkeypatch, capsys):
+    import mecc_nlp.driver as driver
+
+    def no_solve(*a, **k):
+        raise AssertionError("the design started before the grid was checked")
+
+    monkeypatch.setattr(driver, "obtain_start", no_solve)
+    p = rpv_problem(points=4)
+    with pytest.raises(
+        ResourceError, match=r"100000x100000 has 10,000,000,000 points, more than the limit of 5,000,000"
+    ):
+        design(p, options={"grid": 100_000})
+    with pytest.raises(ResourceError, match="more than the limit"):
+        postcheck(p, np.zeros((1, 5)), grid=[3000, 3000])
+    assert main(["design", "rpv_lateral", "--points", "4", "--grid", "100000"]) == EXIT_INPUT
+    captured = capsys.readouterr()
+    assert captured.out == "" and "mecc-nlp: error: the post-check grid 100000x100000" in captured.err
+    assert isinstance(ResourceError("x"), MemoryError)
+
+
+def test_a_point_count_that_cannot_fit_is_refused_before_allocating(monkeypatch, capsys):
+    import mecc_nlp.model.points as points
+
+    assert main(["design", "rpv_lateral", "--points", "100000000"]) == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert re.search(r"the problem at N = 100,000,000 design points \(5 states.*would need about [\d.]+ GiB", err)
+    with pytest.raises(ResourceError, match="would need about"):
+        rpv_lateral_direct.problem(points=100_000_000)
+    # a problem given its points: refused from the plant's sizes at one point, before stacking it
+    monkeypatch.setattr(points, "_available_bytes", lambda: 2.0**20)
+    with pytest.raises(ResourceError, match=r"N = 20,000 design points \(2 states, 1 input, 2 outputs\)"):
+        _problem(plant=Plant(Affine(_small()[0], np.eye(2)), _small()[1]), points=PointSet(np.linspace(0, 1, 20_000)))
+    with pytest.raises(ResourceError, match="a tensor grid of N = 1,000,000 points"):
+        points.uniform_grid([(0, 1), (0, 1)], 1000)
+    with pytest.raises(ResourceError, match="a Sobol set"):
+        points.sobol([(0, 1)], 100_000)
+
+
+def _envelope_problem(d: int):
+    """A plant affine in d parameters over a d-dimensional envelope (stable for |w| <= 1)."""
+    A, B = _small()  # eigenvalues -0.25 +- 1.39j: stable for shifts below 0.25
+    Mk = [0.2 / d * np.eye(2)] * d
+    env = Envelope([f"c{j}" for j in range(d)], [""] * d, [(-1.0, 1.0)] * d, np.asarray)
+    pts = PointSet(np.zeros((1, d)), coords=np.zeros((1, d)), coord_names=[f"c{j}" for j in range(d)])
+    return Problem(Plant(Affine(A, *Mk), B), np.eye(2), np.eye(1), np.eye(2), pts, envelope=env)
+
+
+@pytest.mark.parametrize("d, rule, points", [(2, "tensor", 101**2), (3, "tensor", 32**3), (5, "sobol", None)])
+def test_the_default_post_check_grid_follows_a_point_budget(d, rule, points):
+    p = _envelope_problem(d)
+    pc = postcheck(p, np.zeros((1, 2)))
+    assert pc.rule == rule and pc.meets_spec
+    if rule == "tensor":
+        assert pc.n_points == points and pc.grid == [round(points ** (1 / d))] * d
+    else:  # the Sobol set and the 2^d corners
+        assert pc.grid == [DEFAULT_GRID_POINTS] and pc.n_points == DEFAULT_GRID_POINTS + 2**d
+        assert "32,768-point Sobol set and 32 corners" in pc.describe_grid()
+        assert {tuple(c) for c in pc.coords[: 2**d]} == {
+            tuple(c) for c in np.array(np.meshgrid(*[[-1, 1]] * d)).reshape(d, -1).T
+        }
+    assert pc.n_points <= DEFAULT_GRID_POINTS + 2**d
+    with pytest.raises(ResourceError, match=f"more than the limit of {MAX_GRID_POINTS:,}"):
+        postcheck(p, np.zeros((1, 2)), grid=101 if d == 5 else 3000)
+
+
+def test_the_memory_refusal_advises_what_works_for_the_specification():
+    p = rpv_problem(points=25)
+    with pytest.raises(ResourceError) as info:  # the estimate: 168 MB with the decay certificates
+        design(p, method="nlp", options={"max_memory_mb": 160, "decay": 0.5})
+    msg = str(info.value)
+    assert "Give fewer design points (at most" in msg and "design points fit" in msg
+    assert "Use method='reduced'" not in msg and "take only the plain problem" in msg
+    assert "From Python, options={'max_memory_mb': ...}" in msg and "--max-memory" not in msg
+    with pytest.raises(ResourceError, match=r"Use method='reduced' .*or fewer design points"):
+        design(p, method="nlp", options={"max_memory_mb": 151})
+    with pytest.raises(ResourceError, match="take only the plain problem"):
+        check_nlp_memory(40, 6, 100, limit_mb=1024, plain=False)
+
+
+# ------------------------------------------------------------------ discrete time
+
+
+def test_a_deadbeat_discrete_loop_is_stable_not_non_finite():
+    # x[k+1] = u[k]: the optimum C = 0 puts every closed-loop eigenvalue at z = 0
+    p = Problem(Plant(np.zeros((2, 2)), np.eye(2), dt=0.1), np.eye(2), np.eye(2), np.eye(2))
+    res = design(p)
+    assert res.success and res.status == "optimal" and np.allclose(res.gain, 0.0)
+    assert res.postcheck.meets_spec and res.postcheck.max_real_eig == -np.inf
+    d = json.loads(json.dumps(res.to_dict(), allow_nan=False))
+    assert d["postcheck"]["max_real_eig"] is None and "deadbeat" in d["postcheck"]["max_real_eig_note"]
+    assert "deadbeat" in res.postcheck.verdict()
+    # a given deadbeat gain of a double integrator: stable, checked
+    A, B = np.array([[1.0, 1.0], [0.0, 1.0]]), np.array([[0.5], [1.0]])
+    q = Problem(Plant(A, B, dt=1.0), np.eye(2), np.eye(1), np.eye(2))
+    K = np.array([[1.0, 1.5]])  # A - B K is nilpotent
+    assert np.allclose(np.linalg.matrix_power(A - B @ K, 2), 0.0, atol=1e-12)
+    chk = build_result(q, K, status="stabilizing", message="given", method="given", nit=0, check_optimality=False)
+    assert chk.success and chk.postcheck.meets_spec
+
+
+@pytest.mark.filterwarnings("ignore::scipy.linalg.LinAlgWarning")  # the sampled plant at 100 s is ill-conditioned
+def test_a_sample_time_too_long_is_named_as_such():
+    p = rpv_problem(points=4)
+    with pytest.raises(
+        ProblemError, match=r"sample time dt = 1000 s is too long against the plant's time constants"
+    ) as info:
+        discretize(p, 1000.0)
+    assert "uncontrollable" not in str(info.value) and "garbage" not in str(info.value)
+    assert main(["design", "rpv_lateral", "--set", "dt=1000", "-q"]) == EXIT_INPUT
+    res = design(discretize(rpv_problem(points=4, feedback="p,r"), 100.0))
+    assert res.status == "not_stabilizing"
+    assert "the sample time dt = 100 s is too long against the plant's time constants" in res.message
+    assert "uncontrollable" not in res.message
+
+
+# ------------------------------------------------------------------ the post-check grid
+
+
+def test_a_plant_failing_on_the_grid_is_located_by_its_coordinates():
+    A, B = _small()
+
+    def A_of(w):  # fine at the design points (w < 0.9), not finite near the envelope's top edge
+        return A if w[0] < 0.9 else np.full((2, 2), np.nan)
+
+    env = Envelope(["speed"], ["kt"], [(0.0, 1.0)], np.asarray)
+    pts = PointSet([0.0, 0.5], coords=[0.0, 0.5], coord_names=["speed"], coord_units=["kt"])
+    p = Problem(Plant(A_of, B), np.eye(2), np.eye(1), np.eye(2), pts, envelope=env)
+    with pytest.raises(ProblemError) as info:
+        postcheck(p, np.zeros((1, 2)), grid=11)
+    msg = str(info.value)
+    assert msg.startswith("at the post-check grid point 0.9 kt (10 of 11): A has a non-finite entry"), msg
+    assert "at point" not in msg
+
+    class NaNStack(Stacked):  # a batched spec that is not finite on part of the grid
+        thread_safe = True
+
+        def stack(self, W):
+            out = np.broadcast_to(A, (W.shape[0], 2, 2)).copy()
+            out[W[:, 0] > 0.9] = np.nan
+            return out
+
+    q = Problem(Plant(NaNStack(), B), np.eye(2), np.eye(1), np.eye(2), pts, envelope=env)
+    with pytest.raises(ProblemError, match=r"the plant is not finite at the post-check grid point 1 kt \(11 of 11\)"):
+        postcheck(q, np.zeros((1, 2)), grid=11)
+
+
+# ------------------------------------------------------------------ pickling
+
+
+@pytest.mark.parametrize(
+    "build",
+    [
+        lambda: rpv_lateral.problem(points=4),
+        lambda: rpv_lateral.problem(points=4, dt=0.05),
+        lambda: rpv_lateral.problem(points=4, rule="gauss", density="cruise"),
+        lambda: rpv_lateral_direct.problem(points=4),
+        lambda: compleib.problem(model="WEC"),
+    ],
+    ids=["rpv", "rpv sampled", "rpv cruise density", "rpv direct", "compleib WEC"],
+)
+def test_bundled_problems_and_results_pickle_and_design_alike(build):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", mecc_nlp.MeccWarning)
+        p = build()
+    q = pickle.loads(pickle.dumps(p))
+    res, again = design(p), design(q)
+    assert res.success and again.success and again.cost == pytest.approx(res.cost, rel=1e-10)
+    back = pickle.loads(pickle.dumps(res))
+    assert back.cost == res.cost and np.array_equal(back.gain, res.gain)
+    assert "_grid_plants" not in pickle.loads(pickle.dumps(res.problem)).__dict__  # the grid cache stays behind
+
+
+@pytest.mark.slow
+def test_a_process_pool_designs_a_bundled_problem():
+    from concurrent.futures import ProcessPoolExecutor
+
+    p = rpv_problem(points=4)
+    with ProcessPoolExecutor(1) as pool:
+        res = pool.submit(design, p).result(timeout=120)
+    assert res.success and res.cost == pytest.approx(design(p).cost, rel=1e-10)
+
+
+# ------------------------------------------------------------------ one model
+
+
+def test_one_model_needs_no_points():
+    p = _problem()
+    assert p.n_points == 1 and p.weights.tolist() == [1.0] and p.points.w.shape == (1, 0)
+    res = design(p)
+    assert res.success and res.problem.points.label(0) == "the one model"
+    assert "at the design point" in res.postcheck.verdict()
+    assert mecc_nlp.evaluate(p, res.gain).cost == pytest.approx(res.cost)
+    assert json.dumps(res.to_dict(), allow_nan=False)
+    A, B = _small()
+    for plant in (Plant(Affine(A, np.eye(2)), B), Plant(lambda w: A, B), Plant.from_function(lambda w: (A, B))):
+        with pytest.raises(ProblemError, match="points is needed: the plant depends on parameters"):
+            Problem(plant, np.eye(2), np.eye(1), np.eye(2))
+
+
+# ------------------------------------------------------------------ the Result
+
+
+def test_result_and_json_share_one_vocabulary():
+    res = design(rpv_problem(points=4))
+    d = res.to_dict()
+    assert res.cost == res.fun == d["cost"] and res.iterations == res.nit == d["iterations"] > 0
+    for key in ("success", "status", "message", "method", "choice", "gain", "best_gain", "per_point_cost"):
+        value = getattr(res, key)
+        assert d[key] == (value.tolist() if isinstance(value, np.ndarray) else value), key
+    assert "iterations=" in repr(res) and "cost=" in repr(res)
+
+
+def test_not_stabilizing_has_no_gain_in_python_or_json():
+    res = design(rpv_problem(points=4, feedback="r"))
+    d = json.loads(json.dumps(res.to_dict(), allow_nan=False))
+    assert res.status == "not_stabilizing" and exit_code(res) == EXIT_NOT_STABILIZING
+    assert res.gain is None and d["gain"] is None
+    assert res.best_gain is not None and d["best_gain"] == res.best_gain.tolist()
+    assert np.all(res.best_gain[~res.problem.mask] == 0.0)
+    assert d["cost"] is None and d["cost_note"] == "no stabilizing gain: the cost is infinite"
+    assert res.judged_gain is res.best_gain and res.gain_table()["delta_a_c"]["r"] == res.best_gain[0, 2]
+    ok = design(rpv_problem(points=4))
+    assert ok.best_gain is None and ok.to_dict()["best_gain"] is None and ok.judged_gain is ok.gain
+
+
+def test_every_to_dict_is_strict_json():
+    p = rpv_problem(points=4)
+    unstable_somewhere = design(rpv_problem(rpv_lateral.explicit_points([[400.0, 25_000.0]])))
+    results = [
+        design(p),
+        design(rpv_problem(points=4, feedback="r")),  # not stabilizing
+        nominal_lqr(p),  # a baseline unstable at a point
+        unstable_somewhere,  # postcheck_failed: an infinite envelope cost
+        design(p, DesignSpec(constraints=Constraints(decay=0.5))),
+    ]
+    for res in results:
+        d = res.to_dict()
+        json.dumps(d, allow_nan=False)  # no NaN or Infinity token
+        listed = d.pop("non_finite", {})  # the paths of the nulls that stand for non-finite numbers
+        assert set(listed.values()) <= {"inf", "-inf", "nan"}
+        text = json.dumps(d, allow_nan=False)
+        assert '"inf"' not in text and '"-inf"' not in text  # never a number as a string
+        for key in ("cost", "envelope_cost"):
+            if d[key] is None and getattr(res, "fun" if key == "cost" else key) is not None:
+                assert d.get(f"{key}_note"), key
+    assert unstable_somewhere.status == "postcheck_failed" and unstable_somewhere.to_dict()["envelope_cost"] is None
+    assert "unstable" in unstable_somewhere.to_dict()["envelope_cost_note"]
+    lqr = nominal_lqr(p).to_dict()
+    assert lqr["per_point_cost"].count(None) >= 1 and "unstable" in lqr["per_point_cost_note"]
+    assert lqr["non_finite"]["checks.gradient_norm"] == "inf"
+
+
+def test_evaluate_and_the_h2_norm_take_a_problem():
+    p = rpv_problem(points=4)
+    res = design(p)
+    ev = mecc_nlp.evaluate(p, res.gain)
+    assert isinstance(ev, mecc_nlp.CostEvaluation) and ev.cost == pytest.approx(res.cost, rel=1e-12)
+    assert ev.stable.all() and ev.per_point.shape == (4,) and ev.gradient is None
+    assert np.abs(mecc_nlp.evaluate(p, res, gradient=True).gradient).max() < 1e-3 * res.cost
+    with pytest.raises(DimensionError, match="gain must be 1x5"):
+        mecc_nlp.evaluate(p, np.zeros((2, 5)))
+    fb = rpv_problem(points=4, feedback="p,r")
+    with pytest.raises(ProblemError, match="structural zero"):
+        mecc_nlp.evaluate(fb, np.ones((1, 5)))
+    with pytest.raises(ProblemError, match="needs a mecc_nlp.Problem"):
+        mecc_nlp.evaluate(res.gain, p)
+    q = compleib.problem(model="AC15")
+    r = design(q)
+    assert h2_norm_squared(q, r.gain) == pytest.approx(r.cost, rel=1e-9)  # the dual Gramians agree
+    assert h2_norms_squared(q, r.gain) == pytest.approx(mecc_nlp.evaluate(q, r.gain).per_point, rel=1e-9)
+    with pytest.raises(ProblemError, match=r"takes \(problem, K\) or the seven matrices"):
+        h2_norm_squared(q)
+
+
+# ------------------------------------------------------------------ wording
+
+
+def test_counts_are_worded_in_the_singular_and_once():
+    from mecc_nlp.report.text import text_report
+
+    one = design(_problem())
+    assert "1 design points" not in one.postcheck.verdict() and "grid points" not in one.postcheck.verdict()
+    assert "1 design point (one model)" in text_report(one) and "post-check (1 design point)" in text_report(one)
+    four = design(Problem(_problem().plant, np.eye(2), np.eye(1), np.eye(2), PointSet(np.zeros((4, 0)))))
+    assert "at all 4 design points" in four.postcheck.verdict()
+    env = design(rpv_problem(points=4))
+    assert "on all 10,201 envelope grid points" in env.postcheck.verdict()
+    late = design(rpv_problem(rpv_lateral.explicit_points([[400.0, 25_000.0]])))
+    assert "optimal at the design point, but" in late.message
+
+
+def test_the_readme_states_exit_codes_and_success_as_the_code_does():
+    text = (ROOT / "README.md").read_text()
+    sentence = re.search(r"Exit codes: (.*?)\. Every command", text, re.S).group(1)
+    said = {int(k): what for k, what in re.findall(r"(\d+) ([^,]+)", sentence)}
+    assert said[EXIT_OK].startswith("a verified design") and "failed a check" in said[EXIT_FAILED]
+    assert "bad input" in said[EXIT_INPUT] and "no stabilizing" in said[EXIT_NOT_STABILIZING]
+    assert "solver failure" in said[EXIT_SOLVER]
+    success = text[text.index("## What success means") :]
+    for needed in ("relative gradient", "second-order", "constrained design", "max and blend", "post-check"):
+        assert needed in success

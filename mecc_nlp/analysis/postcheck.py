@@ -381,7 +381,7 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
     at = {n: float(v) for n, v in zip(names, coords[i_max])}
 
     def label(i):
-        return format_point(coords[i], units)
+        return format_point(coords[i], units) or "the one model"
 
     labels = {"max": label(i_max)}
     if has_osc.any():
@@ -415,6 +415,13 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
         rule=rule,
     )
     return pc
+
+
+def check_grid(problem, grid) -> None:
+    """Validate a post-check grid for ``problem`` before any work (:func:`_grid_counts`): a grid
+    too large is refused up front (:class:`~mecc_nlp.ResourceError`), not after a solve."""
+    if problem.envelope is not None and grid is not None:
+        _grid_counts(grid, len(problem.envelope.bounds))
 
 
 def _grid_counts(grid, d: int) -> list[int]:

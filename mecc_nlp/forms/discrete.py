@@ -135,6 +135,33 @@ def sampled_plant(plant: Plant, dt: float) -> Plant:
     return Plant.from_model(Sampled(plant, dt) if sampled is None else sampled, **{**plant.labels, "dt": dt})
 
 
+#: The largest growth per sample of an open-loop mode, exp(dt Re(lambda)), a sampled plant is built
+#: for: beyond it the hold's matrix exponential spans more than eight orders of magnitude, and the
+#: sampled plant's controllability and Lyapunov solves are lost to rounding (PBH tests then name
+#: modes "uncontrollable" that are only swamped).
+MAX_GROWTH_PER_SAMPLE = 1e8
+
+
+def check_sample_time(problem: Problem, dt: float) -> None:
+    """Refuse a sample time too long against the plant's time constants: an unstable mode growing
+    by more than :data:`MAX_GROWTH_PER_SAMPLE` per sample at some design point."""
+    ev = np.linalg.eigvals(problem.A)
+    growth_rate = float(np.max(ev.real))
+    if growth_rate * dt <= np.log(MAX_GROWTH_PER_SAMPLE):
+        return
+    i = int(np.argmax(ev.real.max(axis=1)))
+    fastest = float(np.abs(ev).max())
+    suggest = min(np.log(MAX_GROWTH_PER_SAMPLE) / growth_rate, 1.0 / fastest) if fastest > 0 else 1.0
+    raise ProblemError(
+        f"the sample time dt = {dt:g} s is too long against the plant's time constants: at design point {i} "
+        f"({problem.points.label(i)}) an unstable mode of rate {growth_rate:.4g} /s (time constant "
+        f"{1 / growth_rate:.4g} s) grows by a factor of about {np.exp(min(growth_rate * dt, 700)):.3g} per sample, "
+        f"beyond the {MAX_GROWTH_PER_SAMPLE:.0e} for which the sampled plant can be computed and controlled in double "
+        f"precision; the fastest mode has |lambda| {fastest:.4g} /s. Sample faster: dt <= {suggest:.3g} s "
+        "(a tenth of the shortest time constant is usual)"
+    )
+
+
 class Sampling(Transform):
     """Sample a continuous-time problem every ``dt`` seconds (zero-order hold, weights per sample).
 
@@ -158,6 +185,7 @@ class Sampling(Transform):
         if problem.discrete:
             raise ProblemError(f"the problem is already discrete-time (dt = {problem.dt:g} s)")
         dt = self.dt
+        check_sample_time(problem, dt)
         return problem.derive(
             sampled_plant(problem.labelled_plant(), dt),
             Q=problem.Q * dt,

@@ -34,13 +34,13 @@ from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from mecc_nlp.errors import DimensionError, ProblemError
 from mecc_nlp.forms.transform import Transform
-from mecc_nlp.model.plant import Plant, by_model
+from mecc_nlp.model.plant import Plant, by_model, real_array
 from mecc_nlp.model.points import PointSet
 from mecc_nlp.model.problem import Problem
 
 
 def _mat(name: str, M: Any) -> np.ndarray:
-    M = np.atleast_2d(np.asarray(M, dtype=float))
+    M = np.atleast_2d(real_array(name, M))
     if M.ndim != 2:
         raise DimensionError(f"{name} must be a matrix; got an array of shape {M.shape}")
     return M
@@ -191,12 +191,51 @@ def h2_problem(
                    info=info, **kwargs)  # fmt: skip
 
 
-def h2_norm_squared(A, B1, B, C1, C, D12, K, *, discrete: bool = False) -> float:
+def h2_norms_squared(problem: Problem, K: Any) -> np.ndarray:
+    """``||T_zw||_2^2`` at every design point of a problem (e.g. of :func:`h2_problem`) closed by
+    ``u = -K y``, by the controllability Gramians: ``P_i`` of ``Acl_i P + P Acl_i' + X0 = 0``
+    (X0 = B1 B1') and ``Tr(M_i P_i)`` with M_i the closed-loop weight (``Cz'Cz``, Q = C1'C1,
+    R = D12'D12, N = C1'D12), inf where the loop is unstable; discrete time with the Stein
+    equations. Independent of :func:`mecc_nlp.evaluate` (which solves the dual equation for S_i):
+    their weighted means agree."""
+    if not isinstance(problem, Problem):
+        raise ProblemError(f"h2_norms_squared needs a mecc_nlp.Problem; got {type(problem).__name__}")
+    C = problem.check_gain(K, "K")
+    Acl = problem.closed_loop(C)
+    M = problem.closed_loop_weight(C)
+    out = np.full(problem.n_points, np.inf)
+    for i in range(problem.n_points):
+        ev = np.linalg.eigvals(Acl[i])
+        if (np.abs(ev).max() >= 1) if problem.discrete else (ev.real.max() >= 0):
+            continue
+        if problem.discrete:
+            P = solve_discrete_lyapunov(Acl[i], problem.X0)
+        else:
+            P = solve_continuous_lyapunov(Acl[i], -problem.X0)
+        out[i] = float(np.sum(M[i] * P))
+    return out
+
+
+def h2_norm_squared(*args, discrete: bool = False) -> float:
     """``||T_zw||_2^2`` of the loop closed by ``u = -K y`` (D11 = D21 = 0), by scipy, independently of
-    the design code: the controllability Gramian P of ``(A - B K C, B1)`` and ``Tr(Cz P Cz')`` with
-    ``Cz = C1 - D12 K C``; inf if the loop is unstable. ``discrete``: the Gramian of the sampled loop
-    (``P = Acl P Acl' + B1 B1'``)."""
-    A, B1, B, C1, C, D12, K = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B1, B, C1, C, D12, K))
+    the design code.
+
+    Two forms: ``h2_norm_squared(problem, K)``, the weighted mean over a problem's design points
+    (one model: its squared norm) of :func:`h2_norms_squared`; or ``h2_norm_squared(A, B1, B, C1,
+    C, D12, K)``, the plant's matrices: the controllability Gramian P of ``(A - B K C, B1)`` and
+    ``Tr(Cz P Cz')`` with ``Cz = C1 - D12 K C``; inf if the loop is unstable. ``discrete``: the
+    Gramian of the sampled loop (``P = Acl P Acl' + B1 B1'``; a problem knows its own time base).
+    """
+    if len(args) == 2 and isinstance(args[0], Problem):
+        problem, K = args
+        per = h2_norms_squared(problem, K)
+        return float(problem.weights @ per) if np.isfinite(per).all() else float("inf")
+    if len(args) != 7:
+        raise ProblemError(
+            "h2_norm_squared takes (problem, K) or the seven matrices (A, B1, B, C1, C, D12, K); "
+            f"got {len(args)} argument{'s' if len(args) != 1 else ''}"
+        )
+    A, B1, B, C1, C, D12, K = (_mat(name, M) for name, M in zip(("A", "B1", "B", "C1", "C", "D12", "K"), args))
     Acl = A - B @ K @ C
     ev = np.linalg.eigvals(Acl)
     if (np.abs(ev).max() >= 1) if discrete else (ev.real.max() >= 0):

@@ -69,7 +69,28 @@ def solve_L(Ac: np.ndarray, X0: np.ndarray, discrete: bool) -> np.ndarray:
 
 @dataclass
 class CostEvaluation:
-    """The cost of a gain at the design points."""
+    """The cost of a gain at the design points (what :func:`mecc_nlp.evaluate` returns).
+
+    Attributes
+    ----------
+    cost : float
+        The expected cost ``J = sum_i p_i Tr(S_i X0)`` (eq. 10); inf unless every design point
+        is stable (a zero-weight point too).
+    per_point : ndarray (N,)
+        ``Tr(S_i X0)`` at each design point, inf where the closed loop is unstable.
+    stable : ndarray (N,) of bool
+        Whether the closed loop is stable at each point (discrete time: every |z| < 1).
+    abscissa : ndarray (N,)
+        The largest real part of the closed-loop eigenvalues at each point (discrete time: of
+        their continuous equivalents ln(z) / dt; -inf for a deadbeat loop, every z = 0).
+    S : ndarray (N, n, n)
+        The solutions of eq. (7) (the cost-to-go matrices), NaN where unstable.
+    L : ndarray (N, n, n) or None
+        The solutions of eq. (14) (the state covariances), with ``gradient=True``.
+    gradient : ndarray (m, m') or None
+        dJ/dC by eq. (13), the full matrix (structural zeros' entries included), with
+        ``gradient=True`` and every point stable.
+    """
 
     cost: float
     per_point: np.ndarray  # (N,), inf where unstable
@@ -146,6 +167,38 @@ def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: 
             G += w[i] * (F[i] @ L[i] @ problem.H[i].T)
         G *= 2.0
     return CostEvaluation(cost, per, stable, absc, S, L, G)
+
+
+def evaluate_gain(problem: Problem, gain, *, gradient: bool = False) -> CostEvaluation:
+    """The expected cost of a given gain on a problem: ``mecc_nlp.evaluate(problem, gain)``.
+
+    Parameters
+    ----------
+    problem : Problem
+    gain : array_like, m x m'
+        The gain of ``u = -C y`` (a single input's gain may be given flat); its structural zeros
+        (``problem.mask`` False) must be 0. A :class:`~mecc_nlp.Result` stands for its gain.
+    gradient : bool
+        Also the gradient dJ/dC (eq. 13) and the covariances L_i (eq. 14).
+
+    Returns
+    -------
+    CostEvaluation
+        ``cost`` (the expected cost, inf unless every point is stable), ``per_point``,
+        ``stable``, ``abscissa``, ``S``, and with ``gradient`` ``L`` and ``gradient``.
+        By scipy's Lyapunov solvers, independently of every design method.
+
+    Examples
+    --------
+    >>> import mecc_nlp                                           # doctest: +SKIP
+    >>> ev = mecc_nlp.evaluate(problem, [[0.1, -0.5, 0.2, 1.0, 0.0]])   # doctest: +SKIP
+    >>> ev.cost, ev.stable.all()                                  # doctest: +SKIP
+    """
+    if not isinstance(problem, Problem):
+        raise ProblemError(f"evaluate needs a mecc_nlp.Problem first; got {type(problem).__name__}")
+    if hasattr(gain, "judged_gain"):  # a Result
+        gain = gain.judged_gain
+    return evaluate(problem, problem.check_gain(gain, "gain"), gradient=bool(gradient))
 
 
 def lyapunov_residuals(problem: Problem, C: np.ndarray, S: np.ndarray) -> np.ndarray:

@@ -52,14 +52,17 @@ class EigLyapunov:
             V[bad], Vi[bad] = np.eye(self.n), np.eye(self.n)  # placeholders; those points go to scipy
         self.V, self.Vi = V, Vi
         self.VT, self.ViT = np.swapaxes(V, 1, 2), np.swapaxes(Vi, 1, 2)
-        if self.discrete:
-            denom = 1.0 - lam[:, :, None] * lam[:, None, :]
-            denom[bad] = 1.0
-            self.inv_denom = 1.0 / denom
-        else:
-            denom = lam[:, :, None] + lam[:, None, :]
-            denom[bad] = 1.0
-            self.inv_denom = -1.0 / denom
+        # a zero denominator (lam_i + lam_j = 0, or lam_i lam_j = 1: a loop on its stability boundary,
+        # as extreme weights give) has no finite solution: inf, which the callers read as unstable
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if self.discrete:
+                denom = 1.0 - lam[:, :, None] * lam[:, None, :]
+                denom[bad] = 1.0
+                self.inv_denom = 1.0 / denom
+            else:
+                denom = lam[:, :, None] + lam[:, None, :]
+                denom[bad] = 1.0
+                self.inv_denom = -1.0 / denom
         self.fallback = int(self.bad.size)
 
     def _fix(self, X: np.ndarray, M: np.ndarray, transposed: bool) -> np.ndarray:

@@ -71,21 +71,52 @@ def _fmt_mb(mb: float) -> str:
     return f"{mb / 1024:.1f} GiB" if mb >= 1024 else f"{mb:.0f} MB"
 
 
+def fitting_points(n: int, n_free: int, limit_mb: float, graphs: int = 1, certificate_unknowns: int = 0) -> int:
+    """The most design points whose NLP estimate (:func:`nlp_memory_mb`) stays within ``limit_mb``."""
+    per = nlp_memory_mb(n, n_free, 1, graphs, certificate_unknowns) - BASE_MB - GRAPH_MB
+    return max(int((limit_mb - BASE_MB - GRAPH_MB) // per), 0) if per > 0 else 0
+
+
 def check_nlp_memory(
-    n: int, n_free: int, n_points: int, limit_mb: float | None = None, graphs: int = 1, certificate_unknowns: int = 0
+    n: int,
+    n_free: int,
+    n_points: int,
+    limit_mb: float | None = None,
+    graphs: int = 1,
+    certificate_unknowns: int = 0,
+    *,
+    plain: bool | None = None,
 ) -> float:
     """Raise :class:`ResourceError` if the NLP's estimate exceeds ``limit_mb`` (default: what is available).
 
+    The advice is what works for the specification: fewer design points (how many fit), and
+    ``method='reduced'`` only for the plain problem (``plain``: the mean cost without decay or
+    damping constraints; default: plain unless there are certificate unknowns or two graphs);
+    the reduced and gradient methods cannot take constraints or the max and blend objectives.
     Returns the estimate (MB).
     """
     need = nlp_memory_mb(n, n_free, n_points, graphs, certificate_unknowns)
     limit = available_mb() if limit_mb is None else float(limit_mb)
+    if plain is None:
+        plain = certificate_unknowns == 0 and graphs == 1
     if need > limit:
+        fit = fitting_points(n, n_free, limit, graphs, certificate_unknowns)
+        fewer = f"at most {fit:,} design points fit" if fit >= 1 else "not even one design point fits"
+        if plain:
+            advice = (
+                f"Use method='reduced' (the Lyapunov matrices eliminated: megabytes, not gigabytes), or fewer design "
+                f"points ({fewer})"
+            )
+        else:
+            advice = (
+                f"Give fewer design points ({fewer}); the reduced and gradient methods, which need far less memory, "
+                "take only the plain problem (the mean cost without decay or damping constraints), so drop the "
+                "constraints or the max/blend objective to use them"
+            )
         raise ResourceError(
-            f"the full-space NLP for n = {n} states, {n_free} free gains and N = {n_points} design points "
+            f"the full-space NLP for n = {n} states, {n_free} free gains and N = {n_points:,} design points "
             f"would need about {_fmt_mb(need)} of memory (an upper bound, mecc_nlp.methods.limits); "
-            f"{_fmt_mb(limit)} {'is available' if limit_mb is None else 'is the limit given'}. "
-            "Use method='reduced' (the Lyapunov matrices eliminated: megabytes, not gigabytes), "
-            "fewer design points, or options={'max_memory_mb': ...} to try anyway"
+            f"{_fmt_mb(limit)} {'is available' if limit_mb is None else 'is the limit given'}. {advice}. "
+            "From Python, options={'max_memory_mb': ...} (NLPSettings.max_memory_mb) tries anyway"
         )
     return need

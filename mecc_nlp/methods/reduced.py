@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mecc_nlp.errors import OptionError
+from mecc_nlp.errors import OptionError, ProblemError
 from mecc_nlp.lq.cost import gradient_factor, spectral_abscissa
 from mecc_nlp.lq.lyapunov import EigLyapunov
 from mecc_nlp.lq.scaling import Scaling
@@ -189,6 +189,15 @@ class ReducedCost:
         return J, g, Hm
 
 
+def _nonfinite_start(cost: ReducedCost) -> str:
+    """Why the cost of a stabilizing start is not finite: the words of an extreme problem."""
+    note = cost.problem.weight_note()
+    return (
+        "the expected cost of the start gain is not finite in double precision although the gain stabilizes "
+        "every design point" + (f": {note}" if note else "; check the scaling of the plant and the weights")
+    )
+
+
 def newton(cost: ReducedCost, x0: np.ndarray, *, tol: float, max_iter: int) -> dict:
     """Minimise ``cost`` from the stabilizing ``x0``; returns x, status, iterations, history.
 
@@ -200,7 +209,7 @@ def newton(cost: ReducedCost, x0: np.ndarray, *, tol: float, max_iter: int) -> d
     """
     J0 = cost(x0)
     if not np.isfinite(J0):
-        raise ValueError("the start does not stabilize every design point")
+        raise ProblemError(_nonfinite_start(cost))
     scale = 1.0 / J0
     x = np.array(x0, dtype=float)
     radius = TRUST_START * max(1.0, float(np.linalg.norm(x)))
@@ -270,7 +279,7 @@ def quasi_newton(cost: ReducedCost, x0: np.ndarray, *, gtol: float, max_iter: in
 
     J0 = cost(x0)
     if not np.isfinite(J0):
-        raise ValueError("the start does not stabilize every design point")
+        raise ProblemError(_nonfinite_start(cost))
 
     def f(x):
         J, g, _ = cost(x, 1)

@@ -82,6 +82,11 @@ class NoStabilizingStart(Exception):
 def check_user_start(problem: Problem, start) -> np.ndarray:
     """Validate a user's start gain: shape, structure, stability at every design point."""
     if hasattr(start, "gain"):
+        if start.gain is None:
+            raise StartError(
+                f"the result given as the start has no gain (status {getattr(start, 'status', '?')!r}: none "
+                "stabilizes every design point); give a stabilizing gain, or omit the start to let mecc_nlp search"
+            )
         start = start.gain
     C0 = problem.check_gain(start, "start gain")
     absc = spectral_abscissa(problem, C0)
@@ -383,6 +388,26 @@ def _tried(err: NoStabilizingStart) -> str:
     return ", ".join(parts)
 
 
+#: An open-loop mode growing by more than this factor per sample marks a sample time too long.
+LONG_SAMPLE_GROWTH = np.e
+
+
+def _sample_time_note(problem: Problem) -> str:
+    """``""``, or why a discrete problem's sample time is too long against its plant's time
+    constants: an open-loop mode grows by more than :data:`LONG_SAMPLE_GROWTH` per sample."""
+    if not problem.discrete:
+        return ""
+    z = np.abs(np.linalg.eigvals(problem.A)).max()
+    if not z > LONG_SAMPLE_GROWTH:
+        return ""
+    rate = np.log(z) / problem.dt
+    return (
+        f"the sample time dt = {problem.dt:g} s is too long against the plant's time constants: an open-loop mode "
+        f"grows by a factor of {z:.3g} per sample (rate {rate:.4g} /s, time constant {1 / rate:.4g} s) between two "
+        f"updates of the gain; sample faster (dt well below {1 / rate:.3g} s)"
+    )
+
+
 def no_start_message(problem: Problem, err: NoStabilizingStart) -> str:
     """The verdict of a failed start search: the best abscissa reached and where, and what was tried.
 
@@ -390,6 +415,13 @@ def no_start_message(problem: Problem, err: NoStabilizingStart) -> str:
     Re >= 0, :func:`blocking_modes`); otherwise the message says only that no gain was found.
     """
     fed = ", ".join(f"{problem.output_names[j]}" for j in range(problem.n_outputs) if problem.mask[:, j].any())
+    note = _sample_time_note(problem)
+    if note:  # the structural verdicts below are unreliable then: say the cause instead
+        i = int(np.argmax(err.abscissa))
+        return (
+            f"no gain with feedback on {fed} was found that stabilizes the {problem.n_points} design points "
+            f"(best spectral abscissa {err.abscissa[i]:+.4g} at design point {i}, {problem.points.label(i)}): {note}"
+        )
     blocked = err.blocked if err.blocked is not None else _blocked_point(problem)
     if blocked:
         i, reasons = blocked

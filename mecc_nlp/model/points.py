@@ -179,7 +179,13 @@ def check_problem_memory(plant, points) -> None:
     if N < 10_000:
         return
     A, B, H = plant.stack(points.w[:1])
-    n, m, mp = A.shape[1], B.shape[2], H.shape[1]
+    check_problem_size(N, A.shape[1], B.shape[2], H.shape[1])
+
+
+def check_problem_size(N: int, n: int, m: int, mp: int) -> None:
+    """Refuse (:class:`ResourceError`) N design points of a plant of n states, m inputs and m'
+    outputs when its stacked matrices would not fit in the memory available (a scenario calls it
+    before building its points)."""
     need = float(N) * (n * n + n * m + mp * n) * PROBLEM_BYTES_PER_ENTRY
     avail = _available_bytes()
     if need > avail:

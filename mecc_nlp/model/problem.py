@@ -393,6 +393,41 @@ class Problem:
                     stacklevel=3,
                 )
 
+    def __getstate__(self) -> dict:
+        # pickled without the post-check's cached grid plants (recomputed when asked for)
+        state = dict(self.__dict__)
+        state.pop("_grid_plants", None)
+        return state
+
+    def weight_ratio(self) -> float:
+        """How much Q outweighs R against the plant, a dimensionless number: ``lambda_max(Q) |B|^2 /
+        (lambda_min(R) rate^2)`` (rate: the plants' fastest open-loop rate, |B| the largest input
+        matrix norm). About 1 for balanced weights; the optimal gain grows like its square root.
+        Beyond about 1e12 (or below 1e-12) the weights are extreme for double precision."""
+        keep = [i for i in range(self.n_inputs) if i not in self.unweighted_inputs]
+        r = float(np.linalg.eigvalsh(self.R[np.ix_(keep, keep)])[0]) if keep else 1.0
+        q = float(np.linalg.eigvalsh(self.Q)[-1])
+        b = float(np.linalg.norm(self.B, 2, axis=(1, 2)).max())
+        ev = np.abs(self.s_plane(np.linalg.eigvals(self.A)))
+        ev = ev[np.isfinite(ev)]
+        rate = float(ev.max()) if ev.size and ev.max() > 0 else 1.0
+        if not (r > 0 and q > 0):
+            return 1.0
+        with np.errstate(over="ignore"):
+            return q * b * b / (r * rate * rate)
+
+    def weight_note(self) -> str:
+        """``""``, or a sentence saying the weights are extreme (:meth:`weight_ratio` beyond 1e12)."""
+        ratio = self.weight_ratio()
+        if 1e-12 <= ratio <= 1e12:
+            return ""
+        which = "Q outweighs R" if ratio > 1 else "R outweighs Q"
+        return (
+            f"the weights are extreme: {which} by a factor of about {ratio if ratio > 1 else 1 / ratio:.1e} against "
+            "the plant (lambda_max(Q) |B|^2 / (lambda_min(R) rate^2), about 1 when balanced), beyond the 1e12 that "
+            "double precision carries through the cost's solves; rescale Q or R"
+        )
+
     # ------------------------------------------------------------------ sizes
     @property
     def n_states(self) -> int:
@@ -431,8 +466,9 @@ class Problem:
     def gain_matrix(self, C: Any, name: str = "gain") -> np.ndarray:
         """Any m x m' gain as a float array (a single input's gain may be given flat); the
         structure is not checked (see :meth:`check_gain`)."""
-        if np.ndim(C) == 1:  # a single input's gain given flat
-            C = np.reshape(C, (1, -1))
+        C = real_array(name, C, what=f"a matrix of numbers, m x m' = {self.mask.shape[0]} x {self.mask.shape[1]}")
+        if C.ndim == 1:  # a single input's gain given flat
+            C = C.reshape(1, -1)
         C = _matrix(name, C)
         if C.shape != self.mask.shape:
             if self.n_inputs == 1 and C.size == self.mask.size:

@@ -94,7 +94,7 @@ def text_report(res: Result) -> str:
     info = ", ".join(f"{k}={v}" for k, v in p.info.items() if k != "scenario")
     lines.append(
         f"  {p.n_states} states, {p.n_inputs} input(s), {p.n_outputs} output(s), "
-        f"{p.n_points} design points ({p.points.rule}){'; ' + info if info else ''}"
+        f"{p.n_points} design point{'' if p.n_points == 1 else 's'} ({p.points.rule}){'; ' + info if info else ''}"
     )
     if res.start:
         how = res.start.get("how", "")

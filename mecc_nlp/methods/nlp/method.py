@@ -90,7 +90,7 @@ class NLPMethod(Method):
         n = problem.n_states
         alpha, zeta = spec.constraints.levels
         cert = (n * (n + 1) // 2 if alpha is not None else 0) + (n * n if zeta is not None else 0)
-        check_nlp_memory(n, problem.n_free, problem.n_points, settings.max_memory_mb, graphs, cert)
+        check_nlp_memory(n, problem.n_free, problem.n_points, settings.max_memory_mb, graphs, cert, plain=spec.plain)
 
     def solve(self, problem: Problem, start: StartPoint, spec: DesignSpec, settings: NLPSettings) -> Outcome:
         opts = {"ipopt": settings.ipopt, "verbose": settings.verbose, "prox": settings.prox, "rounds": settings.rounds}
