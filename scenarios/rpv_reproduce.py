@@ -71,7 +71,7 @@ def _design_row(res) -> dict:
     return {
         "success": bool(res.success),
         "status": res.status,
-        "gain": [float(g) for g in res.gain[0]],
+        "gain": None if res.gain is None else [float(g) for g in res.gain[0]],
         "cost": float(res.fun),
         "iterations": int(res.nit),
         "time_s": float(sum(res.timings.values())),
@@ -107,9 +107,9 @@ def compute(*, method: str = "auto", grid: int | None = None, atmosphere: str | 
 
     lqr = nominal_lqr(problem(points=25), grid=grid)
     out["lqr"] = {
-        "gain": [float(g) for g in lqr.gain[0]],
+        "gain": [float(g) for g in lqr.judged_gain[0]],
         "paper_gain": list(rpv.PAPER_LQR_GAIN),
-        "gain_rel_diff": [_rel(a, b) for a, b in zip(lqr.gain[0], rpv.PAPER_LQR_GAIN)],
+        "gain_rel_diff": [_rel(a, b) for a, b in zip(lqr.judged_gain[0], rpv.PAPER_LQR_GAIN)],
         "cost": "inf" if not np.isfinite(lqr.fun) else float(lqr.fun),
         "status": lqr.status,
         "postcheck": _pc(lqr),
@@ -124,8 +124,8 @@ def compute(*, method: str = "auto", grid: int | None = None, atmosphere: str | 
         # the paper's own (printed, not converged) N = 25 gain on our model: separates
         # model differences from optimizer differences in the MDEC column
         for key, C, ref in (
-            ("lqr", lqr.gain, "lqr"),
-            ("mdec", mdec.gain, "mdec"),
+            ("lqr", lqr.judged_gain, "lqr"),
+            ("mdec", mdec.judged_gain, "mdec"),
             ("paper_gain", paper_gain, "mdec"),
         ):
             ev = closed_loop_eigenvalues_at(mdec.problem, C, w)[0]
