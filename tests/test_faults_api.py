@@ -101,7 +101,10 @@ KINDS: list[tuple[str, list[str]]] = [
     ),
     (
         "bundled problems and results that cannot be pickled (a process pool fails)",
-        ["test_faults_api::test_bundled_problems_and_results_pickle_and_design_alike"],
+        [
+            "test_faults_api::test_bundled_problems_and_results_pickle_and_design_alike",
+            "test_faults_api::test_a_process_pool_designs_a_bundled_problem",
+        ],
     ),
     (
         "a single model needing a dummy PointSet",
@@ -177,6 +180,8 @@ def _complex_cases():
         "start gain": lambda: design(_problem(), start=np.zeros((1, 2)) + 0j),
         "gain": lambda: mecc_nlp.evaluate(_problem(), np.array([[1.0, 1.0j]])),
         "K": lambda: h2_norms_squared(_problem(), np.zeros((1, 2), dtype=complex)),
+        "envelope bounds": lambda: Envelope(["c"], [""], [(0.0, 1.0 + 0j)], np.asarray),
+        "the density": lambda: mecc_nlp.model.points.box_rule([(0.0, 1.0)], 4, "sobol", lambda c: c[:, 0] + 0j),
         "B1": lambda: h2_norm_squared(A, np.eye(2) + 0j, B, np.eye(2), np.eye(2), np.zeros((2, 1)), np.zeros((1, 2))),
     }
 
@@ -435,7 +440,6 @@ def test_bundled_problems_and_results_pickle_and_design_alike(build):
     assert "_grid_plants" not in pickle.loads(pickle.dumps(res.problem)).__dict__  # the grid cache stays behind
 
 
-@pytest.mark.slow
 def test_a_process_pool_designs_a_bundled_problem():
     from concurrent.futures import ProcessPoolExecutor
 

@@ -354,7 +354,7 @@ def box_rule(bounds, N: int, rule: str = "uniform", density=None, seed: int = 0)
     else:
         raise ProblemError(f"unknown point rule {rule!r}; choose one of: {', '.join(RULES)} (or give points)")
     if density is not None:
-        dens = np.asarray(density(coords), dtype=float).reshape(-1)
+        dens = real_array("the density", density(coords), what="one real number per point").reshape(-1)
         if dens.shape[0] != coords.shape[0] or not np.isfinite(dens).all() or (dens < 0).any():
             raise ProblemError("the density must give one finite, non-negative value per point")
         if dens.sum() <= 0:
@@ -393,7 +393,12 @@ class Envelope:
     density: Callable[[np.ndarray], np.ndarray] | None = None
 
     def __post_init__(self) -> None:
-        b = tuple((float(lo), float(hi)) for lo, hi in self.bounds)
+        raw = real_array("envelope bounds", self.bounds, what="(low, high) pairs of real numbers, one per coordinate")
+        if raw.ndim != 2 or raw.shape[1] != 2:
+            raise DimensionError(
+                f"envelope bounds must be (low, high) pairs, one per coordinate; got shape {raw.shape}"
+            )
+        b = tuple((float(lo), float(hi)) for lo, hi in raw)
         if not (len(self.names) == len(self.units) == len(b)):
             raise DimensionError(
                 f"an envelope needs as many names, units and bounds; got {len(self.names)}, "
