@@ -29,7 +29,7 @@ import numpy as np
 from mecc_nlp.analysis.curvature import SecondOrder, escape_saddle, second_order
 from mecc_nlp.analysis.postcheck import check_grid
 from mecc_nlp.analysis.verify import GRADIENT_TOL, assess
-from mecc_nlp.errors import OptionError, did_you_mean
+from mecc_nlp.errors import OptionError, ProblemError, did_you_mean
 from mecc_nlp.lq.cost import evaluate, spectral_abscissa
 from mecc_nlp.methods import gradient, nlp, reduced  # noqa: F401  (the built-in methods register themselves)
 from mecc_nlp.methods.base import AUTO_RANK, REGISTRY, Method, Outcome, StartPoint, register, unregister
@@ -262,6 +262,8 @@ def design(
     >>> res = design(rpv_lateral.problem(points=4),                      # doctest: +SKIP
     ...              DesignSpec(constraints=Constraints(decay=0.1)))
     """
+    if not isinstance(problem, Problem):
+        raise ProblemError(f"design needs a mecc_nlp.Problem first; got {type(problem).__name__}")
     m, spec, settings = resolve(method, spec, settings, options, problem)
     auto = method in (None, "auto")
     choice = auto_choice(spec, problem)[1] if auto else ""

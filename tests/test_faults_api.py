@@ -221,6 +221,8 @@ def test_ragged_and_generator_inputs_are_refused_by_name():
 
 def test_options_and_spec_of_the_wrong_type():
     p = rpv_problem(points=4)
+    with pytest.raises(ProblemError, match="design needs a mecc_nlp.Problem first; got str"):
+        design("rpv_lateral")
     with pytest.raises(OptionError, match="options must be a dict; got list"):
         design(p, options=[("grid", 11)])
     with pytest.raises(OptionError, match="spec must be a mecc_nlp.DesignSpec; got Spec"):
@@ -248,6 +250,11 @@ def test_extreme_scales_are_refused_with_the_reason():
     with pytest.raises(ProblemError, match="the weights are extreme: Q outweighs R by a factor of about 1.8e"):
         design(p._replace(Q=p.Q * 1e30))
     assert p.weight_note() == "" and 1e-3 < p.weight_ratio() < 1e3
+    # in range, solved, and failed: the failure says the weights are extreme
+    res = design(p._replace(Q=p.Q * 1e95), method="reduced")
+    assert not res.success and "note: the weights are extreme: Q outweighs R" in res.message
+    res = design(p._replace(R=p.R * 1e-95), method="gradient")
+    assert not res.success and "the weights are extreme" in res.message
 
 
 def test_weights_that_overflow_are_said_so_and_normalise_safely(tmp_path, capsys):

@@ -153,6 +153,10 @@ def assess(
         problems.append(pc.verdict())
     verdict = Verdict(word, tuple(problems), tuple(checked))
     success, status = derive_status(termination, verdict)
+    if not success:
+        note = problem.weight_note()  # extreme weights explain a failure better than any structure
+        if note and note not in message:
+            message = f"{message}; note: {note}"
     timings = dict(timings or {})
     timings["verify"] = timings.get("verify", 0.0) + t_verify
     timings["postcheck"] = time.perf_counter() - t
