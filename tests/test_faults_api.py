@@ -36,7 +36,7 @@ from mecc_nlp import (
     design,
     postcheck,
 )
-from mecc_nlp.analysis.postcheck import DEFAULT_GRID_POINTS, MAX_GRID_POINTS
+from mecc_nlp.analysis.postcheck import DEFAULT_GRID_POINTS, ENVELOPE_COST_NODES, MAX_GRID_POINTS, _cost_rules
 from mecc_nlp.analysis.verify import build_result
 from mecc_nlp.cli import EXIT_FAILED, EXIT_INPUT, EXIT_NOT_STABILIZING, EXIT_OK, EXIT_SOLVER, exit_code, main
 from mecc_nlp.forms.discrete import discretize
@@ -80,7 +80,8 @@ KINDS: list[tuple[str, list[str]]] = [
         ],
     ),
     (
-        "the default post-check grid of a 4- or 5-parameter envelope (101^d points: minutes, gigabytes)",
+        "the default post-check grid and envelope cost of a 4- or 5-parameter envelope (101^d points, 24^d "
+        "nodes: minutes, gigabytes)",
         ["test_faults_api::test_the_default_post_check_grid_follows_a_point_budget"],
     ),
     (
@@ -336,6 +337,10 @@ def test_the_default_post_check_grid_follows_a_point_budget(d, rule, points):
             tuple(c) for c in np.array(np.meshgrid(*[[-1, 1]] * d)).reshape(d, -1).T
         }
     assert pc.n_points <= DEFAULT_GRID_POINTS + 2**d
+    res = design(p)  # the post-check and the envelope cost within their budgets
+    assert res.success and res.postcheck.n_points == pc.n_points
+    assert res.envelope_cost.n_nodes <= 1.5 * ENVELOPE_COST_NODES and np.isfinite(res.envelope_cost.value)
+    assert _cost_rules(12, None) == ("sobol", (ENVELOPE_COST_NODES // 2, ENVELOPE_COST_NODES))
     with pytest.raises(ResourceError, match=f"more than the limit of {MAX_GRID_POINTS:,}"):
         postcheck(p, np.zeros((1, 2)), grid=101 if d == 5 else 3000)
 

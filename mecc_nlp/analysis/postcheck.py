@@ -470,26 +470,50 @@ class EnvelopeCost:
         return {"value": num(self.value), "error": num(self.error), "orders": list(self.orders), "note": self.note}
 
 
+#: The most quadrature nodes of the envelope cost's higher rule: the default orders (16, 24) while
+#: 24^d fits (up to 3 coordinates), fewer nodes per axis beyond (13 and 9 in 4-D, 8 and 5 in 5-D), and
+#: two scrambled Sobol sets (2^14 and 2^15 points) once fewer than 3 nodes per axis would fit.
+ENVELOPE_COST_NODES = 2**15
+
+
+def _cost_rules(d: int, orders) -> tuple[str, tuple[int, int]]:
+    """``("gauss", (low, high))`` nodes per axis or ``("sobol", (n_low, n_high))`` points."""
+    if orders is not None:
+        return "gauss", (int(orders[0]), int(orders[1]))
+    lo, hi = ENVELOPE_COST_ORDERS
+    if hi**d <= ENVELOPE_COST_NODES:
+        return "gauss", (lo, hi)
+    hi = int(math.floor(ENVELOPE_COST_NODES ** (1.0 / d) + 1e-9))
+    if hi >= 3:
+        return "gauss", (max(2, round(hi * lo / ENVELOPE_COST_ORDERS[1])), hi)
+    return "sobol", (ENVELOPE_COST_NODES // 2, ENVELOPE_COST_NODES)
+
+
 def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: PostCheck | None = None) -> EnvelopeCost:
     """Expected cost of C over the problem's envelope (eq. 9 with its density), with an error estimate.
 
-    Two tensor Gauss-Legendre rules (default 16 and 24 nodes per axis) are
+    Two tensor Gauss-Legendre rules (default 16 and 24 nodes per axis; fewer per axis when 24^d
+    nodes exceed :data:`ENVELOPE_COST_NODES`, and two scrambled Sobol sets beyond) are
     compared: the higher gives the value, their difference the error. A gain
     that is unstable anywhere on the envelope (at a node, or on the post-check
     grid ``pc`` when given) has an infinite envelope cost.
     """
     from mecc_nlp.lq.cost import lq_costs
-    from mecc_nlp.model.points import gauss_legendre
+    from mecc_nlp.model.points import gauss_legendre, sobol
 
     env = problem.envelope
     if env is None:
         raise ProblemError("the envelope cost needs a problem with an envelope")
-    lo_k, hi_k = orders or ENVELOPE_COST_ORDERS
+    rule, (lo_k, hi_k) = _cost_rules(len(env.bounds), orders)
     C = np.asarray(C, dtype=float)
     vals = []
     n_nodes = 0
     for k in (lo_k, hi_k):
-        coords, w = gauss_legendre(env.bounds, k)
+        if rule == "gauss":
+            coords, w = gauss_legendre(env.bounds, k)
+        else:
+            coords = sobol(env.bounds, k, seed=SOBOL_SEED + k)
+            w = np.full(k, 1.0 / k)
         if env.density is not None:
             dens = real_array("the envelope's density", env.density(coords), what="numbers").reshape(-1)
             w = normalise_weights(w * (dens / max(dens.max(initial=0.0), np.finfo(float).tiny)), "density weights")
@@ -507,4 +531,9 @@ def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: P
         )
     if not np.isfinite(vals[1]) or not np.isfinite(vals[0]):
         return EnvelopeCost(np.inf, np.inf, (lo_k, hi_k), n_nodes, "infinite: unstable at a quadrature node")
-    return EnvelopeCost(vals[1], abs(vals[1] - vals[0]), (lo_k, hi_k), n_nodes, "Gauss-Legendre, two orders compared")
+    note = (
+        "Gauss-Legendre, two orders compared"
+        if rule == "gauss"
+        else f"quasi-Monte Carlo: two scrambled Sobol sets ({lo_k:,} and {hi_k:,} points) compared"
+    )
+    return EnvelopeCost(vals[1], abs(vals[1] - vals[0]), (lo_k, hi_k), n_nodes, note)
