@@ -235,6 +235,7 @@ def test_options_and_spec_of_the_wrong_type():
 # ------------------------------------------------------------------ extreme scales
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning:scipy.*")  # scipy's own casts of extreme numbers
 def test_extreme_scales_are_refused_with_the_reason():
     p = rpv_problem(points=4)
     with pytest.raises(ProblemError, match=r"^Q has an entry .*beyond what double precision carries"):
@@ -421,9 +422,13 @@ def test_a_plant_failing_on_the_grid_is_located_by_its_coordinates():
             out[W[:, 0] > 0.9] = np.nan
             return out
 
+    with pytest.raises(ProblemError, match=r"^at the envelope-cost quadrature node 0\.9\d* kt: A has a non-finite"):
+        mecc_nlp.analysis.postcheck.envelope_cost(p, np.zeros((1, 2)))
     q = Problem(Plant(NaNStack(), B), np.eye(2), np.eye(1), np.eye(2), pts, envelope=env)
     with pytest.raises(ProblemError, match=r"the plant is not finite at the post-check grid point 1 kt \(11 of 11\)"):
         postcheck(q, np.zeros((1, 2)), grid=11)
+    with pytest.raises(ProblemError, match=r"the plant is not finite at the envelope-cost quadrature node 0\.9"):
+        mecc_nlp.analysis.postcheck.envelope_cost(q, np.zeros((1, 2)))
 
 
 # ------------------------------------------------------------------ pickling

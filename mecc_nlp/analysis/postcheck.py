@@ -517,7 +517,20 @@ def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: P
         if env.density is not None:
             dens = real_array("the envelope's density", env.density(coords), what="numbers").reshape(-1)
             w = normalise_weights(w * (dens / max(dens.max(initial=0.0), np.finfo(float).tiny)), "density weights")
-        A, B, H = problem.plant.stack(np.asarray(env.to_w(coords), dtype=float))
+        W = real_array("the envelope's to_w(coords)", env.to_w(coords), what="an M x k array of numbers")
+        try:
+            A, B, H = problem.plant.stack(W)
+        except MeccError as err:  # "A at point i": a quadrature node, named by its coordinates
+            raise relocate(
+                err, 0, lambda i: f"at the envelope-cost quadrature node {format_point(coords[i], env.units)}"
+            ) from None
+        bad = ~(np.isfinite(A).all(axis=(1, 2)) & np.isfinite(B).all(axis=(1, 2)) & np.isfinite(H).all(axis=(1, 2)))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ProblemError(
+                f"the plant is not finite at the envelope-cost quadrature node {format_point(coords[i], env.units)} "
+                "(A, B or H has a NaN or Inf entry there); check the plant's model over the whole envelope"
+            )
         per = lq_costs(A, B, H, C, problem.Q, problem.R, problem.X0, problem.cross, problem.dt)
         n_nodes += coords.shape[0]
         vals.append(float(w @ per) if np.isfinite(per[w > 0]).all() else np.inf)
