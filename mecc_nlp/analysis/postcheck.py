@@ -522,7 +522,7 @@ def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: P
             A, B, H = problem.plant.stack(W)
         except MeccError as err:  # "A at point i": a quadrature node, named by its coordinates
             raise relocate(
-                err, 0, lambda i: f"at the envelope-cost quadrature node {format_point(coords[i], env.units)}"
+                err, 0, lambda i, xs=coords: f"at the envelope-cost quadrature node {format_point(xs[i], env.units)}"
             ) from None
         bad = ~(np.isfinite(A).all(axis=(1, 2)) & np.isfinite(B).all(axis=(1, 2)) & np.isfinite(H).all(axis=(1, 2)))
         if bad.any():
