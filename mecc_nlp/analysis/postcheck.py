@@ -164,8 +164,9 @@ DEFAULT_GRID_POINTS = 2**15
 SOBOL_FROM_DIMENSION = 4
 #: Corners are added to the Sobol set up to this dimension (2^12 corners).
 MAX_CORNER_DIMENSION = 12
-#: An explicit post-check grid of more points than this is refused up front (ResourceError): about
-#: 12 s and 1 GB for a 5-state plant on 2 cores; give fewer points per coordinate.
+#: An explicit post-check grid of more points than this is refused up front (ResourceError): five
+#: times the million points of EIG_CHUNK's measurement (2.4 s for 5 states on 2 cores), so about 12 s
+#: for a 5-state plant, more for larger ones; give fewer points per coordinate.
 MAX_GRID_POINTS = 5_000_000
 SOBOL_SEED = 20261216
 
@@ -442,9 +443,9 @@ def _grid_counts(grid, d: int) -> list[int]:
     if total > MAX_GRID_POINTS:
         raise ResourceError(
             f"the post-check grid {'x'.join(map(str, per))} has {total:,} points, more than the limit of "
-            f"{MAX_GRID_POINTS:,} (mecc_nlp.analysis.postcheck.MAX_GRID_POINTS: about 12 s and 1 GB for 5 states "
-            f"on 2 cores); give fewer points per coordinate (at most {math.floor(MAX_GRID_POINTS ** (1 / d)):,} in "
-            f"{d} coordinate{'s' if d != 1 else ''})"
+            f"{MAX_GRID_POINTS:,} (mecc_nlp.analysis.postcheck.MAX_GRID_POINTS, about 12 s for 5 states on 2 "
+            f"cores by the million-point timing); give fewer points per coordinate (at most "
+            f"{math.floor(MAX_GRID_POINTS ** (1 / d)):,} in {d} coordinate{'s' if d != 1 else ''})"
         )
     return per
 

@@ -137,7 +137,8 @@ def text_report(res: Result) -> str:
     if res.success:
         lines.append("Gain C (u = -C y):")
     elif res.gain is None:
-        lines.append("Best gain reached (u = -C y; best_gain) -- it does NOT stabilize every design point:")
+        judged = "Best gain reached" if res.method not in ("given", "lqr") else "The gain checked"
+        lines.append(f"{judged} (u = -C y; best_gain) -- it does NOT stabilize every design point, not a design:")
     else:
         lines.append("Last gain reached (u = -C y) -- NOT a verified design, do not use it as one:")
     headers = ["input"] + [f"{y} [{u}]" if u else y for y, u in zip(p.output_names, p.output_units)]
