@@ -147,12 +147,16 @@ def assess(
     if pc is not None:
         checked.append("postcheck")
     if pc is not None and success and not pc.meets_spec:
-        where = f"{problem.n_points} design points"
+        where = "design point" if problem.n_points == 1 else f"{problem.n_points} design points"
         message = f"{message}; {'optimal' if status == 'optimal' else 'stabilizing'} at the {where}, but {pc.verdict()}"
         word = "postcheck_failed"
         problems.append(pc.verdict())
     verdict = Verdict(word, tuple(problems), tuple(checked))
     success, status = derive_status(termination, verdict)
+    if not success:
+        note = problem.weight_note()  # extreme weights explain a failure better than any structure
+        if note and note not in message:
+            message = f"{message}; note: {note}"
     timings = dict(timings or {})
     timings["verify"] = timings.get("verify", 0.0) + t_verify
     timings["postcheck"] = time.perf_counter() - t

@@ -31,8 +31,20 @@ from typing import Any
 import numpy as np
 
 from mecc_nlp.errors import DimensionError, MeccWarning, OptionError, ProblemError
-from mecc_nlp.model.plant import PLANT_LABELS, Plant, _matrix, _readonly, _shape, nearest_psd
-from mecc_nlp.model.points import Envelope, PointSet
+from mecc_nlp.model.plant import (
+    MAX_ENTRY,
+    PLANT_LABELS,
+    Affine,
+    Plant,
+    Stacked,
+    _matrix,
+    _readonly,
+    _shape,
+    check_scale,
+    nearest_psd,
+    real_array,
+)
+from mecc_nlp.model.points import Envelope, PointSet, check_problem_memory
 
 #: Q counts as "indefinite by rounding" (warning, not error) when its smallest
 #: eigenvalue is at least ``-Q_ROUNDING_TOL`` times its largest: a matrix printed
@@ -87,6 +99,22 @@ def _names(
     return names
 
 
+def _single_model(plant: Plant) -> PointSet:
+    """The point set of a problem given without one: its plant's one model, weight 1 (a plant
+    of constant matrices; a plant that depends on parameters needs its design points)."""
+
+    def constant(M) -> bool:
+        return (isinstance(M, Affine) and M.n_params == 0) or not (callable(M) or isinstance(M, Stacked))
+
+    if plant.model is not None or not all(constant(M) for M in (plant.A, plant.B, plant.H)):
+        raise ProblemError(
+            "points is needed: the plant depends on parameters (affine, callable or a plant model), so give the "
+            "design points, e.g. points=PointSet(w=[[...], ...]); a plant of constant matrices may leave it out "
+            "(one design point of weight 1)"
+        )
+    return PointSet(np.zeros((1, 0)), rule="one model")
+
+
 @dataclass(frozen=True)
 class Problem:
     """A minimum (discrete) expected cost design problem.
@@ -100,8 +128,11 @@ class Problem:
         (m x m, symmetric positive definite), initial-state covariance (n x n,
         symmetric positive semidefinite and non-zero, a singular one with a warning;
         the paper's choice is the identity).
-    points : PointSet
-        Design points and their weights.
+    points : PointSet, optional
+        Design points and their weights. Optional for a single model: a plant of
+        constant matrices without points is one design point of weight 1
+        (``PointSet(np.zeros((1, 0)))``, no parameters); a plant that depends on
+        parameters needs them.
     mask : array_like of bool, optional
         m x m' gain structure; False entries are structural zeros of C.
         Default: every entry free.
@@ -147,7 +178,7 @@ class Problem:
     Q: Any
     R: Any
     X0: Any
-    points: PointSet
+    points: PointSet | None = None
     mask: Any = None
     state_names: Sequence[str] | None = None
     input_names: Sequence[str] | None = None
@@ -186,6 +217,8 @@ class Problem:
             if dt is None or not np.isfinite(dt) or dt <= 0:
                 raise ProblemError(f"dt must be a sample time > 0 in seconds (None: continuous time); got {raw!r}")
             put("dt", dt)
+        if self.points is None:
+            put("points", _single_model(self.plant))
         if not isinstance(self.points, PointSet):
             raise ProblemError(f"points must be a mecc_nlp.PointSet; got {type(self.points).__name__}")
         env = self.envelope
@@ -198,6 +231,7 @@ class Problem:
                     i = int(np.argmax(outside))
                     box = " by ".join(f"{lo:,.6g}-{hi:,.6g} {u}".strip() for (lo, hi), u in zip(env.bounds, env.units))
                     raise ProblemError(f"design point {i} ({self.points.label(i)}) lies outside the envelope {box}")
+        check_problem_memory(self.plant, self.points)
         A, B, H = self.plant.stack(self.points.w)
         N, n, m = B.shape
         mp = H.shape[1]
@@ -205,6 +239,10 @@ class Problem:
             bad = ~np.isfinite(M).reshape(N, -1).all(axis=1)
             if bad.any():
                 raise ProblemError(f"{name} at point {int(np.argmax(bad))} has non-finite entries")
+            big = (np.abs(M) > MAX_ENTRY).reshape(N, -1).any(axis=1)
+            if big.any():
+                i = int(np.argmax(big))
+                check_scale(name, M[i], f" at point {i}" if N > 1 else "")
         put("A", _readonly(A))
         put("B", _readonly(B))
         put("H", _readonly(H))
@@ -298,7 +336,10 @@ class Problem:
         if self.mask is None:
             mask = np.ones((m, mp), dtype=bool)
         else:
-            mask = np.asarray(self.mask)
+            if isinstance(self.mask, np.ndarray) and self.mask.dtype == bool:
+                mask = self.mask
+            else:
+                mask = real_array("mask", self.mask, what="an m x m' array of booleans (True = free gain entry)")
             if mask.dtype != bool:
                 if not np.isin(mask, (0, 1)).all():
                     raise ProblemError("mask must hold booleans (True = free gain entry, False = structural zero)")
@@ -352,6 +393,41 @@ class Problem:
                     stacklevel=3,
                 )
 
+    def __getstate__(self) -> dict:
+        # pickled without the post-check's cached grid plants (recomputed when asked for)
+        state = dict(self.__dict__)
+        state.pop("_grid_plants", None)
+        return state
+
+    def weight_ratio(self) -> float:
+        """How much Q outweighs R against the plant, a dimensionless number: ``lambda_max(Q) |B|^2 /
+        (lambda_min(R) rate^2)`` (rate: the plants' fastest open-loop rate, |B| the largest input
+        matrix norm). About 1 for balanced weights; the optimal gain grows like its square root.
+        Beyond about 1e12 (or below 1e-12) the weights are extreme for double precision."""
+        keep = [i for i in range(self.n_inputs) if i not in self.unweighted_inputs]
+        r = float(np.linalg.eigvalsh(self.R[np.ix_(keep, keep)])[0]) if keep else 1.0
+        q = float(np.linalg.eigvalsh(self.Q)[-1])
+        b = float(np.linalg.norm(self.B, 2, axis=(1, 2)).max())
+        ev = np.abs(self.s_plane(np.linalg.eigvals(self.A)))
+        ev = ev[np.isfinite(ev)]
+        rate = float(ev.max()) if ev.size and ev.max() > 0 else 1.0
+        if not (r > 0 and q > 0):
+            return 1.0
+        with np.errstate(over="ignore"):
+            return q * b * b / (r * rate * rate)
+
+    def weight_note(self) -> str:
+        """``""``, or a sentence saying the weights are extreme (:meth:`weight_ratio` beyond 1e12)."""
+        ratio = self.weight_ratio()
+        if 1e-12 <= ratio <= 1e12:
+            return ""
+        which = "Q outweighs R" if ratio > 1 else "R outweighs Q"
+        return (
+            f"the weights are extreme: {which} by a factor of about {ratio if ratio > 1 else 1 / ratio:.1e} against "
+            "the plant (lambda_max(Q) |B|^2 / (lambda_min(R) rate^2), about 1 when balanced), beyond the 1e12 that "
+            "double precision carries through the cost's solves; rescale Q or R"
+        )
+
     # ------------------------------------------------------------------ sizes
     @property
     def n_states(self) -> int:
@@ -390,8 +466,9 @@ class Problem:
     def gain_matrix(self, C: Any, name: str = "gain") -> np.ndarray:
         """Any m x m' gain as a float array (a single input's gain may be given flat); the
         structure is not checked (see :meth:`check_gain`)."""
-        if np.ndim(C) == 1:  # a single input's gain given flat
-            C = np.reshape(C, (1, -1))
+        C = real_array(name, C, what=f"a matrix of numbers, m x m' = {self.mask.shape[0]} x {self.mask.shape[1]}")
+        if C.ndim == 1:  # a single input's gain given flat
+            C = C.reshape(1, -1)
         C = _matrix(name, C)
         if C.shape != self.mask.shape:
             if self.n_inputs == 1 and C.size == self.mask.size:

@@ -94,7 +94,7 @@ def text_report(res: Result) -> str:
     info = ", ".join(f"{k}={v}" for k, v in p.info.items() if k != "scenario")
     lines.append(
         f"  {p.n_states} states, {p.n_inputs} input(s), {p.n_outputs} output(s), "
-        f"{p.n_points} design points ({p.points.rule}){'; ' + info if info else ''}"
+        f"{p.n_points} design point{'' if p.n_points == 1 else 's'} ({p.points.rule}){'; ' + info if info else ''}"
     )
     if res.start:
         how = res.start.get("how", "")
@@ -127,19 +127,24 @@ def text_report(res: Result) -> str:
             lines.append(f"  envelope cost {ec.note}")
     if res.postcheck is not None:
         lines.append(
-            f"  envelope post-check ({'x'.join(map(str, res.postcheck.grid))} grid): {res.postcheck.verdict()}"
+            f"  {'envelope ' if res.postcheck.where == 'envelope' else ''}post-check "
+            f"({res.postcheck.describe_grid()}): {res.postcheck.verdict()}"
         )
         if res.postcheck.min_damping is not None:
             lines.append(f"  smallest damping ratio {res.postcheck.min_damping:.3g} at {res.postcheck.labels['damp']}")
     lines.append("")
+    C = res.judged_gain
     if res.success:
         lines.append("Gain C (u = -C y):")
+    elif res.gain is None:
+        judged = "Best gain reached" if res.method not in ("given", "lqr") else "The gain checked"
+        lines.append(f"{judged} (u = -C y; best_gain) -- it does NOT stabilize every design point, not a design:")
     else:
         lines.append("Last gain reached (u = -C y) -- NOT a verified design, do not use it as one:")
     headers = ["input"] + [f"{y} [{u}]" if u else y for y, u in zip(p.output_names, p.output_units)]
     rows = []
     for i, u in enumerate(p.input_names):
-        rows.append([u] + [("0" if not p.mask[i, j] else f"{res.gain[i, j]:.5g}") for j in range(p.n_outputs)])
+        rows.append([u] + [("0" if not p.mask[i, j] else f"{C[i, j]:.5g}") for j in range(p.n_outputs)])
     lines.append(table(headers, rows))
     lines.append("")
     lines.append("Design points:")
