@@ -8,10 +8,16 @@
     mecc-nlp convergence | sweep | response SCENARIO ...
     mecc-nlp scenarios
 
-Every option: ``mecc-nlp COMMAND --help`` and docs/cli.md. Exit codes: 0 a
-verified design (or, for check, a gain that passes); 1 the design failed its
-independent check or the envelope post-check (for check: the gain fails); 2 bad
-input; 3 no stabilizing gain found; 4 solver failure; 130 interrupted.
+Every option: ``mecc-nlp COMMAND --help`` and docs/cli.md. Exit codes (:func:`exit_code`,
+the README and docs/cli.md):
+
+    0    design: a verified design; check: the gain passes; the studies: every design verified
+    1    design: it failed its independent check or the envelope post-check (verification_failed,
+         saddle, postcheck_failed); check: the gain fails; the studies: a design not verified
+    2    bad input, or an output that cannot be written (``mecc-nlp: error: ...`` on stderr)
+    3    design: no stabilizing gain found (not_stabilizing)
+    4    design: the solver failed (iteration or time limit, infeasible, inaccurate, ...)
+    130  interrupted (Ctrl-C)
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import importlib
 import json
 import os
 import sys
+import tempfile
 import traceback
 import warnings
 from pathlib import Path
@@ -31,10 +38,10 @@ from mecc_nlp.analysis.postcheck import Spec
 from mecc_nlp.analysis.verify import build_result
 from mecc_nlp.driver import available_methods, method_names
 from mecc_nlp.driver import design as run_design
-from mecc_nlp.errors import MeccError, MeccWarning, OptionError, ProblemError
+from mecc_nlp.errors import MeccError, MeccWarning, OptionError, ProblemError, did_you_mean
 from mecc_nlp.model.points import PointSet
 from mecc_nlp.model.scenario import ScenarioImportError, available, build, load
-from mecc_nlp.report.text import atomic_write, table, text_report
+from mecc_nlp.report.text import atomic_write, strict_json, table, text_report
 from mecc_nlp.studies.baseline import nominal_lqr
 
 #: Exit codes (README): a verified design; a design (or given gain) that failed its
@@ -254,10 +261,38 @@ def _key_values(pairs: list[str] | None, flag: str, example: str, empty_ok: bool
     return out
 
 
+#: Scenario options that a flag of some command also sets: ``--set KEY=VALUE`` is typed and checked
+#: like that flag (``--set points=9`` is the number 9, as ``--points 9``).
+_MIRRORED = {
+    "points": (int, None, "a whole number"),
+    "rule": (str, ("uniform", "gauss", "sobol"), None),
+    "atmosphere": (str, ("exponential", "isa"), None),
+    "q": (str, ("printed", "psd"), None),
+}
+
+
 def _scenario_sets(args) -> dict:
-    """``--set model=AC15`` -> ``{"model": "AC15"}`` (values stay strings: the scenario parses them)."""
+    """``--set model=AC15`` -> ``{"model": "AC15"}``: values stay strings (the scenario parses them) except
+    those of options a flag also sets, typed like the flag (:data:`_MIRRORED`)."""
     sets = _key_values(getattr(args, "set", None), "--set", "model=AC15", empty_ok=True)
-    return {k.replace("-", "_"): v for k, v in sets.items()}
+    out = {}
+    for key, value in sets.items():
+        key = key.replace("-", "_")
+        if key in _MIRRORED:
+            kind, choices, words = _MIRRORED[key]
+            try:
+                value = kind(value)
+            except ValueError:
+                raise OptionError(
+                    f"--set {key}={value}: {key} takes {words} (as --{key.replace('_', '-')} does); got {value!r}"
+                ) from None
+            if choices and value not in choices:
+                raise OptionError(
+                    f"--set {key}={value}: {key} must be one of {', '.join(choices)}"
+                    f"{did_you_mean([value], choices)} (as --{key} takes)"
+                )
+        out[key] = value
+    return out
 
 
 def _rule_args(p: argparse.ArgumentParser) -> None:
@@ -273,37 +308,106 @@ def _rule_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--density", help="operating-point density over the envelope: a scenario's name or module:function")
 
 
-def _points_from_file(problem, path: str):
+def _points_from_file(problem, path: str, density_given: bool):
+    """The design points of a CSV file: one row a point, one column per envelope coordinate, an optional last
+    column its relative weight. Without a weight column the envelope's density (the scenario's, or --density)
+    weighs the points, as it weighs the envelope cost; a weight column and --density together are refused."""
     env = problem.envelope
     if env is None:
         raise ProblemError("--points-file needs a scenario with an envelope (its coordinates name the columns)")
-    try:
-        data = np.atleast_2d(np.loadtxt(path, delimiter=",", comments="#", dtype=float))
-    except (OSError, ValueError) as exc:
-        hint = " (start a header line with #)" if isinstance(exc, ValueError) else ""
-        raise ProblemError(f"points file {path!r} could not be read as comma-separated numbers: {exc}{hint}") from None
     d = len(env.names)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # an empty file is an error, not a warning
+            data = np.loadtxt(path, delimiter=",", comments="#", dtype=float, ndmin=2, encoding="utf-8-sig")
+    except (OSError, ValueError, UserWarning) as exc:
+        hint = " (start a header line with #)" if isinstance(exc, ValueError) else ""
+        text = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise ProblemError(f"points file {path!r} could not be read as comma-separated numbers: {text}{hint}") from None
+    if data.size == 0:
+        raise ProblemError(f"points file {path!r} holds no points; give one row per point ({', '.join(env.names)})")
     if data.shape[1] not in (d, d + 1):
         raise ProblemError(
             f"points file {path!r} must have {d} columns ({', '.join(env.names)}) or {d + 1} (with a weight); "
-            f"got {data.shape[1]}"
+            f"got {data.shape[1]} (in {data.shape[0]} row(s), one row per point)"
         )
+    if not np.isfinite(data[:, :d]).all():
+        row = int(np.flatnonzero(~np.isfinite(data[:, :d]).all(axis=1))[0])
+        raise ProblemError(f"points file {path!r}: design point {row} has a non-finite coordinate")
     coords = data[:, :d]
-    weights = None
     if data.shape[1] == d + 1:  # relative weights, normalised to sum to one
-        raw = data[:, d]
-        bad = np.flatnonzero(~np.isfinite(raw) | (raw < 0))
-        if bad.size:
-            raise ProblemError(
-                f"points file {path!r}: the weight of point {bad[0]} is {raw[bad[0]]:g}; "
-                "weights must be finite and >= 0"
+        if density_given:
+            raise OptionError(
+                f"points file {path!r} has a weight column and --density weighs the points too; "
+                "drop one (the file's weights, or --density)"
             )
-        if raw.sum() <= 0:
-            raise ProblemError(f"points file {path!r}: the weights sum to zero; give at least one positive weight")
-        weights = raw / raw.sum()
-    w = np.asarray(env.to_w(coords), dtype=float)
-    pts = PointSet(w, weights, coords, env.names, env.units, rule=f"file {path}")
-    return problem._replace(points=pts, info={**problem.info, "rule": "file"})
+        raw, source = data[:, d], "the file's weight column"
+    elif env.density is not None:
+        try:
+            raw = np.asarray(env.density(coords), dtype=float).reshape(-1)
+        except Exception as exc:
+            raise ProblemError(f"the density failed on the points of {path!r}: {type(exc).__name__}: {exc}") from None
+        if raw.shape != (coords.shape[0],):
+            raise ProblemError(f"the density gave {raw.size} values for the {coords.shape[0]} points of {path!r}")
+        source = "the density"
+    else:
+        raw, source = np.ones(coords.shape[0]), "equal (uniform density)"
+    bad = np.flatnonzero(~np.isfinite(raw) | (raw < 0))
+    if bad.size:
+        raise ProblemError(
+            f"points file {path!r}: the weight of point {bad[0]} is {raw[bad[0]]:g}; weights must be finite and >= 0 "
+            f"(weights: {source})"
+        )
+    if raw.sum() <= 0:
+        raise ProblemError(
+            f"points file {path!r}: the weights sum to zero; give at least one positive weight (weights: {source})"
+        )
+    try:
+        w = np.asarray(env.to_w(coords), dtype=float)
+    except Exception as exc:
+        raise ProblemError(
+            f"the envelope's to_w failed on the points of {path!r}: {type(exc).__name__}: {exc}"
+        ) from None
+    pts = PointSet(w, raw / raw.sum(), coords, env.names, env.units, rule=f"file {path}")
+    return problem._replace(points=pts, info={**problem.info, "rule": "file", "weights": source})
+
+
+def _check_density(text: str | None) -> None:
+    """``--density module:function`` names an importable callable (a name without ':' is the scenario's)."""
+    if text is None or ":" not in text:
+        return
+    mod, _, fn = (part.strip() for part in text.partition(":"))
+    if not mod or not fn or not all(x.isidentifier() for x in mod.split(".")) or not fn.isidentifier():
+        raise OptionError(
+            f"--density {text!r} is neither a density's name nor module:function (e.g. mypackage.flight:density, "
+            "a function of the M x d envelope coordinates giving M values)"
+        )
+    try:
+        f = getattr(importlib.import_module(mod), fn)
+    except Exception as exc:  # an import failure of any kind is the user's input
+        raise OptionError(f"--density {text!r} could not be loaded: {type(exc).__name__}: {exc}") from None
+    if not callable(f):
+        raise OptionError(f"--density {text!r} is not a function (it is a {type(f).__name__})")
+
+
+def _check_envelope_density(problem, given: str | None) -> None:
+    """The envelope's density, evaluated at the design points, must give one finite value >= 0 per point."""
+    env = problem.envelope
+    if env is None or env.density is None:
+        return
+    coords = problem.points.coords
+    what = f"the density {given!r}" if given else "the scenario's density"
+    try:
+        with np.errstate(all="ignore"):
+            v = np.asarray(env.density(coords), dtype=float).reshape(-1)
+    except Exception as exc:
+        raise ProblemError(f"{what} failed on the envelope's points: {type(exc).__name__}: {exc}") from None
+    if v.shape != (coords.shape[0],) or not np.isfinite(v).all() or (v < 0).any():
+        raise ProblemError(
+            f"{what} must give one finite value >= 0 per point of the envelope (M x {coords.shape[1]} coordinates "
+            f"in, M values out); got {v.size} value(s) for {coords.shape[0]} points"
+            + ("" if v.shape != (coords.shape[0],) else f", e.g. {v[~np.isfinite(v) | (v < 0)][:1].tolist()}")
+        )
 
 
 def _postcheck_args(p: argparse.ArgumentParser) -> None:
@@ -331,11 +435,13 @@ def _problem(args, module=None):
         raise ProblemError("--rule file and --points-file PATH go together")
     if points_file is not None:
         options.pop("rule")
+    _check_density(options.get("density"))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", MeccWarning)
         problem = build(module, **options)
         if points_file is not None:
-            problem = _points_from_file(problem, points_file)
+            problem = _points_from_file(problem, points_file, "density" in options)
+    _check_envelope_density(problem, options.get("density"))
     return problem, [str(w.message) for w in caught if issubclass(w.category, MeccWarning)]
 
 
@@ -344,7 +450,7 @@ def _emit(res, notes: list[str], as_json: bool) -> int:
     if as_json:
         out = res.to_dict()
         out["warnings"] = notes
-        print(json.dumps(out, indent=2))
+        print(strict_json(out, indent=2))
     else:
         for n in notes:
             _note(f"warning: {n}")
@@ -355,6 +461,25 @@ def _emit(res, notes: list[str], as_json: bool) -> int:
             for k in ("Ac", "Bc", "Cc", "Dc"):
                 print(f"  {k} = {np.array2string(getattr(comp, k), precision=6, suppress_small=True)}")
     return exit_code(res)
+
+
+def _out_dir(path, flag: str = "--out") -> Path:
+    """The folder to write into, made and tried before anything is computed."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise OptionError(
+            f"{flag} {str(path)!r} is a file, not a folder; give a folder to write into (made if missing)"
+        )
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=p, prefix=".mecc-nlp-write-check-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise OptionError(
+            f"{flag} {str(path)!r} cannot be written to ({exc.strerror or exc}); give a folder you can write to"
+        ) from None
+    return p
 
 
 def _design(args) -> int:
@@ -402,23 +527,89 @@ def _ipopt_options(pairs: list[str]) -> dict:
     return out
 
 
-def _parse_gain(text: str, problem) -> np.ndarray:
+def _is_file(text: str) -> bool:
+    try:
+        return Path(text).is_file()
+    except (OSError, ValueError):  # a name too long, a NUL byte: not a file name
+        return False
+
+
+def _gain_rows(values, where: str) -> list:
+    """A gain's rows as lists of numbers, all of one length (a flat list is one row)."""
+    if isinstance(values, (int, float)) and not isinstance(values, bool):
+        values = [values]
+    if not isinstance(values, list) or not values:
+        raise ProblemError(f"{where} is not a matrix of numbers (a list of rows)")
+    rows = values if isinstance(values[0], list) else [values]
+    lengths = [len(r) if isinstance(r, list) else -1 for r in rows]
+    if -1 in lengths or len(set(lengths)) > 1:
+        raise ProblemError(
+            f"{where} has rows of different lengths ({', '.join(map(str, lengths))}); give the same number "
+            "of values in every row"
+        )
+    bad = [v for r in rows for v in r if isinstance(v, bool) or not isinstance(v, (int, float))]
+    if bad:
+        raise ProblemError(f"{where} holds {bad[0]!r}, not a number")
+    return rows
+
+
+#: What a gain file records of the problem it was designed for, and the words for a mismatch.
+_GAIN_FILE_KEYS = {
+    "scenario": "scenario",
+    "dt": "sample time dt (None: continuous time)",
+    "states": "states",
+    "inputs": "inputs",
+    "outputs": "outputs",
+}
+
+
+def _gain_file_matches(text: str, data: dict, problem, notes: list[str] | None) -> None:
+    """A gain file written by design --json must have been designed for this problem: the same scenario, sample
+    time, states, inputs and outputs (an error otherwise); another feedback structure is a stated warning."""
+    recorded = data.get("problem")
+    if not isinstance(recorded, dict):
+        return
+    here = problem.describe()
+    for key, words in _GAIN_FILE_KEYS.items():
+        if key in recorded and recorded[key] != here.get(key):
+            raise ProblemError(
+                f"gain file {text!r} was designed for {words} {recorded[key]!r}, but this problem has "
+                f"{here.get(key)!r}; give the same scenario options (e.g. --set dt=...) or another gain"
+            )
+    if "mask" in recorded and recorded["mask"] != here["mask"] and notes is not None:
+        notes.append(
+            f"gain file {text!r} was designed for the feedback {recorded.get('feedback', recorded['mask'])!r}; "
+            f"it is checked here on the structure {here.get('feedback', here['mask'])!r}"
+        )
+
+
+def _parse_gain(text: str, problem, notes: list[str] | None = None) -> np.ndarray:
     path = Path(text)
-    if text.endswith(".json") or path.is_file():
-        if not path.is_file():
+    if text.endswith(".json") or _is_file(text):
+        if not _is_file(text):
             raise ProblemError(f"gain file {text!r} does not exist")
         try:
-            data = json.loads(path.read_text())
+            data = json.loads(path.read_text(encoding="utf-8-sig"))
             values = data["gain"] if isinstance(data, dict) else data
-        except (ValueError, KeyError) as exc:
+        except (ValueError, KeyError, OSError, UnicodeDecodeError) as exc:
             raise ProblemError(f"gain file {text!r} holds no 'gain' matrix ({exc})") from None
+        if values is None:
+            raise ProblemError(f"gain file {text!r} holds no gain (its design found none: status "
+                               f"{data.get('status')!r})")  # fmt: skip
+        if isinstance(data, dict):
+            _gain_file_matches(text, data, problem, notes)
+        values = _gain_rows(values, f"the gain in {text!r}")
     else:
         try:
             values = [[float(v) for v in row.split(",")] for row in text.split(";")]
         except ValueError:
+            shown = text if len(text) <= 60 else text[:57] + "..."
             raise ProblemError(
-                f"--gain {text!r} is not 'lqr', a file, or numbers separated by ',' (rows by ';')"
+                f"--gain {shown!r} is not 'lqr', a file, or numbers separated by ',' (rows by ';')"
             ) from None
+        values = _gain_rows(values, "--gain")
+        if not np.isfinite(values).all():
+            raise ProblemError("--gain holds a value that is not a finite number")
     return problem.check_gain(values, "gain")
 
 
@@ -428,7 +619,7 @@ def _check(args) -> int:
     if args.gain.strip().lower() == "lqr":
         res = nominal_lqr(problem, **post)
     else:
-        C = _parse_gain(args.gain, problem)
+        C = _parse_gain(args.gain, problem, notes)
         res = build_result(
             problem,
             C,
@@ -447,6 +638,8 @@ def _convergence(args) -> int:
     from mecc_nlp.studies import convergence
 
     module = load(args.scenario)
+    out_dir = None if args.out is None else _out_dir(args.out)
+    _check_density(args.density)
     try:
         Ns = [int(x) for x in args.points.split(",")]
     except ValueError:
@@ -457,9 +650,9 @@ def _convergence(args) -> int:
         raise ProblemError(f"unknown rule(s) {', '.join(unknown)}; choose from: uniform, gauss, sobol")
     scen = {k: getattr(args, k) for k in ("feedback", "atmosphere", "density") if getattr(args, k) is not None}
     rows = convergence.study(module, rules, Ns, method=args.method, progress=_progress(args), **scen)
-    print(json.dumps(rows, indent=2) if args.json else convergence.terminal(rows))
-    if args.out:
-        written = convergence.write(rows, args.out, figures=not args.no_figures)
+    print(strict_json(rows, indent=2) if args.json else convergence.terminal(rows))
+    if out_dir is not None:
+        written = convergence.write(rows, out_dir, figures=not args.no_figures)
         _note("wrote " + ", ".join(str(p) for p in written))
     done = [r for r in rows if "skipped" not in r]
     return EXIT_OK if done and all(r["success"] for r in done) else EXIT_FAILED
@@ -489,9 +682,10 @@ def _sweep(args) -> int:
 
 
 def _response(args) -> int:
-    from mecc_nlp.analysis.response import command, initial_state, simulate, summary
+    from mecc_nlp.analysis.response import command, initial_state, plan_steps, simulate, summary
 
     module = load(args.scenario)
+    out = None if args.out is None else _out_dir(args.out)
     problem, notes = _problem(args, module)
     env = problem.envelope
     if env is None:
@@ -515,7 +709,7 @@ def _response(args) -> int:
                 raise ProblemError(f"the design for --gain design is not verified: {res.message}")
             gains.append(("MDEC", res.gain))
         else:
-            gains.append((Path(g).stem if g.endswith(".json") else "given", _parse_gain(g, problem)))
+            gains.append((Path(g).stem if g.endswith(".json") else "given", _parse_gain(g, problem, notes)))
     x0 = None if args.initial is None else initial_state(problem, args.initial)
     step = None
     if args.step is not None:
@@ -530,26 +724,30 @@ def _response(args) -> int:
     if x0 is None and step is None:
         raise ProblemError("response needs --initial (a nonzero initial state), --step (a command), or both")
     w = np.asarray(env.to_w(at), dtype=float)
+    steps = plan_steps(problem, [C for _, C in gains], w, args.time)  # one time grid for every gain
     cases, labels = [], []
     for name, C in gains:
-        cases.append(simulate(problem, C, w, x0, step=step, feedforward=args.feedforward, t_final=args.time))
+        cases.append(
+            simulate(problem, C, w, x0, step=step, feedforward=args.feedforward, t_final=args.time, steps=steps)
+        )
         labels += [f"{name} at {env.label(a)}" for a in at]
+    for n in notes:
+        _note(f"warning: {n}")
     stacked = {k: np.concatenate([c[k] for c in cases]) for k in ("x", "y", "u", "x_steady", "y_steady")}
     stacked |= {"t": cases[0]["t"], "command": step, "output_names": problem.output_names}
     print(table(*summary(problem, stacked, labels)))
-    if args.out:
+    if out is not None:
         from mecc_nlp.report import plots
 
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
         groups = [(g, a) for g in range(len(gains)) for a in range(len(at))]
         png = plots.responses(stacked, labels, problem.state_names, problem.state_units, out / "response.png", groups)
         data = {"t": stacked["t"].tolist(), "cases": labels, "states": list(problem.state_names)}
         data |= {k: stacked[k].tolist() for k in ("x", "y", "u")}
         data["x_steady"] = [[None if np.isnan(v) else v for v in row] for row in stacked["x_steady"].tolist()]
+        data["x_steady_note"] = "null: the closed loop is not asymptotically stable at that case (no equilibrium)"
         data["command"] = None if step is None else dict(zip(problem.output_names, step.tolist()))
         data["feedforward"] = args.feedforward
-        atomic_write(out / "response.json", json.dumps(data))
+        atomic_write(out / "response.json", strict_json(data))
         _note(f"wrote {png}, {out / 'response.json'}")
     return EXIT_OK
 
@@ -557,22 +755,69 @@ def _response(args) -> int:
 def _reproduce(args) -> int:
     # the paper's reproduction lives beside the RPV scenario (the library itself imports no scenario)
     reproduce = importlib.import_module("mecc_nlp.scenarios.rpv_reproduce")
+    out = _out_dir(args.out)  # before minutes of designs
+    if not args.no_figures:
+        from mecc_nlp.report.plots import new_figure
+
+        new_figure(1, 1)  # matplotlib missing: say so now, not after the designs
     data = reproduce.compute(method=args.method, grid=args.grid, atmosphere=args.atmosphere)
     print(reproduce.terminal(data))
-    written = reproduce.write(data, args.out, figures=not args.no_figures)
+    written = reproduce.write(data, out, figures=not args.no_figures)
     print(f"\nreproduced in {data['elapsed_s']:.1f} s; wrote " + ", ".join(str(p) for p in written))
     ok = all(r["success"] for r in data["table1"] + data["table3"])
     return EXIT_OK if ok else EXIT_FAILED
+
+
+class _Sink:
+    """Standard error under --quiet: what libraries print (CasADi writes through sys.stderr) goes nowhere."""
+
+    def write(self, text: str) -> int:
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+    def isatty(self) -> bool:
+        return False
+
+
+def _os_error(exc: OSError) -> str:
+    what = exc.strerror or str(exc)
+    if exc.filename is None:
+        return f"could not write the output: {what}"
+    return f"could not write {str(exc.filename)!r}: {what}"
+
+
+def _silence_stdout() -> None:
+    """After a failed write to stdout (a full disk, a closed pipe) point it at /dev/null, so that Python's
+    own flush at exit does not fail a second time with a traceback."""
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError):  # pragma: no cover - stdout is no file
+        pass
 
 
 def main(argv: list[str] | None = None) -> int:
     global _QUIET
     args = _parser().parse_args(argv)
     _QUIET = bool(getattr(args, "quiet", False))
+    err = sys.stderr  # our own messages: errors always print, --quiet or not
+    with warnings.catch_warnings():
+        if _QUIET:  # numpy's, scipy's and CasADi's warnings too
+            warnings.simplefilter("ignore")
+            sys.stderr = _Sink()
+        try:
+            return _main(args, err)
+        finally:
+            sys.stderr = err
+
+
+def _main(args, err) -> int:
     try:
         if args.command == "scenarios":
             for name in available():
                 print(name)
+            sys.stdout.flush()
             return EXIT_OK
         commands = {
             "design": _design,
@@ -582,26 +827,36 @@ def main(argv: list[str] | None = None) -> int:
             "sweep": _sweep,
             "response": _response,
         }
-        return commands[args.command](args)
+        code = commands[args.command](args)
+        sys.stdout.flush()  # a full disk or a closed pipe shows here, not at exit
+        return code
     except ScenarioImportError as exc:
         # the user's file failed: show its own traceback, not ours
         cause = exc.__cause__
-        print(f"mecc-nlp: error: {exc}", file=sys.stderr)
+        print(f"mecc-nlp: error: {exc}", file=err)
         if cause is not None:
             tb = traceback.extract_tb(cause.__traceback__)
             user = [f for f in tb if "importlib" not in f.filename and "mecc_nlp" not in f.filename]
-            print("".join(traceback.format_list(user or tb)), end="", file=sys.stderr)
-            print("".join(traceback.format_exception_only(type(cause), cause)), end="", file=sys.stderr)
+            print("".join(traceback.format_list(user or tb)), end="", file=err)
+            print("".join(traceback.format_exception_only(type(cause), cause)), end="", file=err)
         return EXIT_INPUT
     except MeccError as exc:
-        print(f"mecc-nlp: error: {exc}", file=sys.stderr)
+        print(f"mecc-nlp: error: {exc}", file=err)
         return EXIT_INPUT
     except KeyboardInterrupt:  # a sweep's finished records are already on disk
-        print("mecc-nlp: interrupted; rerun the same command to resume", file=sys.stderr)
+        print("mecc-nlp: interrupted; rerun the same command to resume", file=err)
         return EXIT_INTERRUPTED
     except BrokenPipeError:  # output piped into head & co: stop quietly
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        _silence_stdout()
         return EXIT_FAILED
+    except MemoryError:
+        print("mecc-nlp: error: out of memory; ask for less (fewer points, a shorter --time, a smaller grid)", file=err)
+        return EXIT_INPUT
+    except OSError as exc:  # a file or standard output that cannot be written
+        if exc.filename is None:
+            _silence_stdout()
+        print(f"mecc-nlp: error: {_os_error(exc)}", file=err)
+        return EXIT_INPUT
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -43,7 +43,12 @@ def did_you_mean(names, valid) -> str:
     """`` (did you mean 'feedback'?)`` for a misspelt name, or ``""``."""
     import difflib
 
-    close = [m for name in names for m in difflib.get_close_matches(str(name), [str(v) for v in valid], n=1)]
+    valid = [str(v) for v in valid]
+    folded = {v.lower(): v for v in valid}
+    close = []
+    for name in names:  # a name right but for its case first ('ac15' for AC15), then a misspelling
+        same = folded.get(str(name).lower())
+        close += [same] if same is not None else difflib.get_close_matches(str(name), valid, n=1)
     return f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
 
 

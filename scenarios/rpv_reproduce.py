@@ -12,7 +12,6 @@ written as Markdown and JSON to DIR, with figures (PNG) when matplotlib is there
 
 from __future__ import annotations
 
-import json
 import os
 import time
 import warnings
@@ -24,7 +23,7 @@ from scipy.optimize import linear_sum_assignment
 from mecc_nlp.analysis.postcheck import closed_loop_eigenvalues_at
 from mecc_nlp.driver import design
 from mecc_nlp.errors import MeccWarning
-from mecc_nlp.report.text import atomic_write, markdown_table, table
+from mecc_nlp.report.text import atomic_write, markdown_table, strict_json, table
 from mecc_nlp.studies.baseline import nominal_lqr
 
 #: A printed cost above our verified optimum by more than this (relative) marks the
@@ -110,10 +109,13 @@ def compute(*, method: str = "auto", grid: int | None = None, atmosphere: str | 
         "gain": [float(g) for g in lqr.gain[0]],
         "paper_gain": list(rpv.PAPER_LQR_GAIN),
         "gain_rel_diff": [_rel(a, b) for a, b in zip(lqr.gain[0], rpv.PAPER_LQR_GAIN)],
-        "cost": "inf" if not np.isfinite(lqr.fun) else float(lqr.fun),
+        "cost": float(lqr.fun) if np.isfinite(lqr.fun) else None,
         "status": lqr.status,
         "postcheck": _pc(lqr),
     }
+
+    if not np.isfinite(lqr.fun):  # JSON has no inf: null, and why
+        out["lqr"]["cost_note"] = "no finite cost: the nominal LQR gain does not stabilize every design point"
 
     mdec = results[25]
     paper_gain = np.array([rpv.PAPER_TABLE1[25][0]])
@@ -290,7 +292,7 @@ def write(data: dict, out_dir: str | os.PathLike, *, figures: bool = True) -> li
     clean = {k: v for k, v in data.items() if not k.startswith("_")}
     written = [out / "tables.md", out / "tables.json"]
     atomic_write(written[0], markdown(data))
-    atomic_write(written[1], json.dumps(clean, indent=2))
+    atomic_write(written[1], strict_json(clean, indent=2))  # NaN and inf as null
     if figures:
         written += _figures(data, out)
     return written

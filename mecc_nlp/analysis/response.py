@@ -25,7 +25,11 @@ feedforward (both zero for a pure initial-condition response), so that
 
 Histories are computed exactly on a uniform time grid by the transition
 matrix of the augmented system (scipy's ``expm``), so stiff modes (the RPV's
-aileron at -20/s) need no special care.
+aileron at -20/s) need no special care. The grid is fitted to the horizon and
+to the fastest closed-loop mode (:func:`plan_steps`: at least
+:data:`MIN_STEPS` steps, and a step of at most :data:`STEP_PER_MODE` over the
+largest eigenvalue magnitude), within a budget of :data:`MAX_STEPS` steps and
+:data:`MAX_MEMORY_MB` of histories; a horizon that needs more is refused.
 """
 
 from __future__ import annotations
@@ -39,6 +43,18 @@ from mecc_nlp.errors import DimensionError, ProblemError
 from mecc_nlp.model.problem import Problem
 
 FEEDFORWARDS = ("none", "trim")
+
+#: The time grid: at least this many steps over the horizon ...
+MIN_STEPS = 1000
+#: ... and a step of at most this over the largest closed-loop eigenvalue magnitude (about 30
+#: samples per period of the fastest oscillation, 5 per time constant of the fastest decay).
+STEP_PER_MODE = 0.2
+#: The budget: steps per history, and the memory of every history together.
+MAX_STEPS = 1_000_000
+MAX_MEMORY_MB = 512.0
+#: Initial states and commands larger than this in magnitude are refused (the response is linear:
+#: scale a unit response instead); beyond it the products overflow.
+MAX_MAGNITUDE = 1e100
 
 
 def _pairs(spec: str, what: str) -> dict[str, float]:
@@ -56,6 +72,17 @@ def _pairs(spec: str, what: str) -> dict[str, float]:
     return items
 
 
+def _finite_sized(v: np.ndarray, names: Sequence[str], what: str) -> np.ndarray:
+    bad = np.flatnonzero(~np.isfinite(v) | (np.abs(v) > MAX_MAGNITUDE))
+    if bad.size:
+        j = int(bad[0])
+        raise ProblemError(
+            f"the {what} of {names[j]!r} is {float(v[j]):g}: give a finite value of magnitude at most "
+            f"{MAX_MAGNITUDE:g} (the response is linear: a unit response scales)"
+        )
+    return v
+
+
 def _named_vector(spec, names: Sequence[str], what: str, kind: str) -> np.ndarray:
     if isinstance(spec, str):
         spec = _pairs(spec, what)
@@ -65,11 +92,11 @@ def _named_vector(spec, names: Sequence[str], what: str, kind: str) -> np.ndarra
             if name not in names:
                 raise ProblemError(f"unknown {kind} {name!r} in the {what}; the {kind}s are: {', '.join(names)}")
             v[list(names).index(name)] = float(value)
-        return v
+        return _finite_sized(v, names, what)
     v = np.asarray(spec, dtype=float).reshape(-1)
     if v.size != len(names):
         raise DimensionError(f"the {what} must have {len(names)} entries (one per {kind}); got {v.size}")
-    return v
+    return _finite_sized(v, names, what)
 
 
 def initial_state(problem: Problem, spec: str | Sequence[float] | dict) -> np.ndarray:
@@ -114,6 +141,44 @@ def trim(problem: Problem, w, commanded: np.ndarray) -> tuple[np.ndarray, np.nda
     return xs, us
 
 
+def _horizon(t_final) -> float:
+    try:
+        t = float(t_final)
+    except (TypeError, ValueError):
+        raise ProblemError(f"the simulated time must be a number of seconds; got {t_final!r}") from None
+    if not (np.isfinite(t) and t > 0):
+        raise ProblemError(f"the simulated time must be finite and > 0 s; got {t_final!r}")
+    return t
+
+
+def plan_steps(problem: Problem, gains, w, t_final: float) -> int:
+    """The number of steps that resolves both the horizon and the fastest closed-loop mode of every gain at
+    every point (the samples themselves in discrete time); a ProblemError above the budget."""
+    t_final = _horizon(t_final)
+    W = np.atleast_2d(np.asarray(w, dtype=float))
+    A, B, H = problem.plant.stack(W)
+    M = A.shape[0] * max(1, len(gains))
+    if problem.discrete:
+        steps = np.ceil(t_final / problem.dt - 1e-9)
+        why = f"the samples of dt = {problem.dt:g} s over {t_final:g} s"
+    else:
+        fastest = 0.0
+        for C in gains:
+            Acl = A - B @ problem.gain_matrix(C) @ H
+            fastest = max(fastest, float(np.abs(np.linalg.eigvals(Acl)).max()))
+        steps = max(MIN_STEPS, np.ceil(t_final * fastest / STEP_PER_MODE))
+        why = f"{t_final:g} s at a step of {STEP_PER_MODE:g} / {fastest:.3g} (the fastest closed-loop mode, 1/s)"
+    n = problem.n_states + problem.n_outputs + problem.n_inputs
+    mb = M * (float(steps) + 1) * n * 8 / 1e6
+    if steps > MAX_STEPS or mb > MAX_MEMORY_MB:
+        raise ProblemError(
+            f"the response would take {float(steps):,.0f} steps ({why}) and about {mb:,.0f} MB of histories for "
+            f"{M} case(s); the budget is {MAX_STEPS:,} steps and {MAX_MEMORY_MB:g} MB: give a shorter time "
+            "(or fewer points and gains)"
+        )
+    return max(1, int(steps))
+
+
 def simulate(
     problem: Problem,
     C,
@@ -123,7 +188,7 @@ def simulate(
     step=None,
     feedforward: str = "none",
     t_final: float = 10.0,
-    steps: int = 1000,
+    steps: int | None = None,
 ) -> dict:
     """States and inputs over time at parameter vectors ``w`` (M x k).
 
@@ -136,6 +201,11 @@ def simulate(
         zero entries are not commanded.
     feedforward : {"none", "trim"}
         How the command enters (module docstring).
+    t_final : float
+        The horizon in seconds (finite, > 0).
+    steps : int, optional
+        Steps of the time grid (default :func:`plan_steps`: fitted to the horizon and the
+        fastest closed-loop mode, within the budget); in discrete time the samples.
 
     Returns
     -------
@@ -145,13 +215,20 @@ def simulate(
         the closed loop's equilibrium (NaN where the loop is not asymptotically
         stable), ``command`` (m',) or None.
     """
-    if not (t_final > 0 and steps >= 1):
-        raise ProblemError(f"the simulation needs t_final > 0 and at least one step; got {t_final}, {steps}")
+    t_final = _horizon(t_final)
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1):
+        raise ProblemError(f"steps must be a whole number >= 1 (None: fitted to the horizon); got {steps!r}")
+    if steps is not None and steps > MAX_STEPS:
+        raise ProblemError(
+            f"steps = {steps:,} is above the budget of {MAX_STEPS:,}; give a shorter time or fewer steps"
+        )
     if feedforward not in FEEDFORWARDS:
         raise ProblemError(f"feedforward must be one of {', '.join(FEEDFORWARDS)}; got {feedforward!r}")
     n = problem.n_states
     C = problem.gain_matrix(C)  # any gain: the structure does not restrict what may be simulated
     W = np.atleast_2d(np.asarray(w, dtype=float))
+    if steps is None or problem.discrete:
+        steps = plan_steps(problem, [C], W, t_final)
     A, B, H = problem.plant.stack(W)
     M = A.shape[0]
     x0 = np.zeros(n) if x0 is None else initial_state(problem, x0)
@@ -173,7 +250,6 @@ def simulate(
     Acl = A - B @ C @ H
     f = np.einsum("inm,im->in", B, np.einsum("mo,io->im", C, yc) + uff)
     if problem.discrete:  # the samples themselves: x[k+1] = Acl x[k] + f
-        steps = max(1, int(np.ceil(t_final / problem.dt - 1e-9)))
         t_final = steps * problem.dt
     dt = t_final / steps
     t = np.linspace(0.0, t_final, steps + 1)
@@ -188,10 +264,19 @@ def simulate(
             Phi = expm(aug * dt)
             T, g = Phi[:n, :n], Phi[:n, n]
         x[i, 0] = x0
-        for k in range(steps):
-            x[i, k + 1] = T @ x[i, k] + g
+        with np.errstate(over="ignore", invalid="ignore"):
+            for k in range(steps):
+                x[i, k + 1] = T @ x[i, k] + g
         if problem.loop_eigvals(Acl[i]).real.max() < 0:  # the steady state: x = T x + g
             x_steady[i] = np.linalg.solve(np.eye(n) - T, g) if problem.discrete else np.linalg.solve(Acl[i], -f[i])
+    if not np.isfinite(x).all():  # an unstable loop over a long horizon
+        i = int(np.flatnonzero(~np.isfinite(x).all(axis=(1, 2)))[0])
+        k = int(np.flatnonzero(~np.isfinite(x[i]).all(axis=1))[0])
+        raise ProblemError(
+            f"the response at point {i} grows beyond floating point by t = {t[k]:.4g} s (the closed loop is "
+            f"unstable there: max Re(eig) {problem.loop_eigvals(Acl[i]).real.max():+.4g}); "
+            "give a shorter time"
+        )
     y = np.einsum("ion,itn->ito", H, x)
     u = uff[:, None, :] - np.einsum("mo,ito->itm", C, y - yc[:, None, :])
     y_steady = np.einsum("ion,in->io", H, x_steady)

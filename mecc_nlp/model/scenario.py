@@ -18,11 +18,23 @@ from types import ModuleType
 
 import numpy as np
 
-from mecc_nlp.errors import OptionError, ProblemError, ScenarioError, did_you_mean
+from mecc_nlp.errors import MeccError, OptionError, ProblemError, ScenarioError, did_you_mean
 
 
 class ScenarioImportError(ScenarioError):
-    """A scenario file was found but raised while importing; carries its traceback."""
+    """A scenario file was found but raised while importing (or its ``problem()`` raised); carries its
+    traceback."""
+
+
+def label(module: ModuleType) -> str:
+    """A scenario's name in messages: its NAME, else its file's name (a file scenario) or short name."""
+    name = getattr(module, "NAME", None)
+    if isinstance(name, str) and name:
+        return name
+    file = getattr(module, "__file__", None)
+    if module.__name__.startswith("mecc_nlp_user_scenario_") and file:
+        return Path(file).name
+    return module.__name__.rpartition(".")[2]
 
 
 def available() -> list[str]:
@@ -53,6 +65,11 @@ def load(name: str) -> ModuleType:
     looks_like_path = name.endswith(".py") or "/" in name or "\\" in name
     if looks_like_path:
         path = Path(name)
+        if path.is_dir():
+            raise ScenarioError(
+                f"scenario {name!r} is a directory; give a scenario's .py file (a module with a function "
+                "problem(**options) returning a mecc_nlp.Problem) or a bundled scenario's short name"
+            )
         if not path.is_file():
             raise ScenarioError(f"scenario file {name!r} does not exist")
         mod_name = f"mecc_nlp_user_scenario_{abs(hash(str(path.resolve())))}"
@@ -79,19 +96,74 @@ def load(name: str) -> ModuleType:
     return module
 
 
+def _is_file_scenario(module: ModuleType) -> bool:
+    return module.__name__.startswith("mecc_nlp_user_scenario_")
+
+
 def build(module: ModuleType, **options):
     """Call the scenario's ``problem`` with the options it accepts; unknown ones are an error."""
     sig = inspect.signature(module.problem)
     takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values())
     valid = [n for n, p in sig.parameters.items() if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]
     unknown = [k for k in options if k not in valid]
+    name = label(module)
     if unknown and not takes_any:
-        name = getattr(module, "NAME", module.__name__)
         raise OptionError(
             f"scenario {name!r} does not take option{'s' if len(unknown) > 1 else ''} "
             f"{', '.join(unknown)}{did_you_mean(unknown, valid)}; it takes: {', '.join(valid) or 'none'}"
         )
-    return module.problem(**options)
+    try:
+        problem = module.problem(**options)
+    except MeccError as exc:
+        if _is_file_scenario(module) and name not in str(exc):  # say whose input it was
+            try:
+                raise type(exc)(f"scenario {name!r}: {exc}") from None
+            except TypeError:  # an error class with another signature: as it is
+                pass
+        raise
+    except Exception as exc:  # the scenario's own fault (or an option it cannot take): say whose
+        given = ", ".join(f"{k}={v!r}" for k, v in options.items())
+        text = f"scenario {name!r} failed to build its problem{f' ({given})' if given else ''}: "
+        text += f"{type(exc).__name__}: {exc}"
+        if _is_file_scenario(module):
+            raise ScenarioImportError(text) from exc
+        raise ScenarioError(text) from None
+    return check_built(problem, name)
+
+
+def check_built(problem, name: str):
+    """What a scenario's ``problem()`` returned must be a usable Problem: its states, and an envelope whose
+    ``to_w`` gives finite parameter vectors of the plant's size (tried on a 3-per-axis grid)."""
+    from mecc_nlp.model.problem import Problem
+
+    if not isinstance(problem, Problem):
+        raise ScenarioError(f"scenario {name!r}: problem() returned {type(problem).__name__}, not a mecc_nlp.Problem")
+    if problem.n_states < 1:
+        raise ScenarioError(f"scenario {name!r}: its problem has no states (n = 0); a plant needs at least one")
+    env = problem.envelope
+    if env is not None:
+        coords = env.grid(3)
+        try:
+            with np.errstate(all="ignore"):
+                w = np.asarray(env.to_w(coords), dtype=float)
+        except Exception as exc:
+            raise ScenarioError(
+                f"scenario {name!r}: its envelope's to_w failed on the envelope's points "
+                f"({', '.join(env.names)}): {type(exc).__name__}: {exc}"
+            ) from None
+        k = problem.points.w.shape[1]
+        if w.shape != (coords.shape[0], k):
+            raise ScenarioError(
+                f"scenario {name!r}: its envelope's to_w gave shape {w.shape} for {coords.shape[0]} points; "
+                f"it must give {coords.shape[0]} x {k} (one parameter vector per point, as the design points have)"
+            )
+        bad = ~np.isfinite(w).all(axis=1)
+        if bad.any():
+            raise ScenarioError(
+                f"scenario {name!r}: its envelope's to_w gave a non-finite parameter vector "
+                f"{w[bad][0].tolist()} at {env.label(coords[bad][0])}; it must be finite over the whole envelope"
+            )
+    return problem
 
 
 def feedback_mask(feedback, names, n_inputs: int, kind: str = "state") -> np.ndarray:
@@ -107,8 +179,13 @@ def feedback_mask(feedback, names, n_inputs: int, kind: str = "state") -> np.nda
         raise ProblemError(f"feedback names no {kind}; give some of: {', '.join(names)}")
     unknown = [s for s in chosen if s not in names]
     if unknown:
+        folded = {str(n).lower(): str(n) for n in names}
+        if all(s.lower() in folded for s in unknown):  # only the case is wrong
+            hint = f" (did you mean {','.join(folded.get(s.lower(), s) for s in chosen)!r}? names are case-sensitive)"
+        else:
+            hint = did_you_mean(unknown, names)
         raise ProblemError(
             f"unknown {kind}{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} in feedback"
-            f"{did_you_mean(unknown, names)}; the {kind}s are: {', '.join(names)}"
+            f"{hint}; the {kind}s are: {', '.join(names)}"
         )
     return np.repeat(np.array([[s in chosen for s in names]]), n_inputs, axis=0)

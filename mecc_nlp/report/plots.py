@@ -56,6 +56,9 @@ def save_png(fig: Any, path: PathLike) -> PathLike:
     try:
         with os.fdopen(fd, "wb") as fh:
             fig.savefig(fh, dpi=DPI, format="png")
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; give it a normal file's mode
         os.replace(tmp, path)
     except BaseException:
         os.unlink(tmp)
@@ -311,7 +314,7 @@ def convergence(rows: Sequence[Mapping[str, Any]], path: PathLike) -> PathLike:
         N = [r["N"] for r in rs]
         colour = f"C{k}"
         top.plot(N, [r["envelope_cost"] for r in rs], "o-", color=colour, label=f"{rule}: envelope cost")
-        design_costs = [r["design_cost"] for r in rs]
+        design_costs = [np.nan if r["design_cost"] is None else r["design_cost"] for r in rs]
         top.plot(N, design_costs, "s:", color=colour, mfc="none", alpha=0.7, label=f"{rule}: design cost")
         excess = [max(100 * (r["envelope_cost"] / best - 1), 1e-7) for r in rs]
         bottom.plot(N, excess, "o-", color=colour, label=rule)

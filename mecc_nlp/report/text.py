@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mecc_nlp.result import Result
@@ -65,6 +67,28 @@ def atomic_write(path, text: str) -> None:
     except BaseException:
         os.unlink(tmp)
         raise
+
+
+def strict_json(obj, **kw) -> str:
+    """JSON that any strict parser reads: a non-finite float (NaN, inf) becomes null (the files that can
+    hold one say why in a field of their own, e.g. ``cost_note``)."""
+
+    def clean(x):
+        if isinstance(x, float):
+            return x if math.isfinite(x) else None
+        if isinstance(x, np.generic):
+            return clean(x.item())
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        if isinstance(x, np.ndarray):
+            return clean(x.tolist())
+        return x
+
+    import json
+
+    return json.dumps(clean(obj), allow_nan=False, **kw)
 
 
 def table(headers: list[str], rows: list[list[str]]) -> str:

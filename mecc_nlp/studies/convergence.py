@@ -10,7 +10,6 @@ the time.
 
 from __future__ import annotations
 
-import json
 import time
 import warnings
 from pathlib import Path
@@ -20,7 +19,7 @@ import numpy as np
 from mecc_nlp.driver import design
 from mecc_nlp.errors import MeccWarning, ProblemError
 from mecc_nlp.model.scenario import build
-from mecc_nlp.report.text import atomic_write, markdown_table, progress_bar, table
+from mecc_nlp.report.text import atomic_write, markdown_table, progress_bar, strict_json, table
 
 
 def study(module, rules, Ns, *, method: str | None = None, progress: bool = False, **scenario_options) -> list[dict]:
@@ -46,13 +45,15 @@ def study(module, rules, Ns, *, method: str | None = None, progress: bool = Fals
                     "N": N,
                     "status": res.status,
                     "success": bool(res.success),
-                    "design_cost": float(res.fun),
+                    "design_cost": float(res.fun) if np.isfinite(res.fun) else None,
                     "envelope_cost": float(ec.value) if ec is not None and np.isfinite(ec.value) else None,
                     "envelope_cost_error": float(ec.error) if ec is not None and np.isfinite(ec.error) else None,
                     "gain": res.gain.tolist(),
                     "time_s": time.perf_counter() - t,
                 }
             )
+            if not np.isfinite(res.fun):  # JSON has no inf: null, and why
+                rows[-1]["design_cost_note"] = "no finite cost: a design point is not stabilized"
     progress_bar(len(rows), total, started, progress, "convergence ")
     best = [r["envelope_cost"] for r in rows if r.get("envelope_cost") is not None and r["success"]]
     ref = min(best) if best else None
@@ -73,9 +74,8 @@ def text_rows(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
         err = "" if r["envelope_cost_error"] is None else f"{r['envelope_cost_error']:.1g}"
         vs = f"{100 * r['vs_best']:+.4f}" if "vs_best" in r else ""
         gain = ", ".join(f"{g:.4g}" for g in np.ravel(r["gain"]))
-        out.append(
-            [r["rule"], str(r["N"]), r["status"], f"{r['design_cost']:,.3f}", env, err, vs, f"{r['time_s']:.2f}", gain]
-        )
+        design = "inf" if r["design_cost"] is None else f"{r['design_cost']:,.3f}"
+        out.append([r["rule"], str(r["N"]), r["status"], design, env, err, vs, f"{r['time_s']:.2f}", gain])
     return head, out
 
 
@@ -89,7 +89,7 @@ def write(rows: list[dict], out_dir, *, figures: bool = True) -> list[Path]:
     head, body = text_rows(rows)
     paths = [out / "convergence.md", out / "convergence.json"]
     atomic_write(paths[0], "# Convergence study\n\n" + markdown_table(head, body) + "\n")
-    atomic_write(paths[1], json.dumps(rows, indent=2))
+    atomic_write(paths[1], strict_json(rows, indent=2))
     if figures:
         from mecc_nlp.report.plots import convergence
 

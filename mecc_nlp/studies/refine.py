@@ -108,12 +108,14 @@ def refine(
             "round": k + 1,
             "n_points": p.n_points,
             "status": res.status,
-            "cost": float(res.fun),
+            "cost": float(res.fun) if np.isfinite(res.fun) else None,
             "max_real_eig": pc.max_real_eig,
             "min_damping": pc.min_damping,
             "meets_spec": pc.meets_spec,
             "added": [],
         }
+        if not np.isfinite(res.fun):  # JSON has no inf: null, and why
+            record["cost_note"] = "no finite cost: a design point is not stabilized"
         history.append(record)
         if res.success or res.status != "postcheck_failed":
             break  # met, or a failure that more points will not mend

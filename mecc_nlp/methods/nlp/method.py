@@ -9,6 +9,7 @@ from mecc_nlp.errors import OptionError
 from mecc_nlp.methods.base import Method, Outcome, StartPoint, register
 from mecc_nlp.methods.limits import check_nlp_memory
 from mecc_nlp.methods.nlp.continuation import constrained_solve
+from mecc_nlp.methods.nlp.ipopt_options import check_ipopt_options
 from mecc_nlp.methods.nlp.session import Session
 from mecc_nlp.model.problem import Problem
 from mecc_nlp.spec import DesignSpec
@@ -64,6 +65,8 @@ class NLPSettings:
     def __post_init__(self) -> None:
         if self.ipopt is not None and not isinstance(self.ipopt, dict):
             raise OptionError(f"options['ipopt'] must be a dict of Ipopt options; got {type(self.ipopt).__name__}")
+        if self.ipopt:  # names, types and values checked against Ipopt's own list before any solve
+            object.__setattr__(self, "ipopt", check_ipopt_options(self.ipopt))
 
 
 class NLPMethod(Method):

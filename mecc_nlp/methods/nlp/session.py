@@ -21,7 +21,10 @@ stage whose answer is reported.
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -148,6 +151,33 @@ def spread_subset(features: np.ndarray, weights: np.ndarray, k: int):
     near = np.argmin(((X[:, None, :] - X[None, idx, :]) ** 2).sum(axis=2), axis=1)
     w = np.bincount(near, weights=weights, minlength=k)
     return idx, w
+
+
+@contextmanager
+def _interruptible():
+    """Ctrl-C during an Ipopt call stops the run: CasADi catches the KeyboardInterrupt inside Ipopt and
+    returns (status NonIpopt_Exception_Thrown) as if the solve had ended; the signal is noted here and
+    raised again once the call returns."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGINT)
+    if not callable(previous):  # SIGINT ignored or default: leave it so
+        yield
+        return
+    fired = []
+
+    def handler(signum, frame):
+        fired.append(signum)
+        previous(signum, frame)  # the usual KeyboardInterrupt, which stops Ipopt's iterations
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if fired:
+        raise KeyboardInterrupt
 
 
 class Session:
@@ -300,7 +330,8 @@ class Session:
             kw["lam_x0"] = it.lam_x
         g.divergence.fired = False
         t = time.perf_counter()
-        sol = solver(**kw)
+        with _interruptible():
+            sol = solver(**kw)
         stats = dict(solver.stats())
         stats["seconds"] = time.perf_counter() - t
         if g.divergence.fired and stats.get("return_status") == "User_Requested_Stop":
