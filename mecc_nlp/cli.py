@@ -320,7 +320,9 @@ def _points_from_file(problem, path: str, density_given: bool):
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # an empty file is an error, not a warning
             data = np.loadtxt(path, delimiter=",", comments="#", dtype=float, ndmin=2, encoding="utf-8-sig")
-    except (OSError, ValueError, UserWarning) as exc:
+    except UserWarning:  # numpy: "input contained no data"
+        data = np.empty((0, d))
+    except (OSError, ValueError) as exc:
         hint = " (start a header line with #)" if isinstance(exc, ValueError) else ""
         text = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
         raise ProblemError(f"points file {path!r} could not be read as comma-separated numbers: {text}{hint}") from None

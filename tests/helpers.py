@@ -51,3 +51,13 @@ def rpv_design(points: int = 25, feedback: str | None = None, method: str = "nlp
 @functools.cache
 def _cached_design(points: int, feedback: str | None, method: str):
     return design(rpv_problem(points, feedback), method=method)
+
+
+def strict_json_loads(text: str):
+    """json.loads that refuses NaN, Infinity and -Infinity (which strict JSON parsers reject)."""
+    import json
+
+    def refuse(name):
+        raise ValueError(f"not strict JSON: {name}")
+
+    return json.loads(text, parse_constant=refuse)

@@ -9,7 +9,7 @@ import pytest
 
 from mecc_nlp.cli import EXAMPLES, EXIT_FAILED, EXIT_INPUT, EXIT_NOT_STABILIZING, EXIT_OK, EXIT_SOLVER, exit_code, main
 
-from .helpers import METHODS
+from .helpers import METHODS, strict_json_loads
 
 # Table 3 of the paper, row "p, r": printed cost 13,320; our converged optimum 13,312.25
 # (both methods agree; tests/test_agreement.py).
@@ -164,13 +164,14 @@ def test_reproduce_end_to_end(tmp_path, capsys):
     text = capsys.readouterr().out
     assert code == EXIT_OK
     assert "Table 1" in text and "Table 2" in text and "Table 3" in text
-    data = json.loads((out / "tables.json").read_text())
+    data = strict_json_loads((out / "tables.json").read_text())
     assert [r["N"] for r in data["table1"]] == [4, 9, 16, 25, 36, 49, 64, 81, 100]
     assert all(r["success"] and r["postcheck"]["meets_spec"] for r in data["table1"] + data["table3"])
     table3 = ["p", "p,r", "p,phi", "v,p", "v,p,r", "v,p,phi", "p,r,phi", "v,p,r,phi"]
     assert [r["feedback"] for r in data["table3"]] == table3
     assert len(data["table2"]) == 5
-    assert data["lqr"]["postcheck"]["meets_spec"] is False and data["lqr"]["cost"] == "inf"
+    assert data["lqr"]["postcheck"]["meets_spec"] is False and data["lqr"]["cost"] is None
+    assert "does not stabilize" in data["lqr"]["cost_note"]
     # Table 2 LQR eigenvalues agree with the printed ones to about two significant digits
     for row in data["table2"]:
         assert row["lqr"]["max_abs_diff"] < 0.02

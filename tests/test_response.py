@@ -108,3 +108,27 @@ def test_response_command_steps_the_roll_angle(tmp_path, capsys):
     assert "defines no command on v; it defines: phi" in capsys.readouterr().err
     assert main(bad) == EXIT_INPUT
     assert "needs --initial" in capsys.readouterr().err
+
+
+def test_simulate_refuses_bad_steps_and_times():
+    from mecc_nlp.analysis.response import MAX_STEPS, plan_steps, simulate
+    from mecc_nlp.studies.baseline import nominal_lqr
+
+    from .helpers import rpv_problem
+
+    p = rpv_problem(points=4)
+    C = nominal_lqr(p).gain
+    w = p.points.w[:1]
+    for t in (float("inf"), float("nan"), 0.0, -1.0, "abc"):
+        with pytest.raises(ProblemError, match="simulated time"):
+            simulate(p, C, w, "phi=0.1", t_final=t)
+    for steps in (0, -3, 2.5, True, MAX_STEPS + 1):
+        with pytest.raises(ProblemError, match="steps"):
+            simulate(p, C, w, "phi=0.1", steps=steps)
+    with pytest.raises(ProblemError, match="budget"):
+        plan_steps(p, [C], w, 1e7)
+    for x0 in ([np.nan, 0, 0, 0, 0], {"phi": np.inf}, [1e200, 0, 0, 0, 0]):
+        with pytest.raises(ProblemError, match="finite value"):
+            simulate(p, C, w, x0)
+    sim = simulate(p, C, w, "phi=0.1", t_final=1.0, steps=10)  # an explicit grid is kept
+    assert len(sim["t"]) == 11
