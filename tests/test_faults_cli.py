@@ -467,7 +467,7 @@ def test_misbehaving_scenarios_are_named_with_their_file(tmp_path, capsys):
                 z = np.zeros((0, 0))
                 return Problem(Plant(z, np.zeros((0, 1)), None), z, np.eye(1), z, PointSet(np.zeros((1, 1)), None))
             """,
-            "",
+            "the plant has 0 state(s) and 1 input(s); a design needs at least one of each",
         ),
     ]
     for name, body, words in cases:

@@ -200,6 +200,8 @@ class Problem:
                     raise ProblemError(f"design point {i} ({self.points.label(i)}) lies outside the envelope {box}")
         A, B, H = self.plant.stack(self.points.w)
         N, n, m = B.shape
+        if n < 1 or m < 1:  # (numpy's own error comes later, about a zero-size reduction)
+            raise DimensionError(f"the plant has {n} state(s) and {m} input(s); a design needs at least one of each")
         mp = H.shape[1]
         for name, M in (("A", A), ("B", B), ("H", H)):
             bad = ~np.isfinite(M).reshape(N, -1).all(axis=1)
