@@ -405,12 +405,15 @@ def test_bad_ipopt_options_are_refused_before_the_solve(capsys):
         ({"max_iter": -5}, "max_iter=-5"),
         ({"max_iter": "abc"}, "whole number"),
         ({"tol": float("nan")}, "tol takes a number"),
+        ({"tol": [1e-8]}, "tol takes a number"),
+        ({"sb": True}, "a word"),
     ):
         with pytest.raises(OptionError, match=words):
             design(p, method="nlp", options={"ipopt": bad})
         with pytest.raises(OptionError, match=words):
             design(p, options={"ipopt": bad})
     res = design(p, method="nlp", options={"ipopt": {"max_iter": 200.0, "tol": 1e-9, "mu_strategy": "adaptive"}})
+    assert design(p, method="nlp", options={"ipopt": {"sb": "yes"}}).success  # an undocumented option Ipopt has
     assert res.success  # valid options (a whole float for an integer option) still solve
 
 

@@ -68,7 +68,7 @@ def check_ipopt_options(options: dict) -> dict:
     for key, value in options.items():
         if not isinstance(key, str) or not key:
             raise OptionError(f"Ipopt option names are strings; got {key!r}")
-        if table and key not in table:
+        if table and key not in table and "No such IPOPT option" in _accepted(((key, 0),)):  # (sb is undocumented)
             raise OptionError(
                 f"unknown Ipopt option {key!r}{did_you_mean([key], list(table))}; "
                 "Ipopt's options are listed in its documentation (the 'Ipopt options' page)"
@@ -88,6 +88,8 @@ def check_ipopt_options(options: dict) -> dict:
             value = float(value)
         elif kind == "string" and not isinstance(value, str):
             raise OptionError(f"{where}: {key} takes a word (a string){f': {rng}' if rng else ''}")
+        if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+            raise OptionError(f"{where}: an Ipopt option's value is a number or a word; got {type(value).__name__}")
         out[key] = value
     if out:
         _check_with_ipopt(out, table)
@@ -102,7 +104,7 @@ def _accepted(items: tuple) -> str:
             _tiny({"print_level": 0, "sb": "yes", **dict(items)})
     except RuntimeError as exc:
         said = buf.getvalue().strip()
-        return said or str(exc).strip().splitlines()[-1]
+        return said or str(exc).strip()
     return ""
 
 
@@ -111,7 +113,8 @@ def _check_with_ipopt(options: dict, table: dict) -> None:
     for key, value in options.items():
         said = _accepted(((key, value),))
         if said:
-            first = said.splitlines()[0].strip()
+            lines = [line.strip() for line in said.splitlines() if line.strip()]
+            first = next((line for line in lines if line.startswith("Setting:")), lines[-1])
             kind, rng = table.get(key, ("", ""))
             settings = re.findall(r"^\t(\S+) \(", said, re.M)
             hint = f"valid settings: {', '.join(settings)}" if settings else (f"valid range: {rng}" if rng else "")
