@@ -610,8 +610,10 @@ def _parse_gain(text: str, problem, notes: list[str] | None = None) -> np.ndarra
                 f"--gain {shown!r} is not 'lqr', a file, or numbers separated by ',' (rows by ';')"
             ) from None
         values = _gain_rows(values, "--gain")
-        if not np.isfinite(values).all():
-            raise ProblemError("--gain holds a value that is not a finite number")
+    if not np.isfinite(values).all():
+        raise ProblemError(
+            f"--gain {'file ' + repr(text) + ' ' if _is_file(text) else ''}holds a value that is not a finite number"
+        )
     return problem.check_gain(values, "gain")
 
 

@@ -337,6 +337,8 @@ def test_gain_text_too_long_or_ragged_is_an_input_error(tmp_path, capsys):
     refused(capsys, "check", "rpv_lateral", "--gain", str(f), message="rows of different lengths")
     f.write_text(json.dumps({"gain": [["a", 2, 3, 4, 5]]}))
     refused(capsys, "check", "rpv_lateral", "--gain", str(f), message="holds 'a', not a number")
+    f.write_text('{"gain": [[NaN, 0, 0, 0, 0]]}')
+    refused(capsys, "check", "rpv_lateral", "--gain", str(f), message="holds a value that is not a finite number")
     f.write_text(json.dumps({"gain": None, "status": "not_stabilizing"}))
     refused(capsys, "check", "rpv_lateral", "--gain", str(f), message="holds no gain")
 
