@@ -578,7 +578,9 @@ def test_a_scenario_that_raises_or_exits_for_a_structure_is_that_row_s_error(tmp
         cap = capsys.readouterr()
         assert "Traceback" not in cap.out + cap.err
         rows = {r["structure"]: r for r in _strict(cap.out)}
-        assert rows["x3"]["status"] == "error" and rows["x3"]["message"] == "RuntimeError: no x3 here"
+        assert rows["x3"]["status"] == "error"
+        assert rows["x3"]["message"].startswith("scenario 'raising.py' failed to build its problem")
+        assert rows["x3"]["message"].endswith("RuntimeError: no x3 here")
         assert rows["x2"]["status"] == "error" and rows["x2"]["message"].startswith("SystemExit")
         assert sum(r["status"] == "error" for r in rows.values()) == 2
         logged = {r["structure"]: r for r in _lines(out)}

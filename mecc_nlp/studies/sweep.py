@@ -216,7 +216,8 @@ def run_one(scenario: str, feedback: str, scenario_options: dict, design_options
         rec.update(
             status="error",
             success=False,
-            message=f"{type(exc).__name__}: {exc}",
+            # our own errors say what is wrong in their text; anything else is named by its class
+            message=str(exc) if isinstance(exc, MeccError) else f"{type(exc).__name__}: {exc}",
             traceback=traceback.format_exc(limit=5),
         )
     rec["time_s"] = time.perf_counter() - t
