@@ -23,11 +23,14 @@ the README and docs/cli.md):
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import os
+import signal
 import sys
 import tempfile
+import threading
 import traceback
 import warnings
 from pathlib import Path
@@ -66,6 +69,15 @@ EXAMPLES = {
 }
 
 _QUIET = False
+
+#: The real standard output while a --json command runs: what libraries print meanwhile (Ipopt's log with
+#: --ipopt print_level=5, CasADi's notes) goes to standard error, so that stdout holds the one JSON document.
+_STDOUT = None
+
+
+def _out(text: str) -> None:
+    """The command's result on standard output (the real one under --json)."""
+    print(text, file=_STDOUT if _STDOUT is not None else sys.stdout)
 
 
 def _note(message: str) -> None:
@@ -459,7 +471,7 @@ def _emit(res, notes: list[str], as_json: bool) -> int:
     if as_json:
         out = res.to_dict()
         out["warnings"] = notes
-        print(strict_json(out, indent=2))
+        _out(strict_json(out, indent=2))
     else:
         for n in notes:
             _note(f"warning: {n}")
@@ -472,13 +484,23 @@ def _emit(res, notes: list[str], as_json: bool) -> int:
     return exit_code(res)
 
 
-def _out_dir(path, flag: str = "--out") -> Path:
-    """The folder to write into, made and tried before anything is computed."""
+def _out_folder_name(path, flag: str = "--out") -> Path:
+    """An output folder's name, refused if it names no folder ('', '-') or an existing file; nothing is made."""
+    if str(path).strip() in ("", "-"):
+        raise OptionError(
+            f"{flag} {str(path)!r} names no folder ({flag} writes files into a folder; standard output is --json's)"
+        )
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise OptionError(
             f"{flag} {str(path)!r} is a file, not a folder; give a folder to write into (made if missing)"
         )
+    return p
+
+
+def _out_dir(path, flag: str = "--out") -> Path:
+    """The folder to write into, made and tried before anything is computed."""
+    p = _out_folder_name(path, flag)
     try:
         p.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(dir=p, prefix=".mecc-nlp-write-check-")
@@ -536,6 +558,13 @@ def _ipopt_options(pairs: list[str]) -> dict:
     return out
 
 
+def _is_dir(text: str) -> bool:
+    try:
+        return Path(text).is_dir()
+    except (OSError, ValueError):
+        return False
+
+
 def _is_file(text: str) -> bool:
     try:
         return Path(text).is_file()
@@ -579,11 +608,27 @@ def _gain_file_matches(text: str, data: dict, problem, notes: list[str] | None) 
     if not isinstance(recorded, dict):
         return
     here = problem.describe()
+    order = recorded.get("compensator_order")
     for key, words in _GAIN_FILE_KEYS.items():
         if key in recorded and recorded[key] != here.get(key):
+            if isinstance(order, int) and order > 0:
+                todo = (
+                    f"it is a dynamic compensator's gain (order {order}, designed with --order), which check "
+                    "and response do not take; check its static design instead"
+                )
+            elif key == "dt":
+                todo = (
+                    "give the same sample time ("
+                    + (f"--set dt={recorded[key]}" if recorded[key] is not None else "no --set dt: continuous time")
+                    + ") or another gain"
+                )
+            elif key == "scenario":
+                todo = f"check it on scenario {recorded[key]!r}, or give another gain"
+            else:
+                todo = "give the same scenario options (e.g. --set model=...) or another gain"
             raise ProblemError(
                 f"gain file {text!r} was designed for {words} {recorded[key]!r}, but this problem has "
-                f"{here.get(key)!r}; give the same scenario options (e.g. --set dt=...) or another gain"
+                f"{here.get(key)!r}; {todo}"
             )
     if "mask" in recorded and recorded["mask"] != here["mask"] and notes is not None:
         notes.append(
@@ -596,15 +641,16 @@ def _parse_gain(text: str, problem, notes: list[str] | None = None) -> np.ndarra
     path = Path(text)
     if text.endswith(".json") or _is_file(text):
         if not _is_file(text):
-            raise ProblemError(f"gain file {text!r} does not exist")
+            is_dir = _is_dir(text)
+            raise ProblemError(f"gain file {text!r} " + ("is a folder, not a file" if is_dir else "does not exist"))
         try:
             data = json.loads(path.read_text(encoding="utf-8-sig"))
             values = data["gain"] if isinstance(data, dict) else data
         except (ValueError, KeyError, OSError, UnicodeDecodeError) as exc:
             raise ProblemError(f"gain file {text!r} holds no 'gain' matrix ({exc})") from None
         if values is None:
-            raise ProblemError(f"gain file {text!r} holds no gain (its design found none: status "
-                               f"{data.get('status')!r})")  # fmt: skip
+            why = f" (its design found none: status {data.get('status')!r})" if isinstance(data, dict) else ""
+            raise ProblemError(f"gain file {text!r} holds no gain{why}")
         if isinstance(data, dict):
             _gain_file_matches(text, data, problem, notes)
         values = _gain_rows(values, f"the gain in {text!r}")
@@ -652,16 +698,30 @@ def _convergence(args) -> int:
     out_dir = None if args.out is None else _out_dir(args.out)
     _check_density(args.density)
     try:
-        Ns = [int(x) for x in args.points.split(",")]
+        Ns = list(dict.fromkeys(int(x) for x in args.points.split(",")))  # a repeat is designed once
     except ValueError:
         raise ProblemError(f"--points must be comma-separated whole numbers; got {args.points!r}") from None
-    rules = [r.strip() for r in args.rules.split(",") if r.strip()]
+    if min(Ns) < 1:
+        raise ProblemError(f"--points must be positive whole numbers; got {min(Ns)} in {args.points!r}")
+    rules = list(dict.fromkeys(r.strip() for r in args.rules.split(",") if r.strip()))
+    if not rules:
+        raise ProblemError(f"--rules names no rule ({args.rules!r}); give some of: uniform, gauss, sobol")
     unknown = [r for r in rules if r not in ("uniform", "gauss", "sobol")]
     if unknown:
-        raise ProblemError(f"unknown rule(s) {', '.join(unknown)}; choose from: uniform, gauss, sobol")
+        raise ProblemError(
+            f"unknown rule(s) {', '.join(unknown)}{did_you_mean(unknown, ['uniform', 'gauss', 'sobol'])}; "
+            "choose from: uniform, gauss, sobol"
+        )
     scen = {k: getattr(args, k) for k in ("feedback", "atmosphere", "density") if getattr(args, k) is not None}
+    with warnings.catch_warnings():  # the options other than the rule and N: a bad one is an error, not a skip
+        warnings.simplefilter("ignore", MeccWarning)
+        build(module, **scen)
     rows = convergence.study(module, rules, Ns, method=args.method, progress=_progress(args), **scen)
-    print(strict_json(rows, indent=2) if args.json else convergence.terminal(rows))
+    if rows and all("skipped" in r for r in rows):  # nothing designed: no table of blanks
+        raise ProblemError(
+            "no rule takes these --points: " + "; ".join(f"{r['rule']} N = {r['N']}: {r['skipped']}" for r in rows)
+        )
+    _out(strict_json(rows, indent=2) if args.json else convergence.terminal(rows))
     if out_dir is not None:
         written = convergence.write(rows, out_dir, figures=not args.no_figures)
         _note("wrote " + ", ".join(str(p) for p in written))
@@ -673,9 +733,13 @@ def _sweep(args) -> int:
     from mecc_nlp.studies import sweep
 
     load(args.scenario)  # a bad name or a broken file fails here, once, with its own message
+    _out_folder_name(args.out)  # a file or '-': before any design (the sweep makes the folder)
     feedbacks = sweep.structures(args.states.split(","), [x for x in args.structures.split(";") if x.strip()])
     scen = {k: getattr(args, k) for k in ("points", "rule", "atmosphere") if getattr(args, k) is not None}
-    scen.update(_scenario_sets(args))
+    for key, value in _scenario_sets(args).items():
+        if key in scen:  # as design does: not one silently over the other
+            raise OptionError(f"--set {key}=... repeats the option --{key.replace('_', '-')}; give it once")
+        scen[key] = value
     records = sweep.sweep(
         args.scenario,
         feedbacks,
@@ -689,7 +753,7 @@ def _sweep(args) -> int:
         note=_note,
     )
     shown = [{k: v for k, v in r.items() if k != "traceback"} for r in records]  # results.jsonl keeps it
-    print(sweep.dumps(shown, indent=2) if args.json else sweep.terminal(records))
+    _out(sweep.dumps(shown, indent=2) if args.json else sweep.terminal(records))
     _note(f"wrote {Path(args.out) / 'results.jsonl'}, table.md, table.csv")
     _note(sweep.summary(records))
     return _sweep_exit(records)
@@ -749,8 +813,11 @@ def _response(args) -> int:
                 f"scenario {problem.name!r} defines no command on {', '.join(bad)}; "
                 + (f"it defines: {', '.join(commands)}" if commands else "it defines none (its COMMANDS is empty)")
             )
-    if x0 is None and step is None:
-        raise ProblemError("response needs --initial (a nonzero initial state), --step (a command), or both")
+    if (x0 is None or not x0.any()) and (step is None or not step.any()):
+        raise ProblemError(
+            "response needs --initial (a nonzero initial state), --step (a nonzero command), or both"
+            + ("; the ones given are all zero, so is the response" if x0 is not None or step is not None else "")
+        )
     w = np.asarray(env.to_w(at), dtype=float)
     steps = plan_steps(problem, [C for _, C in gains], w, args.time)  # one time grid for every gain
     cases, labels = [], []
@@ -820,24 +887,59 @@ def _silence_stdout() -> None:
     """After a failed write to stdout (a full disk, a closed pipe) point it at /dev/null, so that Python's
     own flush at exit does not fail a second time with a traceback."""
     try:
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        os.dup2(os.open(os.devnull, os.O_WRONLY), (_STDOUT or sys.stdout).fileno())
     except (OSError, ValueError):  # pragma: no cover - stdout is no file
         pass
 
 
+_TERMINATED: list[int] = []
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt():
+    """SIGTERM (kill, a batch system's time limit) stops a command as Ctrl-C does: exit 130 with a message, a
+    sweep's workers stopped, nothing half-written; it is passed on as SIGINT so that an Ipopt solve stops too."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        _TERMINATED.append(signum)
+        if callable(signal.getsignal(signal.SIGINT)):
+            signal.raise_signal(signal.SIGINT)
+        else:  # SIGINT ignored (a background job): stop here
+            raise KeyboardInterrupt
+
+    _TERMINATED.clear()
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
-    global _QUIET
+    global _QUIET, _STDOUT
+    if sys.stderr is None:  # started with standard error closed (2>&-): our messages go nowhere
+        sys.stderr = _Sink()
     args = _parser().parse_args(argv)
     _QUIET = bool(getattr(args, "quiet", False))
     err = sys.stderr  # our own messages: errors always print, --quiet or not
-    with warnings.catch_warnings():
+    if sys.stdout is None:  # started with standard output closed (>&-): nothing could be reported
+        print("mecc-nlp: error: standard output is closed; redirect it to a file (> out.txt) or to /dev/null",
+              file=err)  # fmt: skip
+        return EXIT_INPUT
+    real_stdout = sys.stdout
+    with warnings.catch_warnings(), _terminate_as_interrupt():
         if _QUIET:  # numpy's, scipy's and CasADi's warnings too
             warnings.simplefilter("ignore")
             sys.stderr = _Sink()
+        if getattr(args, "json", False):  # stdout holds the JSON and nothing else
+            _STDOUT, sys.stdout = real_stdout, sys.stderr
         try:
             return _main(args, err)
         finally:
-            sys.stderr = err
+            sys.stderr, sys.stdout, _STDOUT = err, real_stdout, None
 
 
 def _main(args, err) -> int:
@@ -856,7 +958,7 @@ def _main(args, err) -> int:
             "response": _response,
         }
         code = commands[args.command](args)
-        sys.stdout.flush()  # a full disk or a closed pipe shows here, not at exit
+        (_STDOUT or sys.stdout).flush()  # a full disk or a closed pipe shows here, not at exit
         return code
     except ScenarioImportError as exc:
         # the user's file failed: show its own traceback, not ours
@@ -864,19 +966,23 @@ def _main(args, err) -> int:
         print(f"mecc-nlp: error: {exc}", file=err)
         if cause is not None:
             tb = traceback.extract_tb(cause.__traceback__)
+            # only the user's frames (none for a SyntaxError: its file and line are in the exception's own text)
             user = [f for f in tb if "importlib" not in f.filename and "mecc_nlp" not in f.filename]
-            print("".join(traceback.format_list(user or tb)), end="", file=err)
+            print("".join(traceback.format_list(user)), end="", file=err)
             print("".join(traceback.format_exception_only(type(cause), cause)), end="", file=err)
         return EXIT_INPUT
     except MeccError as exc:
         print(f"mecc-nlp: error: {exc}", file=err)
         return EXIT_INPUT
     except KeyboardInterrupt:  # a sweep's finished records are already on disk
-        print("mecc-nlp: interrupted; rerun the same command to resume", file=err)
+        how = "terminated (SIGTERM)" if _TERMINATED else "interrupted"
+        again = "; rerun the same command to resume" if args.command == "sweep" else ""
+        print(f"mecc-nlp: {how}{again}", file=err)
         return EXIT_INTERRUPTED
-    except BrokenPipeError:  # output piped into head & co: stop quietly
+    except BrokenPipeError:  # output piped into head & co, which stopped reading: the output is not all written
         _silence_stdout()
-        return EXIT_FAILED
+        print("mecc-nlp: error: standard output was closed before the output was written (a broken pipe)", file=err)
+        return EXIT_INPUT
     except MemoryError:
         print("mecc-nlp: error: out of memory; ask for less (fewer points, a shorter --time, a smaller grid)", file=err)
         return EXIT_INPUT
@@ -884,6 +990,18 @@ def _main(args, err) -> int:
         if exc.filename is None:
             _silence_stdout()
         print(f"mecc-nlp: error: {_os_error(exc)}", file=err)
+        return EXIT_INPUT
+    except Exception as exc:  # a fault of ours on this input: one line naming it, the traceback on request
+        if os.environ.get("MECC_NLP_DEBUG"):
+            raise
+        frame = traceback.extract_tb(exc.__traceback__)[-1]
+        where = f"{Path(frame.filename).name}:{frame.lineno}"
+        print(
+            f"mecc-nlp: error: an internal error stopped the command on this input ({type(exc).__name__}: {exc}, "
+            f"at {where}); please report it with the command line (MECC_NLP_DEBUG=1 shows the traceback); "
+            "a different input (e.g. a value of a more usual size) may get past it",
+            file=err,
+        )
         return EXIT_INPUT
 
 

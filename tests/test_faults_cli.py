@@ -46,27 +46,38 @@ KINDS: list[tuple[str, list[str]]] = [
         [
             "test_faults_cli::test_response_grid_follows_the_fastest_mode",
             "test_faults_cli::test_response_refuses_times_and_values_it_cannot_simulate",
+            "test_faults_cli::test_response_names_given_twice_or_all_zero_are_refused",
             "test_response::test_simulate_refuses_bad_steps_and_times",
         ],
     ),
     (
         "a gain file designed for another problem (dt, states, structure) checked silently",
-        ["test_faults_cli::test_gain_file_for_another_problem_is_refused_or_warned"],
+        [
+            "test_faults_cli::test_gain_file_for_another_problem_is_refused_or_warned",
+            "test_faults_cli::test_gain_files_of_other_kinds_are_refused_with_their_reason",
+        ],
     ),
     (
         "--out naming a file or an unwritable folder, or a full standard output (traceback, or after the compute)",
         [
             "test_faults_cli::test_out_that_is_a_file_or_unwritable_is_refused_before_computing",
             "test_faults_cli::test_full_standard_output_is_one_line_exit_2",
+            "test_faults_cli::test_out_that_names_no_folder_is_refused",
         ],
     ),
     (
         "an Ipopt option unknown, of the wrong type or out of range (CasADi RuntimeError)",
-        ["test_faults_cli::test_bad_ipopt_options_are_refused_before_the_solve"],
+        [
+            "test_faults_cli::test_bad_ipopt_options_are_refused_before_the_solve",
+            "test_faults_cli::test_ipopt_values_this_ipopt_cannot_use_are_refused",
+        ],
     ),
     (
         "a scenario whose problem() raises, returns a non-Problem or no states, or whose to_w raises or gives NaN",
-        ["test_faults_cli::test_misbehaving_scenarios_are_named_with_their_file"],
+        [
+            "test_faults_cli::test_misbehaving_scenarios_are_named_with_their_file",
+            "test_faults_cli::test_scenario_files_that_exit_or_do_not_parse",
+        ],
     ),
     (
         "a scenario given as a directory, a wrong-case name (file scenarios named by a hash)",
@@ -103,6 +114,26 @@ KINDS: list[tuple[str, list[str]]] = [
         ],
     ),
     ("the CLI docstring's exit codes out of date", ["test_faults_cli::test_docstring_lists_the_exit_codes"]),
+    (
+        "library output (Ipopt's log with --ipopt print_level=5) mixed into --json's standard output",
+        ["test_faults_cli::test_json_output_holds_only_the_json_while_ipopt_prints"],
+    ),
+    (
+        "a closed standard output (>&-: AttributeError traceback) or a broken pipe (exit 1, 'failed its check')",
+        ["test_faults_cli::test_closed_stdout_or_a_broken_pipe_is_a_message_and_exit_2"],
+    ),
+    (
+        "the LQR baseline designed at w = 0 of a family in physical coordinates (airspeed 0 kt: Riccati error)",
+        ["test_faults_cli::test_lqr_baseline_of_a_family_in_physical_coordinates"],
+    ),
+    (
+        "convergence taking a bad option or N for a skipped row (exit 1), a repeated N or rule designed twice",
+        ["test_faults_cli::test_convergence_options_are_checked_not_skipped"],
+    ),
+    (
+        "an unexpected exception deep in the library on an extreme input (--set dt=1e-300: a traceback)",
+        ["test_faults_cli::test_an_internal_error_is_one_line_not_a_traceback"],
+    ),
 ]
 
 
@@ -744,3 +775,143 @@ def test_docstring_lists_the_exit_codes():
     for code in (0, 1, 2, 3, 4, 130):
         assert f"| {code} |" in md
     assert cli.EXIT_INPUT == 2 and cli.EXIT_INTERRUPTED == 130
+
+
+# ----------------------------------------------------------------------------- round two (other inputs, same kinds)
+
+
+def test_gain_files_of_other_kinds_are_refused_with_their_reason(tmp_path, capsys):
+    f = tmp_path / "null.json"
+    f.write_text("null")  # valid JSON, no gain (it tracebacked: None.get)
+    refused(capsys, "check", "rpv_lateral", "--gain", str(f), message="holds no gain")
+    (tmp_path / "folder.json").mkdir()
+    refused(capsys, "check", "rpv_lateral", "--gain", str(tmp_path / "folder.json"), message="is a folder, not a file")
+    p = rpv_problem(points=4)
+    f = _gain_file(tmp_path, p, np.zeros((1, 6)), states=[*p.state_names, "xc1"], compensator_order=1)
+    refused(capsys, "check", "rpv_lateral", "--gain", str(f), message="dynamic compensator's gain (order 1")
+    f = _gain_file(tmp_path, p, np.zeros((1, 5)), dt=0.05)
+    refused(capsys, "check", "rpv_lateral", "--gain", str(f), message="give the same sample time (--set dt=0.05)")
+
+
+def test_ipopt_values_this_ipopt_cannot_use_are_refused(capsys):
+    from mecc_nlp.methods.nlp import ipopt_options
+
+    base = ["design", "rpv_lateral", "--points", "4"]
+    refused(capsys, *base, "--ipopt", "max_iter=99999999999999999999", message="beyond Ipopt's whole numbers")
+    refused(capsys, *base, "--ipopt", "tol=inf", message="tol takes a finite number")
+    refused(capsys, *base, "--ipopt", "mu_init=1e400", message="mu_init takes a finite number")
+    if ipopt_options._solver_usable((("linear_solver", "ma27"),)) == "":
+        pytest.skip("this Ipopt has HSL's ma27")
+    # Ipopt's option check takes ma27; its solve stops with Invalid_Option (exit 4 before), or crashes
+    refused(capsys, *base, "--ipopt", "linear_solver=ma27", message="this Ipopt cannot solve with it")
+    code, out, err = run(capsys, *base, "--ipopt", "linear_solver=mumps", "--json", "-q")
+    assert code == EXIT_OK and strict_json_loads(out)["success"]
+
+
+def test_json_output_holds_only_the_json_while_ipopt_prints(capsys):
+    code, out, err = run(capsys, "design", "rpv_lateral", "--points", "4", "--grid", "5", "--ipopt", "print_level=5",
+                         "--json")  # fmt: skip
+    assert code == EXIT_OK
+    assert strict_json_loads(out)["success"]  # not Ipopt's log before the JSON
+    assert "Ipopt" in err  # the log the user asked for, on standard error
+
+
+def _cli(argv, **kw):
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.run([sys.executable, "-m", "mecc_nlp.cli", *argv], env=env, text=True, timeout=120, **kw)
+
+
+def test_closed_stdout_or_a_broken_pipe_is_a_message_and_exit_2():
+    # standard output closed (>&-): a message, not AttributeError's traceback
+    r = _cli(["scenarios"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=lambda: os.close(1))
+    assert r.returncode == EXIT_INPUT and r.stderr.strip() == (
+        "mecc-nlp: error: standard output is closed; redirect it to a file (> out.txt) or to /dev/null"
+    )
+    # a reader that stopped reading (| head): exit 2 ("an output that cannot be written"), not 1 ("failed its check")
+    p = subprocess.Popen(
+        [sys.executable, "-m", "mecc_nlp.cli", "scenarios"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == EXIT_INPUT and "Traceback" not in err
+    assert "broken pipe" in err
+
+
+def test_sigterm_stops_a_command_as_ctrl_c_does(capsys, monkeypatch):
+    import time
+
+    def killed(args):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(10)  # the handler stops the sleep
+        raise AssertionError("SIGTERM did not stop the command")
+
+    monkeypatch.setattr(cli, "_check", killed)
+    before = signal.getsignal(signal.SIGTERM)
+    code, out, err = run(capsys, "check", "rpv_lateral", "--gain", "lqr")
+    assert code == EXIT_INTERRUPTED and out == "" and err.strip() == "mecc-nlp: terminated (SIGTERM)"
+    assert signal.getsignal(signal.SIGTERM) is before  # restored for the caller
+
+
+def test_scenario_files_that_exit_or_do_not_parse(tmp_path, capsys):
+    path = _scenario(tmp_path, "exits.py", "import sys\nsys.exit(3)\n")
+    refused(capsys, "design", path, message="called sys.exit(3) while importing")  # not exit 3 (no stabilizing gain)
+    path = _scenario(tmp_path, "exits_later.py", "def problem():\n    raise SystemExit(0)\n")
+    refused(capsys, "design", path, message="problem() called sys.exit(0)")  # not exit 0 (a verified design)
+    path = _scenario(tmp_path, "syntax.py", "def problem(:\n")
+    err = refused(capsys, "design", path, message="failed to import: SyntaxError")
+    assert "mecc_nlp" not in err.replace("mecc-nlp: error", "") and "importlib" not in err  # the user's line only
+    assert "def problem(:" in err
+    _scenario(tmp_path, "mine.py", "def problem():\n    pass\n")
+    refused(capsys, "design", str(tmp_path / "mine"), message=f"(did you mean '{tmp_path / 'mine.py'}'?)")
+    path = _scenario(tmp_path, "not_a_function.py", "problem = 3\n")
+    refused(capsys, "design", path, message="(its problem is a int)")
+
+
+def test_lqr_baseline_of_a_family_in_physical_coordinates(capsys):
+    """w = (airspeed, altitude): w = 0 is no flight condition (the Riccati equation failed there)."""
+    code, out, err = run(capsys, "check", "rpv_lateral_direct", "--gain", "lqr", "--points", "4", "--json", "-q")
+    res = strict_json_loads(out)
+    assert code in (0, 1) and "envelope's centre" in res["message"] and res["gain"] is not None
+    code, out, err = run(capsys, "check", "rpv_lateral", "--gain", "lqr", "--points", "4", "--json", "-q")
+    assert strict_json_loads(out)["message"].startswith("LQR gain designed at w = [0.0, 0.0]")  # the paper's nominal
+
+
+def test_response_names_given_twice_or_all_zero_are_refused(capsys):
+    base = ["response", "rpv_lateral", "--gain", "lqr", "--at", "400,25000", "--points", "4"]
+    refused(capsys, *base, "--initial", "phi=0.1,phi=0.2", message="names 'phi' twice")
+    refused(capsys, *base, "--initial", "phi=0", message="all zero")
+    refused(capsys, *base, "--step", "phi=0", message="all zero")
+
+
+def test_convergence_options_are_checked_not_skipped(capsys):
+    base = ["convergence", "rpv_lateral", "--rules", "gauss", "--points", "4"]
+    refused(capsys, *base, "--density", "foo", message="unknown density 'foo'")  # not a row "skipped", exit 1
+    refused(capsys, *base, "--feedback", "x", message="unknown state 'x'")
+    refused(capsys, "convergence", "rpv_lateral", "--points", "4,-4", message="positive whole numbers")
+    refused(capsys, "convergence", "rpv_lateral", "--rules", ",", message="--rules names no rule")
+    refused(capsys, "convergence", "rpv_lateral", "--rules", "uniform", "--points", "5", message="no rule takes")
+    code, out, err = run(capsys, "convergence", "rpv_lateral", "--rules", "gauss,gauss", "--points", "4,4", "--json")
+    assert code == EXIT_OK and len(strict_json_loads(out)) == 1  # a repeat designed once
+
+
+def test_out_that_names_no_folder_is_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for name in ("-", ""):
+        refused(capsys, "convergence", "rpv_lateral", "--points", "4", "--out", name, message="names no folder")
+        refused(capsys, "sweep", "rpv_lateral", "--states", "p", "--out", name, message="names no folder")
+    assert list(tmp_path.iterdir()) == []  # no folder called '-', nothing in the working folder
+
+
+def test_an_internal_error_is_one_line_not_a_traceback(capsys, monkeypatch):
+    def broken(args):
+        return 1 / 0
+
+    monkeypatch.setattr(cli, "_design", broken)
+    err = refused(capsys, "design", "rpv_lateral", message="an internal error stopped the command on this input")
+    assert "ZeroDivisionError" in err and "please report it" in err and len(err.strip().splitlines()) == 1
+    monkeypatch.setenv("MECC_NLP_DEBUG", "1")
+    with pytest.raises(ZeroDivisionError):
+        main(["design", "rpv_lateral"])

@@ -61,6 +61,13 @@ KINDS: list[tuple[str, list[str]]] = [
         ["test_faults_sweep::test_killing_the_main_process_leaves_no_worker_and_a_rerun_completes"],
     ),
     (
+        "SIGTERM to a command or a sweep's main process (it died by the signal without a word, exit -15)",
+        [
+            "test_faults_sweep::test_sigterm_to_the_main_process_stops_the_sweep_as_ctrl_c_does",
+            "test_faults_cli::test_sigterm_stops_a_command_as_ctrl_c_does",
+        ],
+    ),
+    (
         "a sweep's error rows (never retried on resume)",
         ["test_faults_sweep::test_a_killed_worker_is_an_error_row_and_the_rest_go_on"],
     ),
@@ -352,6 +359,36 @@ def test_killing_the_main_process_leaves_no_worker_and_a_rerun_completes(small, 
     _one_each(out, 7)
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads worker pids from /proc (Linux)")
+def test_sigterm_to_the_main_process_stops_the_sweep_as_ctrl_c_does(small, tmp_path, capsys):
+    """kill PID (a batch system's time limit): exit 130 with a message (it died by the signal, wordless),
+    no worker left, the records intact and a rerun completes."""
+    out = tmp_path / "term"
+    env = _env(MECC_TEST_SLOW="0.5")
+    proc = subprocess.Popen(
+        _cli(small, out, "--jobs", "2"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True
+    )
+    log = out / "results.jsonl"
+    deadline = time.time() + 60
+    while time.time() < deadline and not (log.exists() and log.read_text().count("\n") >= 1):
+        time.sleep(0.05)
+    workers = _children(proc.pid)
+    assert workers and proc.poll() is None
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "terminated (SIGTERM); rerun the same command to resume" in err
+    assert "Traceback" not in err
+    deadline = time.time() + 10
+    while time.time() < deadline and any(_alive(p) for p in workers):
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in workers), "a worker outlived the terminated sweep"
+    assert 1 <= len(_lines(out)) < 7  # every line a whole record
+    assert main(_argv(small, out)) == EXIT_OK
+    capsys.readouterr()
+    _one_each(out, 7)
+
+
 # ------------------------------------------------------------------ resuming
 
 
@@ -542,6 +579,10 @@ BAD = {
     "out is a file": ["--out", "FILE"],
     "unknown method": ["--method", "magic"],
     "too many states": ["--states", ",".join(f"s{i}" for i in range(17))],
+    "points given twice": ["--points", "4", "--set", "points=9"],
+    "out is '-'": ["--out", "-"],
+    "out is ''": ["--out", ""],
+    "results.jsonl is a folder": ["--out", "JSONL_DIR"],
 }
 
 
@@ -550,6 +591,8 @@ def test_no_sweep_input_prints_a_traceback(case, small, tmp_path, capsys):
     argv = ["sweep", small, "--states", "x1,x2", "--out", str(tmp_path / "o"), "--jobs", "1"]
     more = [str(tmp_path / "a_file") if a == "FILE" else a for a in BAD[case]]
     (tmp_path / "a_file").write_text("")
+    (tmp_path / "jd" / "results.jsonl").mkdir(parents=True)
+    more = [str(tmp_path / "jd") if a == "JSONL_DIR" else a for a in more]
     argv += more
     if "--states" in more:  # replace the default
         i = argv.index("--states")
@@ -581,7 +624,7 @@ def test_a_scenario_that_raises_or_exits_for_a_structure_is_that_row_s_error(tmp
         assert rows["x3"]["status"] == "error"
         assert rows["x3"]["message"].startswith("scenario 'raising.py' failed to build its problem")
         assert rows["x3"]["message"].endswith("RuntimeError: no x3 here")
-        assert rows["x2"]["status"] == "error" and rows["x2"]["message"].startswith("SystemExit")
+        assert rows["x2"]["status"] == "error" and "called sys.exit(5)" in rows["x2"]["message"]
         assert sum(r["status"] == "error" for r in rows.values()) == 2
         logged = {r["structure"]: r for r in _lines(out)}
         assert "RuntimeError: no x3 here" in logged["x3"]["traceback"]  # the file keeps where it failed

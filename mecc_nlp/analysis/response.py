@@ -65,6 +65,8 @@ def _pairs(spec: str, what: str) -> dict[str, float]:
         name, eq, value = part.partition("=")
         if not eq:
             raise ProblemError(f"{what} takes name=value pairs (e.g. phi=0.1); got {part!r}")
+        if name.strip() in items:
+            raise ProblemError(f"{what} names {name.strip()!r} twice ({spec!r}); give each name once")
         try:
             items[name.strip()] = float(value)
         except ValueError:

@@ -71,28 +71,41 @@ def load(name: str) -> ModuleType:
                 "problem(**options) returning a mecc_nlp.Problem) or a bundled scenario's short name"
             )
         if not path.is_file():
-            raise ScenarioError(f"scenario file {name!r} does not exist")
+            with_py = path.with_name(path.name + ".py")
+            hint = f" (did you mean {str(with_py)!r}?)" if not name.endswith(".py") and with_py.is_file() else ""
+            raise ScenarioError(f"scenario file {name!r} does not exist{hint}")
         mod_name = f"mecc_nlp_user_scenario_{abs(hash(str(path.resolve())))}"
         spec = importlib.util.spec_from_file_location(mod_name, path)
         module = importlib.util.module_from_spec(spec)
         sys.modules[mod_name] = module
         try:
             spec.loader.exec_module(module)
+        except SystemExit as exc:  # sys.exit() in the file: not our exit code to pass on
+            del sys.modules[mod_name]
+            raise ScenarioError(
+                f"scenario file {name!r} called sys.exit({exc.code!r}) while importing; a scenario file defines "
+                "problem(**options) and exits nothing"
+            ) from None
         except Exception as exc:
             del sys.modules[mod_name]
             raise ScenarioImportError(f"scenario file {name!r} failed to import: {type(exc).__name__}: {exc}") from exc
     else:
         if name not in available():
+            hint = (
+                f" (did you mean the file {name + '.py'!r}?)"
+                if Path(name + ".py").is_file()
+                else did_you_mean([name], available())
+            )
             raise ScenarioError(
-                f"unknown scenario {name!r}{did_you_mean([name], available())}; available: "
-                f"{', '.join(available())} (or give a path to a .py file)"
+                f"unknown scenario {name!r}{hint}; available: {', '.join(available())} (or give a path to a .py file)"
             )
         try:
             module = importlib.import_module(f"mecc_nlp.scenarios.{name}")
         except Exception as exc:
             raise ScenarioImportError(f"scenario {name!r} failed to import: {type(exc).__name__}: {exc}") from exc
     if not callable(getattr(module, "problem", None)):
-        raise ScenarioError(f"scenario {name!r} has no function problem(**options) returning a mecc_nlp.Problem")
+        what = "" if not hasattr(module, "problem") else f" (its problem is a {type(module.problem).__name__})"
+        raise ScenarioError(f"scenario {name!r} has no function problem(**options) returning a mecc_nlp.Problem{what}")
     return module
 
 
@@ -121,6 +134,9 @@ def build(module: ModuleType, **options):
             except TypeError:  # an error class with another signature: as it is
                 pass
         raise
+    except SystemExit as exc:  # sys.exit() in problem(): not our exit code to pass on
+        raise ScenarioError(f"scenario {name!r}: problem() called sys.exit({exc.code!r}); it must return a "
+                            "mecc_nlp.Problem or raise an error")  from None  # fmt: skip
     except Exception as exc:  # the scenario's own fault (or an option it cannot take): say whose
         given = ", ".join(f"{k}={v!r}" for k, v in options.items())
         text = f"scenario {name!r} failed to build its problem{f' ({given})' if given else ''}: "

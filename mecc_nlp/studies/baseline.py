@@ -28,7 +28,9 @@ def nominal_lqr(problem: Problem, at=None, *, grid=None, spec=None) -> Result:
         as LQR is full-state feedback.
     at : array_like, optional
         The parameter vector w to design at; default ``w = 0``, the nominal
-        point of a family written about its nominal values (as in the paper).
+        point of a family written about its nominal values (as in the paper),
+        or the envelope's centre when w = 0 lies outside the envelope's
+        parameters (a family in physical coordinates); the message says which.
     grid, spec : optional
         The envelope post-check's grid and specification.
 
@@ -43,7 +45,7 @@ def nominal_lqr(problem: Problem, at=None, *, grid=None, spec=None) -> Result:
     n = problem.n_states
     if problem.n_outputs != n or not np.allclose(problem.H, np.eye(n)[None]):
         raise ProblemError("the LQR baseline needs the full state as output (H = I at every point)")
-    w = np.zeros(problem.points.w.shape[1]) if at is None else np.asarray(at, dtype=float).reshape(-1)
+    w, where = _default_at(problem) if at is None else (np.asarray(at, dtype=float).reshape(-1), None)
     t0 = time.perf_counter()
     A, B, _ = problem.plant.at(w)
     K = lqr_gain(A, B, problem.Q, problem.R, problem.cross, problem.discrete)
@@ -53,7 +55,7 @@ def nominal_lqr(problem: Problem, at=None, *, grid=None, spec=None) -> Result:
         full,
         K,
         status="stabilizing",
-        message=f"LQR gain designed at w = {np.round(w, 6).tolist()}",
+        message=f"LQR gain designed at w = {np.round(w, 6).tolist()}" + (f" ({where})" if where else ""),
         method="lqr",
         nit=0,
         timings={"solve": t1 - t0},
@@ -62,3 +64,20 @@ def nominal_lqr(problem: Problem, at=None, *, grid=None, spec=None) -> Result:
         spec=spec,
     )
     return res
+
+
+def _default_at(problem: Problem):
+    """w = 0, the nominal point of a family written about its nominal values; but when w = 0 lies outside the
+    range of the envelope's parameters (a family in physical coordinates, w = (airspeed, altitude)), the
+    envelope's centre. Returns ``(w, words)``, the words saying why when it is not w = 0 (else None)."""
+    k = problem.points.w.shape[1]
+    env = problem.envelope
+    if env is None:
+        return np.zeros(k), None
+    with np.errstate(all="ignore"):
+        W = np.asarray(env.to_w(env.grid(5)), dtype=float)
+        if W.ndim != 2 or W.shape[1] != k or ((W.min(axis=0) <= 0) & (W.max(axis=0) >= 0)).all():
+            return np.zeros(k), None
+        centre = np.array([[(lo + hi) / 2 for lo, hi in env.bounds]])
+        w = np.asarray(env.to_w(centre), dtype=float).reshape(-1)
+    return w, f"the envelope's centre {env.label(centre[0])}: w = 0 lies outside the envelope's parameters"

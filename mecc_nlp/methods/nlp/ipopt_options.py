@@ -82,9 +82,13 @@ def check_ipopt_options(options: dict) -> dict:
                 if not (math.isfinite(value) and value.is_integer()):
                     raise OptionError(f"{where}: {key} takes a whole number{f' ({rng})' if rng else ''}")
                 value = int(value)
+            if not -(2**31) <= value < 2**31:  # Ipopt's integers are 32-bit: a larger one wraps around silently
+                raise OptionError(f"{where}: {key} is beyond Ipopt's whole numbers (|value| < 2**31)")
         elif kind == "real":
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
                 raise OptionError(f"{where}: {key} takes a number{f' ({rng})' if rng else ''}")
+            if not math.isfinite(value):  # (1e400 reads as inf)
+                raise OptionError(f"{where}: {key} takes a finite number{f' ({rng})' if rng else ''}")
             value = float(value)
         elif kind == "string" and not isinstance(value, str):
             raise OptionError(f"{where}: {key} takes a word (a string){f': {rng}' if rng else ''}")
@@ -108,10 +112,53 @@ def _accepted(items: tuple) -> str:
     return ""
 
 
+#: Options naming a linear solver or its library: Ipopt loads it only at the solve, where one it lacks stops the
+#: solve with Invalid_Option and a broken one can crash the process (a segmentation fault).
+_LOADED = ("linear_solver", "hsllib", "pardisolib", "limited_memory_aug_solver")
+
+_PROBE = """
+import sys, ast, casadi as ca
+x = ca.MX.sym("x")
+opts = {"print_level": 0, "sb": "yes", **dict(ast.literal_eval(sys.argv[1]))}
+s = ca.nlpsol("probe", "ipopt", {"x": x, "f": (x - 1) ** 2}, {"ipopt": opts, "print_time": False,
+              "error_on_fail": False})
+s(x0=0)
+print(s.stats()["return_status"])
+"""
+
+
+@functools.lru_cache(maxsize=32)
+def _solver_usable(items: tuple) -> str:
+    """'' if a one-variable problem solves with these options in a child process, else what went wrong."""
+    import subprocess
+
+    try:
+        done = subprocess.run([sys.executable, "-c", _PROBE, repr(items)], capture_output=True, text=True,
+                              timeout=120)  # fmt: skip
+    except (OSError, subprocess.SubprocessError):  # pragma: no cover - no child process: leave it to the solve
+        return ""
+    if done.returncode < 0:
+        return f"Ipopt crashed trying it (signal {-done.returncode})"
+    status = done.stdout.strip().splitlines()[-1:] if done.returncode == 0 else []
+    if status and status[0] in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+        return ""
+    return f"the solve stopped with {status[0]}" if status else ""
+
+
 def _check_with_ipopt(options: dict, table: dict) -> None:
     """Ipopt's own check of the values (ranges, settings), one option at a time to name the culprit."""
     for key, value in options.items():
         said = _accepted(((key, value),))
+        if not said and key in _LOADED:  # a library loaded at the solve: try it, in a process of its own
+            libs = tuple(sorted((k, v) for k, v in options.items() if k in _LOADED))
+            said = _solver_usable(libs)
+            if said:
+                raise OptionError(
+                    f"Ipopt option {key}={value!r} passes Ipopt's option check but this Ipopt cannot solve with it "
+                    f"({said}); an HSL or Pardiso solver needs its library (hsllib=..., pardisolib=...), or leave "
+                    "linear_solver at its default (mumps)"
+                )
+            continue
         if said:
             lines = [line.strip() for line in said.splitlines() if line.strip()]
             first = next((line for line in lines if line.startswith("Setting:")), lines[-1])
