@@ -27,6 +27,7 @@ import contextlib
 import importlib
 import json
 import os
+import re
 import signal
 import sys
 import tempfile
@@ -335,9 +336,9 @@ def _points_from_file(problem, path: str, density_given: bool):
     except UserWarning:  # numpy: "input contained no data"
         data = np.empty((0, d))
     except (OSError, ValueError) as exc:
-        hint = " (start a header line with #)" if isinstance(exc, ValueError) else ""
-        text = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-        raise ProblemError(f"points file {path!r} could not be read as comma-separated numbers: {text}{hint}") from None
+        raise ProblemError(
+            f"points file {path!r} could not be read as comma-separated numbers: {_csv_fault(exc)}"
+        ) from None
     if data.size == 0:
         raise ProblemError(f"points file {path!r} holds no points; give one row per point ({', '.join(env.names)})")
     if data.shape[1] not in (d, d + 1):
@@ -391,6 +392,30 @@ def _points_from_file(problem, path: str, density_given: bool):
         rule=f"file {path}",
     )
     return problem._replace(points=pts, info={**problem.info, "rule": "file", "weights": source})
+
+
+def _csv_fault(exc: Exception) -> str:
+    """What is wrong with a points file numpy could not read, in the file's terms (not numpy's advice)."""
+    if isinstance(exc, UnicodeDecodeError):
+        return "it is not a text file (UTF-8); give one row per point, the columns separated by commas"
+    if isinstance(exc, OSError):
+        return exc.strerror or str(exc)
+    text = str(exc)
+    changed = re.search(r"number of columns changed from (\d+) to (\d+) at row (\d+)", text)
+    if changed:
+        a, b, row = changed.groups()
+        return f"data row {row} has {b} column(s) where the rows before it have {a}; give every row the same columns"
+    bad = re.search(r"could not convert string '(.*)' to float\d* at row (\d+), column (\d+)", text, re.S)
+    if not bad:
+        return text
+    token, row, col = bad.group(1), int(bad.group(2)) + 1, bad.group(3)
+    where = f"'{token}' in data row {row}, column {col}"
+    for seps, name in ((("\t", "\\t"), "tabs"), ((";",), "semicolons"), ((" ",), "spaces")):
+        if any(sep in token.strip() for sep in seps):
+            return f"{where} is not a number: the columns are separated by {name}; separate them by commas"
+    if token.strip() == "":
+        return f"an empty value in data row {row}, column {col} (a trailing or doubled comma?)"
+    return f"{text} (start a header line with #)"
 
 
 def _check_density(text: str | None) -> None:

@@ -131,6 +131,14 @@ KINDS: list[tuple[str, list[str]]] = [
         ["test_faults_cli::test_convergence_options_are_checked_not_skipped"],
     ),
     (
+        "a points file separated by tabs, semicolons or spaces, a ragged row, binary content (numpy's words)",
+        ["test_faults_cli::test_points_file_of_another_format_says_what_is_wrong"],
+    ),
+    (
+        "--refine --max-rounds 0 answered about 'add', an option the command line lacks",
+        ["test_faults_cli::test_refine_rounds_are_named_by_their_flag"],
+    ),
+    (
         "an unexpected exception deep in the library on an extreme input (--set dt=1e-300: a traceback)",
         ["test_faults_cli::test_an_internal_error_is_one_line_not_a_traceback"],
     ),
@@ -915,3 +923,27 @@ def test_an_internal_error_is_one_line_not_a_traceback(capsys, monkeypatch):
     monkeypatch.setenv("MECC_NLP_DEBUG", "1")
     with pytest.raises(ZeroDivisionError):
         main(["design", "rpv_lateral"])
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("300\t25000\n400\t30000\n", "the columns are separated by tabs; separate them by commas"),
+        ("300;25000\n400;30000\n", "the columns are separated by semicolons"),
+        ("300 25000\n", "the columns are separated by spaces"),
+        ("300,25000\n400\n", "data row 2 has 1 column(s) where the rows before it have 2"),
+        ("300,25000,\n", "an empty value in data row 1, column 3"),
+        (b"\x89PNG\r\n\x1a\n\x00\xff", "it is not a text file (UTF-8)"),
+    ],
+)
+def test_points_file_of_another_format_says_what_is_wrong(text, words, tmp_path, capsys):
+    f = tmp_path / "points.csv"
+    f.write_bytes(text if isinstance(text, bytes) else text.encode())
+    err = refused(capsys, "design", "rpv_lateral", "--rule", "file", "--points-file", str(f), message=words)
+    assert "usecols" not in err and "header" not in err  # not numpy's advice, nor the header hint
+
+
+def test_refine_rounds_are_named_by_their_flag(capsys):
+    err = refused(capsys, "design", "rpv_lateral", "--points", "4", "--refine", "--max-rounds", "0",
+                  message="max_rounds (--max-rounds) must be at least 1")  # fmt: skip
+    assert "add" not in err  # an option the command line does not have

@@ -89,8 +89,10 @@ def refine(
         raise ProblemError("refinement needs a problem with an envelope to post-check and take points from")
     max_rounds = 5 if max_rounds is None else int(max_rounds)
     add = 4 if add is None else int(add)
-    if max_rounds < 1 or add < 1:
-        raise OptionError(f"max_rounds and add must be at least 1; got {max_rounds} and {add}")
+    if max_rounds < 1:
+        raise OptionError(f"max_rounds (--max-rounds) must be at least 1 round of refinement; got {max_rounds}")
+    if add < 1:
+        raise OptionError(f"add, the points added per round, must be at least 1; got {add}")
     env = problem.envelope
     history: list[dict] = []
     p = problem
