@@ -270,6 +270,8 @@ def _key_values(pairs: list[str] | None, flag: str, example: str, empty_ok: bool
         key, eq, value = (part.strip() for part in pair.partition("="))
         if not eq or not key or not (value or empty_ok):
             raise OptionError(f"{flag} takes KEY=VALUE (e.g. {example}); got {pair!r}")
+        if key in out:  # not the last one silently over the first
+            raise OptionError(f"{flag} gives {key} twice ({key}={out[key]} and {key}={value}); give it once")
         out[key] = value
     return out
 

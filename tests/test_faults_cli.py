@@ -135,6 +135,10 @@ KINDS: list[tuple[str, list[str]]] = [
         ["test_faults_cli::test_points_file_of_another_format_says_what_is_wrong"],
     ),
     (
+        "a key given twice in --ipopt or --set, or by --set and its flag in a sweep (one taken silently)",
+        ["test_faults_cli::test_a_key_given_twice_is_refused"],
+    ),
+    (
         "--refine --max-rounds 0 answered about 'add', an option the command line lacks",
         ["test_faults_cli::test_refine_rounds_are_named_by_their_flag"],
     ),
@@ -947,3 +951,19 @@ def test_refine_rounds_are_named_by_their_flag(capsys):
     err = refused(capsys, "design", "rpv_lateral", "--points", "4", "--refine", "--max-rounds", "0",
                   message="max_rounds (--max-rounds) must be at least 1")  # fmt: skip
     assert "add" not in err  # an option the command line does not have
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["design", "rpv_lateral", "--points", "4", "--ipopt", "max_iter=50", "--ipopt", "max_iter=60"],
+        ["design", "rpv_lateral", "--points", "4", "--set", "dt=0.05", "--set", "dt=0.1"],
+        ["sweep", "rpv_lateral", "--states", "p", "--set", "dt=0.05", "--set", "dt=0.1", "--out", "never"],
+        ["sweep", "rpv_lateral", "--states", "p", "--points", "4", "--set", "points=9", "--out", "never"],
+    ],
+)
+def test_a_key_given_twice_is_refused(argv, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    err = refused(capsys, *argv)
+    assert "twice" in err or "repeats the option" in err
+    assert not (tmp_path / "never").exists()
