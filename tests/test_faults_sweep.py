@@ -64,6 +64,7 @@ KINDS: list[tuple[str, list[str]]] = [
         "SIGTERM to a command or a sweep's main process (it died by the signal without a word, exit -15)",
         [
             "test_faults_sweep::test_sigterm_to_the_main_process_stops_the_sweep_as_ctrl_c_does",
+            "test_faults_sweep::test_a_worker_killed_from_outside_is_its_row_s_error",
             "test_faults_cli::test_sigterm_stops_a_command_as_ctrl_c_does",
         ],
     ),
@@ -291,7 +292,8 @@ def test_a_killed_worker_is_an_error_row_and_the_rest_go_on(small, tmp_path, cap
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads worker pids from /proc (Linux)")
-def test_a_worker_killed_from_outside_is_its_row_s_error(small, tmp_path, capsys):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_a_worker_killed_from_outside_is_its_row_s_error(sig, small, tmp_path, capsys):
     out = tmp_path / "outside"
     env = _env(MECC_TEST_SLOW="1")
     proc = subprocess.Popen(_cli(small, out, "--jobs", "2"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
@@ -299,14 +301,14 @@ def test_a_worker_killed_from_outside_is_its_row_s_error(small, tmp_path, capsys
     while time.time() < deadline and len(_children(proc.pid)) < 2:
         time.sleep(0.05)
     time.sleep(0.5)  # inside its first design
-    os.kill(_children(proc.pid)[0], signal.SIGKILL)  # as the OOM killer does
+    os.kill(_children(proc.pid)[0], sig)  # as the OOM killer does (SIGKILL), or a kill PID (SIGTERM)
     code = proc.wait(timeout=120)
     err = proc.stderr.read().decode()
     assert "Traceback" not in err
     rows = _lines(out)
     errors = [r for r in rows if r["status"] == "error"]
     assert len(rows) == 7 and len(errors) == 1 and code == EXIT_FAILED
-    assert errors[0]["message"].startswith("worker killed by SIGKILL")
+    assert errors[0]["message"].startswith(f"worker killed by {sig.name}")  # not the CLI's SIGTERM handler
     assert main(_argv(small, out)) == EXIT_OK  # retried
     capsys.readouterr()
     _one_each(out, 7)

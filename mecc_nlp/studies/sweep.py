@@ -411,6 +411,7 @@ def _die_with_parent(parent: int) -> None:
 def _worker(conn, parent: int, lock_fd: int | None) -> None:
     _die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the main process, which stops us
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the command line's handler (forked with us): SIGTERM kills
     if lock_fd is not None:
         with contextlib.suppress(OSError):
             os.close(lock_fd)  # the sweep's lock belongs to the main process alone
