@@ -750,7 +750,10 @@ def _convergence(args) -> int:
         )
     _out(strict_json(rows, indent=2) if args.json else convergence.terminal(rows))
     if out_dir is not None:
-        written = convergence.write(rows, out_dir, figures=not args.no_figures)
+        figures = not args.no_figures and any(r.get("envelope_cost") is not None for r in rows)
+        if not args.no_figures and not figures:  # a verdict on the designs (exit 1), not a fault of the input
+            _note("no convergence.png: no design of the study has a finite envelope cost to plot")
+        written = convergence.write(rows, out_dir, figures=figures)
         _note("wrote " + ", ".join(str(p) for p in written))
     done = [r for r in rows if "skipped" not in r]
     return EXIT_OK if done and all(r["success"] for r in done) else EXIT_FAILED

@@ -131,6 +131,10 @@ KINDS: list[tuple[str, list[str]]] = [
         ["test_faults_cli::test_convergence_options_are_checked_not_skipped"],
     ),
     (
+        "a convergence study whose designs find no gain (TypeError on the null gain; exit 2 for the figure)",
+        ["test_faults_cli::test_convergence_of_a_structure_no_gain_stabilizes"],
+    ),
+    (
         "a points file separated by tabs, semicolons or spaces, a ragged row, binary content (numpy's words)",
         ["test_faults_cli::test_points_file_of_another_format_says_what_is_wrong"],
     ),
@@ -967,3 +971,18 @@ def test_a_key_given_twice_is_refused(argv, capsys, tmp_path, monkeypatch):
     err = refused(capsys, *argv)
     assert "twice" in err or "repeats the option" in err
     assert not (tmp_path / "never").exists()
+
+
+def test_convergence_of_a_structure_no_gain_stabilizes(tmp_path, capsys):
+    """No gain found (gain null) and no finite envelope cost: the table, the files and exit 1; it was a
+    TypeError formatting the gain, then a refusal to plot (exit 2) after the files were written."""
+    out = tmp_path / "conv"
+    argv = ["convergence", "rpv_lateral", "--rules", "gauss", "--points", "4", "--feedback", "delta_a"]
+    code, text, err = run(capsys, *argv, "--out", str(out))
+    assert code == 1 and "not_stabilizing" in text and "internal error" not in err and "Traceback" not in err
+    assert "no convergence.png" in err and sorted(p.name for p in out.iterdir()) == [
+        "convergence.json",
+        "convergence.md",
+    ]
+    rows = strict_json_loads((out / "convergence.json").read_text())
+    assert rows[0]["gain"] is None and rows[0]["status"] == "not_stabilizing"

@@ -73,7 +73,7 @@ def text_rows(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
         env = "inf" if r["envelope_cost"] is None else f"{r['envelope_cost']:,.3f}"
         err = "" if r["envelope_cost_error"] is None else f"{r['envelope_cost_error']:.1g}"
         vs = f"{100 * r['vs_best']:+.4f}" if "vs_best" in r else ""
-        gain = ", ".join(f"{g:.4g}" for g in np.ravel(r["gain"]))
+        gain = "" if r["gain"] is None else ", ".join(f"{g:.4g}" for g in np.ravel(r["gain"]))  # None: no gain found
         design = "inf" if r["design_cost"] is None else f"{r['design_cost']:,.3f}"
         out.append([r["rule"], str(r["N"]), r["status"], design, env, err, vs, f"{r['time_s']:.2f}", gain])
     return head, out
