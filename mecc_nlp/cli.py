@@ -657,6 +657,11 @@ def _gain_file_matches(text: str, data: dict, problem, notes: list[str] | None) 
                 f"gain file {text!r} was designed for {words} {recorded[key]!r}, but this problem has "
                 f"{here.get(key)!r}; {todo}"
             )
+    for key in ("name", "model", "atmosphere", "q", "density"):  # another plant or weighting: said
+        if key in recorded and key in here and recorded[key] != here[key] and notes is not None:
+            notes.append(
+                f"gain file {text!r} was designed with {key} {recorded[key]!r}; it is checked here with {here[key]!r}"
+            )
     if "mask" in recorded and recorded["mask"] != here["mask"] and notes is not None:
         notes.append(
             f"gain file {text!r} was designed for the feedback {recorded.get('feedback', recorded['mask'])!r}; "

@@ -807,6 +807,14 @@ def test_gain_files_of_other_kinds_are_refused_with_their_reason(tmp_path, capsy
     refused(capsys, "check", "rpv_lateral", "--gain", str(f), message="dynamic compensator's gain (order 1")
     f = _gain_file(tmp_path, p, np.zeros((1, 5)), dt=0.05)
     refused(capsys, "check", "rpv_lateral", "--gain", str(f), message="give the same sample time (--set dt=0.05)")
+    # designed under another atmosphere and Q: checked as asked, and said
+    from mecc_nlp.studies.baseline import nominal_lqr
+
+    f = _gain_file(tmp_path, p, nominal_lqr(p).judged_gain, atmosphere="isa", q="psd")
+    code, out, err = run(capsys, "check", "rpv_lateral", "--points", "4", "--gain", str(f), "--json")
+    said = strict_json_loads(out)["warnings"]
+    assert code in (0, 1) and any("designed with atmosphere 'isa'; it is checked here with 'exponential'" in w
+                                  for w in said) and any("designed with q 'psd'" in w for w in said)  # fmt: skip
 
 
 def test_ipopt_values_this_ipopt_cannot_use_are_refused(capsys):
