@@ -71,6 +71,9 @@ EXAMPLES = {
 
 _QUIET = False
 
+#: The --grid flags' help (the default grid: analysis.postcheck.default_per_axis)
+GRID_HELP = "post-check grid points per coordinate (default: 101 in 1-D and 2-D, fewer in 3-D, a Sobol set from 4-D)"
+
 #: The real standard output while a --json command runs: what libraries print meanwhile (Ipopt's log with
 #: --ipopt print_level=5, CasADi's notes) goes to standard error, so that stdout holds the one JSON document.
 _STDOUT = None
@@ -206,7 +209,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--method", choices=method_names(), default="auto")
     r.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (default exponential)")
     r.add_argument("--no-figures", action="store_true", help="tables only (no matplotlib needed)")
-    r.add_argument("--grid", type=int, help="post-check grid points per coordinate (default 101)")
+    r.add_argument("--grid", type=int, help=GRID_HELP)
     v = add_parser("convergence", help="design and envelope cost against N, per point rule")
     v.add_argument("scenario", help="a bundled scenario's short name or a path to a .py file")
     v.add_argument("--rules", default="uniform,gauss,sobol", help="comma-separated rules (default uniform,gauss,sobol)")
@@ -459,7 +462,7 @@ def _check_envelope_density(problem, given: str | None) -> None:
 
 
 def _postcheck_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--grid", type=int, help="post-check grid points per envelope coordinate (default 101)")
+    p.add_argument("--grid", type=int, help=GRID_HELP)
     p.add_argument("--check-decay", type=float, metavar="ALPHA", help="post-check: require Re(eig) <= -ALPHA")
     p.add_argument("--check-damping", type=float, metavar="ZETA", help="post-check: require damping >= ZETA")
 
