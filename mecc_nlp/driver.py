@@ -20,6 +20,7 @@ registry.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from typing import Any
@@ -277,7 +278,8 @@ def design(
     check_grid(problem, spec.checks.grid)  # a post-check grid too large is refused before the solve
     t0 = time.perf_counter()
     try:
-        C0, info = obtain_start(problem, start, _stage)
+        with _numerical_breakdown("the start search"):
+            C0, info = obtain_start(problem, start, _stage)
     except NoStabilizingStart as err:
         from mecc_nlp.methods.start import no_start_message
 
@@ -292,7 +294,7 @@ def design(
         )
     t_start = time.perf_counter() - t0
     sp = StartPoint(np.asarray(C0, dtype=float), info, given=start is not None)
-    out = m.solve(problem, sp, spec, settings)
+    out = _solve(m, problem, sp, spec, settings)
     if handover and out.termination != "optimal":
         # method="auto": the NLP's direct solve did not converge from this start; the reduced method
         # continues from the same start (the NLP's own fallbacks, the proximal rounds, are slower)
@@ -300,7 +302,7 @@ def design(
         m = REGISTRY["reduced"]
         settings = m.Settings()
         spec = dataclasses.replace(spec, settings=settings)
-        out = m.solve(problem, sp, spec, settings)
+        out = _solve(m, problem, sp, spec, settings)
         out = dataclasses.replace(
             out,
             nit=out.nit + first.nit,
@@ -325,6 +327,40 @@ def design(
     res = _assessed(problem, m, out, spec, info, {"start": t_start})
     res = _escape_saddles(problem, m, res, spec, settings)
     return dataclasses.replace(res, choice=choice) if choice else res
+
+
+#: What numerical code raises when the arithmetic breaks down (overflow to inf, NaN in a factorisation,
+#: a matrix that rounding made singular): a design reports it, never as a traceback.
+NUMERICAL_ERRORS = (np.linalg.LinAlgError, FloatingPointError, OverflowError, ZeroDivisionError)
+
+BREAKDOWN_HINT = (
+    "this happens when the problem's scales are extreme for double precision (entries near 1e-100 or 1e100, "
+    "weights or rates that differ by many orders of magnitude, a decay rate far beyond the plant's): rescale "
+    "the states, inputs, time or weights"
+)
+
+
+@contextlib.contextmanager
+def _numerical_breakdown(where: str):
+    """Turn a numerical breakdown inside ``where`` into a :class:`ProblemError` saying so."""
+    try:
+        yield
+    except NUMERICAL_ERRORS as exc:
+        raise ProblemError(f"{where} broke down numerically ({type(exc).__name__}: {exc}); {BREAKDOWN_HINT}") from exc
+
+
+def _solve(m: Method, problem: Problem, sp: StartPoint, spec: DesignSpec, settings: Any) -> Outcome:
+    """``m.solve``, a numerical breakdown inside it reported as the solver's failure (status
+    ``invalid_number``, the start gain kept, judged like any other outcome)."""
+    try:
+        return m.solve(problem, sp, spec, settings)
+    except NUMERICAL_ERRORS as exc:
+        return Outcome(
+            sp.gain,
+            "invalid_number",
+            f"{m.long_title or m.title} broke down numerically ({type(exc).__name__}: {exc}); {BREAKDOWN_HINT}",
+            0,
+        )
 
 
 def _assessed(problem: Problem, m: Method, out: Outcome, spec: DesignSpec, info: dict, timings: dict) -> Result:
@@ -364,7 +400,7 @@ def _escape_saddles(problem: Problem, m: Method, res: Result, spec: DesignSpec, 
             escapes.append({"from_cost": float(res.fun), "from_status": res.status, "escaped": False})
             break
         info = {"how": "a step along the negative curvature of a saddle", "stages": 0, "gain": C_new.tolist()}
-        out = m.solve(problem, StartPoint(C_new, info, given=True), spec, settings)
+        out = _solve(m, problem, StartPoint(C_new, info, given=True), spec, settings)
         again = _assessed(problem, m, out, spec, res.start, {"escape": t_escape})
         escapes.append(
             {
@@ -444,7 +480,7 @@ def _multistart(
             C = sc.gain_from_scaled(cs)
             if spectral_abscissa(problem, C).max() < 0:
                 info = {"how": "a seeded perturbation of the start", "stages": 0, "gain": C.tolist()}
-                runs.append(m.solve(problem, StartPoint(C, info, given=True), spec, settings))
+                runs.append(_solve(m, problem, StartPoint(C, info, given=True), spec, settings))
                 break
             delta /= 2
     ok = [r for r in runs if r.termination == "optimal"]

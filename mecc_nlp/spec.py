@@ -21,8 +21,42 @@ import numpy as np
 
 from mecc_nlp.analysis.postcheck import Spec
 from mecc_nlp.errors import OptionError
+from mecc_nlp.model.plant import MAX_ENTRY
 
 OBJECTIVES = ("mean", "max", "blend")
+
+#: The most starts (``options['starts']``) and saddle escapes a design takes: each is a full solve.
+MAX_STARTS = 10_000
+
+
+def whole_setting(name: str, value: Any, low: int = 0, high: int | None = None) -> int:
+    """``options[name]`` as a whole number in ``low..high``, or an :class:`OptionError` naming it."""
+    ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+    if not ok or value < low or (high is not None and value > high):
+        limits = f">= {low}" if high is None else f"in {low}..{high:,}"
+        raise OptionError(f"options[{name!r}] must be a whole number {limits}; got {value!r}")
+    return int(value)
+
+
+def real_setting(name: str, value: Any, low: float = 0.0, *, strict: bool = True, what: str = "a number") -> float:
+    """``options[name]`` as a finite real number above ``low`` (at least, if not ``strict``)."""
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    try:
+        x = float(value) if ok else float("nan")
+    except OverflowError:
+        x = float("nan")
+    if not (np.isfinite(x) and (x > low if strict else x >= low)):
+        raise OptionError(
+            f"options[{name!r}] must be {what}, finite and {'>' if strict else '>='} {low:g}; got {value!r}"
+        )
+    return x
+
+
+def flag_setting(name: str, value: Any) -> bool:
+    """``options[name]`` as True or False (numpy's booleans too), or an :class:`OptionError`."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise OptionError(f"options[{name!r}] must be True or False; got {value!r}")
+    return bool(value)
 
 
 @dataclass(frozen=True)
@@ -72,9 +106,15 @@ class Constraints:
     def __post_init__(self) -> None:
         a, z = self.decay, self.min_damping
         if a is not None and not (_real(a) and np.isfinite(a) and a > 0):
-            raise OptionError(f"decay must be a positive rate (1/s); got {a}")
+            raise OptionError(f"decay must be a positive rate (1/s); got {a!r}")
+        if a is not None and a > MAX_ENTRY:
+            raise OptionError(
+                f"decay {a:.3g} (1/s) is beyond what double precision carries through the constraint's products "
+                f"(at most {MAX_ENTRY:.0e}); rescale time (a decay rate far beyond the plant's own rates is "
+                "rarely meant)"
+            )
         if z is not None and not (_real(z) and 0 < z < 1):
-            raise OptionError(f"min_damping must be a damping ratio strictly between 0 and 1; got {z}")
+            raise OptionError(f"min_damping must be a damping ratio strictly between 0 and 1; got {z!r}")
 
     @property
     def any(self) -> bool:
@@ -99,6 +139,15 @@ class Checks:
     spec: Spec | None = None
 
     def __post_init__(self) -> None:
+        g = self.grid
+        if g is not None:  # the counts against the envelope's coordinates are checked with the problem
+            counts = [g] if np.isscalar(g) else list(g) if isinstance(g, (list, tuple, np.ndarray)) else None
+            whole = counts and all(isinstance(k, (int, np.integer)) and not isinstance(k, bool) for k in counts)
+            if not whole:  # (at least 2 each: checked with the problem, which knows the coordinates)
+                raise OptionError(
+                    "the post-check grid takes a whole number of points per envelope coordinate (at least 2), or a "
+                    f"list of them (one per coordinate); got {g!r}"
+                )
         if self.spec is not None and not isinstance(self.spec, Spec):
             raise OptionError(f"the post-check spec must be a mecc_nlp.Spec; got {type(self.spec).__name__}")
 
@@ -134,11 +183,18 @@ class DesignSpec:
 
     def __post_init__(self) -> None:
         s = self.starts
-        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 1:
-            raise OptionError(f"options['starts'] must be a whole number of starts >= 1; got {s!r}")
+        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or not 1 <= s <= MAX_STARTS:
+            raise OptionError(
+                f"options['starts'] must be a whole number of starts >= 1; got {s!r} (at most {MAX_STARTS:,}, each "
+                "a full solve)"
+            )
         e = self.escapes
-        if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or e < 0:
-            raise OptionError(f"options['escapes'] must be a whole number of saddle escapes >= 0; got {e!r}")
+        if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or not 0 <= e <= MAX_STARTS:
+            raise OptionError(
+                f"options['escapes'] must be a whole number of saddle escapes >= 0; got {e!r} (at most {MAX_STARTS:,})"
+            )
+        object.__setattr__(self, "starts", int(s))
+        object.__setattr__(self, "escapes", int(e))
         for name, kind in (("objective", Objective), ("constraints", Constraints), ("checks", Checks)):
             if not isinstance(getattr(self, name), kind):
                 raise OptionError(f"DesignSpec.{name} must be a {kind.__name__}; got {type(getattr(self, name))}")

@@ -34,6 +34,7 @@ import numpy as np
 
 from mecc_nlp.errors import ProblemError, ScenarioError, did_you_mean
 from mecc_nlp.forms.h2 import h2_problem, h2_weights
+from mecc_nlp.model.plant import _matrix
 from mecc_nlp.model.problem import Problem
 from mecc_nlp.model.scenario import feedback_mask
 
@@ -62,6 +63,8 @@ def names() -> list[str]:
 def model(name: str) -> dict:
     """One model's matrices as numpy arrays (empty blocks as n x 0 or 0 x n arrays)."""
     lib = _library()
+    if not isinstance(name, str):
+        raise ScenarioError(f"a COMPleib model is named by a string (e.g. 'AC15'); got {name!r}")
     if name not in lib or name == "_meta":
         raise ScenarioError(
             f"unknown COMPleib model {name!r}{did_you_mean([name], names())}; the bundled ones are: "
@@ -95,6 +98,11 @@ def status(name: str) -> str:
 
 
 def _members(spec: str | Sequence[str]) -> list[str]:
+    if not isinstance(spec, (str, list, tuple)) or not all(isinstance(s, str) for s in spec):
+        raise ScenarioError(
+            f"model must be a COMPleib model name (e.g. 'AC15'), several separated by commas, or a list of names; "
+            f"got {spec!r}"
+        )
     if isinstance(spec, str):
         spec = SETS.get(spec.strip().upper(), [s.strip() for s in spec.split(",") if s.strip()])
     members = list(spec)
@@ -116,6 +124,10 @@ def problem(*, model: str | Sequence[str] = "AC15", feedback: str | Sequence[str
         The measured outputs fed back (``"y1,y3"``); default all.
     """
     members = _members(model)
+    if feedback is not None and (
+        not isinstance(feedback, (str, list, tuple)) or not all(isinstance(s, str) for s in feedback)
+    ):
+        raise ProblemError(f"feedback must name outputs ('y1,y3' or a list of names); got {feedback!r}")
     mats = [globals()["model"](name) for name in members]
     first = mats[0]
     kinds = {M["time_domain"] == "continuous" for M in mats}
@@ -159,4 +171,4 @@ def problem(*, model: str | Sequence[str] = "AC15", feedback: str | Sequence[str
 
 def compleib_gain(C: np.ndarray) -> np.ndarray:
     """COMPleib's ``K`` (u = +K y) of mecc_nlp's gain ``C`` (u = -C y)."""
-    return -np.asarray(C, dtype=float)
+    return -_matrix("C", C)

@@ -165,6 +165,10 @@ def plant() -> Plant:
 
 def parse_feedback(feedback: str | Sequence[str] | None) -> np.ndarray:
     """The 1 x 5 gain mask for the states fed back, e.g. ``"v,p,r"``; None means full state."""
+    if feedback is not None and (
+        not isinstance(feedback, (str, list, tuple)) or not all(isinstance(s, str) for s in feedback)
+    ):
+        raise ProblemError(f"feedback must name states ('v,p,r' or a list of names); got {feedback!r}")
     return feedback_mask(feedback, STATES, 1, "state")
 
 
@@ -344,7 +348,7 @@ def problem(
     if dt is not None:
         try:
             dt = float(dt)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise ProblemError(f"dt must be a sample time in seconds; got {dt!r}") from None
         prob = discretize(prob, dt)
     return prob

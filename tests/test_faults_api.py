@@ -53,6 +53,41 @@ ROOT = Path(__file__).resolve().parents[1]
 
 KINDS: list[tuple[str, list[str]]] = [
     (
+        "a Python int beyond double precision (10**400) in a matrix, weights, points, a gain, dt or a point count "
+        "(OverflowError traceback)",
+        ["test_faults_api::test_numbers_beyond_double_precision_are_refused_by_name"],
+    ),
+    (
+        "names, units, info or input indices of the wrong type (an int: TypeError; a set: silently unordered; "
+        "0.5: truncated to 0; the index 0: read as none)",
+        ["test_faults_api::test_labels_info_and_indices_of_the_wrong_type_are_refused"],
+    ),
+    (
+        "a method setting or design option of the wrong type or range (max_iter 2.5, tol -1, max_memory_mb 'big' "
+        "or nan, grid -1 or 'dense', starts 10**400 without end, decay 1e300, Spec(min_decay=1j))",
+        [
+            "test_faults_api::test_settings_of_the_wrong_type_or_range_are_refused_before_any_solve",
+            "test_faults_api::test_a_post_check_spec_of_the_wrong_type_is_an_option_error",
+        ],
+    ),
+    (
+        "h2_norm_squared of seven matrices whose shapes do not match or that hold NaN (scipy ValueError)",
+        ["test_faults_api::test_h2_norm_of_mismatched_or_non_finite_matrices_is_refused_by_name"],
+    ),
+    (
+        "python-control interop given one StateSpace (OSError) or points as a string (ValueError)",
+        ["test_faults_api::test_python_control_interop_takes_one_model_and_refuses_bad_points"],
+    ),
+    (
+        "a compensator order beyond the plant's states (runs without end), complex or non-boolean compensator "
+        "masks (cast), an unknown keyword (TypeError)",
+        ["test_faults_api::test_compensator_order_masks_and_arguments_are_checked"],
+    ),
+    (
+        "a bundled scenario's model or feedback argument not a string or a list of names (TypeError)",
+        ["test_faults_api::test_scenario_arguments_of_the_wrong_type_are_refused"],
+    ),
+    (
         "a complex numpy array or list in any matrix input (was cast to real with a ComplexWarning)",
         ["test_faults_api::test_complex_values_are_refused_on_every_input_path"],
     ),
@@ -61,12 +96,16 @@ KINDS: list[tuple[str, list[str]]] = [
         [
             "test_faults_api::test_ragged_and_generator_inputs_are_refused_by_name",
             "test_faults_api::test_options_and_spec_of_the_wrong_type",
+            "test_faults_api::test_none_sets_and_dicts_where_numbers_belong_are_named",
         ],
     ),
     (
         "an entry beyond double precision (Q = 1e300, A x 1e200, R = 1e300) or extreme weights (traceback, "
         "'uncontrollable', 'add measured states')",
-        ["test_faults_api::test_extreme_scales_are_refused_with_the_reason"],
+        [
+            "test_faults_api::test_extreme_scales_are_refused_with_the_reason",
+            "test_faults_api::test_a_numerical_breakdown_is_a_solver_failure_not_a_traceback",
+        ],
     ),
     (
         "weights that overflow when summed (1e308: 'they sum to 0')",
@@ -585,3 +624,194 @@ def test_the_readme_states_exit_codes_and_success_as_the_code_does():
     success = text[text.index("## What success means") :]
     for needed in ("relative gradient", "second-order", "constrained design", "max and blend", "post-check"):
         assert needed in success
+
+
+# ------------------------------------------------------------------ round two: other inputs of the same kinds
+
+
+def _beyond_double_cases():
+    A, B = _small()
+    big = 10**400  # a Python int: numpy cannot make it a float (OverflowError before)
+    return {
+        "Q": lambda: _problem(Q=[[big, 0], [0, 1]]),
+        "A": lambda: _problem(plant=Plant([[0, big], [-2, -0.5]], B)),
+        "weights": lambda: PointSet([0.0, 1.0], [big, 1]),
+        "design points w": lambda: PointSet([0.0, big]),
+        "start gain": lambda: design(_problem(), start=[[big, 0]]),
+        "gain": lambda: mecc_nlp.evaluate(_problem(), [[big, 1]]),
+        "K": lambda: h2_norm_squared(_problem(), [[big, 0]]),
+        "dt": lambda: _problem(dt=big),
+        "the number of design points": lambda: rpv_lateral.problem(points=big),
+        "rpv dt": lambda: rpv_lateral.problem(points=4, dt=big),
+    }
+
+
+@pytest.mark.parametrize("name", list(_beyond_double_cases()))
+def test_numbers_beyond_double_precision_are_refused_by_name(name):
+    with pytest.raises(MeccError) as info:
+        _beyond_double_cases()[name]()
+    msg = str(info.value)
+    assert not isinstance(info.value, OverflowError)
+    if name in ("Q", "A", "weights", "design points w", "start gain", "gain", "K"):
+        assert msg.startswith(name) and "too large for double precision" in msg, msg
+    else:
+        assert "dt" in msg or "points" in msg or "memory" in msg, msg
+
+
+def test_none_sets_and_dicts_where_numbers_belong_are_named():
+    A, B = _small()
+    pts = PointSet([0.0, 1.0])
+    with pytest.raises(ProblemError, match=r"^X0 must be a real matrix; got None"):
+        _problem(X0=None)
+    with pytest.raises(ProblemError, match=r"^A at point 0 must be a real matrix; got None"):
+        _problem(plant=Plant(lambda w: None, B), points=pts)
+    with pytest.raises(ProblemError, match=r"^Q must be a real matrix; it holds None"):
+        _problem(Q=[[1.0, None], [0.0, 1.0]])
+    with pytest.raises(ProblemError, match=r"^weights must be .*got a set, which has no order"):
+        PointSet([0.0, 1.0], {0.25, 0.75})
+    with pytest.raises(ProblemError, match=r"^start gain must be .*got a dict"):
+        design(_problem(), start={"k": 1.0})
+    # a plant function returning H = None means the identity, as Plant(A, B) does
+    p = _problem(plant=Plant.from_function(lambda w: (A, B, None)), points=pts)
+    assert np.array_equal(p.H[0], np.eye(2))
+
+
+def test_labels_info_and_indices_of_the_wrong_type_are_refused():
+    with pytest.raises(ProblemError, match=r"^state names must be a list of 2 strings, in order; got a int"):
+        _problem(state_names=5)
+    with pytest.raises(ProblemError, match=r"^state names must be a list .*got a set"):  # no order: refused
+        _problem(state_names={"a", "b"})
+    with pytest.raises(ProblemError, match=r"^coord_names must be a list of 1 strings, in order; got a int"):
+        PointSet([0.0, 1.0], coord_names=5)
+    with pytest.raises(ProblemError, match=r"^coord_units must be strings"):
+        PointSet([0.0, 1.0], coord_units=[None])
+    with pytest.raises(ProblemError, match=r"^info must be a dict"):
+        _problem(info=None)
+    with pytest.raises(DimensionError, match=r"^unweighted_inputs must be input indices, .* got 0.5"):
+        _problem(unweighted_inputs=[0.5])  # was truncated to input 0
+    # one index is one index (0 was read as "none", being falsy)
+    with pytest.raises(ProblemError, match=r"R must be zero in the rows and columns of the unweighted inputs \[0\]"):
+        _problem(unweighted_inputs=0)
+    with pytest.raises(ProblemError, match=r"dt must be a sample time > 0 .*got np.complex128"):
+        _problem(dt=np.complex128(0.1))  # was cast to real with a ComplexWarning
+
+
+@pytest.mark.parametrize(
+    "how, match",
+    [
+        ({"method": "reduced", "options": {"max_iter": 2.5}}, r"options\['max_iter'\] must be a whole number >= 0"),
+        ({"method": "reduced", "options": {"tol": -1}}, r"options\['tol'\] must be a tolerance, finite and >= 0"),
+        ({"method": "reduced", "options": {"chunk": 0}}, r"options\['chunk'\] must be a whole number >= 1"),
+        ({"method": "gradient", "options": {"max_iter": "x"}}, r"options\['max_iter'\] must be a whole number"),
+        ({"method": "gradient", "options": {"gtol": float("nan")}}, r"options\['gtol'\] must be a gradient tol"),
+        ({"method": "nlp", "options": {"max_memory_mb": "big"}}, r"options\['max_memory_mb'\] must be a memory"),
+        ({"method": "nlp", "options": {"max_memory_mb": float("nan")}}, r"options\['max_memory_mb'\] must be"),
+        ({"method": "nlp", "options": {"max_memory_mb": -1}}, r"options\['max_memory_mb'\] must be .*> 0"),
+        ({"method": "nlp", "options": {"verbose": "yes"}}, r"options\['verbose'\] must be True or False"),
+        ({"method": "nlp", "options": {"prox": -1.0}}, r"options\['prox'\] must be a proximal weight"),
+        (
+            {"options": {"starts": 10**400}},
+            r"options\['starts'\] must be a whole number of starts >= 1; got 1000.* \(at most",
+        ),
+        ({"options": {"escapes": 10**6}}, r"options\['escapes'\] must be a whole number of saddle escapes"),
+        ({"options": {"grid": "dense"}}, r"the post-check grid takes a whole number of points"),
+        ({"options": {"grid": 2.5}}, r"the post-check grid takes a whole number of points"),
+        ({"options": {"grid": -1}}, r"the post-check grid needs at least 2 points per coordinate; got \[-1\]"),
+        ({"options": {"decay": 1e300}}, r"decay 1e\+300 \(1/s\) is beyond what double precision carries"),
+        ({"options": {"decay": "0.1"}}, r"decay must be a positive rate \(1/s\); got '0.1'"),
+    ],
+)
+def test_settings_of_the_wrong_type_or_range_are_refused_before_any_solve(how, match):
+    with pytest.raises(OptionError, match=match):
+        design(_problem(), **how)  # (starts = 10**400 ran without end before)
+
+
+def test_a_post_check_spec_of_the_wrong_type_is_an_option_error():
+    with pytest.raises(OptionError, match=r"min_decay must be a finite rate >= 0 \(1/s\); got 1j"):
+        Spec(min_decay=1j)
+    with pytest.raises(OptionError, match=r"min_damping must be a damping ratio in \[0, 1\]; got '0.5'"):
+        Spec(min_damping="0.5")
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # numpy's and scipy's own overflow warnings on the way
+@pytest.mark.parametrize("scale", [1e-300, 1e-150])
+def test_a_numerical_breakdown_is_a_solver_failure_not_a_traceback(scale):
+    A, B = _small()
+    res = design(_problem(plant=Plant(A * scale, B)))  # finite, in range, but no rate double precision can carry
+    assert not res.success and res.status in ("invalid_number", "not_stabilizing")
+    assert "rescale" in res.message
+    assert exit_code(res) in (EXIT_SOLVER, EXIT_NOT_STABILIZING)
+    json.dumps(res.to_dict(), allow_nan=False)
+    assert np.isfinite(_problem(plant=Plant(A * scale, B)).weight_ratio()) is not None  # no ZeroDivisionError
+
+
+def test_h2_norm_of_mismatched_or_non_finite_matrices_is_refused_by_name():
+    A, B = _small()
+    args = [A, np.eye(2), B, np.eye(2), np.eye(2), np.zeros((2, 1)), np.zeros((1, 2))]
+    assert np.isfinite(h2_norm_squared(*args))
+    bad = list(args)
+    bad[1] = np.eye(3)  # B1 with 3 rows for 2 states (scipy's ValueError before)
+    with pytest.raises(DimensionError, match=r"^h2_norm_squared: B1 must be 2x3"):
+        h2_norm_squared(*bad)
+    bad = list(args)
+    bad[6] = np.zeros((1, 3))
+    with pytest.raises(DimensionError, match=r"^h2_norm_squared: K must be 1x2"):
+        h2_norm_squared(*bad)
+    bad = list(args)
+    bad[0] = np.array([[np.nan, 1.0], [0.0, -1.0]])
+    with pytest.raises(ProblemError, match=r"^A has non-finite entries"):
+        h2_norm_squared(*bad)
+    with pytest.raises(ProblemError, match=r"discrete must be True or False"):
+        h2_norm_squared(*args, discrete="yes")
+
+
+def test_python_control_interop_takes_one_model_and_refuses_bad_points():
+    control = pytest.importorskip("control")
+    from mecc_nlp.forms.interop import problem_from_statespace
+
+    A, B = _small()
+    sys1 = control.ss(A, B, np.eye(2), np.zeros((2, 1)))
+    p = problem_from_statespace(sys1, Q=np.eye(2), R=np.eye(1))  # one model, not a list (OSError before)
+    assert p.n_points == 1 and p.n_states == 2
+    with pytest.raises(ProblemError, match="takes a control.StateSpace or a list of them"):
+        problem_from_statespace({sys1}, Q=np.eye(2), R=np.eye(1))
+    res = design(p)
+    with pytest.raises(ProblemError, match=r"^w must be parameter vectors, one row a point; got a string"):
+        res.closed_loops(w="x")
+
+
+def test_compensator_order_masks_and_arguments_are_checked():
+    from mecc_nlp.forms.compensator import compensator_problem, design_compensator
+
+    p = _problem()
+    with pytest.raises(ProblemError, match=r"the compensator order 1,000 is beyond 2 x the plant's 2 states"):
+        compensator_problem(p, 1000)  # (built a 1002-state problem and ran without end before)
+    with pytest.raises(ProblemError, match=r"the compensator order .* is beyond"):
+        compensator_problem(p, 10**400)  # (numpy's "maximum allowed dimension" before)
+    with pytest.raises(ProblemError, match=r"^Dc_mask must be .*complex"):
+        compensator_problem(p, 1, Dc_mask=[[1 + 0j, 1]])  # (cast to a boolean before)
+    with pytest.raises(ProblemError, match=r"^Cc_mask must hold booleans"):
+        compensator_problem(p, 1, Cc_mask=[[2.5]])
+    with pytest.raises(ProblemError, match=r"^X0c must be a real matrix; got a string"):
+        compensator_problem(p, 1, X0c="0")
+    with pytest.raises(OptionError, match=r"design_compensator: unknown argument foo"):
+        design_compensator(p, 1, foo=1)
+
+
+def test_scenario_arguments_of_the_wrong_type_are_refused():
+    from mecc_nlp.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match="model must be a COMPleib model name"):
+        compleib.problem(model=5)
+    with pytest.raises(ScenarioError, match="model must be a COMPleib model name"):
+        compleib.problem(model=None)
+    with pytest.raises(ScenarioError, match="a COMPleib model is named by a string"):
+        compleib.model(["AC15"])
+    assert "model must be a COMPleib model name" in compleib.status(5)
+    with pytest.raises(ProblemError, match="feedback must name outputs"):
+        compleib.problem(model="AC15", feedback=3)
+    with pytest.raises(ProblemError, match=r"^C must be a real matrix; got a string"):
+        compleib.compleib_gain("x")
+    for module in (rpv_lateral, rpv_lateral_direct):
+        with pytest.raises(ProblemError, match="feedback must name states"):
+            module.problem(points=4, feedback=3)

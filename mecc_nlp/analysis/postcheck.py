@@ -42,10 +42,15 @@ class Spec:
     min_damping: float | None = None
 
     def __post_init__(self) -> None:
-        if self.min_decay is not None and not (np.isfinite(self.min_decay) and self.min_decay >= 0):
-            raise OptionError(f"min_decay must be a finite rate >= 0 (1/s); got {self.min_decay}")
-        if self.min_damping is not None and not (0 <= self.min_damping <= 1):
-            raise OptionError(f"min_damping must be a damping ratio in [0, 1]; got {self.min_damping}")
+        def real(x) -> bool:
+            return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
+
+        if self.min_decay is not None and not (
+            real(self.min_decay) and np.isfinite(self.min_decay) and self.min_decay >= 0
+        ):
+            raise OptionError(f"min_decay must be a finite rate >= 0 (1/s); got {self.min_decay!r}")
+        if self.min_damping is not None and not (real(self.min_damping) and 0 <= self.min_damping <= 1):
+            raise OptionError(f"min_damping must be a damping ratio in [0, 1]; got {self.min_damping!r}")
 
     def describe(self) -> str:
         parts = ["stable everywhere"]
@@ -421,8 +426,9 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
 def check_grid(problem, grid) -> None:
     """Validate a post-check grid for ``problem`` before any work (:func:`_grid_counts`): a grid
     too large is refused up front (:class:`~mecc_nlp.ResourceError`), not after a solve."""
-    if problem.envelope is not None and grid is not None:
-        _grid_counts(grid, len(problem.envelope.bounds))
+    if grid is not None:  # without an envelope (no post-check) the counts are still checked
+        d = len(problem.envelope.bounds) if problem.envelope is not None else 1 if np.isscalar(grid) else len(grid)
+        _grid_counts(grid, d)
 
 
 def _grid_counts(grid, d: int) -> list[int]:

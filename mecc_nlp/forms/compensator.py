@@ -42,10 +42,10 @@ from typing import Any
 import numpy as np
 from scipy.linalg import block_diag
 
-from mecc_nlp.errors import DimensionError, ProblemError
+from mecc_nlp.errors import DimensionError, OptionError, ProblemError
 from mecc_nlp.forms.transform import Transform
 from mecc_nlp.lq.cost import spectral_abscissa
-from mecc_nlp.model.plant import Plant, PlantModel
+from mecc_nlp.model.plant import Plant, PlantModel, _matrix, real_array
 from mecc_nlp.model.problem import Problem
 
 
@@ -186,13 +186,29 @@ class CompensatorForm(Transform):
         self.X0c = X0c
 
     def apply(self, problem: Problem) -> Problem:
+        if not isinstance(problem, Problem):
+            raise ProblemError(f"a compensator needs a mecc_nlp.Problem; got {type(problem).__name__}")
         nc = self.order
+        top = MAX_ORDER_FACTOR * problem.n_states
+        if nc > top:
+            raise ProblemError(
+                f"the compensator order {nc:,} is beyond {MAX_ORDER_FACTOR} x the plant's {problem.n_states} states: "
+                f"the augmented problem ({problem.n_states + min(nc, 10**9):,} states, as many more free gains) is "
+                f"beyond what the methods solve in reasonable time, and an order beyond the plant's own states rarely "
+                f"lowers the cost further; give an order in 0..{top}"
+            )
         m, mp = problem.n_inputs, problem.n_outputs
         fed = problem.mask.any(axis=0)
 
         def mask(name, shape, default):
             given = self.masks[name]
-            M = default if given is None else np.asarray(given, dtype=bool)
+            if given is None:
+                M = default
+            else:
+                M = real_array(name, given, what="an array of booleans (True = free entry)")
+                if not np.isin(M, (0, 1)).all():
+                    raise ProblemError(f"{name} must hold booleans (True = free entry, False = structural zero)")
+                M = np.atleast_2d(M.astype(bool))
             if M.shape != shape:
                 raise DimensionError(f"{name} must be {shape[0]}x{shape[1]}; got {M.shape[0]}x{M.shape[1]}")
             return M
@@ -201,7 +217,7 @@ class CompensatorForm(Transform):
         Cm = mask("Cc_mask", (m, nc), np.ones((m, nc), dtype=bool))
         Bm = mask("Bc_mask", (nc, mp), np.broadcast_to(fed, (nc, mp)).copy())
         Am = mask("Ac_mask", (nc, nc), np.ones((nc, nc), dtype=bool))
-        X0c = np.zeros((nc, nc)) if self.X0c is None else np.asarray(self.X0c, dtype=float)
+        X0c = np.zeros((nc, nc)) if self.X0c is None else _matrix("X0c", self.X0c)
         if X0c.shape != (nc, nc):
             raise DimensionError(f"X0c must be {nc}x{nc} (n_c x n_c); got {X0c.shape}")
         zero = np.zeros((nc, nc))
@@ -330,6 +346,12 @@ def design_compensator(problem: Problem, order: int, *, method: str | None = Non
     """
     from mecc_nlp.driver import design
 
+    known = ("Dc_mask", "Cc_mask", "Bc_mask", "Ac_mask", "X0c")
+    unknown = sorted(set(masks) - set(known))
+    if unknown:
+        raise OptionError(
+            f"design_compensator: unknown argument {', '.join(unknown)}; the masks are {', '.join(known)}"
+        )
     aug = compensator_problem(problem, order, **masks)
     if order == 0:
         res = design(aug, method=method, options=options)
@@ -359,6 +381,9 @@ def design_compensator(problem: Problem, order: int, *, method: str | None = Non
     compensator = None if res.gain is None else compensator_of(aug, res.gain)
     return dataclasses.replace(res, start=start_record, compensator=compensator)
 
+
+#: The largest compensator order, as a multiple of the plant's states (:meth:`CompensatorForm.apply`).
+MAX_ORDER_FACTOR = 2
 
 #: Restarts of design_compensator from the balanced realisation of an unconverged solve.
 BALANCE_RESTARTS = 2

@@ -34,7 +34,7 @@ from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from mecc_nlp.errors import DimensionError, ProblemError
 from mecc_nlp.forms.transform import Transform
-from mecc_nlp.model.plant import Plant, by_model, real_array
+from mecc_nlp.model.plant import Plant, by_model, check_scale, real_array
 from mecc_nlp.model.points import PointSet
 from mecc_nlp.model.problem import Problem
 
@@ -43,6 +43,9 @@ def _mat(name: str, M: Any) -> np.ndarray:
     M = np.atleast_2d(real_array(name, M))
     if M.ndim != 2:
         raise DimensionError(f"{name} must be a matrix; got an array of shape {M.shape}")
+    if not np.isfinite(M).all():
+        raise ProblemError(f"{name} has non-finite entries; every entry must be a finite number")
+    check_scale(name, M)
     return M
 
 
@@ -236,6 +239,18 @@ def h2_norm_squared(*args, discrete: bool = False) -> float:
             f"got {len(args)} argument{'s' if len(args) != 1 else ''}"
         )
     A, B1, B, C1, C, D12, K = (_mat(name, M) for name, M in zip(("A", "B1", "B", "C1", "C", "D12", "K"), args))
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    expected = {"A": (n, n), "B1": (n, B1.shape[1]), "B": (n, m), "C1": (C1.shape[0], n), "C": (p, n),
+                "D12": (C1.shape[0], m), "K": (m, p)}  # fmt: skip
+    for name, M in zip(expected, (A, B1, B, C1, C, D12, K)):
+        if M.shape != expected[name]:
+            rows, cols = expected[name]
+            raise DimensionError(
+                f"h2_norm_squared: {name} must be {rows}x{cols} (A {n}x{n}, B {n}x{m}, C {p}x{n}, C1 with "
+                f"{n} columns, D12 {C1.shape[0]}x{m}, K {m}x{p}); got {M.shape[0]}x{M.shape[1]}"
+            )
+    if not isinstance(discrete, (bool, np.bool_)):
+        raise ProblemError(f"h2_norm_squared: discrete must be True or False; got {discrete!r}")
     Acl = A - B @ K @ C
     ev = np.linalg.eigvals(Acl)
     if (np.abs(ev).max() >= 1) if discrete else (ev.real.max() >= 0):

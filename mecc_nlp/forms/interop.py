@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from mecc_nlp.errors import DimensionError, ProblemError
-from mecc_nlp.model.plant import Plant, by_model
+from mecc_nlp.model.plant import Plant, by_model, real_array
 from mecc_nlp.model.points import PointSet
 from mecc_nlp.model.problem import Problem
 
@@ -51,14 +51,14 @@ def _matrices(sys: Any, where: str, discrete_ok: bool = False) -> tuple[np.ndarr
             f"{where}: the model is discrete-time (dt = {sys.dt}); plant_from_statespace makes continuous-time "
             f"plant families: use problem_from_statespace, or Plant(..., dt={sys.dt}) with this model's matrices"
         )
-    D = np.asarray(sys.D, dtype=float)
+    A, B, C, D = (real_array(f"{where}: {k}", getattr(sys, k)) for k in "ABCD")
     if np.any(D != 0):
         raise ProblemError(
             f"{where}: the model has a direct feedthrough (D != 0, largest |D| = {np.abs(D).max():.3g}); "
             f"with u = -C y this closes an algebraic loop. Give y = H x (D = 0), e.g. by adding the "
             f"feedthrough's actuator state"
         )
-    return np.asarray(sys.A, dtype=float), np.asarray(sys.B, dtype=float), np.asarray(sys.C, dtype=float)
+    return A, B, C
 
 
 def _labels(sys: Any) -> dict[str, list[str]]:
@@ -103,6 +103,13 @@ def problem_from_statespace(
     to the identity. There is no envelope: the post-check looks at the design
     points themselves. Other keyword arguments go to :class:`Problem`.
     """
+    if hasattr(systems, "A") or hasattr(systems, "num"):  # one model (a StateSpace is not a list of them)
+        systems = [systems]
+    if isinstance(systems, (str, bytes, set, frozenset, dict)) or not np.iterable(systems):
+        raise ProblemError(
+            "problem_from_statespace takes a control.StateSpace or a list of them (one per design point, in "
+            f"order); got a {type(systems).__name__}"
+        )
     systems = list(systems)
     if not systems:
         raise ProblemError("problem_from_statespace needs at least one model")
@@ -147,7 +154,7 @@ def closed_loops(problem: Problem, C: Any, *, w: Any = None, at: Any = None) -> 
         env = problem.envelope
         if env is None:
             raise ProblemError("at= needs a problem with an envelope; give parameter vectors as w= instead")
-        at = np.atleast_2d(np.asarray(at, dtype=float))
+        at = np.atleast_2d(real_array("at", at, what="envelope coordinates, one row a point"))
         if at.shape[1] != len(env.names):
             raise DimensionError(f"at= needs {len(env.names)} coordinates ({', '.join(env.names)}); got {at.shape[1]}")
         outside = ~env.contains(at)
@@ -156,7 +163,7 @@ def closed_loops(problem: Problem, C: Any, *, w: Any = None, at: Any = None) -> 
         W = np.asarray(env.to_w(at), dtype=float)
         labels = [env.label(a) for a in at]
     elif w is not None:
-        W = np.atleast_2d(np.asarray(w, dtype=float))
+        W = np.atleast_2d(real_array("w", w, what="parameter vectors, one row a point"))
         labels = [f"parameter point {i}" for i in range(W.shape[0])]
     else:
         W = problem.points.w

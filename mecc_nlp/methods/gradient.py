@@ -23,7 +23,7 @@ from mecc_nlp.lq.cost import evaluate
 from mecc_nlp.lq.scaling import Scaling
 from mecc_nlp.methods.base import Method, Outcome, StartPoint, register
 from mecc_nlp.model.problem import Problem
-from mecc_nlp.spec import DesignSpec
+from mecc_nlp.spec import DesignSpec, real_setting, whole_setting
 
 
 class _Objective:
@@ -70,6 +70,10 @@ class GradientSettings:
 
     gtol: float = 1e-9
     max_iter: int = 2000
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "gtol", real_setting("gtol", self.gtol, strict=False, what="a gradient tolerance"))
+        object.__setattr__(self, "max_iter", whole_setting("max_iter", self.max_iter))
 
 
 class GradientMethod(Method):

@@ -42,7 +42,7 @@ from mecc_nlp.methods.base import Method, Outcome, StartPoint, register
 from mecc_nlp.methods.start import plant_rate
 from mecc_nlp.model.points import PointSet
 from mecc_nlp.model.problem import Problem, gain_weight, loop_weight
-from mecc_nlp.spec import DesignSpec
+from mecc_nlp.spec import DesignSpec, real_setting, whole_setting
 
 #: Points per batch by default (ReducedSettings.chunk).
 DEFAULT_CHUNK = 20_000
@@ -371,6 +371,9 @@ class ReducedSettings:
     def __post_init__(self) -> None:
         if self.hessian not in ("auto", "exact", "bfgs"):
             raise OptionError(f"options['hessian'] must be 'auto', 'exact' or 'bfgs'; got {self.hessian!r}")
+        object.__setattr__(self, "tol", real_setting("tol", self.tol, strict=False, what="a tolerance"))
+        object.__setattr__(self, "max_iter", whole_setting("max_iter", self.max_iter))
+        object.__setattr__(self, "chunk", whole_setting("chunk", self.chunk, 1))
 
 
 class ReducedMethod(Method):

@@ -37,6 +37,13 @@ def real_array(name: str, value: Any, where: str = "", what: str = "a real matri
     """
     if isinstance(value, (str, bytes)):
         raise ProblemError(f"{name}{where} must be {what}; got a string {value!r}")
+    if value is None:
+        raise ProblemError(f"{name}{where} must be {what}; got None (give its value)")
+    if isinstance(value, (set, frozenset, dict)):
+        raise ProblemError(
+            f"{name}{where} must be {what}; got a {type(value).__name__}, which has no order of entries "
+            "(give a list or a numpy array)"
+        )
     if not isinstance(value, np.ndarray) and (
         isinstance(value, Iterator) or (isinstance(value, Iterable) and not isinstance(value, Sized))
     ):
@@ -46,8 +53,16 @@ def real_array(name: str, value: Any, where: str = "", what: str = "a real matri
         )
     try:
         a = np.asarray(value)
-        if a.dtype == object:  # numbers of other types (Fraction, Decimal, None, ...): read them as real
+        if a.dtype == object:  # numbers of other types (Fraction, Decimal, ...): read them as real
+            if any(v is None for v in a.reshape(-1)):
+                raise ProblemError(f"{name}{where} must be {what}; it holds None where a number belongs")
             a = np.asarray(value, dtype=complex if any(isinstance(v, complex) for v in a.reshape(-1)) else float)
+    except ProblemError:
+        raise
+    except OverflowError:  # a Python int beyond double precision (10**400)
+        raise ProblemError(
+            f"{name}{where} must be {what}; got a number too large for double precision (|x| < 1.8e308): rescale it"
+        ) from None
     except (TypeError, ValueError) as exc:
         text = str(exc)
         ragged = "inhomogeneous" in text or "sequence" in text
@@ -345,6 +360,8 @@ class _Joint(PlantModel):
                     raise ProblemError(
                         f"the plant function raised {type(exc).__name__} at point {i} (w = {W[i].tolist()}): {exc}"
                     ) from exc
+                if isinstance(value, tuple | list) and len(value) == 3 and value[2] is None:
+                    value = value[:2]  # H None: the identity, as for Plant(A, B)
                 if not isinstance(value, tuple | list) or len(value) not in (2, 3):
                     raise ProblemError(
                         f"the plant function must return (A, B) or (A, B, H); at point {i} it returned "

@@ -23,6 +23,20 @@ from mecc_nlp.model.plant import real_array
 WEIGHT_SUM_TOL = 1e-9
 
 
+def _labels(what: str, given: Any, d: int, default: Sequence[str]) -> tuple[str, ...]:
+    """Names or units of the coordinates: a string each, in order (a single string: one coordinate)."""
+    if given is None:
+        return tuple(default)
+    if isinstance(given, str):
+        given = (given,)
+    if isinstance(given, (set, frozenset, dict)) or not np.iterable(given):
+        raise ProblemError(f"{what} must be a list of {d} strings, in order; got a {type(given).__name__} {given!r}")
+    given = tuple(given)
+    if not all(isinstance(x, str) for x in given):
+        raise ProblemError(f"{what} must be strings; got {list(given)!r}")
+    return given
+
+
 def _ro(a: np.ndarray) -> np.ndarray:
     a = np.array(a, dtype=float, copy=True)
     a.setflags(write=False)
@@ -92,8 +106,8 @@ class PointSet:
         if coords.shape[0] != N:
             raise DimensionError(f"coords must have one row per design point ({N}); got shape {coords.shape}")
         d = coords.shape[1]
-        names = tuple(self.coord_names) if self.coord_names is not None else tuple(f"w{j + 1}" for j in range(d))
-        units = tuple(self.coord_units) if self.coord_units is not None else ("",) * d
+        names = _labels("coord_names", self.coord_names, d, [f"w{j + 1}" for j in range(d)])
+        units = _labels("coord_units", self.coord_units, d, [""] * d)
         if len(names) != d or len(units) != d:
             raise DimensionError(f"coord_names and coord_units must number {d}; got {len(names)} and {len(units)}")
         object.__setattr__(self, "w", _ro(w))
@@ -162,7 +176,7 @@ def _available_bytes() -> float:
 def check_points_memory(N: int, d: int, what: str = "the point set") -> None:
     """Refuse (:class:`ResourceError`) a point set of N points in d coordinates whose arrays would
     not fit in the memory available, before any is allocated."""
-    need = float(N) * max(d, 1) * POINT_BYTES_PER_COORD
+    need = float(min(N, 10**300)) * max(d, 1) * POINT_BYTES_PER_COORD
     avail = _available_bytes()
     if need > avail:
         raise ResourceError(
@@ -186,7 +200,7 @@ def check_problem_size(N: int, n: int, m: int, mp: int) -> None:
     """Refuse (:class:`ResourceError`) N design points of a plant of n states, m inputs and m'
     outputs when its stacked matrices would not fit in the memory available (a scenario calls it
     before building its points)."""
-    need = float(N) * (n * n + n * m + mp * n) * PROBLEM_BYTES_PER_ENTRY
+    need = float(min(N, 10**300)) * (n * n + n * m + mp * n) * PROBLEM_BYTES_PER_ENTRY  # (an int beyond floats)
     avail = _available_bytes()
     if need > avail:
         raise ResourceError(

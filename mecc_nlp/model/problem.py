@@ -91,12 +91,32 @@ def _names(
 ) -> tuple[str, ...]:
     if given is None:
         return tuple(default)
+    if isinstance(given, (set, frozenset, dict)) or not (isinstance(given, str) or np.iterable(given)):
+        raise ProblemError(
+            f"{kind} names must be a list of {count} strings, in order; got a {type(given).__name__} {given!r}"
+        )
     names = (given,) if isinstance(given, str) else tuple(str(s) for s in given)
     if len(names) != count:
         raise DimensionError(f"{kind} names must number {count}; got {len(names)}: {list(names)}")
     if distinct and len(set(names)) != len(names):
         raise ProblemError(f"{kind} names must be distinct; got {list(names)}")
     return names
+
+
+def _indices(what: str, given: Any, m: int) -> list[int]:
+    """Input indices: None (none), one whole number, or a list of them (each in 0..m-1)."""
+    if given is None:
+        return []
+    if isinstance(given, (int, np.integer)) and not isinstance(given, bool):
+        given = [given]
+    if isinstance(given, (str, bytes, set, frozenset, dict)) or not np.iterable(given):
+        raise ProblemError(f"{what} must be a list of input indices (whole numbers 0..{m - 1}); got {given!r}")
+    out = []
+    for i in list(given):
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < m:
+            raise DimensionError(f"{what} must be input indices, whole numbers in 0..{m - 1}; got {i!r}")
+        out.append(int(i))
+    return out
 
 
 def _single_model(plant: Plant) -> PointSet:
@@ -212,8 +232,11 @@ class Problem:
 
         if given("dt") is not None:
             raw = given("dt")
-            numeric = isinstance(raw, (int, float, np.number)) and not isinstance(raw, bool)
-            dt = float(raw) if numeric else None
+            numeric = isinstance(raw, (int, float, np.integer, np.floating)) and not isinstance(raw, bool)
+            try:
+                dt = float(raw) if numeric else None
+            except OverflowError:  # an int beyond double precision
+                dt = None
             if dt is None or not np.isfinite(dt) or dt <= 0:
                 raise ProblemError(f"dt must be a sample time > 0 in seconds (None: continuous time); got {raw!r}")
             put("dt", dt)
@@ -255,7 +278,7 @@ class Problem:
         for name, M, k, what in (("Q", Q, n, "n x n"), ("R", R, m, "m x m"), ("X0", X0, n, "n x n")):
             if M.shape != (k, k):
                 raise DimensionError(f"{name} must be {k}x{k} ({what}); got {_shape(M)}")
-        free_u = sorted({int(i) for i in (self.unweighted_inputs or ())})
+        free_u = sorted(set(_indices("unweighted_inputs", self.unweighted_inputs, m)))
         if any(not 0 <= i < m for i in free_u):
             raise DimensionError(f"unweighted_inputs must be input indices in 0..{m - 1}; got {free_u}")
         keep = [i for i in range(m) if i not in free_u]
@@ -365,6 +388,8 @@ class Problem:
         put("input_units", _names("input unit", given("input_units"), m, [""] * m, False))
         default_out_units = self.state_units if identity_h else [""] * mp
         put("output_units", _names("output unit", given("output_units"), mp, default_out_units, False))
+        if not isinstance(self.info, dict):
+            raise ProblemError(f"info must be a dict (a free-form description); got {type(self.info).__name__}")
         put("info", dict(self.info))
         self._warn_if_gain_not_unique()
 
@@ -415,8 +440,9 @@ class Problem:
         rate = float(ev.max()) if ev.size and ev.max() > 0 else 1.0
         if not (r > 0 and q > 0):
             return 1.0
-        with np.errstate(over="ignore"):
-            return q * b * b / (r * rate * rate)
+        with np.errstate(over="ignore", divide="ignore", under="ignore"):
+            # in numpy floats: a rate whose square underflows gives inf, not ZeroDivisionError
+            return float(np.float64(q) * b * b / (np.float64(r) * rate * rate))
 
     def weight_note(self) -> str:
         """``""``, or a sentence saying the weights are extreme (:meth:`weight_ratio` beyond 1e12)."""

@@ -12,7 +12,7 @@ from mecc_nlp.methods.nlp.continuation import constrained_solve
 from mecc_nlp.methods.nlp.ipopt_options import check_ipopt_options
 from mecc_nlp.methods.nlp.session import Session
 from mecc_nlp.model.problem import Problem
-from mecc_nlp.spec import DesignSpec
+from mecc_nlp.spec import DesignSpec, flag_setting, real_setting
 
 #: Ipopt's return strings (casadi ``stats()['return_status']``) to status words.
 IPOPT_STATUS = {
@@ -67,6 +67,12 @@ class NLPSettings:
             raise OptionError(f"options['ipopt'] must be a dict of Ipopt options; got {type(self.ipopt).__name__}")
         if self.ipopt:  # names, types and values checked against Ipopt's own list before any solve
             object.__setattr__(self, "ipopt", check_ipopt_options(self.ipopt))
+        object.__setattr__(self, "verbose", flag_setting("verbose", self.verbose))
+        object.__setattr__(self, "rounds", flag_setting("rounds", self.rounds))
+        object.__setattr__(self, "prox", real_setting("prox", self.prox, strict=False, what="a proximal weight"))
+        if self.max_memory_mb is not None:
+            mb = real_setting("max_memory_mb", self.max_memory_mb, what="a memory limit in MB")
+            object.__setattr__(self, "max_memory_mb", mb)
 
 
 class NLPMethod(Method):
