@@ -210,6 +210,32 @@ class Result:
         return self.nit
 
     @property
+    def gain_rows(self) -> list[str]:
+        """The gain's rows: the problem's input names (the JSON's ``gain_rows``)."""
+        return list(self.problem.input_names)
+
+    @property
+    def gain_columns(self) -> list[str]:
+        """The gain's columns: the problem's output names (the JSON's ``gain_columns``)."""
+        return list(self.problem.output_names)
+
+    @property
+    def points(self) -> list[dict]:
+        """The design points in their coordinates, one dict each (the JSON's ``points``)."""
+        pts = self.problem.points
+        return [{name: float(v) for name, v in zip(pts.coord_names, pts.coords[i])} for i in range(len(pts))]
+
+    @property
+    def weights(self) -> np.ndarray:
+        """The design points' weights (the JSON's ``weights``)."""
+        return self.problem.weights
+
+    @property
+    def envelope_cost_error(self) -> float | None:
+        """The envelope cost's error estimate (the JSON's ``envelope_cost_error``), None without one."""
+        return None if self.envelope_cost is None else self.envelope_cost.error
+
+    @property
     def judged_gain(self) -> np.ndarray:
         """The gain the checks judged: ``gain``, or ``best_gain`` when none stabilizes."""
         return self.gain if self.gain is not None else self.best_gain
@@ -270,20 +296,18 @@ class Result:
             # no gain is offered as a design when none stabilizes the points
             "gain": gain,
             "best_gain": best,
-            "gain_rows": list(p.input_names),
-            "gain_columns": list(p.output_names),
+            "gain_rows": self.gain_rows,
+            "gain_columns": self.gain_columns,
             "per_point_cost": [v if np.isfinite(v) else None for v in per],
-            "points": [
-                {name: float(v) for name, v in zip(p.points.coord_names, p.points.coords[i])} for i in range(p.n_points)
-            ],
-            "weights": [float(v) for v in p.weights],
+            "points": self.points,
+            "weights": [float(v) for v in self.weights],
             "eigenvalues": [[[float(z.real), float(z.imag)] for z in row] for row in self.eigenvalues],
             "iterations": int(self.nit),
             "checks": self.checks,
             "start": self.start,
             "postcheck": None if self.postcheck is None else self.postcheck.to_dict(),
             "envelope_cost": None if self.envelope_cost is None else self.envelope_cost.value,
-            "envelope_cost_error": None if self.envelope_cost is None else self.envelope_cost.error,
+            "envelope_cost_error": self.envelope_cost_error,
             "refinement": self.refinement,
             "objective": self.objective,
             "problem": p.describe(),

@@ -84,6 +84,11 @@ KINDS: list[tuple[str, list[str]]] = [
         ["test_faults_api::test_compensator_order_masks_and_arguments_are_checked"],
     ),
     (
+        "an Envelope built in Python whose to_w or density raises (traceback from the post-check), with infinite "
+        "bounds, a to_w that is not callable, names given as a set",
+        ["test_faults_api::test_an_envelope_of_the_api_is_checked_and_its_functions_errors_named"],
+    ),
+    (
         "a bundled scenario's model or feedback argument not a string or a list of names (TypeError)",
         ["test_faults_api::test_scenario_arguments_of_the_wrong_type_are_refused"],
     ),
@@ -155,6 +160,7 @@ KINDS: list[tuple[str, list[str]]] = [
         [
             "test_faults_api::test_result_and_json_share_one_vocabulary",
             "test_faults_api::test_not_stabilizing_has_no_gain_in_python_or_json",
+            "test_faults_api::test_every_json_key_of_every_status_is_an_attribute_with_the_same_value",
         ],
     ),
     (
@@ -535,6 +541,41 @@ def test_result_and_json_share_one_vocabulary():
     assert "iterations=" in repr(res) and "cost=" in repr(res)
 
 
+#: JSON keys whose attribute is the object the JSON summarises (its to_dict, describe or value).
+_SUMMARISED = {"termination", "verdict", "postcheck", "envelope_cost", "problem", "eigenvalues", "compensator"}
+
+
+def _every_status():
+    A, B = _small()
+    env = Envelope(["c0"], [""], [(0.0, 10.0)], np.asarray)  # unstable beyond c0 of about 2: post-check fails
+    pts = PointSet([0.0], coords=[0.0], coord_names=["c0"])
+    wide = Problem(Plant(Affine(A, np.diag([1.0, 0.0])), B), np.eye(2), np.eye(1), np.eye(2), pts, envelope=env)
+    return {
+        "optimal": lambda: design(_problem()),
+        "iteration_limit": lambda: design(_problem(), method="reduced", options={"max_iter": 0}),
+        "not_stabilizing": lambda: design(_problem(plant=Plant(np.eye(2), B))),
+        "postcheck_failed": lambda: design(wide),
+        "invalid_number": lambda: design(_problem(plant=Plant(A * 1e-300, B))),
+    }
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@pytest.mark.parametrize("status", list(_every_status()))
+def test_every_json_key_of_every_status_is_an_attribute_with_the_same_value(status):
+    res = _every_status()[status]()
+    assert res.status == status
+    d = json.loads(json.dumps(res.to_dict(), allow_nan=False))
+    pickle.loads(pickle.dumps(res))
+    for key, value in d.items():
+        if key.endswith("_note") or key in ("non_finite", "timings"):
+            continue
+        assert hasattr(res, key), f"{status}: the JSON's {key!r} is no attribute of Result"
+        if key in _SUMMARISED:
+            continue
+        attr = mecc_nlp.result.strict_json(getattr(res, key))
+        assert attr == value, f"{status}: {key}"
+
+
 def test_not_stabilizing_has_no_gain_in_python_or_json():
     res = design(rpv_problem(points=4, feedback="r"))
     d = json.loads(json.dumps(res.to_dict(), allow_nan=False))
@@ -815,3 +856,28 @@ def test_scenario_arguments_of_the_wrong_type_are_refused():
     for module in (rpv_lateral, rpv_lateral_direct):
         with pytest.raises(ProblemError, match="feedback must name states"):
             module.problem(points=4, feedback=3)
+
+
+def _api_envelope_problem(**env):
+    A, B = _small()
+    args = {"names": ["c0"], "units": [""], "bounds": [(0.0, 1.0)], "to_w": np.asarray, **env}
+    envelope = Envelope(**args)
+    pts = PointSet([0.5], coords=[0.5], coord_names=["c0"])
+    return Problem(Plant(Affine(A, np.diag([0.1, 0.0])), B), np.eye(2), np.eye(1), np.eye(2), pts, envelope=envelope)
+
+
+def _raises(coords):
+    raise ZeroDivisionError("division by zero")
+
+
+def test_an_envelope_of_the_api_is_checked_and_its_functions_errors_named():
+    with pytest.raises(ProblemError, match=r"^the envelope's to_w raised ZeroDivisionError on 101 points"):
+        design(_api_envelope_problem(to_w=_raises))  # (a ZeroDivisionError traceback from the post-check before)
+    with pytest.raises(ProblemError, match=r"^the envelope's density raised ZeroDivisionError"):
+        design(_api_envelope_problem(density=_raises))
+    with pytest.raises(ProblemError, match=r"^envelope bounds must be finite numbers"):
+        _api_envelope_problem(bounds=[(0.0, np.inf)])
+    with pytest.raises(ProblemError, match=r"^the envelope's to_w must be a callable"):
+        _api_envelope_problem(to_w=5)
+    with pytest.raises(ProblemError, match=r"^envelope names must be a list of 2 strings, in order; got a set"):
+        Envelope({"a", "b"}, ["", ""], [(0.0, 1.0), (0.0, 1.0)], np.asarray)

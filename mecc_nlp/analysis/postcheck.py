@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from mecc_nlp.errors import DimensionError, MeccError, OptionError, ProblemError, ResourceError
-from mecc_nlp.model.plant import real_array, relocate
+from mecc_nlp.model.plant import relocate
 from mecc_nlp.model.points import DEFAULT_GRID, format_point, normalise_weights
 
 #: A mode counts as oscillatory when |Im(lambda)| exceeds this fraction of |lambda|.
@@ -362,14 +362,7 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
             per_list = _grid_counts(grid, d)
             coords = env.grid(per_list)
             shape = per_list
-        w = real_array("the envelope's to_w(coords)", env.to_w(coords), what="an M x k array of numbers")
-        if w.ndim == 1:
-            w = w.reshape(-1, 1)
-        if w.ndim != 2 or w.shape[0] != coords.shape[0]:
-            raise DimensionError(
-                f"the envelope's to_w must map the {coords.shape[0]:,} x {d} grid to one parameter vector per "
-                f"point; got shape {w.shape}"
-            )
+        w = env.parameters(coords)
         where = "envelope"
         names, units = env.names, env.units
     M = coords.shape[0]
@@ -522,9 +515,9 @@ def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: P
             coords = sobol(env.bounds, k, seed=SOBOL_SEED + k)
             w = np.full(k, 1.0 / k)
         if env.density is not None:
-            dens = real_array("the envelope's density", env.density(coords), what="numbers").reshape(-1)
+            dens = env.densities(coords)
             w = normalise_weights(w * (dens / max(dens.max(initial=0.0), np.finfo(float).tiny)), "density weights")
-        W = real_array("the envelope's to_w(coords)", env.to_w(coords), what="an M x k array of numbers")
+        W = env.parameters(coords)
         try:
             A, B, H = problem.plant.stack(W)
         except MeccError as err:  # "A at point i": a quadrature node, named by its coordinates

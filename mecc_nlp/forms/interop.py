@@ -160,7 +160,7 @@ def closed_loops(problem: Problem, C: Any, *, w: Any = None, at: Any = None) -> 
         outside = ~env.contains(at)
         if outside.any():
             raise ProblemError(f"point {env.label(at[np.argmax(outside)])} lies outside the envelope")
-        W = np.asarray(env.to_w(at), dtype=float)
+        W = env.parameters(at)
         labels = [env.label(a) for a in at]
     elif w is not None:
         W = np.atleast_2d(real_array("w", w, what="parameter vectors, one row a point"))

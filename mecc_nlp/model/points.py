@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from mecc_nlp.errors import DimensionError, ProblemError, ResourceError
+from mecc_nlp.errors import DimensionError, MeccError, ProblemError, ResourceError
 from mecc_nlp.model.plant import real_array
 
 #: Tolerance on ``sum(weights) == 1``.
@@ -368,6 +368,7 @@ def box_rule(bounds, N: int, rule: str = "uniform", density=None, seed: int = 0)
     else:
         raise ProblemError(f"unknown point rule {rule!r}; choose one of: {', '.join(RULES)} (or give points)")
     if density is not None:
+        # (an error of the density itself propagates: a scenario's caller names the scenario with it)
         dens = real_array("the density", density(coords), what="one real number per point").reshape(-1)
         if dens.shape[0] != coords.shape[0] or not np.isfinite(dens).all() or (dens < 0).any():
             raise ProblemError("the density must give one finite, non-negative value per point")
@@ -413,7 +414,21 @@ class Envelope:
                 f"envelope bounds must be (low, high) pairs, one per coordinate; got shape {raw.shape}"
             )
         b = tuple((float(lo), float(hi)) for lo, hi in raw)
-        if not (len(self.names) == len(self.units) == len(b)):
+        if not np.isfinite(raw).all():
+            raise ProblemError(f"envelope bounds must be finite numbers (a box); got {[list(x) for x in b]}")
+        names = _labels("envelope names", self.names, len(b), [])
+        units = _labels("envelope units", self.units, len(b), [])
+        if not callable(self.to_w):
+            raise ProblemError(
+                f"the envelope's to_w must be a callable (M x d coordinates -> M x k parameters); got "
+                f"{type(self.to_w).__name__}"
+            )
+        if self.density is not None and not callable(self.density):
+            raise ProblemError(
+                f"the envelope's density must be a callable (M x d coordinates -> M values) or None; got "
+                f"{type(self.density).__name__}"
+            )
+        if not (len(names) == len(units) == len(b)):
             raise DimensionError(
                 f"an envelope needs as many names, units and bounds; got {len(self.names)}, "
                 f"{len(self.units)} and {len(b)}"
@@ -421,9 +436,40 @@ class Envelope:
         for j, (lo, hi) in enumerate(b):
             if not lo <= hi:
                 raise ProblemError(f"envelope bound {self.names[j]} is reversed: {lo:g} > {hi:g}; give (low, high)")
-        object.__setattr__(self, "names", tuple(self.names))
-        object.__setattr__(self, "units", tuple(self.units))
+        object.__setattr__(self, "names", names)
+        object.__setattr__(self, "units", units)
         object.__setattr__(self, "bounds", b)
+
+    def parameters(self, coords: np.ndarray) -> np.ndarray:
+        """``to_w(coords)`` checked: an M x k array of real numbers, one row per point (an error of the
+        user's function is a :class:`ProblemError` naming it)."""
+        try:
+            value = self.to_w(coords)
+        except MeccError:
+            raise
+        except Exception as exc:  # the user's function failed: say which
+            raise ProblemError(
+                f"the envelope's to_w raised {type(exc).__name__} on {coords.shape[0]:,} points of the box: {exc}"
+            ) from exc
+        w = real_array("the envelope's to_w(coords)", value, what="an M x k array of numbers")
+        if w.ndim == 1:
+            w = w.reshape(-1, 1)
+        if w.ndim != 2 or w.shape[0] != coords.shape[0]:
+            raise DimensionError(
+                f"the envelope's to_w must map the {coords.shape[0]:,} x {coords.shape[1]} points to one parameter "
+                f"vector per point; got shape {w.shape}"
+            )
+        return w
+
+    def densities(self, coords: np.ndarray) -> np.ndarray:
+        """``density(coords)`` checked: M real numbers (an error of the user's function is named)."""
+        try:
+            value = self.density(coords)
+        except MeccError:
+            raise
+        except Exception as exc:
+            raise ProblemError(f"the envelope's density raised {type(exc).__name__}: {exc}") from exc
+        return real_array("the envelope's density", value, what="numbers").reshape(-1)
 
     def grid(self, per_axis: int | Sequence[int] = DEFAULT_GRID) -> np.ndarray:
         """A tensor grid over the box, corners included (first coordinate slowest)."""
