@@ -324,8 +324,12 @@ def design(
     info = {**info, **out.start_record}
     if spec.starts > 1:
         out, info = _multistart(problem, m, sp, spec, settings, out, info)
-    res = _assessed(problem, m, out, spec, info, {"start": t_start})
-    res = _escape_saddles(problem, m, res, spec, settings)
+    with _numerical_breakdown("the independent check of the solver's answer"):
+        res = _assessed(problem, m, out, spec, info, {"start": t_start})
+    try:
+        res = _escape_saddles(problem, m, res, spec, settings)
+    except NUMERICAL_ERRORS:  # an escape is an extra: the assessed answer stands as it is
+        pass
     return dataclasses.replace(res, choice=choice) if choice else res
 
 

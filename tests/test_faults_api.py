@@ -25,6 +25,7 @@ from mecc_nlp import (
     DimensionError,
     Envelope,
     MeccError,
+    MeccWarning,
     OptionError,
     Plant,
     PointSet,
@@ -87,6 +88,19 @@ KINDS: list[tuple[str, list[str]]] = [
         "an Envelope built in Python whose to_w or density raises (traceback from the post-check), with infinite "
         "bounds, a to_w that is not callable, names given as a set",
         ["test_faults_api::test_an_envelope_of_the_api_is_checked_and_its_functions_errors_named"],
+    ),
+    (
+        "Problem(..., dt=...) given a continuous plant: its A and B silently taken as the sampled plant's",
+        ["test_faults_api::test_a_continuous_plant_given_a_sample_time_is_warned_about"],
+    ),
+    (
+        "a diagonal weight tiny against the others (Q = diag(1, 1e-14)): the scaling blew up ('inaccurate' at a "
+        "cost 1e9 too high, or 'saddle')",
+        ["test_faults_api::test_a_tiny_weight_does_not_wreck_the_scaling"],
+    ),
+    (
+        "a sample time far too short (1e-12 s) misdiagnosed as extreme weights ('R outweighs Q by 2e24')",
+        ["test_faults_api::test_a_sample_time_far_too_short_is_said_so_not_called_extreme_weights"],
     ),
     (
         "a bundled scenario's model or feedback argument not a string or a list of names (TypeError)",
@@ -712,6 +726,8 @@ def test_none_sets_and_dicts_where_numbers_belong_are_named():
         PointSet([0.0, 1.0], {0.25, 0.75})
     with pytest.raises(ProblemError, match=r"^start gain must be .*got a dict"):
         design(_problem(), start={"k": 1.0})
+    with pytest.raises(ProblemError, match=r"^Q must be a real matrix; got a masked array with masked entries"):
+        _problem(Q=np.ma.masked_array(np.eye(2), mask=[[0, 1], [0, 0]]))  # (its mask was dropped)
     # a plant function returning H = None means the identity, as Plant(A, B) does
     p = _problem(plant=Plant.from_function(lambda w: (A, B, None)), points=pts)
     assert np.array_equal(p.H[0], np.eye(2))
@@ -775,10 +791,14 @@ def test_a_post_check_spec_of_the_wrong_type_is_an_option_error():
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # numpy's and scipy's own overflow warnings on the way
-@pytest.mark.parametrize("scale", [1e-300, 1e-150])
+@pytest.mark.parametrize("scale", [1e-300, 1e-150, "Q"])
 def test_a_numerical_breakdown_is_a_solver_failure_not_a_traceback(scale):
     A, B = _small()
-    res = design(_problem(plant=Plant(A * scale, B)))  # finite, in range, but no rate double precision can carry
+    if scale == "Q":  # a weight near the smallest doubles (LinAlgError from the saddle check before)
+        res = design(_problem(Q=np.eye(2) * 1e-320))
+        scale = 1.0
+    else:
+        res = design(_problem(plant=Plant(A * scale, B)))  # finite, in range, but no rate double precision carries
     assert not res.success and res.status in ("invalid_number", "not_stabilizing")
     assert "rescale" in res.message
     assert exit_code(res) in (EXIT_SOLVER, EXIT_NOT_STABILIZING)
@@ -881,3 +901,29 @@ def test_an_envelope_of_the_api_is_checked_and_its_functions_errors_named():
         _api_envelope_problem(to_w=5)
     with pytest.raises(ProblemError, match=r"^envelope names must be a list of 2 strings, in order; got a set"):
         Envelope({"a", "b"}, ["", ""], [(0.0, 1.0), (0.0, 1.0)], np.asarray)
+
+
+def test_a_continuous_plant_given_a_sample_time_is_warned_about():
+    A, B = _small()  # stable in continuous time, |z| > 1 as a discrete matrix
+    with pytest.warns(MeccWarning, match=r"dt = 0.1 s makes A and B the matrices of a sampled plant.*discretize"):
+        _problem(dt=0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MeccWarning)
+        discretize(_problem(), 0.1)  # sampled: no warning
+        Problem(Plant(np.array([[1.0, 0.1], [0.0, 0.9]]), np.array([[0.005], [0.1]])), np.eye(2), 1, np.eye(2), dt=0.1)
+
+
+@pytest.mark.parametrize("tiny", [1e-300, 1e-30, 1e-14])
+def test_a_tiny_weight_does_not_wreck_the_scaling(tiny):
+    ref = design(_problem(Q=np.diag([1.0, 0.0])))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # scipy's near-singular Lyapunov notes
+        res = design(_problem(Q=np.diag([1.0, tiny])))  # ('inaccurate' at 5e9, or 'saddle', before)
+    assert res.success and res.cost == pytest.approx(ref.cost, rel=1e-9)
+
+
+def test_a_sample_time_far_too_short_is_said_so_not_called_extreme_weights():
+    with pytest.warns(MeccWarning, match=r"dt = 1e-12 s is very short against the plant's fastest mode"):
+        p = discretize(_problem(), 1e-12)
+    assert p.weight_note() == ""  # (was "R outweighs Q by a factor of about 2.0e+24")
+    assert discretize(_problem(), 0.01).weight_ratio() == pytest.approx(_problem().weight_ratio(), rel=0.05)

@@ -20,11 +20,12 @@ any number of points take one batched matrix exponential (:func:`batched_expm`).
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
 
-from mecc_nlp.errors import ProblemError
+from mecc_nlp.errors import MeccWarning, ProblemError
 from mecc_nlp.forms.transform import Transform
 from mecc_nlp.model.plant import Plant, PlantModel
 from mecc_nlp.model.problem import Problem
@@ -142,10 +143,26 @@ def sampled_plant(plant: Plant, dt: float) -> Plant:
 MAX_GROWTH_PER_SAMPLE = 1e8
 
 
+#: Below this |lambda| dt for the plant's fastest mode a sampled plant is the identity to within
+#: rounding's reach: the Stein equations lose about log10(1 / (|lambda| dt)) digits (a warning).
+MIN_PHASE_PER_SAMPLE = 1e-6
+
+
 def check_sample_time(problem: Problem, dt: float) -> None:
     """Refuse a sample time too long against the plant's time constants: an unstable mode growing
-    by more than :data:`MAX_GROWTH_PER_SAMPLE` per sample at some design point."""
+    by more than :data:`MAX_GROWTH_PER_SAMPLE` per sample at some design point; warn about one far
+    too short (:data:`MIN_PHASE_PER_SAMPLE`)."""
     ev = np.linalg.eigvals(problem.A)
+    fastest_all = float(np.abs(ev).max())
+    if 0 < fastest_all * dt < MIN_PHASE_PER_SAMPLE:
+        warnings.warn(
+            f"the sample time dt = {dt:g} s is very short against the plant's fastest mode (|lambda| = "
+            f"{fastest_all:.4g} /s, |lambda| dt = {fastest_all * dt:.2g}): the sampled plant is the identity to within "
+            f"{fastest_all * dt:.0e}, and the Stein equations lose about {-np.log10(fastest_all * dt):.0f} of the 16 "
+            "digits; a failed or inaccurate solve is likely due to it. Sample slower, or design in continuous time",
+            MeccWarning,
+            stacklevel=4,  # the caller of discretize
+        )
     growth_rate = float(np.max(ev.real))
     if growth_rate * dt <= np.log(MAX_GROWTH_PER_SAMPLE):
         return

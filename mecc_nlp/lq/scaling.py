@@ -27,16 +27,24 @@ import numpy as np
 
 from mecc_nlp.model.problem import Problem
 
+#: Diagonal weights below this fraction of the largest count as unweighted for the scaling: a
+#: weight of 1e-14 next to 1 would scale its state by 1e7 and wreck the conditioning it is for.
+SCALE_FLOOR = 1e-8
+#: The largest factor a state, input or output is scaled by (and the smallest, inverted).
+SCALE_LIMIT = 1e50
+
 
 def _positive_scale(d: np.ndarray) -> np.ndarray:
-    """``d**-1/2`` where d > 0; unweighted entries get the geometric mean of the others."""
+    """``d**-1/2`` where d > 0 (at least :data:`SCALE_FLOOR` x the largest); unweighted entries get
+    the geometric mean of the others."""
     d = np.asarray(d, dtype=float)
     out = np.ones_like(d)
-    pos = d > 0
+    pos = d > SCALE_FLOOR * d.max(initial=0.0)
     if pos.any():
         out[pos] = 1.0 / np.sqrt(d[pos])
         out[~pos] = np.exp(np.mean(np.log(out[pos])))
-    return out
+    # a weight near the smallest doubles (1e-320) would scale by 1e160 and overflow the scaled gains
+    return np.clip(out, 1.0 / SCALE_LIMIT, SCALE_LIMIT)
 
 
 @dataclass(frozen=True)

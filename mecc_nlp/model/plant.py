@@ -39,6 +39,8 @@ def real_array(name: str, value: Any, where: str = "", what: str = "a real matri
         raise ProblemError(f"{name}{where} must be {what}; got a string {value!r}")
     if value is None:
         raise ProblemError(f"{name}{where} must be {what}; got None (give its value)")
+    if isinstance(value, np.ma.MaskedArray) and np.ma.getmaskarray(value).any():
+        raise ProblemError(f"{name}{where} must be {what}; got a masked array with masked entries (no value there)")
     if isinstance(value, (set, frozenset, dict)):
         raise ProblemError(
             f"{name}{where} must be {what}; got a {type(value).__name__}, which has no order of entries "

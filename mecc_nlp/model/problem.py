@@ -392,6 +392,24 @@ class Problem:
             raise ProblemError(f"info must be a dict (a free-form description); got {type(self.info).__name__}")
         put("info", dict(self.info))
         self._warn_if_gain_not_unique()
+        self._warn_if_plant_looks_continuous()
+
+    def _warn_if_plant_looks_continuous(self) -> None:
+        """Warn when ``dt`` is this problem's own (the plant was not sampled) and A is stable as a
+        continuous-time matrix at every point but not as a discrete-time one: ``Problem(..., dt=...)``
+        takes A and B as the sampled plant's, so a continuous plant given this way is a silent error."""
+        if self.dt is None or self.plant.dt is not None:
+            return
+        ev = np.linalg.eigvals(self.A)
+        if (ev.real < 0).all() and (np.abs(ev) >= 1).any():
+            warnings.warn(
+                f"dt = {self.dt:g} s makes A and B the matrices of a sampled plant (x[k+1] = A x[k] + B u[k]); this "
+                "A is stable as a continuous-time matrix but not as a discrete-time one, so it may be a continuous "
+                "plant given by mistake: sample a continuous plant with "
+                "mecc_nlp.forms.discrete.discretize(problem, dt) (a zero-order hold) instead",
+                MeccWarning,
+                stacklevel=4,
+            )
 
     def _warn_if_gain_not_unique(self) -> None:
         """Warn when the cost cannot tell some gains apart: it sees C only through C H_i.
@@ -440,9 +458,12 @@ class Problem:
         rate = float(ev.max()) if ev.size and ev.max() > 0 else 1.0
         if not (r > 0 and q > 0):
             return 1.0
+        # discrete time: the equivalent continuous weights and input matrix are Q/dt, R/dt and B/dt (a
+        # sampled plant's B and weights per sample scale with dt), hence the dt^2
+        per = 1.0 if self.dt is None else self.dt * self.dt
         with np.errstate(over="ignore", divide="ignore", under="ignore"):
             # in numpy floats: a rate whose square underflows gives inf, not ZeroDivisionError
-            return float(np.float64(q) * b * b / (np.float64(r) * rate * rate))
+            return float(np.float64(q) * b * b / (np.float64(r) * rate * rate * per))
 
     def weight_note(self) -> str:
         """``""``, or a sentence saying the weights are extreme (:meth:`weight_ratio` beyond 1e12)."""
