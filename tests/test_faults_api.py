@@ -90,6 +90,11 @@ KINDS: list[tuple[str, list[str]]] = [
         ["test_faults_api::test_an_envelope_of_the_api_is_checked_and_its_functions_errors_named"],
     ),
     (
+        "mecc_nlp.postcheck and uniform_grid given a non-Problem, a gain of the wrong shape or complex, a spec "
+        "dict, a Result, complex or ragged bounds, a fractional count (AttributeError, ValueError, TypeError)",
+        ["test_faults_api::test_postcheck_and_uniform_grid_check_their_arguments"],
+    ),
+    (
         "Problem(..., dt=...) given a continuous plant: its A and B silently taken as the sampled plant's",
         ["test_faults_api::test_a_continuous_plant_given_a_sample_time_is_warned_about"],
     ),
@@ -927,3 +932,23 @@ def test_a_sample_time_far_too_short_is_said_so_not_called_extreme_weights():
         p = discretize(_problem(), 1e-12)
     assert p.weight_note() == ""  # (was "R outweighs Q by a factor of about 2.0e+24")
     assert discretize(_problem(), 0.01).weight_ratio() == pytest.approx(_problem().weight_ratio(), rel=0.05)
+
+
+def test_postcheck_and_uniform_grid_check_their_arguments():
+    p = rpv_problem(points=4)
+    with pytest.raises(ProblemError, match="postcheck needs a mecc_nlp.Problem first; got str"):
+        postcheck("rpv_lateral", np.zeros((1, 5)))  # (AttributeError before)
+    with pytest.raises(DimensionError, match=r"^gain must be 1x5 \(m x m'\); got 2x2"):
+        postcheck(p, np.zeros((2, 2)))  # (numpy's matmul ValueError before)
+    with pytest.raises(ProblemError, match=r"^gain must be .*complex"):
+        postcheck(p, np.zeros((1, 5)) + 0j)  # (cast to real with a ComplexWarning before)
+    with pytest.raises(OptionError, match="the post-check spec must be a mecc_nlp.Spec; got dict"):
+        postcheck(p, np.zeros((1, 5)), spec={"min_decay": 1.0})
+    res = design(p, options={"grid": 5})
+    assert postcheck(p, res, grid=5).meets_spec  # a Result stands for its gain
+    with pytest.raises(ProblemError, match=r"^each axis needs at least one point \(a whole number\); got 2.5"):
+        mecc_nlp.uniform_grid([(0.0, 1.0)], 2.5)
+    with pytest.raises(ProblemError, match=r"^bounds must be .*complex"):
+        mecc_nlp.uniform_grid([(0.0, 1j)], 3)
+    with pytest.raises(DimensionError, match=r"^bounds must be \(low, high\) pairs"):
+        mecc_nlp.uniform_grid([(0.0, 1.0, 2.0)], 3)

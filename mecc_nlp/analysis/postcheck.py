@@ -343,8 +343,18 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
     spec : Spec, optional
         Default: stable everywhere.
     """
+    from mecc_nlp.model.problem import Problem
+
+    if not isinstance(problem, Problem):
+        raise ProblemError(f"postcheck needs a mecc_nlp.Problem first; got {type(problem).__name__}")
+    if spec is not None and not isinstance(spec, Spec):
+        raise OptionError(f"the post-check spec must be a mecc_nlp.Spec; got {type(spec).__name__}")
     spec = Spec() if spec is None else spec
-    C = np.asarray(C, dtype=float)
+    if hasattr(C, "judged_gain"):  # a Result stands for its gain
+        C = C.judged_gain
+        if C is None:
+            raise ProblemError("postcheck was given a Result without a gain")
+    C = problem.gain_matrix(C)
     env = problem.envelope
     rule = "tensor"
     if env is None:

@@ -249,14 +249,19 @@ def uniform_grid(bounds: Sequence[tuple[float, float]], per_axis: int | Sequence
     ndarray, (prod(per_axis), d)
         The points, the first coordinate varying slowest.
     """
-    bounds = [tuple(map(float, b)) for b in bounds]
+    raw = real_array("bounds", bounds, what="(low, high) pairs of real numbers, one per coordinate")
+    if raw.ndim != 2 or raw.shape[1] != 2:
+        raise DimensionError(f"bounds must be (low, high) pairs, one per coordinate; got shape {raw.shape}")
+    bounds = [(float(lo), float(hi)) for lo, hi in raw]
     for j, (lo, hi) in enumerate(bounds):
         if not (np.isfinite(lo) and np.isfinite(hi)):
             raise ProblemError(f"bound {j} must be finite; got ({lo}, {hi})")
         if lo > hi:
             raise ProblemError(f"bound {j} is reversed: low {lo:g} > high {hi:g}; give (low, high)")
-    if isinstance(per_axis, (int, np.integer)):
-        per_axis = [int(per_axis)] * len(bounds)
+    if np.isscalar(per_axis):
+        per_axis = [per_axis] * len(bounds)
+    if not isinstance(per_axis, (list, tuple, np.ndarray)):
+        raise ProblemError(f"per_axis must be a whole number of points or a list of them; got {per_axis!r}")
     if len(per_axis) != len(bounds):
         raise DimensionError(f"per_axis must have {len(bounds)} entries (one per coordinate); got {len(per_axis)}")
     for k in per_axis:
