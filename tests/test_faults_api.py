@@ -95,6 +95,10 @@ KINDS: list[tuple[str, list[str]]] = [
         ["test_faults_api::test_postcheck_and_uniform_grid_check_their_arguments"],
     ),
     (
+        "a plant no input reaches (B = 0): ZeroDivisionError from the weight note; a repeated mode named twice",
+        ["test_faults_api::test_no_input_authority_is_said_without_a_traceback"],
+    ),
+    (
         "Problem(..., dt=...) given a continuous plant: its A and B silently taken as the sampled plant's",
         ["test_faults_api::test_a_continuous_plant_given_a_sample_time_is_warned_about"],
     ),
@@ -952,3 +956,10 @@ def test_postcheck_and_uniform_grid_check_their_arguments():
         mecc_nlp.uniform_grid([(0.0, 1j)], 3)
     with pytest.raises(DimensionError, match=r"^bounds must be \(low, high\) pairs"):
         mecc_nlp.uniform_grid([(0.0, 1.0, 2.0)], 3)
+
+
+def test_no_input_authority_is_said_without_a_traceback():
+    res = design(_problem(plant=Plant(np.eye(2), np.zeros((2, 1)))))  # B = 0 (ZeroDivisionError before)
+    assert res.status == "not_stabilizing" and "uncontrollable from the inputs" in res.message
+    assert res.message.count("the mode 1 is uncontrollable") == 1  # a repeated eigenvalue said once
+    assert _problem(plant=Plant(_small()[0], np.zeros((2, 1)))).weight_note() == ""

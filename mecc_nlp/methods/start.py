@@ -425,6 +425,7 @@ def no_start_message(problem: Problem, err: NoStabilizingStart) -> str:
     blocked = err.blocked if err.blocked is not None else _blocked_point(problem)
     if blocked:
         i, reasons = blocked
+        reasons = list(dict.fromkeys(reasons))  # a repeated eigenvalue is said once
         return (
             f"no gain with feedback on {fed} can stabilize design point {i} ({problem.points.label(i)}): "
             f"{'; '.join(reasons)} ({'|z| >= 1' if problem.discrete else 'real part >= 0'}; "

@@ -468,7 +468,7 @@ class Problem:
     def weight_note(self) -> str:
         """``""``, or a sentence saying the weights are extreme (:meth:`weight_ratio` beyond 1e12)."""
         ratio = self.weight_ratio()
-        if 1e-12 <= ratio <= 1e12:
+        if 1e-12 <= ratio <= 1e12 or not 0 < ratio < np.inf:  # 0: no input reaches the states (B = 0)
             return ""
         which = "Q outweighs R" if ratio > 1 else "R outweighs Q"
         return (
