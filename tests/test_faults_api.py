@@ -99,6 +99,11 @@ KINDS: list[tuple[str, list[str]]] = [
         ["test_faults_api::test_no_input_authority_is_said_without_a_traceback"],
     ),
     (
+        "a per-model matrix (by_model) at a point that is no model's number (0.4 read as model 0, -1 as the last: "
+        "silently), an empty model list; PointSet.repeated(2.5), gain_from_free of complex values",
+        ["test_faults_api::test_a_per_model_matrix_at_no_model_s_number_is_refused"],
+    ),
+    (
         "Problem(..., dt=...) given a continuous plant: its A and B silently taken as the sampled plant's",
         ["test_faults_api::test_a_continuous_plant_given_a_sample_time_is_warned_about"],
     ),
@@ -963,3 +968,18 @@ def test_no_input_authority_is_said_without_a_traceback():
     assert res.status == "not_stabilizing" and "uncontrollable from the inputs" in res.message
     assert res.message.count("the mode 1 is uncontrollable") == 1  # a repeated eigenvalue said once
     assert _problem(plant=Plant(_small()[0], np.zeros((2, 1)))).weight_note() == ""
+
+
+def test_a_per_model_matrix_at_no_model_s_number_is_refused():
+    A, B = _small()
+    per_model = Plant(ByModel([A, 2 * A], "A"), B)
+    for w in (0.4, -1.0, 5.0):  # (0.4 read as model 0 and -1 as the last model before: silently)
+        with pytest.raises(ProblemError, match=rf"^A is given per model \(models 0..1.*has w = {w:g}"):
+            _problem(plant=per_model, points=PointSet([0.0, w]))
+    assert _problem(plant=per_model, points=PointSet([0.0, 1.0])).n_points == 2
+    with pytest.raises(ProblemError, match="by_model needs at least one matrix"):
+        ByModel([], "A")
+    with pytest.raises(ProblemError, match=r"^repeated takes a whole number of times >= 1; got 2.5"):
+        PointSet([0.0, 1.0]).repeated(2.5)
+    with pytest.raises(ProblemError, match=r"^the free gain values must be .*complex"):
+        _problem().gain_from_free([1j, 2.0])

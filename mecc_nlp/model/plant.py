@@ -242,8 +242,14 @@ class ByModel(Stacked):
     expensive = False
 
     def __init__(self, matrices: Sequence[Any], name: str = "M"):
+        if isinstance(matrices, (str, bytes, set, frozenset, dict)) or not np.iterable(matrices):
+            raise ProblemError(
+                f"{name}: by_model takes a list of matrices, one per model; got {type(matrices).__name__}"
+            )
         self.matrices = list(matrices)
         self.name = name
+        if not self.matrices:
+            raise ProblemError(f"{name}: by_model needs at least one matrix (one per model)")
         # anything irregular (not numbers, a scalar, a shape changing between models, a non-finite
         # entry) goes the per-point way of _stack_spec, whose messages name the matrix and the point
         try:
@@ -254,14 +260,27 @@ class ByModel(Stacked):
         regular = uniform and all(np.isfinite(a).all() and not (np.abs(a) > MAX_ENTRY).any() for a in arrays)
         self._stacked = np.stack(arrays) if regular else None
 
+    def _index(self, W: np.ndarray) -> np.ndarray:
+        """The model numbers of the rows of W: whole numbers in 0..K-1, else a ProblemError (a point
+        between two models, or a negative number, would silently pick some model)."""
+        K = len(self.matrices)
+        x = W[:, 0] if W.shape[1] else np.zeros(W.shape[0])
+        bad = (x != np.rint(x)) | (x < 0) | (x > K - 1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ProblemError(
+                f"{self.name} is given per model (models 0..{K - 1}, numbered by the first parameter); point {i} "
+                f"has w = {x[i]:g}, which is no model's number"
+            )
+        return x.astype(int)
+
     def __call__(self, w: Any) -> Any:
-        return self.matrices[int(round(float(np.asarray(w, dtype=float).reshape(-1)[0])))]
+        return self.matrices[int(self._index(np.atleast_2d(np.asarray(w, dtype=float)))[0])]
 
     def stack(self, W: np.ndarray) -> np.ndarray:
         W = np.atleast_2d(np.asarray(W, dtype=float))
-        K = len(self.matrices)
-        index = np.rint(W[:, 0]).astype(int) if W.shape[1] else np.zeros(W.shape[0], dtype=int)
-        if self._stacked is None or index.size and not (-K <= index.min() and index.max() < K):
+        index = self._index(W)
+        if self._stacked is None:
             return _stack_spec(self.name, self.__call__, W)  # the bound method: point by point
         return self._stacked[index]
 

@@ -128,6 +128,8 @@ class PointSet:
 
     def repeated(self, times: int) -> PointSet:
         """Every point ``times`` times over, weights divided accordingly."""
+        if isinstance(times, bool) or not isinstance(times, (int, np.integer)) or times < 1:
+            raise ProblemError(f"repeated takes a whole number of times >= 1; got {times!r}")
         return PointSet(
             np.repeat(self.w, times, axis=0),
             np.repeat(self.weights, times) / times,

@@ -505,7 +505,7 @@ class Problem:
     # ------------------------------------------------------------ gains
     def gain_from_free(self, values: Any) -> np.ndarray:
         """The full m x m' gain with ``values`` in the free entries (row-major) and exact zeros elsewhere."""
-        values = np.asarray(values, dtype=float).reshape(-1)
+        values = real_array("the free gain values", values, what="numbers, one per free gain entry").reshape(-1)
         if values.size != self.n_free:
             raise DimensionError(f"the gain has {self.n_free} free entries; got {values.size} values")
         C = np.zeros(self.mask.shape)
