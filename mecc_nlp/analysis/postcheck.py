@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from mecc_nlp.errors import DimensionError, MeccError, OptionError, ProblemError, ResourceError
-from mecc_nlp.model.plant import real_array, relocate
+from mecc_nlp.model.plant import relocate
 from mecc_nlp.model.points import DEFAULT_GRID, format_point, normalise_weights
 
 #: A mode counts as oscillatory when |Im(lambda)| exceeds this fraction of |lambda|.
@@ -42,10 +42,15 @@ class Spec:
     min_damping: float | None = None
 
     def __post_init__(self) -> None:
-        if self.min_decay is not None and not (np.isfinite(self.min_decay) and self.min_decay >= 0):
-            raise OptionError(f"min_decay must be a finite rate >= 0 (1/s); got {self.min_decay}")
-        if self.min_damping is not None and not (0 <= self.min_damping <= 1):
-            raise OptionError(f"min_damping must be a damping ratio in [0, 1]; got {self.min_damping}")
+        def real(x) -> bool:
+            return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
+
+        if self.min_decay is not None and not (
+            real(self.min_decay) and np.isfinite(self.min_decay) and self.min_decay >= 0
+        ):
+            raise OptionError(f"min_decay must be a finite rate >= 0 (1/s); got {self.min_decay!r}")
+        if self.min_damping is not None and not (real(self.min_damping) and 0 <= self.min_damping <= 1):
+            raise OptionError(f"min_damping must be a damping ratio in [0, 1]; got {self.min_damping!r}")
 
     def describe(self) -> str:
         parts = ["stable everywhere"]
@@ -338,8 +343,18 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
     spec : Spec, optional
         Default: stable everywhere.
     """
+    from mecc_nlp.model.problem import Problem
+
+    if not isinstance(problem, Problem):
+        raise ProblemError(f"postcheck needs a mecc_nlp.Problem first; got {type(problem).__name__}")
+    if spec is not None and not isinstance(spec, Spec):
+        raise OptionError(f"the post-check spec must be a mecc_nlp.Spec; got {type(spec).__name__}")
     spec = Spec() if spec is None else spec
-    C = np.asarray(C, dtype=float)
+    if hasattr(C, "judged_gain"):  # a Result stands for its gain
+        C = C.judged_gain
+        if C is None:
+            raise ProblemError("postcheck was given a Result without a gain")
+    C = problem.gain_matrix(C)
     env = problem.envelope
     rule = "tensor"
     if env is None:
@@ -357,14 +372,7 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
             per_list = _grid_counts(grid, d)
             coords = env.grid(per_list)
             shape = per_list
-        w = real_array("the envelope's to_w(coords)", env.to_w(coords), what="an M x k array of numbers")
-        if w.ndim == 1:
-            w = w.reshape(-1, 1)
-        if w.ndim != 2 or w.shape[0] != coords.shape[0]:
-            raise DimensionError(
-                f"the envelope's to_w must map the {coords.shape[0]:,} x {d} grid to one parameter vector per "
-                f"point; got shape {w.shape}"
-            )
+        w = env.parameters(coords)
         where = "envelope"
         names, units = env.names, env.units
     M = coords.shape[0]
@@ -421,8 +429,9 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
 def check_grid(problem, grid) -> None:
     """Validate a post-check grid for ``problem`` before any work (:func:`_grid_counts`): a grid
     too large is refused up front (:class:`~mecc_nlp.ResourceError`), not after a solve."""
-    if problem.envelope is not None and grid is not None:
-        _grid_counts(grid, len(problem.envelope.bounds))
+    if grid is not None:  # without an envelope (no post-check) the counts are still checked
+        d = len(problem.envelope.bounds) if problem.envelope is not None else 1 if np.isscalar(grid) else len(grid)
+        _grid_counts(grid, d)
 
 
 def _grid_counts(grid, d: int) -> list[int]:
@@ -516,9 +525,9 @@ def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: P
             coords = sobol(env.bounds, k, seed=SOBOL_SEED + k)
             w = np.full(k, 1.0 / k)
         if env.density is not None:
-            dens = real_array("the envelope's density", env.density(coords), what="numbers").reshape(-1)
+            dens = env.densities(coords)
             w = normalise_weights(w * (dens / max(dens.max(initial=0.0), np.finfo(float).tiny)), "density weights")
-        W = real_array("the envelope's to_w(coords)", env.to_w(coords), what="an M x k array of numbers")
+        W = env.parameters(coords)
         try:
             A, B, H = problem.plant.stack(W)
         except MeccError as err:  # "A at point i": a quadrature node, named by its coordinates

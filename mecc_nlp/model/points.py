@@ -16,11 +16,25 @@ from typing import Any
 
 import numpy as np
 
-from mecc_nlp.errors import DimensionError, ProblemError, ResourceError
+from mecc_nlp.errors import DimensionError, MeccError, ProblemError, ResourceError
 from mecc_nlp.model.plant import real_array
 
 #: Tolerance on ``sum(weights) == 1``.
 WEIGHT_SUM_TOL = 1e-9
+
+
+def _labels(what: str, given: Any, d: int, default: Sequence[str]) -> tuple[str, ...]:
+    """Names or units of the coordinates: a string each, in order (a single string: one coordinate)."""
+    if given is None:
+        return tuple(default)
+    if isinstance(given, str):
+        given = (given,)
+    if isinstance(given, (set, frozenset, dict)) or not np.iterable(given):
+        raise ProblemError(f"{what} must be a list of {d} strings, in order; got a {type(given).__name__} {given!r}")
+    given = tuple(given)
+    if not all(isinstance(x, str) for x in given):
+        raise ProblemError(f"{what} must be strings; got {list(given)!r}")
+    return given
 
 
 def _ro(a: np.ndarray) -> np.ndarray:
@@ -92,8 +106,8 @@ class PointSet:
         if coords.shape[0] != N:
             raise DimensionError(f"coords must have one row per design point ({N}); got shape {coords.shape}")
         d = coords.shape[1]
-        names = tuple(self.coord_names) if self.coord_names is not None else tuple(f"w{j + 1}" for j in range(d))
-        units = tuple(self.coord_units) if self.coord_units is not None else ("",) * d
+        names = _labels("coord_names", self.coord_names, d, [f"w{j + 1}" for j in range(d)])
+        units = _labels("coord_units", self.coord_units, d, [""] * d)
         if len(names) != d or len(units) != d:
             raise DimensionError(f"coord_names and coord_units must number {d}; got {len(names)} and {len(units)}")
         object.__setattr__(self, "w", _ro(w))
@@ -114,6 +128,8 @@ class PointSet:
 
     def repeated(self, times: int) -> PointSet:
         """Every point ``times`` times over, weights divided accordingly."""
+        if isinstance(times, bool) or not isinstance(times, (int, np.integer)) or times < 1:
+            raise ProblemError(f"repeated takes a whole number of times >= 1; got {times!r}")
         return PointSet(
             np.repeat(self.w, times, axis=0),
             np.repeat(self.weights, times) / times,
@@ -162,7 +178,7 @@ def _available_bytes() -> float:
 def check_points_memory(N: int, d: int, what: str = "the point set") -> None:
     """Refuse (:class:`ResourceError`) a point set of N points in d coordinates whose arrays would
     not fit in the memory available, before any is allocated."""
-    need = float(N) * max(d, 1) * POINT_BYTES_PER_COORD
+    need = float(min(N, 10**300)) * max(d, 1) * POINT_BYTES_PER_COORD
     avail = _available_bytes()
     if need > avail:
         raise ResourceError(
@@ -186,7 +202,7 @@ def check_problem_size(N: int, n: int, m: int, mp: int) -> None:
     """Refuse (:class:`ResourceError`) N design points of a plant of n states, m inputs and m'
     outputs when its stacked matrices would not fit in the memory available (a scenario calls it
     before building its points)."""
-    need = float(N) * (n * n + n * m + mp * n) * PROBLEM_BYTES_PER_ENTRY
+    need = float(min(N, 10**300)) * (n * n + n * m + mp * n) * PROBLEM_BYTES_PER_ENTRY  # (an int beyond floats)
     avail = _available_bytes()
     if need > avail:
         raise ResourceError(
@@ -235,14 +251,19 @@ def uniform_grid(bounds: Sequence[tuple[float, float]], per_axis: int | Sequence
     ndarray, (prod(per_axis), d)
         The points, the first coordinate varying slowest.
     """
-    bounds = [tuple(map(float, b)) for b in bounds]
+    raw = real_array("bounds", bounds, what="(low, high) pairs of real numbers, one per coordinate")
+    if raw.ndim != 2 or raw.shape[1] != 2:
+        raise DimensionError(f"bounds must be (low, high) pairs, one per coordinate; got shape {raw.shape}")
+    bounds = [(float(lo), float(hi)) for lo, hi in raw]
     for j, (lo, hi) in enumerate(bounds):
         if not (np.isfinite(lo) and np.isfinite(hi)):
             raise ProblemError(f"bound {j} must be finite; got ({lo}, {hi})")
         if lo > hi:
             raise ProblemError(f"bound {j} is reversed: low {lo:g} > high {hi:g}; give (low, high)")
-    if isinstance(per_axis, (int, np.integer)):
-        per_axis = [int(per_axis)] * len(bounds)
+    if np.isscalar(per_axis):
+        per_axis = [per_axis] * len(bounds)
+    if not isinstance(per_axis, (list, tuple, np.ndarray)):
+        raise ProblemError(f"per_axis must be a whole number of points or a list of them; got {per_axis!r}")
     if len(per_axis) != len(bounds):
         raise DimensionError(f"per_axis must have {len(bounds)} entries (one per coordinate); got {len(per_axis)}")
     for k in per_axis:
@@ -354,6 +375,7 @@ def box_rule(bounds, N: int, rule: str = "uniform", density=None, seed: int = 0)
     else:
         raise ProblemError(f"unknown point rule {rule!r}; choose one of: {', '.join(RULES)} (or give points)")
     if density is not None:
+        # (an error of the density itself propagates: a scenario's caller names the scenario with it)
         dens = real_array("the density", density(coords), what="one real number per point").reshape(-1)
         if dens.shape[0] != coords.shape[0] or not np.isfinite(dens).all() or (dens < 0).any():
             raise ProblemError("the density must give one finite, non-negative value per point")
@@ -399,7 +421,21 @@ class Envelope:
                 f"envelope bounds must be (low, high) pairs, one per coordinate; got shape {raw.shape}"
             )
         b = tuple((float(lo), float(hi)) for lo, hi in raw)
-        if not (len(self.names) == len(self.units) == len(b)):
+        if not np.isfinite(raw).all():
+            raise ProblemError(f"envelope bounds must be finite numbers (a box); got {[list(x) for x in b]}")
+        names = _labels("envelope names", self.names, len(b), [])
+        units = _labels("envelope units", self.units, len(b), [])
+        if not callable(self.to_w):
+            raise ProblemError(
+                f"the envelope's to_w must be a callable (M x d coordinates -> M x k parameters); got "
+                f"{type(self.to_w).__name__}"
+            )
+        if self.density is not None and not callable(self.density):
+            raise ProblemError(
+                f"the envelope's density must be a callable (M x d coordinates -> M values) or None; got "
+                f"{type(self.density).__name__}"
+            )
+        if not (len(names) == len(units) == len(b)):
             raise DimensionError(
                 f"an envelope needs as many names, units and bounds; got {len(self.names)}, "
                 f"{len(self.units)} and {len(b)}"
@@ -407,9 +443,40 @@ class Envelope:
         for j, (lo, hi) in enumerate(b):
             if not lo <= hi:
                 raise ProblemError(f"envelope bound {self.names[j]} is reversed: {lo:g} > {hi:g}; give (low, high)")
-        object.__setattr__(self, "names", tuple(self.names))
-        object.__setattr__(self, "units", tuple(self.units))
+        object.__setattr__(self, "names", names)
+        object.__setattr__(self, "units", units)
         object.__setattr__(self, "bounds", b)
+
+    def parameters(self, coords: np.ndarray) -> np.ndarray:
+        """``to_w(coords)`` checked: an M x k array of real numbers, one row per point (an error of the
+        user's function is a :class:`ProblemError` naming it)."""
+        try:
+            value = self.to_w(coords)
+        except MeccError:
+            raise
+        except Exception as exc:  # the user's function failed: say which
+            raise ProblemError(
+                f"the envelope's to_w raised {type(exc).__name__} on {coords.shape[0]:,} points of the box: {exc}"
+            ) from exc
+        w = real_array("the envelope's to_w(coords)", value, what="an M x k array of numbers")
+        if w.ndim == 1:
+            w = w.reshape(-1, 1)
+        if w.ndim != 2 or w.shape[0] != coords.shape[0]:
+            raise DimensionError(
+                f"the envelope's to_w must map the {coords.shape[0]:,} x {coords.shape[1]} points to one parameter "
+                f"vector per point; got shape {w.shape}"
+            )
+        return w
+
+    def densities(self, coords: np.ndarray) -> np.ndarray:
+        """``density(coords)`` checked: M real numbers (an error of the user's function is named)."""
+        try:
+            value = self.density(coords)
+        except MeccError:
+            raise
+        except Exception as exc:
+            raise ProblemError(f"the envelope's density raised {type(exc).__name__}: {exc}") from exc
+        return real_array("the envelope's density", value, what="numbers").reshape(-1)
 
     def grid(self, per_axis: int | Sequence[int] = DEFAULT_GRID) -> np.ndarray:
         """A tensor grid over the box, corners included (first coordinate slowest)."""
