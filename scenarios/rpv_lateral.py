@@ -23,7 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from mecc_nlp import Envelope, MeccWarning, Plant, PointSet, Problem
-from mecc_nlp.errors import OptionError, ProblemError
+from mecc_nlp.errors import OptionError, ProblemError, did_you_mean
 from mecc_nlp.forms.discrete import discretize
 from mecc_nlp.model.points import check_problem_size, grid_side, uniform_grid
 from mecc_nlp.model.scenario import feedback_mask
@@ -196,7 +196,15 @@ def resolve_density(density):
             return getattr(importlib.import_module(mod), fn)
         except (ImportError, AttributeError) as exc:
             raise ProblemError(f"density {density!r} could not be loaded: {exc}") from None
-    raise ProblemError(f"unknown density {density!r}; choose one of: {', '.join(DENSITIES)}, or give module:function")
+    hint = did_you_mean([density], DENSITIES) if isinstance(density, str) else ""
+    raise ProblemError(
+        f"unknown density {density!r}{hint}; choose one of: {', '.join(DENSITIES)}, or give module:function"
+    )
+
+
+def density_label(density) -> str | None:
+    """The density as the problem's info records it: its name, a callable's name, or None (uniform)."""
+    return density if isinstance(density, str) or density is None else getattr(density, "__name__", "callable")
 
 
 def envelope_to_w(coords, atmosphere: str = "exponential") -> np.ndarray:
@@ -328,9 +336,7 @@ def problem(
                 "q": q,
                 "feedback": ",".join(fed),
                 "rule": pts.rule,
-                "density": density
-                if isinstance(density, str) or density is None
-                else getattr(density, "__name__", "callable"),
+                "density": density_label(density),
             },
             envelope=envelope(atmosphere, dens),
         )

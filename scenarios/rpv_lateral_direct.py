@@ -78,6 +78,12 @@ def problem(
             input_units=affine.INPUT_UNITS,
             q_repair=affine.Q_CHOICES[q],
             name=NAME,
-            info={"scenario": NAME, "atmosphere": atmosphere, "q": q, "rule": pts.rule},
+            info={
+                "scenario": NAME,
+                "atmosphere": atmosphere,
+                "q": q,
+                "rule": pts.rule,
+                "density": affine.density_label(density),
+            },
             envelope=env,
         )

@@ -117,6 +117,18 @@ KINDS: list[tuple[str, list[str]]] = [
         ["test_faults_api::test_a_sample_time_far_too_short_is_said_so_not_called_extreme_weights"],
     ),
     (
+        "a mode no input reaches advised to 'add measured states that see it' (more feedback cannot reach it)",
+        [
+            "test_start::test_a_proven_obstruction_gets_the_advice_and_skips_the_search",
+            "test_robust::test_a_mode_the_fed_back_outputs_do_not_see_is_named",
+        ],
+    ),
+    (
+        "a sample time so short the sampled plant is the identity (dt = 1e-300: a 'design' of gains 1e-288 "
+        "that fails the post-check at |z| = 1)",
+        ["test_faults_api::test_a_sample_time_below_double_precision_is_refused"],
+    ),
+    (
         "a bundled scenario's model or feedback argument not a string or a list of names (TypeError)",
         ["test_faults_api::test_scenario_arguments_of_the_wrong_type_are_refused"],
     ),
@@ -467,6 +479,15 @@ def test_a_sample_time_too_long_is_named_as_such():
     assert res.status == "not_stabilizing"
     assert "the sample time dt = 100 s is too long against the plant's time constants" in res.message
     assert "uncontrollable" not in res.message
+
+
+@pytest.mark.parametrize("dt", [1e-300, 1e-20, 4e-14])
+def test_a_sample_time_below_double_precision_is_refused(dt, capsys):
+    # the RPV's fastest mode is about 20 /s: |lambda| dt below 1e-12 leaves the Stein equations no digits
+    with pytest.raises(ProblemError, match=rf"the sample time dt = {dt:g} s is too short .* Sample slower: dt >= "):
+        discretize(rpv_problem(points=4), dt)
+    assert main(["design", "rpv_lateral", "--points", "4", "--set", f"dt={dt!r}", "-q"]) == EXIT_INPUT
+    assert "is too short against the plant's fastest mode" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------ the post-check grid
@@ -890,6 +911,14 @@ def test_scenario_arguments_of_the_wrong_type_are_refused():
     for module in (rpv_lateral, rpv_lateral_direct):
         with pytest.raises(ProblemError, match="feedback must name states"):
             module.problem(points=4, feedback=3)
+    # the shared mask builder every scenario (and a user's) calls: names as text, a list or a set
+    from mecc_nlp.model.scenario import feedback_mask
+
+    for bad in (3, ["v", 2], None.__class__):
+        with pytest.raises(ProblemError, match=r"feedback must name the states to feed back.*\(of: v, p, r\)"):
+            feedback_mask(bad, ["v", "p", "r"], 1)
+    for good in ("v,r", ["v", "r"], {"r", "v"}):
+        assert feedback_mask(good, ["v", "p", "r"], 1).tolist() == [[True, False, True]]
 
 
 def _api_envelope_problem(**env):

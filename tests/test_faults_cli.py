@@ -91,6 +91,10 @@ KINDS: list[tuple[str, list[str]]] = [
         "--density module:function that is malformed or not a density (traceback)",
         ["test_faults_cli::test_density_that_is_not_a_density_is_refused"],
     ),
+    (
+        "a density name wrong in its case or spelling (no hint); the direct RPV's JSON saying density null",
+        ["test_faults_cli::test_density_names_get_a_hint_and_every_rpv_scenario_records_its_density"],
+    ),
     ("--set values left as strings ('got '9'')", ["test_faults_cli::test_set_values_are_typed_like_their_flag"]),
     (
         "-q letting library warnings through; figures written mode 0600",
@@ -270,6 +274,14 @@ def test_density_that_is_not_a_density_is_refused(tmp_path, capsys):
         message="density",
     )
     refused(capsys, "convergence", "rpv_lateral", "--density", ":", message="neither a density's name")
+
+
+@pytest.mark.parametrize("scenario", ["rpv_lateral", "rpv_lateral_direct"])
+def test_density_names_get_a_hint_and_every_rpv_scenario_records_its_density(scenario, capsys):
+    for wrong in ("Cruise", "cruse"):
+        refused(capsys, "design", scenario, "--points", "4", "--density", wrong, message="(did you mean 'cruise'?)")
+    code, out, _ = run(capsys, "design", scenario, "--points", "4", "--density", "cruise", "--json", "-q")
+    assert json.loads(out)["problem"]["density"] == "cruise"  # as the weights are: not null
 
 
 def test_set_values_are_typed_like_their_flag(capsys):

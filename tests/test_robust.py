@@ -170,3 +170,5 @@ def test_a_mode_the_fed_back_outputs_do_not_see_is_named():
     res = design(p)
     assert res.status == "not_stabilizing"
     assert "the mode 0.2 is not seen by the outputs fed back" in res.message
+    assert "feed back (or measure) outputs that see it, or leave that point out" in res.message
+    assert "inputs so that they reach it" not in res.message  # the input reaches it already

@@ -180,7 +180,8 @@ def test_a_proven_obstruction_gets_the_advice_and_skips_the_search():
     res = design(p, method="reduced")
     assert "can stabilize design point 1" in res.message
     assert "the mode 0.5 is uncontrollable from the inputs" in res.message
-    assert "add measured states that see it" in res.message
+    assert "add or change inputs so that they reach it, or leave that point out of the envelope" in res.message
+    assert "outputs that see it" not in res.message  # more feedback cannot reach an uncontrollable mode
 
 
 @pytest.mark.filterwarnings('ignore:Input "a" has an eigenvalue pair:RuntimeWarning')  # marginal stages

@@ -146,14 +146,26 @@ MAX_GROWTH_PER_SAMPLE = 1e8
 #: Below this |lambda| dt for the plant's fastest mode a sampled plant is the identity to within
 #: rounding's reach: the Stein equations lose about log10(1 / (|lambda| dt)) digits (a warning).
 MIN_PHASE_PER_SAMPLE = 1e-6
+#: Below this |lambda| dt the sampled plant equals the identity to within 1e-12 and the Stein
+#: equations keep fewer than four digits: refused (an error) rather than solved into noise.
+MIN_PHASE_REFUSED = 1e-12
 
 
 def check_sample_time(problem: Problem, dt: float) -> None:
     """Refuse a sample time too long against the plant's time constants: an unstable mode growing
     by more than :data:`MAX_GROWTH_PER_SAMPLE` per sample at some design point; warn about one far
-    too short (:data:`MIN_PHASE_PER_SAMPLE`)."""
+    too short (:data:`MIN_PHASE_PER_SAMPLE`) and refuse one so short that the sampled plant is the
+    identity in double precision (:data:`MIN_PHASE_REFUSED`)."""
     ev = np.linalg.eigvals(problem.A)
     fastest_all = float(np.abs(ev).max())
+    if 0 < fastest_all * dt < MIN_PHASE_REFUSED:
+        raise ProblemError(
+            f"the sample time dt = {dt:g} s is too short against the plant's fastest mode (|lambda| = "
+            f"{fastest_all:.4g} /s, |lambda| dt = {fastest_all * dt:.2g}): the sampled plant is the identity to "
+            f"within {MIN_PHASE_REFUSED:.0e} and the Stein equations keep fewer than four of the 16 digits. Sample "
+            f"slower: dt >= {MIN_PHASE_PER_SAMPLE / fastest_all:.3g} s keeps ten digits (a tenth of the shortest "
+            "time constant is usual), or design in continuous time"
+        )
     if 0 < fastest_all * dt < MIN_PHASE_PER_SAMPLE:
         warnings.warn(
             f"the sample time dt = {dt:g} s is very short against the plant's fastest mode (|lambda| = "

@@ -408,6 +408,17 @@ def _sample_time_note(problem: Problem) -> str:
     )
 
 
+def _structural_advice(reasons: list[str]) -> str:
+    """What can help against the blocking modes: an input that reaches an uncontrollable one, a
+    measured output that sees an unseen one (feeding back more outputs cannot reach the first)."""
+    steps = []
+    if any("uncontrollable from the inputs" in r for r in reasons):
+        steps.append("add or change inputs so that they reach it")
+    if any("not seen by the outputs" in r for r in reasons):
+        steps.append("feed back (or measure) outputs that see it")
+    return ", ".join(steps) + ", or leave that point out of the envelope"
+
+
 def no_start_message(problem: Problem, err: NoStabilizingStart) -> str:
     """The verdict of a failed start search: the best abscissa reached and where, and what was tried.
 
@@ -429,8 +440,7 @@ def no_start_message(problem: Problem, err: NoStabilizingStart) -> str:
         return (
             f"no gain with feedback on {fed} can stabilize design point {i} ({problem.points.label(i)}): "
             f"{'; '.join(reasons)} ({'|z| >= 1' if problem.discrete else 'real part >= 0'}; "
-            f"best spectral abscissa {err.abscissa[i]:+.4g}); "
-            f"add measured states that see it, change the inputs, or leave that point out of the envelope"
+            f"best spectral abscissa {err.abscissa[i]:+.4g}); {_structural_advice(reasons)}"
         )
     i = int(np.argmax(err.abscissa))
     tried = _tried(err)

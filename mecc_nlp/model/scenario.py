@@ -187,9 +187,15 @@ def feedback_mask(feedback, names, n_inputs: int, kind: str = "state") -> np.nda
     sequence); None: every one. Unknown or no names are errors that list the valid ones."""
     if feedback is None:
         return np.ones((n_inputs, len(names)), dtype=bool)
-    chosen = (
-        [s.strip() for s in feedback.split(",")] if isinstance(feedback, str) else [str(s).strip() for s in feedback]
-    )
+    if isinstance(feedback, str):
+        chosen = [s.strip() for s in feedback.split(",")]
+    elif isinstance(feedback, (list, tuple, set, frozenset)) and all(isinstance(s, str) for s in feedback):
+        chosen = [s.strip() for s in feedback]
+    else:
+        raise ProblemError(
+            f"feedback must name the {kind}s to feed back, as 'a,b' or a list of names (of: {', '.join(names)}); "
+            f"got {feedback!r}"
+        )
     chosen = [s for s in chosen if s]
     if not chosen:
         raise ProblemError(f"feedback names no {kind}; give some of: {', '.join(names)}")
