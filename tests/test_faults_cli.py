@@ -163,6 +163,11 @@ def run(capsys, *argv):
     return code, out.out, out.err
 
 
+def _from_file(path) -> list[str]:
+    """``design rpv_lateral`` on the points of a file."""
+    return ["design", "rpv_lateral", "--rule", "file", "--points-file", str(path)]
+
+
 def refused(capsys, *argv, message: str | None = None) -> str:
     code, out, err = run(capsys, *argv)
     assert code == EXIT_INPUT, err
@@ -199,12 +204,7 @@ def test_weight_column_and_density_are_refused_together(tmp_path, capsys):
     f.write_text("300,25000,1\n400,30000,3\n")
     refused(
         capsys,
-        "design",
-        "rpv_lateral",
-        "--rule",
-        "file",
-        "--points-file",
-        str(f),
+        *_from_file(f),
         "--density",
         "cruise",
         message="has a weight column and --density weighs the points too",
@@ -218,12 +218,7 @@ def test_points_file_is_read_two_dimensional(tmp_path, capsys):
     one_col.write_text("300\n25000\n")
     refused(
         capsys,
-        "design",
-        "rpv_lateral",
-        "--rule",
-        "file",
-        "--points-file",
-        str(one_col),
+        *_from_file(one_col),
         message="must have 2 columns (airspeed, altitude) or 3 (with a weight); got 1 (in 2 row(s)",
     )
     three = tmp_path / "three.csv"
@@ -263,12 +258,7 @@ def test_density_that_is_not_a_density_is_refused(tmp_path, capsys):
     f.write_text("300,25000\n400,30000\n")
     refused(
         capsys,
-        "design",
-        "rpv_lateral",
-        "--rule",
-        "file",
-        "--points-file",
-        str(f),
+        *_from_file(f),
         "--density",
         "os:getcwd",
         message="density",

@@ -337,18 +337,22 @@ def _alive(pid: int) -> bool:
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads worker pids from /proc (Linux)")
-def test_killing_the_main_process_leaves_no_worker_and_a_rerun_completes(small, tmp_path, capsys):
-    out = tmp_path / "main"
+def _started_sweep(small, out, stream):
+    """A two-worker sweep in its own process, once its first record is on disk: (process, log, worker pids)."""
     env = _env(MECC_TEST_SLOW="0.5")
-    proc = subprocess.Popen(
-        _cli(small, out, "--jobs", "2"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env
-    )
+    proc = subprocess.Popen(_cli(small, out, "--jobs", "2"), stdout=stream, stderr=stream, env=env, text=True)
     log = out / "results.jsonl"
     deadline = time.time() + 60
     while time.time() < deadline and not (log.exists() and log.read_text().count("\n") >= 1):
         time.sleep(0.05)
     workers = _children(proc.pid)
     assert workers and proc.poll() is None
+    return proc, log, workers
+
+
+def test_killing_the_main_process_leaves_no_worker_and_a_rerun_completes(small, tmp_path, capsys):
+    out = tmp_path / "main"
+    proc, log, workers = _started_sweep(small, out, subprocess.DEVNULL)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=10)
     deadline = time.time() + 10
@@ -367,16 +371,7 @@ def test_sigterm_to_the_main_process_stops_the_sweep_as_ctrl_c_does(small, tmp_p
     """kill PID (a batch system's time limit): exit 130 with a message (it died by the signal, wordless),
     no worker left, the records intact and a rerun completes."""
     out = tmp_path / "term"
-    env = _env(MECC_TEST_SLOW="0.5")
-    proc = subprocess.Popen(
-        _cli(small, out, "--jobs", "2"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True
-    )
-    log = out / "results.jsonl"
-    deadline = time.time() + 60
-    while time.time() < deadline and not (log.exists() and log.read_text().count("\n") >= 1):
-        time.sleep(0.05)
-    workers = _children(proc.pid)
-    assert workers and proc.poll() is None
+    proc, log, workers = _started_sweep(small, out, subprocess.PIPE)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "terminated (SIGTERM); rerun the same command to resume" in err
