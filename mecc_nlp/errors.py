@@ -39,6 +39,25 @@ class MeccWarning(UserWarning):
     """Warnings about inputs that are accepted but questionable."""
 
 
+def compact(k: int, separators: bool = True) -> str:
+    """A whole number for a message: as it is (with thousands separators), or past 15 digits in
+    the form 1.0e+400 (Python's float cannot hold it: ``10**400``)."""
+    if abs(k) < 10**15:
+        return f"{k:,}" if separators else str(k)
+    digits = str(abs(k))
+    return f"{'-' if k < 0 else ''}{digits[0]}.{digits[1]}e+{len(digits) - 1}"
+
+
+def shown(value, limit: int = 60) -> str:
+    """A value as a message echoes it: its repr, a whole number of more than 15 digits as its
+    size (``10**400`` is "a 401-digit number (about 1.0e+400)"), anything longer than ``limit``
+    characters cut short."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**15:
+        return f"a {len(str(abs(value)))}-digit number (about {compact(value)})"
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def did_you_mean(names, valid) -> str:
     """`` (did you mean 'feedback'?)`` for a misspelt name, or ``""``."""
     import difflib

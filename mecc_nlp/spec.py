@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from mecc_nlp.analysis.postcheck import Spec
-from mecc_nlp.errors import OptionError
+from mecc_nlp.errors import OptionError, shown
 from mecc_nlp.model.plant import MAX_ENTRY
 
 OBJECTIVES = ("mean", "max", "blend")
@@ -34,7 +34,7 @@ def whole_setting(name: str, value: Any, low: int = 0, high: int | None = None) 
     ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
     if not ok or value < low or (high is not None and value > high):
         limits = f">= {low}" if high is None else f"in {low}..{high:,}"
-        raise OptionError(f"options[{name!r}] must be a whole number {limits}; got {value!r}")
+        raise OptionError(f"options[{name!r}] must be a whole number {limits}; got {shown(value)}")
     return int(value)
 
 
@@ -47,7 +47,7 @@ def real_setting(name: str, value: Any, low: float = 0.0, *, strict: bool = True
         x = float("nan")
     if not (np.isfinite(x) and (x > low if strict else x >= low)):
         raise OptionError(
-            f"options[{name!r}] must be {what}, finite and {'>' if strict else '>='} {low:g}; got {value!r}"
+            f"options[{name!r}] must be {what}, finite and {'>' if strict else '>='} {low:g}; got {shown(value)}"
         )
     return x
 
@@ -55,7 +55,7 @@ def real_setting(name: str, value: Any, low: float = 0.0, *, strict: bool = True
 def flag_setting(name: str, value: Any) -> bool:
     """``options[name]`` as True or False (numpy's booleans too), or an :class:`OptionError`."""
     if not isinstance(value, (bool, np.bool_)):
-        raise OptionError(f"options[{name!r}] must be True or False; got {value!r}")
+        raise OptionError(f"options[{name!r}] must be True or False; got {shown(value)}")
     return bool(value)
 
 
@@ -146,7 +146,7 @@ class Checks:
             if not whole:  # (at least 2 each: checked with the problem, which knows the coordinates)
                 raise OptionError(
                     "the post-check grid takes a whole number of points per envelope coordinate (at least 2), or a "
-                    f"list of them (one per coordinate); got {g!r}"
+                    f"list of them (one per coordinate); got {shown(g)}"
                 )
         if self.spec is not None and not isinstance(self.spec, Spec):
             raise OptionError(f"the post-check spec must be a mecc_nlp.Spec; got {type(self.spec).__name__}")
@@ -185,13 +185,14 @@ class DesignSpec:
         s = self.starts
         if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or not 1 <= s <= MAX_STARTS:
             raise OptionError(
-                f"options['starts'] must be a whole number of starts >= 1; got {s!r} (at most {MAX_STARTS:,}, each "
-                "a full solve)"
+                f"options['starts'] must be a whole number of starts >= 1; got {shown(s)} "
+                f"(at most {MAX_STARTS:,}, each a full solve)"
             )
         e = self.escapes
         if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or not 0 <= e <= MAX_STARTS:
             raise OptionError(
-                f"options['escapes'] must be a whole number of saddle escapes >= 0; got {e!r} (at most {MAX_STARTS:,})"
+                f"options['escapes'] must be a whole number of saddle escapes >= 0; got {shown(e)} "
+                f"(at most {MAX_STARTS:,})"
             )
         object.__setattr__(self, "starts", int(s))
         object.__setattr__(self, "escapes", int(e))

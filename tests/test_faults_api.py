@@ -117,6 +117,10 @@ KINDS: list[tuple[str, list[str]]] = [
         ["test_faults_api::test_a_sample_time_far_too_short_is_said_so_not_called_extreme_weights"],
     ),
     (
+        "a refused whole number of hundreds of digits echoed in full (starts = 10**400: a 400-digit message)",
+        ["test_faults_api::test_huge_whole_numbers_are_echoed_by_their_size"],
+    ),
+    (
         "a mode no input reaches advised to 'add measured states that see it' (more feedback cannot reach it)",
         [
             "test_start::test_a_proven_obstruction_gets_the_advice_and_skips_the_search",
@@ -803,7 +807,7 @@ def test_labels_info_and_indices_of_the_wrong_type_are_refused():
         ({"method": "nlp", "options": {"prox": -1.0}}, r"options\['prox'\] must be a proximal weight"),
         (
             {"options": {"starts": 10**400}},
-            r"options\['starts'\] must be a whole number of starts >= 1; got 1000.* \(at most",
+            r"options\['starts'\] must be a whole number of starts >= 1; got a 401-digit number \(about 1.0e\+400\)",
         ),
         ({"options": {"escapes": 10**6}}, r"options\['escapes'\] must be a whole number of saddle escapes"),
         ({"options": {"grid": "dense"}}, r"the post-check grid takes a whole number of points"),
@@ -1012,3 +1016,26 @@ def test_a_per_model_matrix_at_no_model_s_number_is_refused():
         PointSet([0.0, 1.0]).repeated(2.5)
     with pytest.raises(ProblemError, match=r"^the free gain values must be .*complex"):
         _problem().gain_from_free([1j, 2.0])
+
+
+def test_huge_whole_numbers_are_echoed_by_their_size():
+    from mecc_nlp.errors import compact, shown
+    from mecc_nlp.forms.compensator import compensator_problem
+
+    assert (
+        shown(10**400) == "a 401-digit number (about 1.0e+400)"
+        and shown(-(10**20)) == "a 21-digit number (about -1.0e+20)"
+    )
+    assert shown(12) == "12" and shown("x" * 100).endswith("...") and len(shown("x" * 100)) == 60
+    assert compact(10**400) == "1.0e+400" and compact(123456) == "123,456" and compact(7, separators=False) == "7"
+    p = rpv_problem(points=4)
+    for call in (
+        lambda: design(p, options={"starts": 10**400}),
+        lambda: design(p, options={"escapes": -(10**50)}),
+        lambda: design(p, options={"grid": 10**400}),
+        lambda: compensator_problem(p, 10**400),
+        lambda: rpv_problem(points=10**400),
+    ):
+        with pytest.raises(MeccError) as info:
+            call()
+        assert len(str(info.value)) < 600 and "0" * 30 not in str(info.value), str(info.value)[:200]

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from mecc_nlp.errors import DimensionError, MeccError, OptionError, ProblemError, ResourceError
+from mecc_nlp.errors import DimensionError, MeccError, OptionError, ProblemError, ResourceError, compact, shown
 from mecc_nlp.model.plant import relocate
 from mecc_nlp.model.points import DEFAULT_GRID, format_point, normalise_weights
 
@@ -444,14 +444,15 @@ def _grid_counts(grid, d: int) -> list[int]:
         raise DimensionError(f"the post-check grid needs one count per envelope coordinate ({d}); got {len(given)}")
     for k in given:
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
-            raise OptionError(f"the post-check grid takes whole numbers of points per coordinate; got {k!r}")
+            raise OptionError(f"the post-check grid takes whole numbers of points per coordinate; got {shown(k)}")
     per = [int(k) for k in given]
     if any(k < 2 for k in per):
         raise OptionError(f"the post-check grid needs at least 2 points per coordinate; got {per}")
     total = math.prod(per)
     if total > MAX_GRID_POINTS:
         raise ResourceError(
-            f"the post-check grid {'x'.join(map(str, per))} has {total:,} points, more than the limit of "
+            f"the post-check grid {'x'.join(compact(k, separators=False) for k in per)} has {compact(total)} points, "
+            "more than the limit of "
             f"{MAX_GRID_POINTS:,} (mecc_nlp.analysis.postcheck.MAX_GRID_POINTS, about 12 s for 5 states on 2 "
             f"cores by the million-point timing); give fewer points per coordinate (at most "
             f"{math.floor(MAX_GRID_POINTS ** (1 / d)):,} in {d} coordinate{'s' if d != 1 else ''})"

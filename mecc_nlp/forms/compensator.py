@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import block_diag
 
-from mecc_nlp.errors import DimensionError, OptionError, ProblemError
+from mecc_nlp.errors import DimensionError, OptionError, ProblemError, compact, shown
 from mecc_nlp.forms.transform import Transform
 from mecc_nlp.lq.cost import spectral_abscissa
 from mecc_nlp.model.plant import Plant, PlantModel, _matrix, real_array
@@ -180,7 +180,7 @@ class CompensatorForm(Transform):
     def __init__(self, order: int, *, Dc_mask: Any = None, Cc_mask: Any = None, Bc_mask: Any = None,
                  Ac_mask: Any = None, X0c: Any = None):  # fmt: skip
         if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 0:
-            raise ProblemError(f"the compensator order must be a whole number >= 0; got {order!r}")
+            raise ProblemError(f"the compensator order must be a whole number >= 0; got {shown(order)}")
         self.order = int(order)
         self.masks = {"Dc_mask": Dc_mask, "Cc_mask": Cc_mask, "Bc_mask": Bc_mask, "Ac_mask": Ac_mask}
         self.X0c = X0c
@@ -192,7 +192,8 @@ class CompensatorForm(Transform):
         top = MAX_ORDER_FACTOR * problem.n_states
         if nc > top:
             raise ProblemError(
-                f"the compensator order {nc:,} is beyond {MAX_ORDER_FACTOR} x the plant's {problem.n_states} states: "
+                f"the compensator order {compact(nc)} is beyond {MAX_ORDER_FACTOR} x the plant's "
+                f"{problem.n_states} states: "
                 f"the augmented problem ({problem.n_states + min(nc, 10**9):,} states, as many more free gains) is "
                 f"beyond what the methods solve in reasonable time, and an order beyond the plant's own states rarely "
                 f"lowers the cost further; give an order in 0..{top}"

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from mecc_nlp.errors import DimensionError, MeccError, ProblemError, ResourceError
+from mecc_nlp.errors import DimensionError, MeccError, ProblemError, ResourceError, compact, shown
 from mecc_nlp.model.plant import real_array
 
 #: Tolerance on ``sum(weights) == 1``.
@@ -129,7 +129,7 @@ class PointSet:
     def repeated(self, times: int) -> PointSet:
         """Every point ``times`` times over, weights divided accordingly."""
         if isinstance(times, bool) or not isinstance(times, (int, np.integer)) or times < 1:
-            raise ProblemError(f"repeated takes a whole number of times >= 1; got {times!r}")
+            raise ProblemError(f"repeated takes a whole number of times >= 1; got {shown(times)}")
         return PointSet(
             np.repeat(self.w, times, axis=0),
             np.repeat(self.weights, times) / times,
@@ -182,7 +182,7 @@ def check_points_memory(N: int, d: int, what: str = "the point set") -> None:
     avail = _available_bytes()
     if need > avail:
         raise ResourceError(
-            f"{what} of N = {N:,} points in {d} coordinate{'s' if d != 1 else ''} would need about "
+            f"{what} of N = {compact(N)} points in {d} coordinate{'s' if d != 1 else ''} would need about "
             f"{_fmt_bytes(need)} of memory; {_fmt_bytes(avail)} is available. Give fewer design points"
         )
 
@@ -206,7 +206,7 @@ def check_problem_size(N: int, n: int, m: int, mp: int) -> None:
     avail = _available_bytes()
     if need > avail:
         raise ResourceError(
-            f"the problem at N = {N:,} design points ({n} states, {m} input{'s' if m != 1 else ''}, {mp} "
+            f"the problem at N = {compact(N)} design points ({n} states, {m} input{'s' if m != 1 else ''}, {mp} "
             f"output{'s' if mp != 1 else ''}) would need about {_fmt_bytes(need)} of memory for its plant "
             f"matrices alone; {_fmt_bytes(avail)} is available. Give fewer design points (the expected cost "
             "converges with a few dozen to a few hundred: mecc-nlp convergence)"
@@ -225,7 +225,7 @@ def format_point(values: Sequence[float], units: Sequence[str]) -> str:
 def grid_side(N: int) -> int:
     """The side of a square grid of N points; a clear error when N is no perfect square."""
     if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 1:
-        raise ProblemError(f"the number of design points must be a positive whole number; got {N!r}")
+        raise ProblemError(f"the number of design points must be a positive whole number; got {shown(N)}")
     side = math.isqrt(int(N))
     if side * side != N:
         lo, hi = side * side, (side + 1) ** 2
@@ -263,12 +263,12 @@ def uniform_grid(bounds: Sequence[tuple[float, float]], per_axis: int | Sequence
     if np.isscalar(per_axis):
         per_axis = [per_axis] * len(bounds)
     if not isinstance(per_axis, (list, tuple, np.ndarray)):
-        raise ProblemError(f"per_axis must be a whole number of points or a list of them; got {per_axis!r}")
+        raise ProblemError(f"per_axis must be a whole number of points or a list of them; got {shown(per_axis)}")
     if len(per_axis) != len(bounds):
         raise DimensionError(f"per_axis must have {len(bounds)} entries (one per coordinate); got {len(per_axis)}")
     for k in per_axis:
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
-            raise ProblemError(f"each axis needs at least one point (a whole number); got {k!r}")
+            raise ProblemError(f"each axis needs at least one point (a whole number); got {shown(k)}")
     check_points_memory(math.prod(int(k) for k in per_axis), len(bounds), "a tensor grid")
     axes = []
     for (lo, hi), k in zip(bounds, per_axis):
@@ -284,7 +284,7 @@ RULES = ("uniform", "gauss", "sobol")
 def per_axis_count(N: int, d: int, rule: str) -> int:
     """Points per axis of a tensor rule with N points in d dimensions (N must be a d-th power)."""
     if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 1:
-        raise ProblemError(f"the number of design points must be a positive whole number; got {N!r}")
+        raise ProblemError(f"the number of design points must be a positive whole number; got {shown(N)}")
     k = int(round(N ** (1.0 / d)))
     for cand in (k - 1, k, k + 1):
         if cand >= 1 and cand**d == N:
@@ -369,7 +369,7 @@ def box_rule(bounds, N: int, rule: str = "uniform", density=None, seed: int = 0)
         coords, w = gauss_legendre(bounds, per_axis_count(N, d, rule))
     elif rule == "sobol":
         if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 1:
-            raise ProblemError(f"the number of design points must be a positive whole number; got {N!r}")
+            raise ProblemError(f"the number of design points must be a positive whole number; got {shown(N)}")
         coords = sobol(bounds, int(N), seed)
         w = np.full(int(N), 1.0 / N)
     else:
