@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from mecc_nlp.result import Result
+from mecc_nlp.result import strict_json as plain_json  # the cleaner behind every JSON written
 
 
 def _eig_list(row: np.ndarray) -> str:
@@ -71,24 +70,10 @@ def atomic_write(path, text: str) -> None:
 
 def strict_json(obj, **kw) -> str:
     """JSON that any strict parser reads: a non-finite float (NaN, inf) becomes null (the files that can
-    hold one say why in a field of their own, e.g. ``cost_note``)."""
-
-    def clean(x):
-        if isinstance(x, float):
-            return x if math.isfinite(x) else None
-        if isinstance(x, np.generic):
-            return clean(x.item())
-        if isinstance(x, dict):
-            return {k: clean(v) for k, v in x.items()}
-        if isinstance(x, (list, tuple)):
-            return [clean(v) for v in x]
-        if isinstance(x, np.ndarray):
-            return clean(x.tolist())
-        return x
-
+    hold one say why in a field of their own, e.g. ``cost_note``); see :func:`mecc_nlp.result.strict_json`."""
     import json
 
-    return json.dumps(clean(obj), allow_nan=False, **kw)
+    return json.dumps(plain_json(obj), allow_nan=False, **kw)
 
 
 def table(headers: list[str], rows: list[list[str]]) -> str:

@@ -33,7 +33,6 @@ import hashlib
 import io
 import itertools
 import json
-import math
 import os
 import signal
 import sys
@@ -50,6 +49,7 @@ import numpy as np
 
 from mecc_nlp.errors import MeccError, MeccWarning, OptionError, ProblemError
 from mecc_nlp.report.text import atomic_write, markdown_table, progress_bar, table
+from mecc_nlp.result import strict_json
 
 LOCK_NAME = ".sweep.lock"
 REJECTED_NAME = "results.rejected.txt"
@@ -165,24 +165,9 @@ def _key(identity: list, feedback: str, scenario_options: dict, design_options: 
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def _clean(obj):
-    """The record as strict JSON allows: non-finite numbers become null, numpy scalars Python ones."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer, int)):
-        return int(obj)
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if math.isfinite(obj) else None
-    return obj
-
-
 def dumps(obj, **kw) -> str:
     """JSON that a strict parser reads (no NaN or Infinity)."""
-    return json.dumps(_clean(obj), allow_nan=False, **kw)
+    return json.dumps(strict_json(obj), allow_nan=False, **kw)
 
 
 def run_one(scenario: str, feedback: str, scenario_options: dict, design_options: dict, key: str) -> dict:
@@ -221,7 +206,7 @@ def run_one(scenario: str, feedback: str, scenario_options: dict, design_options
             traceback=traceback.format_exc(limit=5),
         )
     rec["time_s"] = time.perf_counter() - t
-    return _clean(rec)
+    return strict_json(rec)
 
 
 def _error_record(key: str, feedback: str, message: str, seconds: float = 0.0) -> dict:
@@ -267,7 +252,7 @@ def _parse(raw: bytes):
         except ValueError:
             return None, "not JSON", False
     why = _invalid(rec)
-    return (None, why, False) if why else (_clean(rec), None, strict)
+    return (None, why, False) if why else (strict_json(rec), None, strict)
 
 
 def scan(path: Path, note: Callable[[str], None] | None = None) -> tuple[dict[str, dict], bool, list[bytes]]:
