@@ -364,9 +364,9 @@ def _points_from_file(problem, path: str, density_given: bool):
         raw, source = data[:, d], "the file's weight column"
     elif env.density is not None:
         try:
-            raw = np.asarray(env.density(coords), dtype=float).reshape(-1)
-        except Exception as exc:
-            raise ProblemError(f"the density failed on the points of {path!r}: {type(exc).__name__}: {exc}") from None
+            raw = env.densities(coords)
+        except MeccError as exc:
+            raise ProblemError(f"points file {path!r}: {exc}") from None
         if raw.shape != (coords.shape[0],):
             raise ProblemError(f"the density gave {raw.size} values for the {coords.shape[0]} points of {path!r}")
         source = "the density"
@@ -383,11 +383,9 @@ def _points_from_file(problem, path: str, density_given: bool):
             f"points file {path!r}: the weights sum to zero; give at least one positive weight (weights: {source})"
         )
     try:
-        w = np.asarray(env.to_w(coords), dtype=float)
-    except Exception as exc:
-        raise ProblemError(
-            f"the envelope's to_w failed on the points of {path!r}: {type(exc).__name__}: {exc}"
-        ) from None
+        w = env.parameters(coords)
+    except MeccError as exc:
+        raise ProblemError(f"points file {path!r}: {exc}") from None
     pts = PointSet(
         w,
         normalise_weights(raw, f"points file {path!r}: the weights"),
@@ -450,9 +448,9 @@ def _check_envelope_density(problem, given: str | None) -> None:
     what = f"the density {given!r}" if given else "the scenario's density"
     try:
         with np.errstate(all="ignore"):
-            v = np.asarray(env.density(coords), dtype=float).reshape(-1)
-    except Exception as exc:
-        raise ProblemError(f"{what} failed on the envelope's points: {type(exc).__name__}: {exc}") from None
+            v = env.densities(coords)
+    except MeccError as exc:
+        raise ProblemError(f"{what} failed on the envelope's points: {exc}") from None
     if v.shape != (coords.shape[0],) or not np.isfinite(v).all() or (v < 0).any():
         raise ProblemError(
             f"{what} must give one finite value >= 0 per point of the envelope (M x {coords.shape[1]} coordinates "
@@ -856,7 +854,7 @@ def _response(args) -> int:
             "response needs --initial (a nonzero initial state), --step (a nonzero command), or both"
             + ("; the ones given are all zero, so is the response" if x0 is not None or step is not None else "")
         )
-    w = np.asarray(env.to_w(at), dtype=float)
+    w = env.parameters(at)
     steps = plan_steps(problem, [C for _, C in gains], w, args.time)  # one time grid for every gain
     cases, labels = [], []
     for name, C in gains:
