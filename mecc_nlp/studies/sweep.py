@@ -665,7 +665,7 @@ def _run(
 
 
 def _run_dask(todo: list[tuple], jobs: int, scheduler: str | None, record: Callable[[dict], None]) -> None:
-    pool, closers = _executor("dask", jobs, scheduler)
+    pool, closers = _dask_executor(jobs, scheduler)
     pending: dict = {}
     try:
         pending = {pool.submit(run_one, *task): task for task in todo}
@@ -688,7 +688,7 @@ def _run_dask(todo: list[tuple], jobs: int, scheduler: str | None, record: Calla
                 close()
 
 
-def _executor(kind: str, jobs: int, scheduler: str | None):
+def _dask_executor(jobs: int, scheduler: str | None):
     """A concurrent.futures executor on a Dask cluster and what to close after it."""
     try:
         from distributed import Client, LocalCluster
