@@ -115,6 +115,37 @@ def test_from_100_points_the_nlp_solves_a_spread_subset_first():
     assert res.fun == pytest.approx(ref.fun, rel=1e-9)
 
 
+def test_a_subset_whose_direct_solve_fails_is_rescued_on_the_subset_not_on_every_point(monkeypatch):
+    # a subset solve cut short (as one that wanders from a far start is) gets the proximal rounds
+    # on its 25 points, each a fraction of one full-set iteration; the full set is then solved
+    # once, from the rounds' gain, and not sent out from the far start
+    import mecc_nlp.methods.nlp.session as session
+
+    monkeypatch.setattr(session, "COARSE_MAX_ITER", 2)
+    res = design(rpv_problem(100), method="nlp")
+    log = [(r["stage"], r["points"], r["status"]) for r in res.solver_stats["rounds"]]
+    assert log[0][:2] == ("coarse", COARSE_POINTS) and log[0][2] != "Solve_Succeeded"
+    subset = [r for r in log if r[1] == COARSE_POINTS]
+    assert {r[0] for r in subset[1:]} == {"coarse rounds"} and subset[-1][2] == "Solve_Succeeded"
+    assert [r[:2] for r in log if r[1] == 100] == [("direct", 100)]
+    assert res.success and res.solver_stats["path"] == "direct"
+    assert res.fun == pytest.approx(design(rpv_problem(100), method="reduced").fun, rel=1e-9)
+
+
+def test_the_plain_problem_is_solved_to_plain_tol_and_agrees_with_the_reduced_method_as_closely():
+    from mecc_nlp.methods.nlp.session import IPOPT_DEFAULTS, PLAIN_TOL
+
+    p = rpv_problem(25)
+    opts = {"verbose": False, "ipopt": None}
+    assert Session(p, opts).ipopt["tol"] == PLAIN_TOL
+    assert Session(p, opts, levels=(None, 0.1)).ipopt["tol"] == IPOPT_DEFAULTS["tol"]  # a barrier
+    assert Session(p, opts, blend=1.0).ipopt["tol"] == IPOPT_DEFAULTS["tol"]
+    assert Session(p, {"verbose": False, "ipopt": {"tol": 1e-12}}).ipopt["tol"] == 1e-12  # as asked
+    res, ref = design(p, method="nlp"), design(p, method="reduced")
+    assert res.success and res.fun == pytest.approx(ref.fun, rel=1e-12)
+    assert_allclose(res.gain, ref.gain, rtol=0, atol=1e-6 * np.abs(ref.gain).max())
+
+
 def test_a_direct_solve_that_runs_to_indefinite_s_is_stopped_and_the_rounds_take_over():
     # from the start of the 4-point RPV the direct form runs to indefinite S (the objective goes
     # negative); the divergence check stops it within a few iterations, the rounds then converge

@@ -6,7 +6,9 @@ multipliers (eq. (7) and (14) at the start gain, batched), and solves:
 
 1. **Coarse to fine** (``N >= COARSE_MIN_POINTS``): the exact problem on an evenly spread
    subset of :data:`COARSE_POINTS` points first, its gain the start of the full problem
-   (when it stabilizes every point).
+   (when it stabilizes every point). A subset solve that does not converge within
+   :data:`COARSE_MAX_ITER` gets the proximal rounds (3.) on the subset: a round there costs a
+   fraction of one full-set iteration, where the full set from the far start would wander.
 2. **Direct**: the exact problem, S_i as variables, from the start, with an iteration cap
    (:data:`DIRECT_MAX_ITER`). Accepted when Ipopt converges and every loop is stable.
 3. **Proximal rounds** if it did not: ``rho/2 ||c - c_ref||^2`` added, rho cut by 10 after
@@ -57,12 +59,23 @@ IPOPT_DEFAULTS: dict[str, Any] = {
     "warm_start_init_point": "yes",  # use the exact start multipliers (see Session.start)
 }
 
+#: Ipopt's tol for the plain mean problem (equality constraints only; no barrier, so the
+#: tolerance bounds the KKT residual alone), unless the caller sets tol. At an overall error of
+#: 1e-8 the gain is within about 1e-8 (scaled) of the optimum and its cost within about 1e-16
+#: relative: the accuracy of the reduced method's stopping rule (Newton decrement 1e-16, a gain
+#: error of about its square root). The other problems keep IPOPT_DEFAULTS' 1e-10: with
+#: inequalities the barrier parameter follows tol, and the cost's error with it.
+PLAIN_TOL = 1e-8
+
 #: The direct solve's iteration cap: from a good start it takes 4-15 iterations; one that runs
 #: longer is wandering among unstable gains, and the rounds take over (a cap of 20 against 100
 #: took 1.4 s against 1.8 s over eight such problems, benchmarks/NLP.md). The coarse subset's solve
-#: starts from the start search's gain, farther away, and is allowed COARSE_MAX_ITER.
+#: starts from the start search's gain, farther away: on the RPV it takes 8-14 iterations; one
+#: that reaches COARSE_MAX_ITER is wandering too, and the subset's rounds take over (one that
+#: ran to a cap of 40 and then sent the full set out from the start took 0.96 s at N = 400; the
+#: rounds on the subset, 0.2 s).
 DIRECT_MAX_ITER = 25
-COARSE_MAX_ITER = 40
+COARSE_MAX_ITER = 25
 COARSE_TOL = 1e-6
 #: Coarse to fine: at this many points or more, first solve on a subset of COARSE_POINTS.
 COARSE_MIN_POINTS = 100
@@ -195,6 +208,8 @@ class Session:
         ip = dict(IPOPT_DEFAULTS)
         if opts["verbose"]:
             ip.update({"print_level": 5, "sb": "no"})
+        if levels == (None, None) and blend is None:
+            ip["tol"] = PLAIN_TOL
         ip.update(opts["ipopt"] or {})
         self.ipopt = ip
         self.rounds = bool(opts.get("rounds", True))  # the fallbacks after a failed direct solve
@@ -367,7 +382,7 @@ class Session:
             new, stats = self._call(g, prox_opts, it, self.params(g, pts, sigma, J_ref, rho, c_ref))
             ok = self._ok(stats, new, pts, sigma)
             step = float(np.linalg.norm(new.Cs[self.problem.mask] - c_ref))
-            log.append(self.record(stage, stats, rho, step=step))
+            log.append(self.record(stage, stats, rho, step=step, points=pts.N))
             if not ok:
                 rho *= 10.0  # too long a step: shorten it and retry from the same point
                 if rho > PROX_MAX:
@@ -379,7 +394,7 @@ class Session:
                 break
             rho /= 10.0
         new, stats = self._call(g, opts, it, self.params(g, pts, sigma, J_ref))
-        log.append(self.record(stage, stats))
+        log.append(self.record(stage, stats, points=pts.N))
         return (new if self._ok(stats, new, pts, sigma) else it), stats, accepted
 
     def solve_points(
@@ -400,15 +415,20 @@ class Session:
         log.append(self.record("coarse" if coarse else "direct", stats, points=pts.N))
         if self._ok(stats, it, pts, sigma):
             return it, stats, "coarse" if coarse else "direct", J_ref, g
-        if coarse:  # the subset only gives a start: no fallbacks spent on it
-            return None, stats, None, J_ref, g
         best = (it0, stats, "start", J_ref, g)
         if not prox or not self.rounds:  # the exact problem from the start only, as asked
-            return best
-        for direct, stage in ((True, "rounds"), (False, "factored rounds")):
+            return (None, stats, None, J_ref, g) if coarse else best
+        # the rounds; on the subset (coarse) the S_i-as-variables rounds only: they cost a
+        # fraction of one full-set iteration each, and their gain is only a start
+        forms = ((True, "rounds"),) if coarse else ((True, "rounds"), (False, "factored rounds"))
+        for direct, stage in forms:
+            stage = f"coarse {stage}" if coarse else stage
             g = self.graph(pts.N, direct)
             it0, J_ref = self.start(g, Cs0, pts, sigma)
-            it, stats, accepted = self._rounds(g, pts, it0, J_ref, sigma, opts, prox, log, stage)
+            round_opts = dict(opts, tol=max(float(opts["tol"]), COARSE_TOL)) if coarse else opts
+            it, stats, accepted = self._rounds(g, pts, it0, J_ref, sigma, round_opts, prox, log, stage)
+            if coarse:
+                return (it, stats, stage, J_ref, g) if self._ok(stats, it, pts, sigma) else (None, stats, None, J_ref, g)
             if self._ok(stats, it, pts, sigma):
                 return it, stats, stage, J_ref, g
             if accepted and best[2] == "start":
