@@ -22,6 +22,7 @@ from mecc_nlp.errors import (
 from mecc_nlp.lq.cost import CostEvaluation
 from mecc_nlp.lq.cost import evaluate_gain as evaluate
 from mecc_nlp.methods.base import Method, Outcome, StartPoint, register, unregister
+from mecc_nlp.model.gains import GainMap
 from mecc_nlp.model.plant import Affine, Plant, nearest_psd
 from mecc_nlp.model.points import Envelope, PointSet, uniform_grid
 from mecc_nlp.model.problem import Problem
@@ -48,6 +49,7 @@ __all__ = [
     "unregister",
     "DimensionError",
     "Envelope",
+    "GainMap",
     "MeccError",
     "MeccWarning",
     "OptionError",

@@ -138,6 +138,7 @@ def _parser() -> argparse.ArgumentParser:
         "--points", type=int, help="number of design points (the scenario's default rule; RPV: a perfect square)"
     )
     d.add_argument("--feedback", help="states fed back, comma separated (e.g. v,p,r); default all")
+    _structure_args(d)
     d.add_argument(
         "--method",
         choices=method_names(),
@@ -465,6 +466,70 @@ def _postcheck_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--check-damping", type=float, metavar="ZETA", help="post-check: require damping >= ZETA")
 
 
+def _structure_args(p) -> None:
+    p.add_argument(
+        "--tie",
+        action="append",
+        metavar="A=B",
+        help="tie two free gain entries: A=B (equal) or A=R*B (C[A] = R C[B]); an entry is an output name (one "
+        "input) or INPUT:OUTPUT; repeatable",
+    )
+    p.add_argument(
+        "--fix",
+        action="append",
+        metavar="A=VALUE",
+        help="fix a free gain entry to a value (A as for --tie); repeatable",
+    )
+
+
+def _entry_arg(text: str, problem, flag: str) -> tuple[str, str]:
+    """An ``OUTPUT`` or ``INPUT:OUTPUT`` entry of a --tie or --fix value, as names."""
+    text = text.strip()
+    if ":" in text:
+        a, b = (t.strip() for t in text.split(":", 1))
+    elif problem.n_inputs == 1:
+        a, b = problem.input_names[0], text
+    else:
+        raise OptionError(
+            f"{flag}: entry {text!r} names an output only, but the plant has {problem.n_inputs} inputs "
+            f"({', '.join(problem.input_names)}): write INPUT:OUTPUT"
+        )
+    for v, names, kind in ((a, problem.input_names, "input"), (b, problem.output_names, "output")):
+        if v not in names:
+            raise OptionError(f"{flag}: there is no {kind} named {v!r}; the {kind}s are {', '.join(names)}")
+    return a, b
+
+
+def _structure(args, problem):
+    """The problem with the --tie and --fix entries of the command line."""
+    ties, fixed = [], []
+    for text in getattr(args, "tie", None) or []:
+        left, sep, right = text.partition("=")
+        if not sep or not left.strip() or not right.strip():
+            raise OptionError(f"--tie {text!r}: write A=B or A=R*B (e.g. p=r or p=0.5*r)")
+        ratio = None
+        if "*" in right:
+            r, _, right = right.partition("*")
+            try:
+                ratio = float(r)
+            except ValueError:
+                raise OptionError(f"--tie {text!r}: the ratio {r.strip()!r} is not a number (write A=R*B)") from None
+        a, b = _entry_arg(left, problem, "--tie"), _entry_arg(right, problem, "--tie")
+        ties.append((a, b) if ratio is None else (a, b, ratio))
+    for text in getattr(args, "fix", None) or []:
+        left, sep, right = text.partition("=")
+        try:
+            value = float(right)
+        except ValueError:
+            raise OptionError(f"--fix {text!r}: write A=VALUE with a number (e.g. phi=0.3)") from None
+        if not sep or not left.strip():
+            raise OptionError(f"--fix {text!r}: write A=VALUE (e.g. phi=0.3)")
+        fixed.append((_entry_arg(left, problem, "--fix"), value))
+    if not ties and not fixed:
+        return problem
+    return problem.derive(ties=ties or None, fixed=fixed or None)
+
+
 def _spec(args) -> Spec | None:
     if args.check_decay is None and args.check_damping is None:
         return None
@@ -490,6 +555,7 @@ def _problem(args, module=None):
         problem = build(module, **options)
         if points_file is not None:
             problem = _points_from_file(problem, points_file, "density" in options)
+        problem = _structure(args, problem)
     _check_envelope_density(problem, options.get("density"))
     return problem, [str(w.message) for w in caught if issubclass(w.category, MeccWarning)]
 

@@ -474,14 +474,14 @@ def _multistart(
 
     rng = np.random.default_rng(MULTISTART_SEED)
     sc = Scaling.for_problem(problem)
-    cs0 = sc.gain_to_scaled(first_start.gain)
-    size = max(np.linalg.norm(cs0[problem.mask]) / np.sqrt(max(problem.n_free, 1)), 1e-3)
+    gm = sc.gain_map(problem)
+    x0 = gm.theta(sc.gain_to_scaled(first_start.gain))
+    size = max(np.linalg.norm(x0) / np.sqrt(max(problem.n_free, 1)), 1e-3)
     runs = [first]
     for _ in range(spec.starts - 1):
         delta = 0.5 * size
         for _ in range(6):
-            cs = cs0 + delta * rng.standard_normal(cs0.shape) * problem.mask
-            C = sc.gain_from_scaled(cs)
+            C = sc.gain_from_scaled(gm.gain(x0 + delta * rng.standard_normal(x0.shape)))
             if spectral_abscissa(problem, C).max() < 0:
                 info = {"how": "a seeded perturbation of the start", "stages": 0, "gain": C.tolist()}
                 runs.append(_solve(m, problem, StartPoint(C, info, given=True), spec, settings))

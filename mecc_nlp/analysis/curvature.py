@@ -214,7 +214,7 @@ def second_order(problem: Problem, C: np.ndarray, *, tol: float = CURVATURE_TOL)
     from mecc_nlp.methods.reduced import ReducedCost
 
     t0 = time.perf_counter()
-    p = int(problem.mask.sum())
+    p = problem.n_free
     if p == 0 or p > MAX_FREE:
         why = "no free gains" if p == 0 else f"{p} free gains > {MAX_FREE} (the Hessian's size and cost)"
         nan = float("nan")
@@ -235,8 +235,7 @@ def second_order(problem: Problem, C: np.ndarray, *, tol: float = CURVATURE_TOL)
     ok = n_neg == 0
     direction = None
     if not ok:
-        direction = cost.gain(U[:, 0])
-        direction[~problem.mask] = 0.0
+        direction = cost.direction(U[:, 0])
     return SecondOrder(lo, hi, tol, threshold, ok, n_neg, direction, p, gnorm, time.perf_counter() - t0, absc)
 
 
@@ -291,6 +290,6 @@ def escape_saddle(problem: Problem, C: np.ndarray, sol: SecondOrder) -> np.ndarr
         if best is not None:
             Cn = cost.gain(best[1])
             Cn[~problem.mask] = 0.0
-            return Cn
+            return problem.gains.project(Cn) if problem.structured else Cn
         t *= 0.5
     return None

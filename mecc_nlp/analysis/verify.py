@@ -36,7 +36,7 @@ def verify(problem: Problem, C: np.ndarray, S_solver: np.ndarray | None = None) 
     - ``max_real_eig``: the largest closed-loop real part over the design points;
     - ``max_lyapunov_residual``: the largest relative residual of eq. (7) for
       the solver's S_i (when given), see :func:`mecc_nlp.lq.cost.lyapunov_residuals`;
-    - ``gradient_norm``: ``||dJ/dCs||_F / J`` on the free entries, in the scaled
+    - ``gradient_norm``: ``||dJ/dtheta||_2 / J`` on the gain parameters (the free entries), in the scaled
       gain coordinates of :mod:`mecc_nlp.lq.scaling` (scale-free: a relative
       change of the cost per unit scaled gain).
     """
@@ -48,7 +48,8 @@ def verify(problem: Problem, C: np.ndarray, S_solver: np.ndarray | None = None) 
         out["max_lyapunov_residual"] = float(lyapunov_residuals(problem, C, S_solver).max())
     if ev.gradient is not None:
         Gs = Scaling.for_problem(problem).gradient_to_scaled(ev.gradient)
-        out["gradient_norm"] = float(np.linalg.norm(Gs[problem.mask]) / abs(ev.cost))
+        gm = Scaling.for_problem(problem).gain_map(problem)
+        out["gradient_norm"] = float(np.linalg.norm(gm.pull(Gs)) / abs(ev.cost))
     else:
         out["gradient_norm"] = float("inf")
     return out
@@ -91,6 +92,8 @@ def assess(
     check_optimality = True if check_optimality is None else check_optimality
     C = np.asarray(C, dtype=float).copy()
     C[~problem.mask] = 0.0
+    if problem.structured:  # exactly on the structure (the methods' gains are, to rounding)
+        C = problem.gains.project(C)
     t_verify = time.perf_counter()
     chk = verify(problem, C, S_solver)
     t_verify = time.perf_counter() - t_verify

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mecc_nlp.model.gains import GainMap
 from mecc_nlp.model.problem import Problem
 
 #: Diagonal weights below this fraction of the largest count as unweighted for the scaling: a
@@ -93,6 +94,10 @@ class Scaling:
 
     def gain_from_scaled(self, Cs: np.ndarray) -> np.ndarray:
         return np.asarray(Cs, dtype=float) * self.tu[:, None] / self.ty[None, :]
+
+    def gain_map(self, problem: Problem) -> GainMap:
+        """The problem's gain structure in scaled coordinates (parameters the scaled independent entries)."""
+        return problem.gains.scaled(self.ty[None, :] / self.tu[:, None])
 
     def gradient_to_scaled(self, G: np.ndarray) -> np.ndarray:
         """dJ/dCs from dJ/dC (the chain rule of ``C = Tu Cs Ty^-1``)."""

@@ -27,18 +27,16 @@ from mecc_nlp.spec import DesignSpec, real_setting, whole_setting
 
 
 class _Objective:
-    """Scaled, normalised cost and gradient on the free entries, with a cache."""
+    """Scaled, normalised cost and gradient on the gain parameters, with a cache."""
 
     def __init__(self, problem: Problem, scaling: Scaling, shift: float, J_ref: float):
         self.p, self.sc, self.shift, self.J_ref = problem, scaling, shift, J_ref
-        self.mask = problem.mask
+        self.map = scaling.gain_map(problem)  # the parameters: scaled independent entries
         self.nfev = 0
         self._key = None
 
     def gain(self, cs: np.ndarray) -> np.ndarray:
-        Cs = np.zeros(self.mask.shape)
-        Cs[self.mask] = cs
-        return self.sc.gain_from_scaled(Cs)
+        return self.sc.gain_from_scaled(self.map.gain(cs))
 
     def __call__(self, cs: np.ndarray):
         key = cs.tobytes()
@@ -46,7 +44,7 @@ class _Objective:
             self.nfev += 1
             ev = evaluate(self.p, self.gain(cs), gradient=True, shift=self.shift)
             if np.isfinite(ev.cost):
-                g = self.sc.gradient_to_scaled(ev.gradient)[self.mask] / self.J_ref
+                g = self.map.pull(self.sc.gradient_to_scaled(ev.gradient)) / self.J_ref
                 self._val = (ev.cost / self.J_ref, g)
             else:
                 self._val = (np.inf, np.zeros_like(cs))
@@ -58,7 +56,7 @@ def _minimize(problem: Problem, C0: np.ndarray, shift: float, gtol: float, max_i
     sc = Scaling.for_problem(problem)
     J0 = evaluate(problem, C0, shift=shift).cost
     obj = _Objective(problem, sc, shift, J0)
-    cs0 = sc.gain_to_scaled(C0)[problem.mask]
+    cs0 = obj.map.theta(sc.gain_to_scaled(C0))
     res = minimize(obj, cs0, jac=True, method="BFGS", options={"gtol": gtol, "maxiter": max_iter})
     return obj.gain(res.x), res, obj.nfev
 

@@ -90,7 +90,9 @@ class ReducedCost:
         self.Q, self.R, self.X0 = self.sc.weights(problem)
         self.N = self.sc.cross(problem)
         self.w = problem.weights
-        self.free = np.argwhere(problem.mask)  # (p, 2): input, output of each free entry
+        self.map = self.sc.gain_map(problem)  # the parameters: scaled independent entries
+        self.free = self.map.independent  # (p, 2): input, output of each parameter's entry
+        self.plain = self.map.is_mask  # each parameter one entry: unit directions below
         per_point = HESSIAN_BYTES_PER_POINT * max(self.n_free, 1) * problem.n_states**2
         self.chunk = max(1, min(self.chunk, HESSIAN_BATCH_BYTES // per_point))
         self.nfev = 0
@@ -101,16 +103,18 @@ class ReducedCost:
         return int(self.free.shape[0])
 
     def gain_scaled(self, x: np.ndarray) -> np.ndarray:
-        Cs = np.zeros(self.problem.mask.shape)
-        Cs[self.problem.mask] = x
-        return Cs
+        return self.map.gain(x)
 
     def gain(self, x: np.ndarray) -> np.ndarray:
-        """The physical gain of the free scaled entries ``x``."""
+        """The physical gain of the scaled parameters ``x``."""
         return self.sc.gain_from_scaled(self.gain_scaled(x))
 
+    def direction(self, d: np.ndarray) -> np.ndarray:
+        """The physical change of the gain along a change ``d`` of the scaled parameters."""
+        return self.sc.gain_from_scaled(self.map.direction(d))
+
     def x_of(self, C: np.ndarray) -> np.ndarray:
-        return self.sc.gain_to_scaled(C)[self.problem.mask]
+        return self.map.theta(self.sc.gain_to_scaled(C))
 
     def __call__(self, x: np.ndarray, order: int = 0):
         """``J`` (inf unless every point is stable), and with ``order`` 1 or 2 the gradient and Hessian."""
@@ -157,22 +161,29 @@ class ReducedCost:
         LHt = L @ np.swapaxes(H, 1, 2)  # (M, n, m')
         G = 2.0 * np.einsum("i,iab->ab", w, Err @ LHt)
         a, b = self.free[:, 0], self.free[:, 1]
-        g = G[a, b]
+        g = G[a, b] if self.plain else self.map.pull(G)
         if order == 1:
             return J, g, None
-        # directions D_k = e_a e_b^T for each free entry k: dA = -B[:, a] H[b, :]
-        # (discrete time: times the shift's factor f = exp(-shift dt), as Ac = f (A - B C H))
+        # (discrete time: dA times the shift's factor f = exp(-shift dt), as Ac = f (A - B C H))
         f = np.exp(-self.shift * self.problem.dt) if disc else 1.0
-        Bk = np.moveaxis(B[:, :, a], 2, 0)  # (p, M, n)
-        Hk = np.moveaxis(H[:, b, :], 1, 0)  # (p, M, n)
-        dA = -f * Bk[..., :, None] * Hk[..., None, :]  # (p, M, n, n)
-        RCHa = np.moveaxis(RCH[:, a, :], 1, 0)  # (p, M, n): (R C H - N^T)[a, :]
-        R_ab = self.R[:, a].T  # (p, m): R[:, a] as rows
-        out = Hk[..., :, None] * RCHa[..., None, :]
+        if self.plain:
+            # directions D_k = e_a e_b^T for each free entry k: dA = -B[:, a] H[b, :]
+            Bk = np.moveaxis(B[:, :, a], 2, 0)  # (p, M, n)
+            Hk = np.moveaxis(H[:, b, :], 1, 0)  # (p, M, n)
+            dA = -f * Bk[..., :, None] * Hk[..., None, :]  # (p, M, n, n)
+            RCHa = np.moveaxis(RCH[:, a, :], 1, 0)  # (p, M, n): (R C H - N^T)[a, :]
+            R_ab = self.R[:, a].T  # (p, m): R[:, a] as rows
+            out = Hk[..., :, None] * RCHa[..., None, :]
+            # (R D H)_k = R[:, a] H[b, :]: (p, M, m, n)
+            RDH = R_ab[:, None, :, None] * Hk[:, :, None, :]
+        else:
+            # directions D_k = E_k, the parameters' basis: dA = -B E_k H
+            DH = np.einsum("kab,ibn->kian", self.map.basis, H)  # (p, M, m, n)
+            dA = -f * (B[None] @ DH)
+            out = np.swapaxes(DH, -1, -2) @ RCH[None]  # (E_k H)' (R C H - N^T)
+            RDH = self.R @ DH
         dM = out + np.swapaxes(out, -1, -2)
         dAt = np.swapaxes(dA, -1, -2)
-        # (R D H)_k = R[:, a] H[b, :]: (p, M, m, n)
-        RDH = R_ab[:, None, :, None] * Hk[:, :, None, :]
         Bt = np.swapaxes(B, 1, 2)
         if disc:  # differentiate the Stein equations and Err = E - f B'S Ac
             AcT = np.swapaxes(Ac, -1, -2)
@@ -185,7 +196,10 @@ class ReducedCost:
             dErr = RDH - Bt @ dS
         dG = dErr @ LHt + Err @ dL @ np.swapaxes(H, 1, 2)  # (p, M, m, m')
         dG = 2.0 * np.einsum("i,kiab->kab", w, dG)
-        Hm = dG[:, a, b]  # Hm[k, l] = d g_l / d x_k
+        if self.plain:
+            Hm = dG[:, a, b]  # Hm[k, l] = d g_l / d x_k
+        else:
+            Hm = np.einsum("lab,kab->kl", self.map.basis, dG)
         return J, g, Hm
 
 

@@ -79,16 +79,14 @@ class _Abscissa:
     def __init__(self, problem: Problem):
         self.problem = problem
         self.scaling = Scaling.for_problem(problem)
-        self.mask = problem.mask
+        self.map = self.scaling.gain_map(problem)  # the parameters: scaled independent entries
         self.nfev = 0
 
     def gain(self, x: np.ndarray) -> np.ndarray:
-        Cs = np.zeros(self.mask.shape)
-        Cs[self.mask] = x
-        return self.scaling.gain_from_scaled(Cs)
+        return self.scaling.gain_from_scaled(self.map.gain(x))
 
     def x_of(self, C: np.ndarray) -> np.ndarray:
-        return self.scaling.gain_to_scaled(C)[self.mask]
+        return self.map.theta(self.scaling.gain_to_scaled(C))
 
     def per_point(self, C: np.ndarray) -> np.ndarray:
         with np.errstate(all="ignore"):
@@ -126,7 +124,7 @@ class _Abscissa:
         if p.discrete:  # d Re ln(z) / dt
             G = G / (lam[k] * p.dt)
         G = self.scaling.gradient_to_scaled(G.real)
-        return f, G[self.mask]
+        return f, self.map.pull(G)
 
 
 def _line_search(fun, x, f, g, d):

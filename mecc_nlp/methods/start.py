@@ -125,7 +125,10 @@ def _collocated(problem: Problem) -> list[tuple[str, np.ndarray]]:
     if not size > 0:  # nothing collocated on this structure: the zero gain is already a candidate
         return []
     scale = plant_rate(problem) / size**2  # k |B'H^+| |H B| ~ the plant's rate
-    return [(f"collocated gain k = {k * scale:.3g} (u = -k B' H^+ y)", k * scale * D) for k in COLLOCATED_LEVELS]
+    return [
+        (f"collocated gain k = {k * scale:.3g} (u = -k B' H^+ y)", problem.gains.project(k * scale * D))
+        for k in COLLOCATED_LEVELS
+    ]
 
 
 def plant_rate(problem: Problem) -> float:
@@ -138,14 +141,18 @@ def plant_rate(problem: Problem) -> float:
 def candidates(problem: Problem, stage: StageSolver | None = None) -> list[tuple[str, np.ndarray]]:
     """Start candidates: the zero gain, the nominal LQR gain on the structure and,
     given a stage solver and a partial structure, the restricted full design."""
-    out = [("zero gain", np.zeros(problem.mask.shape))]
+    # the zero gain, or with fixed values the structure's gain nearest to it
+    zero = np.zeros(problem.mask.shape)
+    out = [
+        ("zero gain" if not problem.structured else "the structure's gain nearest to zero", problem.gains.project(zero))
+    ]
     k = problem.points.w.shape[1]
 
     def lqr_at(A, B, H):
         K = lqr_gain(A, B, problem.Q, problem.R, problem.cross, problem.discrete)
         C = K @ np.linalg.pinv(H)
         C[~problem.mask] = 0.0
-        return C
+        return problem.gains.project(C) if problem.structured else C
 
     try:
         C = lqr_at(*problem.plant.at(np.zeros(k)))
@@ -161,14 +168,14 @@ def candidates(problem: Problem, stage: StageSolver | None = None) -> list[tuple
         )
     except Exception:  # an LQR that cannot be formed is simply no candidate
         pass
-    if stage is not None and not problem.mask.all():
-        full = problem.with_mask(np.ones_like(problem.mask))
+    if stage is not None and (not problem.mask.all() or problem.structured):
+        full = problem._replace(mask=np.ones_like(problem.mask), ties=None, fixed=None, equations=None)
         try:
             C_full = stage(full, find_start(full, stage)[0], 0.0)
         except NoStabilizingStart:
             C_full = None
         if C_full is not None:
-            C_full = np.where(problem.mask, C_full, 0.0)
+            C_full = problem.gains.project(np.where(problem.mask, C_full, 0.0))
             out.append(("full-structure design restricted to the structure", C_full))
     return out
 

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from mecc_nlp.errors import DimensionError, MeccWarning, OptionError, ProblemError
+from mecc_nlp.model.gains import GainMap, constraint_rows, gain_map
 from mecc_nlp.model.plant import (
     MAX_ENTRY,
     PLANT_LABELS,
@@ -156,6 +157,16 @@ class Problem:
     mask : array_like of bool, optional
         m x m' gain structure; False entries are structural zeros of C.
         Default: every entry free.
+    ties : list, optional
+        Free entries tied together: ``(a, b)`` for ``C[a] = C[b]``, ``(a, b, r)``
+        for ``C[a] = r C[b]``; an entry is ``(input, output)``, each an index or a
+        name (:mod:`mecc_nlp.model.gains`).
+    fixed : dict or list, optional
+        Free entries with a fixed value: ``{entry: value}`` or ``[(entry, value)]``.
+    equations : list, optional
+        Linear equalities on the entries: ``[({entry: coefficient, ...}, rhs)]``.
+        With ties and fixed values they make the gain affine in its parameters,
+        ``C = C0 + sum_k theta_k E_k`` (:attr:`gains`), what every method designs.
     state_names, input_names, output_names : sequence of str, optional
         Names used in results and reports; default the plant's
         (:class:`Plant` carries them), else ``x1, ...``, ``u1, ...`` and, with
@@ -213,7 +224,11 @@ class Problem:
     cross: Any = None
     unweighted_inputs: Sequence[int] | None = None
     dt: float | None = None
+    ties: Any = None
+    fixed: Any = None
+    equations: Any = None
     # derived, set in __post_init__
+    gains: GainMap = field(init=False, repr=False)
     A: np.ndarray = field(init=False, repr=False)
     B: np.ndarray = field(init=False, repr=False)
     H: np.ndarray = field(init=False, repr=False)
@@ -391,6 +406,8 @@ class Problem:
         if not isinstance(self.info, dict):
             raise ProblemError(f"info must be a dict (a free-form description); got {type(self.info).__name__}")
         put("info", dict(self.info))
+        rows = constraint_rows(mask, self.input_names, self.output_names, self.ties, self.fixed, self.equations)
+        put("gains", gain_map(mask, rows, self.input_names, self.output_names))
         self._warn_if_gain_not_unique()
         self._warn_if_plant_looks_continuous()
 
@@ -500,17 +517,24 @@ class Problem:
 
     @property
     def n_free(self) -> int:
-        return int(self.mask.sum())
+        """The number of gain parameters: the free entries, less those the ties, fixed values and
+        equations determine."""
+        return self.gains.n
+
+    @property
+    def structured(self) -> bool:
+        """Whether the gain has ties, fixed values or equations beyond its mask."""
+        return not self.gains.is_mask
 
     # ------------------------------------------------------------ gains
     def gain_from_free(self, values: Any) -> np.ndarray:
-        """The full m x m' gain with ``values`` in the free entries (row-major) and exact zeros elsewhere."""
+        """The full m x m' gain of the parameters ``values``: the free entries (row-major) and exact
+        zeros elsewhere; with ties, fixed values or equations the independent entries
+        (``gains.independent``), the others following from them."""
         values = real_array("the free gain values", values, what="numbers, one per free gain entry").reshape(-1)
         if values.size != self.n_free:
-            raise DimensionError(f"the gain has {self.n_free} free entries; got {values.size} values")
-        C = np.zeros(self.mask.shape)
-        C[self.mask] = values
-        return C
+            raise DimensionError(f"the gain has {self.n_free} free parameters; got {values.size} values")
+        return self.gains.gain(values)
 
     def gain_matrix(self, C: Any, name: str = "gain") -> np.ndarray:
         """Any m x m' gain as a float array (a single input's gain may be given flat); the
@@ -535,6 +559,15 @@ class Problem:
                 f"{name}[{i},{j}] = {C[i, j]:.6g} but that entry is a structural zero "
                 f"(input {self.input_names[i]}, output {self.output_names[j]} is not fed back)"
             )
+        if self.structured:
+            r = self.gains.residual(C)
+            if np.abs(r).max() > 1e-9 * max(1.0, np.abs(C).max()):
+                i, j = np.unravel_index(int(np.argmax(np.abs(r))), r.shape)
+                raise ProblemError(
+                    f"{name} does not satisfy the gain structure's ties, fixed values or equations: entry "
+                    f"({self.input_names[i]}, {self.output_names[j]}) is off by {r[i, j]:.3g} "
+                    f"(Problem.gains.project(C) gives the nearest gain that does)"
+                )
         return C
 
     @property
@@ -634,6 +667,18 @@ class Problem:
             "inputs": list(self.input_names),
             "outputs": list(self.output_names),
             "mask": self.mask.astype(int).tolist(),
+            **(
+                {
+                    "gain_structure": {
+                        "parameters": self.n_free,
+                        "constraints": list(self.gains.constraints),
+                        "offset": self.gains.offset.tolist(),
+                        "independent": self.gains.independent.tolist(),
+                    }
+                }
+                if self.structured
+                else {}
+            ),
             "q_repair": self.q_repair,
             "q_min_eig": self.q_min_eig,
             "cross_weight": self.cross is not None,

@@ -105,6 +105,8 @@ def text_report(res: Result) -> str:
         f"  {p.n_states} states, {p.n_inputs} input(s), {p.n_outputs} output(s), "
         f"{p.n_points} design point{'' if p.n_points == 1 else 's'} ({p.points.rule}){'; ' + info if info else ''}"
     )
+    if p.structured:
+        lines.append(f"  gain structure: {p.n_free} parameter(s); " + "; ".join(p.gains.constraints))
     if res.start:
         how = res.start.get("how", "")
         stages = res.start.get("stages")

@@ -108,10 +108,34 @@ class Structure:
     damping: bool = False
     epigraph: bool = False
     direct: bool = True
+    #: an affine gain structure in scaled coordinates, ``offset (m m') + basis (k m m')`` flattened;
+    #: empty for a plain mask (each free entry a parameter)
+    gains: tuple = ()
 
     @property
     def free(self) -> np.ndarray:
         return np.array(self.mask, dtype=bool).reshape(self.m, self.mp)
+
+    @property
+    def n_params(self) -> int:
+        if not self.gains:
+            return int(self.free.sum())
+        return len(self.gains) // (self.m * self.mp) - 1
+
+    def gain_of(self, c):
+        """The SX gain of the parameters c."""
+        m, mp = self.m, self.mp
+        Cm = ca.SX.zeros(m, mp)
+        if not self.gains:
+            for q, (i, j) in enumerate(np.argwhere(self.free)):
+                Cm[int(i), int(j)] = c[q]
+            return Cm
+        v = np.asarray(self.gains, dtype=float)
+        C0, E = v[: m * mp].reshape(m, mp), v[m * mp :].reshape(-1, m, mp)
+        for i, j in np.argwhere(self.free):
+            terms = [float(E[q, i, j]) * c[q] for q in range(E.shape[0]) if E[q, i, j] != 0]
+            Cm[int(i), int(j)] = float(C0[i, j]) + (sum(terms[1:], terms[0]) if terms else 0)
+        return Cm
 
 
 class PointFunctions:
@@ -127,7 +151,7 @@ class PointFunctions:
         self.st = st
         n, m, mp = st.n, st.m, st.mp
         mask = st.free
-        nf = int(mask.sum())
+        nf = st.n_params
         nt = n * (n + 1) // 2
         self.nf, self.nt = nf, nt
         self.nu = nf + (1 if st.epigraph else 0)
@@ -162,9 +186,7 @@ class PointFunctions:
         c_ref = s[k + 5 : k + 5 + nf]
         blend, inv_n = s[k + 5 + nf], s[k + 6 + nf]
 
-        Cm = ca.SX.zeros(m, mp)
-        for q, (i, j) in enumerate(np.argwhere(mask)):
-            Cm[int(i), int(j)] = c[q]
+        Cm = st.gain_of(c)
         S = _symmetric(z[:nt], n) if st.direct else ca.mtimes(_lower(z[:nt], n), _lower(z[:nt], n).T)
         CH = ca.mtimes(Cm, H)
         I = ca.SX.eye(n)
@@ -236,7 +258,7 @@ class PointFunctions:
         lam = ca.SX.sym("lam", self.ng)
         # the Lyapunov residual's derivatives by formula where they are known (continuous time, S as
         # variables): about a third of the operations of their automatic derivatives; the rest by AD
-        explicit = st.direct and st.dt is None
+        explicit = st.direct and st.dt is None and not st.gains
         if explicit:
             W = ca.mtimes(R, CH) - ca.mtimes(B.T, S) - (Ncross.T if Ncross is not None else 0)
             J_res, H_res = _residual_derivatives(Ac, W, B, H, R, lam[:nt], mask, self.nz, self.nu)

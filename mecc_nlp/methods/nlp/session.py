@@ -201,6 +201,7 @@ class Session:
         self.levels = levels  # (decay rate alpha, damping ratio zeta); None: not constrained
         self.blend = blend  # weight of the worst point cost (epigraph); None: the plain mean
         self.sc = Scaling.for_problem(problem)
+        self.map = self.sc.gain_map(problem)  # the parameters: scaled independent entries
         As, Bs, Hs = self.sc.plants(problem)
         self.all = Points(As, Bs, Hs, np.asarray(problem.weights, dtype=float))
         self.Qs, self.Rs, self.X0s = self.sc.weights(problem)
@@ -233,6 +234,7 @@ class Session:
                 region[1],
                 self.blend is not None,
                 direct,
+                () if self.map.is_mask else (tuple(self.map.offset.reshape(-1)) + tuple(self.map.basis.reshape(-1))),
             )
             self._graphs[key] = graph_for(st, N)
             self.t_build += time.perf_counter() - t
@@ -301,7 +303,7 @@ class Session:
             S = _factor(S)
         certs = self.certificate_start(Cs, pts, sigma, levels) if (g.st.decay or g.st.damping) else []
         t0 = 1.01 * float(per.max()) / J_ref
-        x0 = g.pack(Cs[self.problem.mask], S, certs, t0)
+        x0 = g.pack(self.map.theta(Cs), S, certs, t0)
         Lam = L * (pts.w / J_ref)[:, None, None]
         return Iterate(x0, g.lam_g(Lam), None, Cs), J_ref
 
@@ -352,8 +354,7 @@ class Session:
         if g.divergence.fired and stats.get("return_status") == "User_Requested_Stop":
             stats["return_status"] = "Diverging_Iterates"  # the objective went negative: indefinite S_i
         x = sol["x"].full().reshape(-1)
-        Cs = np.zeros(self.problem.mask.shape)
-        Cs[self.problem.mask] = g.free_gains(x)
+        Cs = self.map.gain(g.free_gains(x))
         return Iterate(x, sol["lam_g"].full().reshape(-1), sol["lam_x"].full().reshape(-1), Cs), stats
 
     @staticmethod
@@ -378,10 +379,10 @@ class Session:
         n_rounds = 0
         while rho and n_rounds < PROX_MAX_ROUNDS:
             n_rounds += 1
-            c_ref = it.Cs[self.problem.mask]
+            c_ref = self.map.theta(it.Cs)
             new, stats = self._call(g, prox_opts, it, self.params(g, pts, sigma, J_ref, rho, c_ref))
             ok = self._ok(stats, new, pts, sigma)
-            step = float(np.linalg.norm(new.Cs[self.problem.mask] - c_ref))
+            step = float(np.linalg.norm(self.map.theta(new.Cs) - c_ref))
             log.append(self.record(stage, stats, rho, step=step, points=pts.N))
             if not ok:
                 rho *= 10.0  # too long a step: shorten it and retry from the same point
@@ -428,7 +429,9 @@ class Session:
             round_opts = dict(opts, tol=max(float(opts["tol"]), COARSE_TOL)) if coarse else opts
             it, stats, accepted = self._rounds(g, pts, it0, J_ref, sigma, round_opts, prox, log, stage)
             if coarse:
-                return (it, stats, stage, J_ref, g) if self._ok(stats, it, pts, sigma) else (None, stats, None, J_ref, g)
+                return (
+                    (it, stats, stage, J_ref, g) if self._ok(stats, it, pts, sigma) else (None, stats, None, J_ref, g)
+                )
             if self._ok(stats, it, pts, sigma):
                 return it, stats, stage, J_ref, g
             if accepted and best[2] == "start":
