@@ -215,3 +215,23 @@ def test_a_bad_tie_or_fix_on_the_command_line_exits_2_naming_it(capsys, argv, wo
     assert main(["design", "rpv_lateral", "--points", "4", "-q", *argv]) == EXIT_INPUT
     err = capsys.readouterr().err
     assert words in err and "Traceback" not in err
+
+
+def test_the_pointwise_lqr_bound_is_below_every_design_and_exact_for_a_family_that_does_not_vary():
+    from mecc_nlp import Envelope
+    from mecc_nlp.analysis.postcheck import envelope_cost, pointwise_lqr_bound
+    from mecc_nlp.lq.cost import lqr_gain
+
+    p = rpv_problem(9)
+    bound = pointwise_lqr_bound(p)
+    mecc = design(p, method="reduced")
+    assert np.isfinite(bound.value) and bound.error < 1e-6 * bound.value
+    assert bound.value < mecc.envelope_cost.value  # a constant gain cannot reach the pointwise optimum
+    # a plant that does not depend on the envelope's coordinates: the one LQR gain attains the bound
+    rng = np.random.default_rng(3)
+    A = rng.standard_normal((3, 3)) - 2 * np.eye(3)
+    B = rng.standard_normal((3, 2))
+    env = Envelope(("s",), ("",), ((0.0, 1.0),), lambda c: np.asarray(c, dtype=float)[:, :1] * 0.0)
+    flat = Problem(Plant(A, B), np.eye(3), np.eye(2), np.eye(3), PointSet(np.zeros((1, 1))), envelope=env)
+    K = lqr_gain(A, B, np.eye(3), np.eye(2))
+    assert pointwise_lqr_bound(flat).value == pytest.approx(envelope_cost(flat, K).value, rel=1e-10)

@@ -500,25 +500,15 @@ def _cost_rules(d: int, orders) -> tuple[str, tuple[int, int]]:
     return "sobol", (ENVELOPE_COST_NODES // 2, ENVELOPE_COST_NODES)
 
 
-def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: PostCheck | None = None) -> EnvelopeCost:
-    """Expected cost of C over the problem's envelope (eq. 9 with its density), with an error estimate.
-
-    Two tensor Gauss-Legendre rules (default 16 and 24 nodes per axis; fewer per axis when 24^d
-    nodes exceed :data:`ENVELOPE_COST_NODES`, and two scrambled Sobol sets beyond) are
-    compared: the higher gives the value, their difference the error. A gain
-    that is unstable anywhere on the envelope (at a node, or on the post-check
-    grid ``pc`` when given) has an infinite envelope cost.
-    """
-    from mecc_nlp.lq.cost import lq_costs
+def _cost_nodes(problem, orders):
+    """The envelope cost's two quadrature rules: ``(rule, orders, [(weights, A, B, H) per rule])``."""
     from mecc_nlp.model.points import gauss_legendre, sobol
 
     env = problem.envelope
     if env is None:
         raise ProblemError("the envelope cost needs a problem with an envelope")
     rule, (lo_k, hi_k) = _cost_rules(len(env.bounds), orders)
-    C = np.asarray(C, dtype=float)
-    vals = []
-    n_nodes = 0
+    out = []
     for k in (lo_k, hi_k):
         if rule == "gauss":
             coords, w = gauss_legendre(env.bounds, k)
@@ -542,8 +532,34 @@ def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: P
                 f"the plant is not finite at the envelope-cost quadrature node {format_point(coords[i], env.units)} "
                 "(A, B or H has a NaN or Inf entry there); check the plant's model over the whole envelope"
             )
+        out.append((w, A, B, H))
+    return rule, (lo_k, hi_k), out
+
+
+def _rule_note(rule, lo_k, hi_k) -> str:
+    if rule == "gauss":
+        return "Gauss-Legendre, two orders compared"
+    return f"quasi-Monte Carlo: two scrambled Sobol sets ({lo_k:,} and {hi_k:,} points) compared"
+
+
+def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: PostCheck | None = None) -> EnvelopeCost:
+    """Expected cost of C over the problem's envelope (eq. 9 with its density), with an error estimate.
+
+    Two tensor Gauss-Legendre rules (default 16 and 24 nodes per axis; fewer per axis when 24^d
+    nodes exceed :data:`ENVELOPE_COST_NODES`, and two scrambled Sobol sets beyond) are
+    compared: the higher gives the value, their difference the error. A gain
+    that is unstable anywhere on the envelope (at a node, or on the post-check
+    grid ``pc`` when given) has an infinite envelope cost.
+    """
+    from mecc_nlp.lq.cost import lq_costs
+
+    rule, (lo_k, hi_k), nodes = _cost_nodes(problem, orders)
+    C = np.asarray(C, dtype=float)
+    vals = []
+    n_nodes = 0
+    for w, A, B, H in nodes:
         per = lq_costs(A, B, H, C, problem.Q, problem.R, problem.X0, problem.cross, problem.dt)
-        n_nodes += coords.shape[0]
+        n_nodes += w.shape[0]
         vals.append(float(w @ per) if np.isfinite(per[w > 0]).all() else np.inf)
     if pc is not None and pc.unstable_fraction > 0:
         return EnvelopeCost(
@@ -555,9 +571,43 @@ def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: P
         )
     if not np.isfinite(vals[1]) or not np.isfinite(vals[0]):
         return EnvelopeCost(np.inf, np.inf, (lo_k, hi_k), n_nodes, "infinite: unstable at a quadrature node")
-    note = (
-        "Gauss-Legendre, two orders compared"
-        if rule == "gauss"
-        else f"quasi-Monte Carlo: two scrambled Sobol sets ({lo_k:,} and {hi_k:,} points) compared"
-    )
+    return EnvelopeCost(vals[1], abs(vals[1] - vals[0]), (lo_k, hi_k), n_nodes, _rule_note(rule, lo_k, hi_k))
+
+
+def pointwise_lqr_bound(problem, *, orders: Sequence[int] | None = None) -> EnvelopeCost:
+    """The envelope cost of the LQR designed at every point: a lower bound on any gain's.
+
+    At each node of :func:`envelope_cost`'s rules the full-state LQR of that plant (the
+    problem's Q, R, cross weight and sample time) has the cost ``Tr(P X0)``, P the Riccati
+    solution: no gain, constant or scheduled, static output feedback or full state, costs
+    less at that point. Their weighted mean over the envelope bounds every design's envelope
+    cost from below (to the quadrature error, estimated as :func:`envelope_cost`'s).
+    Infinite where some node's plant is not stabilizable.
+    """
+    from scipy.linalg import solve_continuous_are, solve_discrete_are
+
+    if problem.unweighted_inputs:
+        raise ProblemError(
+            "the pointwise-LQR bound needs R positive definite; this problem has unweighted inputs "
+            f"{list(problem.unweighted_inputs)} (a compensator's augmented problem): bound the plant's own problem"
+        )
+    rule, (lo_k, hi_k), nodes = _cost_nodes(problem, orders)
+    vals, n_nodes = [], 0
+    for w, A, B, _ in nodes:
+        per = np.empty(w.shape[0])
+        for i in range(w.shape[0]):
+            try:
+                with np.errstate(all="ignore"):
+                    if problem.discrete:
+                        P = solve_discrete_are(A[i], B[i], problem.Q, problem.R, s=problem.cross)
+                    else:
+                        P = solve_continuous_are(A[i], B[i], problem.Q, problem.R, s=problem.cross)
+                per[i] = float(np.sum(P * problem.X0))
+            except (np.linalg.LinAlgError, ValueError):  # not stabilizable there: no finite cost
+                per[i] = np.inf
+        n_nodes += w.shape[0]
+        vals.append(float(w @ per) if np.isfinite(per[w > 0]).all() else np.inf)
+    if not np.isfinite(vals).all():
+        return EnvelopeCost(np.inf, np.inf, (lo_k, hi_k), n_nodes, "infinite: a node's plant is not stabilizable")
+    note = "pointwise LQR, " + _rule_note(rule, lo_k, hi_k)
     return EnvelopeCost(vals[1], abs(vals[1] - vals[0]), (lo_k, hi_k), n_nodes, note)
