@@ -140,6 +140,15 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--feedback", help="states fed back, comma separated (e.g. v,p,r); default all")
     _structure_args(d)
     d.add_argument(
+        "--schedule",
+        metavar="VARS",
+        help="schedule the gain on these variables, comma separated: the envelope's coordinates (RPV: airspeed, "
+        "altitude) or the scenario's computed ones (RPV: dynamic_pressure); C(sigma) = sum_j phi_j(sigma) C_j",
+    )
+    d.add_argument(
+        "--degree", type=int, default=1, help="the schedule's polynomial degree (default 1: affine; 0: constant)"
+    )
+    d.add_argument(
         "--method",
         choices=method_names(),
         default="auto",
@@ -622,7 +631,18 @@ def _design(args) -> int:
         options.update(decay=args.decay, min_damping=args.min_damping)
         if options["spec"] is None:  # verify on the dense grid what was imposed at the points
             options["spec"] = Spec(min_decay=args.decay, min_damping=args.min_damping)
-    if args.order:
+    if args.schedule is not None:
+        from mecc_nlp.forms.schedule import Schedule, design_scheduled
+
+        for flag, given in (("--order", args.order), ("--refine", args.refine), ("--starts", args.starts != 1)):
+            if given:
+                raise OptionError(f"--schedule and {flag} do not go together yet; design the schedule alone")
+        module = load(args.scenario)
+        funcs = getattr(module, "schedule_functions", None)
+        functions = funcs(problem.info.get("atmosphere", "exponential")) if callable(funcs) else None
+        schedule = Schedule(args.schedule, degree=args.degree, functions=functions)
+        res = design_scheduled(problem, schedule, method=args.method, options=options)
+    elif args.order:
         from mecc_nlp.forms.compensator import design_compensator
 
         if args.refine:

@@ -184,6 +184,10 @@ class Result:
     envelope_cost: EnvelopeCost | None = field(default=None, repr=False)
     #: The dynamic compensator of an augmented problem (:mod:`mecc_nlp.forms.compensator`), else None.
     compensator: Any = field(default=None, repr=False)
+    #: The scheduled gain C(sigma) of a scheduled problem (:mod:`mecc_nlp.forms.schedule`), else None.
+    schedule: Any = field(default=None, repr=False)
+    #: The constant-gain design a scheduled one started from (its Result), else None.
+    constant: Any = field(default=None, repr=False)
     #: Why ``method`` ran, when ``method="auto"`` chose it (:func:`mecc_nlp.driver.auto_choice`); "" when named.
     choice: str = ""
     #: The gain judged when it does not stabilize every design point (status ``not_stabilizing``;
@@ -325,6 +329,14 @@ class Result:
             out["envelope_cost_note"] = self.envelope_cost.note
         if self.compensator is not None:
             out["compensator"] = self.compensator.to_dict()
+        if self.schedule is not None:
+            out["schedule"] = self.schedule.to_dict()
+            if self.constant is not None:
+                out["schedule"]["constant_design"] = {
+                    "cost": self.constant.fun,
+                    "envelope_cost": None if self.constant.envelope_cost is None else self.constant.envelope_cost.value,
+                    "gain": None if self.constant.gain is None else np.asarray(self.constant.gain).tolist(),
+                }
         non_finite: dict = {}
         out = strict_json(out, "", non_finite)
         if non_finite:

@@ -214,6 +214,18 @@ def envelope_to_w(coords, atmosphere: str = "exponential") -> np.ndarray:
     return omega(c[:, 0], c[:, 1], atmosphere)
 
 
+def dynamic_pressure(coords, atmosphere: str = "exponential") -> np.ndarray:
+    """The dynamic pressure rho V^2 / 2 relative to the nominal point's, at M x 2 (airspeed kt,
+    altitude ft) points (``1 + w2``): a scheduling variable (``--schedule dynamic_pressure``)."""
+    c = np.atleast_2d(coords)
+    return omega(c[:, 0], c[:, 1], atmosphere)[:, 1] + 1.0
+
+
+def schedule_functions(atmosphere: str = "exponential") -> dict:
+    """The computed scheduling variables this scenario offers (name -> f(coords))."""
+    return {"dynamic_pressure": functools.partial(dynamic_pressure, atmosphere=atmosphere)}
+
+
 def envelope(atmosphere: str = "exponential", density=None) -> Envelope:
     """The flight envelope 290-425 kt by 20,000-36,000 ft, mapped to w by eqs. (21)-(22)."""
     return Envelope(

@@ -107,6 +107,15 @@ def text_report(res: Result) -> str:
     )
     if p.structured:
         lines.append(f"  gain structure: {p.n_free} parameter(s); " + "; ".join(p.gains.constraints))
+    if res.schedule is not None:
+        b = res.schedule.bound
+        ranges = ", ".join(f"{v} {lo:,.6g}..{hi:,.6g}" for v, lo, hi in zip(b.schedule.variables, b.lo, b.hi))
+        lines.append(
+            f"  scheduled gain: {b.schedule.describe()}, C = sum_j phi_j C_j over "
+            f"{', '.join(b.labels(res.schedule.coefficients.shape[0]))} (variables scaled to [-1, 1] over {ranges})"
+        )
+        if res.constant is not None and res.constant.envelope_cost is not None:
+            lines.append(f"  the constant gain's envelope cost: {res.constant.envelope_cost.value:,.6g}")
     if res.start:
         how = res.start.get("how", "")
         stages = res.start.get("stages")
@@ -152,11 +161,26 @@ def text_report(res: Result) -> str:
         lines.append(f"{judged} (u = -C y; best_gain) -- it does NOT stabilize every design point, not a design:")
     else:
         lines.append("Last gain reached (u = -C y) -- NOT a verified design, do not use it as one:")
-    headers = ["input"] + [f"{y} [{u}]" if u else y for y, u in zip(p.output_names, p.output_units)]
-    rows = []
-    for i, u in enumerate(p.input_names):
-        rows.append([u] + [("0" if not p.mask[i, j] else f"{C[i, j]:.5g}") for j in range(p.n_outputs)])
-    lines.append(table(headers, rows))
+    if res.schedule is not None and C is not None:  # C(sigma) = sum_j phi_j C_j: a row per input and basis function
+        sg = res.schedule
+        J = sg.coefficients.shape[0]
+        mp = p.n_outputs // J
+        names = [f"{y} [{u}]" if u else y for y, u in zip(p.output_names[:mp], p.output_units[:mp])]
+        if J > 1 and sg.bound.schedule.basis is not None:
+            names = [n.split("*")[0] for n in names]
+        lines[-1] = lines[-1].replace("(u = -C y", "(u = -C(sigma) y, C(sigma) = sum_j phi_j(sigma) C_j")
+        rows = []
+        for i, u in enumerate(p.input_names):
+            for j, lab in enumerate(sg.bound.labels(J)):
+                Cj = C[:, j * mp : (j + 1) * mp]
+                rows.append([u, lab] + [("0" if not p.mask[i, j * mp + k] else f"{Cj[i, k]:.5g}") for k in range(mp)])
+        lines.append(table(["input", "phi_j"] + names, rows))
+    else:
+        headers = ["input"] + [f"{y} [{u}]" if u else y for y, u in zip(p.output_names, p.output_units)]
+        rows = []
+        for i, u in enumerate(p.input_names):
+            rows.append([u] + [("0" if not p.mask[i, j] else f"{C[i, j]:.5g}") for j in range(p.n_outputs)])
+        lines.append(table(headers, rows))
     lines.append("")
     lines.append("Design points:")
     coord_heads = [f"{n} [{u}]" if u else n for n, u in zip(p.points.coord_names, p.points.coord_units)]
