@@ -33,16 +33,25 @@ def run(models: list[str]) -> list[dict]:
     warnings.simplefilter("ignore", MeccWarning)
     for m in METHODS:  # warm-up: imports and first calls
         design(compleib.problem(model="NN2"), method=m)
+    from mecc_nlp import ProblemError
+    from mecc_nlp.forms.h2 import ForcedGain
+
     rows = []
     for name in models:
-        reason = compleib.status(name)
-        if reason != "ok":
-            rows.append({"model": name, "skipped": reason})
-            print(f"{name}: skipped ({reason[:80]})", file=sys.stderr, flush=True)
+        try:
+            p = compleib.problem(model=name)
+        except ForcedGain as exc:  # the finite-norm constraint fixes the gain: its loop is the answer
+            rows.append({"model": name, "forced": str(exc), "stable": exc.stable, "h2": exc.h2})
+            print(f"{name}: forced gain ({'stable' if exc.stable else 'unstable'})", file=sys.stderr, flush=True)
             continue
-        p = compleib.problem(model=name)
+        except ProblemError as exc:
+            rows.append({"model": name, "skipped": str(exc)})
+            print(f"{name}: skipped ({str(exc)[:80]})", file=sys.stderr, flush=True)
+            continue
         row = {"model": name, "n": p.n_states, "m": p.n_inputs, "p": p.n_outputs, "N": p.n_points}
         row["cross"] = p.cross is not None
+        row["noise"] = "feedthrough" in p.info  # D21 or D11 != 0: designed on D12 K D21 = D11
+        row["parameters"] = p.n_free
         for m in METHODS:
             t = time.perf_counter()
             res = design(p, method=m)
@@ -61,6 +70,10 @@ def run(models: list[str]) -> list[dict]:
     return rows
 
 
+def _h2(r: dict) -> str:
+    return f"{r['h2']:.8g}" if r["stable"] else "inf"
+
+
 def markdown(rows: list[dict], took: float) -> str:
     import mecc_nlp
 
@@ -73,9 +86,12 @@ def markdown(rows: list[dict], took: float) -> str:
         "Cost: the squared H2 norm (the mean over the models for a set); time: the whole `design` call in "
         "seconds; it: iterations; a status other than optimal is shown instead of the cost's tick.",
         "",
-        "| model | n | m | p | N | cross | reduced cost | s | it | NLP cost | s | it | gradient cost | s | it "
+        "Models marked D21 have measurement noise (or a feedthrough): designed on the gains of finite norm, "
+        "D12 K D21 = D11 (`mecc_nlp.forms.h2`), with the number of gain parameters left.",
+        "",
+        "| model | n | m | p | N | cross | D21 | reduced cost | s | it | NLP cost | s | it | gradient cost | s | it "
         "| agree |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def cell(r):
@@ -83,11 +99,12 @@ def markdown(rows: list[dict], took: float) -> str:
         cost = "inf" if r["cost"] == float("inf") else f"{r['cost']:.8g}"
         return f"{cost}{mark} | {r['time']:.3g} | {r['iterations']}"
 
-    solved = [r for r in rows if "skipped" not in r]
+    solved = [r for r in rows if "skipped" not in r and "forced" not in r]
     for r in solved:
         agree = "" if r["agree"] is None else f"{r['agree']:.1e}"
+        noise = f"yes ({r['parameters']} left)" if r.get("noise") else ""
         out.append(
-            f"| {r['model']} | {r['n']} | {r['m']} | {r['p']} | {r['N']} | {'yes' if r['cross'] else ''} | "
+            f"| {r['model']} | {r['n']} | {r['m']} | {r['p']} | {r['N']} | {'yes' if r['cross'] else ''} | {noise} | "
             + " | ".join(cell(r[m]) for m in METHODS)
             + f" | {agree} |"
         )
@@ -103,6 +120,16 @@ def markdown(rows: list[dict], took: float) -> str:
         "|---|---|",
     ]
     out += [f"| {r['model']} | {r['reduced']['message']} |" for r in solved if r not in all_ok]
+    forced = [r for r in rows if "forced" in r]
+    out += [
+        "",
+        "## The finite-norm constraint fixes the gain (measurement noise: D12 K D21 = D11 leaves no parameter)",
+        "",
+        "| model | forced gain's loop | squared H2 norm (the design where stable) | why |",
+        "|---|---|---|---|",
+    ]
+    out += [f"| {r['model']} | {'stable' if r['stable'] else 'unstable'} | {_h2(r)} | {r['forced']} |" for r in forced]
+    skipped = [r for r in rows if "skipped" in r]
     out += [
         "",
         "## Not treated",
@@ -110,7 +137,13 @@ def markdown(rows: list[dict], took: float) -> str:
         "| model | why |",
         "|---|---|",
     ]
-    out += [f"| {r['model']} | {r['skipped']} |" for r in rows if "skipped" in r]
+    out += [f"| {r['model']} | {r['skipped']} |" for r in skipped]
+    out += [
+        "",
+        f"All {len(rows)} rows: {len(solved)} designed ({len(all_ok)} verified optimal by all three methods), "
+        f"{len(forced)} with the gain fixed by the finite-norm constraint "
+        f"({sum(1 for r in forced if r['stable'])} of them stable, their norm the design), {len(skipped)} refused.",
+    ]
     return "\n".join(out) + "\n"
 
 

@@ -19,7 +19,11 @@ multi-model problem: one gain for the mean squared H2 norm of the three.
 
 The discrete-time models (AC5, REA4, DIS5) are designed for the discrete H2
 norm with dt = 1 (COMPleib gives no sample time; margins read per sample).
-Refused with the reason: non-zero D11 or D21, singular D12'D12 (see
+Measurement noise (D21 != 0) and a feedthrough (D11 != 0) in continuous time: the
+gain is constrained to the finite-norm set D12 K D21 = D11 (:mod:`mecc_nlp.forms.h2`);
+a model where that fixes the gain raises :class:`~mecc_nlp.forms.h2.ForcedGain` with
+the forced gain and, if its loop is stable, its norm. Refused with the reason: D11
+outside the range of D12, singular D12'D12, D11 or D21 != 0 in discrete time (see
 :func:`status`).
 """
 
@@ -33,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from mecc_nlp.errors import ProblemError, ScenarioError, did_you_mean
-from mecc_nlp.forms.h2 import h2_problem, h2_weights
+from mecc_nlp.forms.h2 import ForcedGain, h2_problem
 from mecc_nlp.model.plant import _matrix
 from mecc_nlp.model.problem import Problem
 from mecc_nlp.model.scenario import feedback_mask
@@ -142,14 +146,20 @@ def problem(*, model: str | Sequence[str] = "AC15", feedback: str | Sequence[str
                     "matrix except A"
                 )
     label = ",".join(members)
-    try:
-        h2_weights(first["B1"], first["C1"], first["D12"], D11=first["D11"], D21=first["D21"], ny=first["C"].shape[0])
-    except ProblemError as exc:
-        raise ProblemError(f"COMPleib model {label}: {exc}") from None
     d = first["dims"]
     outputs = [f"y{i + 1}" for i in range(d["ny"])]
     mask = None if feedback is None else feedback_mask(feedback, outputs, d["nu"], "output")
     As = [M["A"] for M in mats]
+    try:
+        return _h2(first, As, mats, mask, label, feedback, d, discrete)
+    except ForcedGain as exc:
+        raise ForcedGain(f"COMPleib model {label}: {exc}", exc.gain, exc.stable, exc.h2) from None
+    except ProblemError as exc:
+        raise ProblemError(f"COMPleib model {label}: {exc}") from None
+
+
+def _h2(first, As, mats, mask, label, feedback, d, discrete) -> Problem:
+    outputs = [f"y{i + 1}" for i in range(d["ny"])]
     return h2_problem(
         As if len(mats) > 1 else As[0],
         first["B1"],

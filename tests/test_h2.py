@@ -125,8 +125,12 @@ def test_the_wec_multi_model_set_is_one_gain_for_three_operating_points():
 def test_compleib_models_the_method_cannot_treat_are_refused_with_the_reason():
     with pytest.raises(ProblemError, match=r"COMPleib model AC4: D11 != 0 \(largest \|D11\| = 0.25\)"):
         compleib.problem(model="AC4")
-    with pytest.raises(ProblemError, match=r"COMPleib model AC12: D21 != 0.*X0 = B1 B1' is not fixed"):
+    with pytest.raises(ProblemError, match=r"COMPleib model AC4: D11 != 0 .* is not in the range of D12"):
+        compleib.problem(model="AC4")
+    with pytest.raises(ProblemError, match=r"COMPleib model AC12: R = D12'D12 is singular"):
         compleib.problem(model="AC12")
+    with pytest.raises(ProblemError, match=r"COMPleib model REA4: D21 != 0.*in discrete time"):
+        compleib.problem(model="REA4")
     with pytest.raises(ProblemError, match="the set AC5,AC15 mixes continuous- and discrete-time models"):
         compleib.problem(model="AC5,AC15")
     with pytest.raises(ProblemError, match=r"AC1: R = D12'D12 is singular \(rank 2 of 3 inputs\)"):
@@ -143,10 +147,12 @@ def test_compleib_models_the_method_cannot_treat_are_refused_with_the_reason():
 
 def test_h2_problem_input_errors():
     A, B1, B, C1, C, D12 = random_h2(0)
-    with pytest.raises(ProblemError, match="the closed loop then feeds w straight through to z"):
+    with pytest.raises(ProblemError, match="is not in the range of D12"):
         h2_problem(A, B1, B, C1, C, D12, D11=np.ones((C1.shape[0], B1.shape[1])))
+    with pytest.raises(ProblemError, match="the closed loop then feeds w straight through to z"):
+        h2_problem(A, B1, B, C1, C, D12, D11=np.ones((C1.shape[0], B1.shape[1])), dt=0.1)
     with pytest.raises(ProblemError, match="D21 != 0"):
-        h2_problem(A, B1, B, C1, C, D12, D21=np.ones((3, 2)))
+        h2_problem(A, B1, B, C1, C, D12, D21=np.ones((3, 2)), dt=0.1)
     with pytest.raises(ProblemError, match="give either per-model matrices"):
         h2_problem([A, A], B1, B, C1, C, D12, points=object())
     with pytest.raises(ProblemError, match="R = D12'D12 is singular"):
@@ -188,3 +194,66 @@ def test_one_model_typed_as_nested_lists_is_one_model():
                    [[0.0, 1.0]], [[0.0], [1.0]])  # fmt: skip
     assert p.n_points == 1 and p.n_states == 2  # NN2, typed in
     assert design(p).fun == pytest.approx(np.sqrt(6.0), rel=1e-10)
+
+
+def _noisy_h2(seed: int):
+    """A random H2 plant with measurement noise on two of its three outputs (D21 != 0) and a
+    feedthrough D11 = D12 F in the range of D12 (a finite norm is reachable)."""
+    A, B1, B, C1, C, D12 = random_h2(seed, nw=3)
+    rng = np.random.default_rng(100 + seed)
+    D21 = np.zeros((3, 3))
+    D21[1, 2] = 0.7  # noise w3 on y2 and y3
+    D21[2, 2] = -0.4
+    F = np.zeros((2, 3))
+    F[:, 2] = rng.standard_normal(2) * 0.3  # K D21 = F: a feedthrough K can cancel
+    return A, B1, B, C1, C, D12, D12 @ F, D21
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_with_measurement_noise_the_cost_is_the_closed_loop_h2_norm_for_gains_of_finite_norm(seed):
+    A, B1, B, C1, C, D12, D11, D21 = _noisy_h2(seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeccWarning)
+        p = h2_problem(A, B1, B, C1, C, D12, D11=D11, D21=D21)
+    assert p.structured and p.n_free == 4  # K D21 = F: two equations on the six entries
+    ref = design(p, method="reduced")
+    assert ref.success
+    K = ref.gain
+    assert_allclose(D11 - D12 @ K @ D21, 0, atol=1e-12)  # the design's loop has no feedthrough
+    rng = np.random.default_rng(seed)
+    x0 = p.gains.theta(K)
+    for _ in range(4):  # random gains in the constraint's set near the optimum
+        Kr = p.gains.gain(x0 + 0.05 * rng.standard_normal(x0.shape) * np.abs(x0).max())
+        J = evaluate(p, Kr).cost
+        if np.isfinite(J):
+            assert J == pytest.approx(h2_norm_squared(A, B1, B, C1, C, D12, Kr, D11=D11, D21=D21), rel=1e-9)
+    off = K + 1e-3  # off the set: white noise reaches z, the norm is infinite
+    assert h2_norm_squared(A, B1, B, C1, C, D12, off, D11=D11, D21=D21) == np.inf
+    for m in ("nlp", "gradient"):
+        other = design(p, method=m)
+        assert other.success and other.fun == pytest.approx(ref.fun, rel=1e-7), m
+
+
+def test_compleib_models_with_measurement_noise_are_designed_or_refused_with_the_forced_gain():
+    from mecc_nlp.forms.h2 import ForcedGain
+
+    p = compleib.problem(model="AC7")  # K D21 = 0 leaves one gain entry
+    res = {m: design(p, method=m) for m in METHODS}
+    assert all(r.success for r in res.values())
+    costs = [r.fun for r in res.values()]
+    assert max(costs) - min(costs) <= 1e-9 * min(costs)
+    M = compleib.model("AC7")
+    K = res["reduced"].gain
+    assert h2_norm_squared(M["A"], M["B1"], M["B"], M["C1"], M["C"], M["D12"], K, D11=M["D11"], D21=M["D21"]) == (
+        pytest.approx(res["reduced"].fun, rel=1e-9)
+    )
+    with pytest.raises(ForcedGain, match=r"EB1: .*forces every entry of the gain \(K = 0\).*stable, its squared H2"):
+        compleib.problem(model="EB1")
+    try:
+        compleib.problem(model="EB1")
+    except ForcedGain as exc:  # the open loop's norm, independently
+        E = compleib.model("EB1")
+        ol = h2_norm_squared(E["A"], E["B1"], E["B"], E["C1"], E["C"], E["D12"], np.zeros((1, 1)), D21=E["D21"])
+        assert exc.stable and not exc.gain.any() and exc.h2 == pytest.approx(ol, rel=1e-12)
+    with pytest.raises(ForcedGain, match=r"AC8: .*\(K = 0\).*the open loop is unstable"):
+        compleib.problem(model="AC8")

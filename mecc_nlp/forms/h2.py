@@ -18,11 +18,22 @@ plant ``(A, B, C)`` so).
 A discrete-time plant (``dt=...`` passed on to :class:`Problem`) gets the
 discrete H2 norm, ``Tr(S B1 B1')`` with S from the Stein equation.
 
-Not treated, refused with the reason: D11 != 0 (the closed loop has the
-feedthrough D11 from w to z, so its H2 norm is infinite for every gain) and
-D21 != 0 (the disturbance reaches u through the measurement, the closed loop's
-input matrix ``B1 - B K D21`` depends on the gain, and X0 = B1 B1' is no longer
-fixed; the paper's cost, eq. 10, has a fixed X0).
+Measurement noise, D21 != 0, and a direct feedthrough, D11 != 0 (continuous time).
+The closed loop's feedthrough is ``D11 - D12 K D21`` and its input matrix
+``B1 - B K D21``: a finite H2 norm needs ``D12 K D21 = D11``. With R = D12'D12
+positive definite that is ``K D21 = F``, ``F = D12^+ D11`` (and D11 in the range of
+D12), a linear constraint on the gain (:func:`feedthrough_constraint`, given to
+:class:`Problem` as ``equations``), and on it the input matrix is ``B1 - B F``: the
+cost is the paper's with ``X0 = (B1 - B F)(B1 - B F)'``, fixed. Refused with the
+reason: D11 outside the range of D12 (no gain makes the norm finite); a constraint
+that the structure cannot meet; and, when the constraint leaves no gain parameter,
+:class:`ForcedGain` names the gain it forces and, if that loop is stable, its
+squared H2 norm (the design there is that gain).
+
+Not treated, refused with the reason: D11 != 0 or D21 != 0 in discrete time (the
+closed loop's feedthrough and input matrix then depend on the gain through
+``D11 - D12 K D21`` and ``B1 - B K D21``, which the paper's cost, eq. 10 with a
+fixed X0, does not cover).
 """
 
 from __future__ import annotations
@@ -62,6 +73,55 @@ def _zero_or_refuse(name: str, M: Any, rows: int, cols: int, why: str) -> None:
         raise ProblemError(f"{name} != 0 (largest |{name}| = {np.abs(M).max():.3g}): {why}")
 
 
+class ForcedGain(ProblemError):
+    """The feedthrough constraint ``D12 K D21 = D11`` fixes every gain entry: nothing to design.
+
+    Attributes: ``gain`` (mecc_nlp's C = K of u = -K y), ``stable`` (at every model) and
+    ``h2`` (the squared H2 norm of that loop, the mean over the models; inf if unstable).
+    """
+
+    def __init__(self, message: str, gain: np.ndarray, stable: bool, h2: float):
+        super().__init__(message)
+        self.gain, self.stable, self.h2 = gain, stable, h2
+
+
+def feedthrough_constraint(D11: Any, D12: Any, D21: Any, mask: np.ndarray, inputs, outputs):
+    """The gains with a finite continuous-time H2 norm: ``D12 K D21 = D11`` as ``K D21 = F``.
+
+    Returns ``(equations, F)``: equations on the free entries of K for :class:`Problem`
+    (``[({(i, j): D21[j, b]}, F[i, b])]``), F = D12^+ D11. Needs R = D12'D12 positive
+    definite (checked before). Raises :class:`ProblemError` when D11 is not in the range of
+    D12, or when an equation involves no free entry and asks for a non-zero value.
+    """
+    D12 = np.asarray(D12, dtype=float)
+    nz, nw = D12.shape[0], np.asarray(D21).shape[1]
+    D11 = np.zeros((nz, nw)) if D11 is None or np.asarray(D11).size == 0 else np.asarray(D11, dtype=float)
+    D21 = np.asarray(D21, dtype=float)
+    F = np.linalg.lstsq(D12, D11, rcond=None)[0]
+    scale = max(np.abs(D11).max(initial=0.0), 1e-300)
+    off = np.abs(D12 @ F - D11).max(initial=0.0)
+    if off > 1e-9 * max(scale, np.abs(D12).max()):
+        raise ProblemError(
+            f"D11 != 0 (largest |D11| = {scale:.3g}) is not in the range of D12 (residual {off:.3g}): no gain makes "
+            "the closed loop's feedthrough D11 - D12 K D21 zero, so its H2 norm is infinite for every gain"
+        )
+    eqs = []
+    m = D12.shape[1]
+    for i in range(m):
+        for b in range(nw):
+            coeffs = {(i, j): float(D21[j, b]) for j in range(D21.shape[0]) if mask[i, j] and D21[j, b] != 0}
+            rhs = float(F[i, b])
+            if not coeffs:
+                if abs(rhs) > 1e-12 * max(1.0, np.abs(F).max()):
+                    raise ProblemError(
+                        f"a finite H2 norm needs (K D21)[{inputs[i]}, w{b + 1}] = {rhs:.6g}, but no output fed back "
+                        f"to input {inputs[i]} carries disturbance w{b + 1}: the structure cannot meet it"
+                    )
+                continue
+            eqs.append((coeffs, rhs))
+    return eqs, F
+
+
 def h2_weights(B1: Any, C1: Any, D12: Any, *, D11: Any = None, D21: Any = None, ny: int | None = None) -> dict:
     """``Q = C1'C1, R = D12'D12, cross = C1'D12, X0 = B1 B1'`` after checking D11 = D21 = 0."""
     B1, C1, D12 = _mat("B1", B1), _mat("C1", C1), _mat("D12", D12)
@@ -87,8 +147,8 @@ def h2_weights(B1: Any, C1: Any, D12: Any, *, D11: Any = None, D21: Any = None, 
             ny,
             nw,
             "the disturbance then reaches u through the measurement, the closed loop's input "
-            "matrix B1 - B K D21 depends on the gain and X0 = B1 B1' is not fixed; mecc_nlp's expected cost "
-            "(the paper's eq. 10) needs D21 = 0",
+            "matrix B1 - B K D21 depends on the gain and X0 = B1 B1' is not fixed; in discrete time mecc_nlp's "
+            "expected cost (the paper's eq. 10) needs D21 = 0 (continuous time: h2_problem imposes D12 K D21 = D11)",
         )
     R = D12.T @ D12
     rank = np.linalg.matrix_rank(R)
@@ -187,11 +247,71 @@ def h2_problem(
         plant = Plant(parts["A"], parts["B"], parts["C"])
         if points is None:
             points = PointSet(np.zeros((1, 1)), weights, coord_names=("model",), rule="single model")
-    ny = plant.at(points.w[0])[2].shape[0]
-    wts = H2Form(B1, C1, D12, D11=D11, D21=D21).weights(ny)
+    A0, B0, C0 = plant.at(points.w[0])
+    ny = C0.shape[0]
     info = dict(kwargs.pop("info", {}), cost=COST)
-    return Problem(plant, wts["Q"], wts["R"], wts["X0"], points, mask=mask, cross=wts["cross"], name=name,
-                   info=info, **kwargs)  # fmt: skip
+    nonzero = [
+        k for k, M in (("D11", D11), ("D21", D21)) if M is not None and np.size(M) and np.any(np.asarray(M) != 0)
+    ]
+    if not nonzero or kwargs.get("dt") is not None:  # discrete time: refused by h2_weights with the reason
+        wts = H2Form(B1, C1, D12, D11=D11, D21=D21).weights(ny)
+        return Problem(plant, wts["Q"], wts["R"], wts["X0"], points, mask=mask, cross=wts["cross"], name=name,
+                       info=info, **kwargs)  # fmt: skip
+    # continuous time with measurement noise or a feedthrough: the gains of finite norm, K D21 = F
+    wts = h2_weights(B1, C1, D12)
+    B1m = _mat("B1", B1)
+    nw = B1m.shape[1]
+    D21m = np.zeros((ny, nw)) if D21 is None or np.size(D21) == 0 else _mat("D21", D21)
+    if D21m.shape != (ny, nw):
+        raise DimensionError(f"D21 must be {ny}x{nw} (ny x nw); got {D21m.shape[0]}x{D21m.shape[1]}")
+    D11m = None if D11 is None or np.size(D11) == 0 else _mat("D11", D11)
+    m = B0.shape[1]
+    full = np.ones((m, ny), dtype=bool) if mask is None else np.asarray(mask, dtype=bool).reshape(m, ny)
+    inputs = kwargs.get("input_names") or [f"u{i + 1}" for i in range(m)]
+    outputs = kwargs.get("output_names") or [f"y{j + 1}" for j in range(ny)]
+    eqs, F = feedthrough_constraint(D11m, D12, D21m, full, list(inputs), list(outputs))
+    if np.any(F != 0):  # the input matrix B1 - B F: one B for every model
+        Bs = plant.stack(points.w)[1]
+        if not np.allclose(Bs, Bs[0]):
+            raise ProblemError(
+                "with D11 != 0 the closed loop's input matrix B1 - B F depends on B, which differs between the "
+                "models here: X0 would differ per model (not supported)"
+            )
+    Bc = B1m - B0 @ F
+    X0 = Bc @ Bc.T
+    info["feedthrough"] = f"D12 K D21 = D11 imposed ({', '.join(nonzero)} != 0): K D21 = D12^+ D11"
+    base = dict(mask=mask, cross=wts["cross"], name=name, info=info, **kwargs)
+    try:
+        return Problem(plant, wts["Q"], wts["R"], X0, points, equations=eqs or None, **base)
+    except ProblemError as exc:
+        if "no gain parameter is left" not in str(exc):
+            raise
+    # the constraint fixes every entry: the gain it forces, and its loop
+    free = np.argwhere(full)
+    Mx = np.zeros((len(eqs), len(free)))
+    rhs = np.zeros(len(eqs))
+    col = {tuple(e): q for q, e in enumerate(free.tolist())}
+    for r, (coeffs, b) in enumerate(eqs):
+        for e, a in coeffs.items():
+            Mx[r, col[e]] = a
+        rhs[r] = b
+    K = np.zeros((m, ny))
+    K[full] = np.linalg.lstsq(Mx, rhs, rcond=None)[0]
+    K[np.abs(K) <= 1e-14 * max(1.0, np.abs(K).max())] = 0.0
+    loop = Problem(plant, wts["Q"], wts["R"], X0, points, **base)
+    h2 = h2_norm_squared(loop, K)
+    stable = bool(np.isfinite(h2))
+    what = "K = 0" if not K.any() else f"K = {np.array2string(K, precision=4)}"
+    message = (
+        f"a finite H2 norm needs D12 K D21 = D11 ({', '.join(nonzero)} != 0), which forces every entry of the gain "
+        f"({what}): nothing is left to design; "
+        + (
+            f"that loop is stable, its squared H2 norm {h2:.8g} is the design"
+            if stable
+            else ("the open loop" if not K.any() else "that loop") + " is unstable, so no gain gives a finite H2 norm"
+        )
+    )
+    raise ForcedGain(message, K, stable, h2)
 
 
 def h2_norms_squared(problem: Problem, K: Any) -> np.ndarray:
@@ -219,15 +339,17 @@ def h2_norms_squared(problem: Problem, K: Any) -> np.ndarray:
     return out
 
 
-def h2_norm_squared(*args, discrete: bool = False) -> float:
+def h2_norm_squared(*args, discrete: bool = False, D11: Any = None, D21: Any = None) -> float:
     """``||T_zw||_2^2`` of the loop closed by ``u = -K y`` (D11 = D21 = 0), by scipy, independently of
     the design code.
 
     Two forms: ``h2_norm_squared(problem, K)``, the weighted mean over a problem's design points
     (one model: its squared norm) of :func:`h2_norms_squared`; or ``h2_norm_squared(A, B1, B, C1,
-    C, D12, K)``, the plant's matrices: the controllability Gramian P of ``(A - B K C, B1)`` and
-    ``Tr(Cz P Cz')`` with ``Cz = C1 - D12 K C``; inf if the loop is unstable. ``discrete``: the
-    Gramian of the sampled loop (``P = Acl P Acl' + B1 B1'``; a problem knows its own time base).
+    C, D12, K)``, the plant's matrices: the controllability Gramian P of ``(A - B K C, B1 - B K D21)``
+    and ``Tr(Cz P Cz')`` with ``Cz = C1 - D12 K C``; inf if the loop is unstable or, in continuous
+    time, if its feedthrough ``D11 - D12 K D21`` is not zero (to 1e-12 relative). ``discrete``: the
+    Gramian of the sampled loop (``P = Acl P Acl' + Bw Bw'``) plus ``||D11 - D12 K D21||_F^2``; a
+    problem knows its own time base. ``D11`` and ``D21`` default to zero.
     """
     if len(args) == 2 and isinstance(args[0], Problem):
         problem, K = args
@@ -251,10 +373,19 @@ def h2_norm_squared(*args, discrete: bool = False) -> float:
             )
     if not isinstance(discrete, (bool, np.bool_)):
         raise ProblemError(f"h2_norm_squared: discrete must be True or False; got {discrete!r}")
+    nw, nz = B1.shape[1], C1.shape[0]
+    D21 = np.zeros((p, nw)) if D21 is None else _mat("D21", D21)
+    D11 = np.zeros((nz, nw)) if D11 is None else _mat("D11", D11)
+    if D21.shape != (p, nw) or D11.shape != (nz, nw):
+        raise DimensionError(f"h2_norm_squared: D21 must be {p}x{nw} and D11 {nz}x{nw}")
     Acl = A - B @ K @ C
+    Bw = B1 - B @ K @ D21
+    Dcl = D11 - D12 @ K @ D21
     ev = np.linalg.eigvals(Acl)
     if (np.abs(ev).max() >= 1) if discrete else (ev.real.max() >= 0):
         return float("inf")
-    P = solve_discrete_lyapunov(Acl, B1 @ B1.T) if discrete else solve_continuous_lyapunov(Acl, -B1 @ B1.T)
+    if not discrete and np.abs(Dcl).max(initial=0.0) > 1e-12 * max(1.0, np.abs(D11).max(initial=0.0)):
+        return float("inf")  # white noise straight through to z
+    P = solve_discrete_lyapunov(Acl, Bw @ Bw.T) if discrete else solve_continuous_lyapunov(Acl, -Bw @ Bw.T)
     Cz = C1 - D12 @ K @ C
-    return float(np.trace(Cz @ P @ Cz.T))
+    return float(np.trace(Cz @ P @ Cz.T)) + (float(np.sum(Dcl * Dcl)) if discrete else 0.0)

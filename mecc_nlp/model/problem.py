@@ -524,7 +524,7 @@ class Problem:
     @property
     def structured(self) -> bool:
         """Whether the gain has ties, fixed values or equations beyond its mask."""
-        return not self.gains.is_mask
+        return bool(self.gains.constraints)
 
     # ------------------------------------------------------------ gains
     def gain_from_free(self, values: Any) -> np.ndarray:

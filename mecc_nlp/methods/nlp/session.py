@@ -234,7 +234,7 @@ class Session:
                 region[1],
                 self.blend is not None,
                 direct,
-                () if self.map.is_mask else (tuple(self.map.offset.reshape(-1)) + tuple(self.map.basis.reshape(-1))),
+                () if not p.structured else (tuple(self.map.offset.reshape(-1)) + tuple(self.map.basis.reshape(-1))),
             )
             self._graphs[key] = graph_for(st, N)
             self.t_build += time.perf_counter() - t
