@@ -149,8 +149,9 @@ def test_h2_problem_input_errors():
     A, B1, B, C1, C, D12 = random_h2(0)
     with pytest.raises(ProblemError, match="is not in the range of D12"):
         h2_problem(A, B1, B, C1, C, D12, D11=np.ones((C1.shape[0], B1.shape[1])))
-    with pytest.raises(ProblemError, match="the closed loop then feeds w straight through to z"):
-        h2_problem(A, B1, B, C1, C, D12, D11=np.ones((C1.shape[0], B1.shape[1])), dt=0.1)
+    with warnings.catch_warnings():  # in discrete time a feedthrough is a constant share of the norm
+        warnings.simplefilter("ignore", MeccWarning)
+        assert h2_problem(A, B1, B, C1, C, D12, D11=np.ones((C1.shape[0], B1.shape[1])), dt=0.1).cost_offset == 12
     with pytest.raises(ProblemError, match="D21 != 0"):
         h2_problem(A, B1, B, C1, C, D12, D21=np.ones((3, 2)), dt=0.1)
     with pytest.raises(ProblemError, match="give either per-model matrices"):
@@ -257,3 +258,28 @@ def test_compleib_models_with_measurement_noise_are_designed_or_refused_with_the
         assert exc.stable and not exc.gain.any() and exc.h2 == pytest.approx(ol, rel=1e-12)
     with pytest.raises(ForcedGain, match=r"AC8: .*\(K = 0\).*the open loop is unstable"):
         compleib.problem(model="AC8")
+
+
+def test_in_discrete_time_a_feedthrough_adds_its_constant_to_the_norm_and_changes_no_design():
+    from scipy.signal import cont2discrete
+
+    A, B1, B, C1, C, D12 = random_h2(3)
+    dt = 0.1
+    Ad, Bd, *_ = cont2discrete((A, B, np.eye(4), np.zeros((4, 2))), dt)
+    B1d = cont2discrete((A, B1, np.eye(4), np.zeros((4, 2))), dt)[1]
+    D11 = np.random.default_rng(0).standard_normal((C1.shape[0], B1.shape[1]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeccWarning)
+        p = h2_problem(Ad, B1d, Bd, C1, C, D12, D11=D11, dt=dt)
+        p0 = h2_problem(Ad, B1d, Bd, C1, C, D12, dt=dt)
+    assert p.cost_offset == pytest.approx(np.sum(D11**2))
+    res = {m: design(p, method=m) for m in METHODS}
+    ref = design(p0, method="reduced")
+    for m, r in res.items():
+        assert r.success, (m, r.message)
+        assert r.fun == pytest.approx(ref.fun + np.sum(D11**2), rel=1e-9)
+        assert_allclose(r.gain, ref.gain, rtol=1e-5, atol=1e-8)
+    K = res["reduced"].gain
+    assert res["reduced"].fun == pytest.approx(
+        h2_norm_squared(Ad, B1d, Bd, C1, C, D12, K, D11=D11, discrete=True), rel=1e-9
+    )

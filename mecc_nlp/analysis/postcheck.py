@@ -558,7 +558,7 @@ def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: P
     vals = []
     n_nodes = 0
     for w, A, B, H in nodes:
-        per = lq_costs(A, B, H, C, problem.Q, problem.R, problem.X0, problem.cross, problem.dt)
+        per = lq_costs(A, B, H, C, problem.Q, problem.R, problem.X0, problem.cross, problem.dt) + problem.cost_offset
         n_nodes += w.shape[0]
         vals.append(float(w @ per) if np.isfinite(per[w > 0]).all() else np.inf)
     if pc is not None and pc.unstable_fraction > 0:
@@ -602,7 +602,7 @@ def pointwise_lqr_bound(problem, *, orders: Sequence[int] | None = None) -> Enve
                         P = solve_discrete_are(A[i], B[i], problem.Q, problem.R, s=problem.cross)
                     else:
                         P = solve_continuous_are(A[i], B[i], problem.Q, problem.R, s=problem.cross)
-                per[i] = float(np.sum(P * problem.X0))
+                per[i] = float(np.sum(P * problem.X0)) + problem.cost_offset
             except (np.linalg.LinAlgError, ValueError):  # not stabilizable there: no finite cost
                 per[i] = np.inf
         n_nodes += w.shape[0]

@@ -30,10 +30,11 @@ that the structure cannot meet; and, when the constraint leaves no gain paramete
 :class:`ForcedGain` names the gain it forces and, if that loop is stable, its
 squared H2 norm (the design there is that gain).
 
-Not treated, refused with the reason: D11 != 0 or D21 != 0 in discrete time (the
-closed loop's feedthrough and input matrix then depend on the gain through
-``D11 - D12 K D21`` and ``B1 - B K D21``, which the paper's cost, eq. 10 with a
-fixed X0, does not cover).
+Discrete time: the H2 norm is finite with a feedthrough; with D21 = 0 it is the
+constant ``||D11||_F^2`` plus the paper's cost (``Problem.cost_offset``). Not treated,
+refused with the reason: D21 != 0 in discrete time (the closed loop's feedthrough
+and input matrix then depend on the gain through ``D11 - D12 K D21`` and
+``B1 - B K D21``, which the paper's cost, eq. 10 with a fixed X0, does not cover).
 """
 
 from __future__ import annotations
@@ -122,8 +123,12 @@ def feedthrough_constraint(D11: Any, D12: Any, D21: Any, mask: np.ndarray, input
     return eqs, F
 
 
-def h2_weights(B1: Any, C1: Any, D12: Any, *, D11: Any = None, D21: Any = None, ny: int | None = None) -> dict:
-    """``Q = C1'C1, R = D12'D12, cross = C1'D12, X0 = B1 B1'`` after checking D11 = D21 = 0."""
+def h2_weights(
+    B1: Any, C1: Any, D12: Any, *, D11: Any = None, D21: Any = None, ny: int | None = None, discrete: bool = False
+) -> dict:
+    """``Q = C1'C1, R = D12'D12, cross = C1'D12, X0 = B1 B1'`` after checking D21 = 0 and, in
+    continuous time, D11 = 0; in discrete time a D11 adds ``cost_offset = ||D11||_F^2`` (the
+    feedthrough's share of the discrete H2 norm, the same for every gain when D21 = 0)."""
     B1, C1, D12 = _mat("B1", B1), _mat("C1", C1), _mat("D12", D12)
     n, nw = B1.shape
     nz = C1.shape[0]
@@ -132,14 +137,21 @@ def h2_weights(B1: Any, C1: Any, D12: Any, *, D11: Any = None, D21: Any = None, 
     if D12.shape[0] != nz:
         raise DimensionError(f"D12 must have nz = {nz} rows (like C1); got {D12.shape[0]}x{D12.shape[1]}")
     m = D12.shape[1]
-    _zero_or_refuse(
-        "D11",
-        D11,
-        nz,
-        nw,
-        "the closed loop then feeds w straight through to z, so its H2 norm is infinite for "
-        "every gain; the H2 design needs D11 = 0",
-    )
+    offset = 0.0
+    if discrete and D11 is not None and np.size(D11):
+        D11m = _mat("D11", D11)
+        if D11m.shape != (nz, nw):
+            raise DimensionError(f"D11 must be {nz}x{nw}; got {D11m.shape[0]}x{D11m.shape[1]}")
+        offset = float(np.sum(D11m * D11m))
+    else:
+        _zero_or_refuse(
+            "D11",
+            D11,
+            nz,
+            nw,
+            "the closed loop then feeds w straight through to z, so its H2 norm is infinite for "
+            "every gain; the H2 design needs D11 = 0",
+        )
     if ny is not None:
         _zero_or_refuse(
             "D21",
@@ -157,7 +169,7 @@ def h2_weights(B1: Any, C1: Any, D12: Any, *, D11: Any = None, D21: Any = None, 
             f"R = D12'D12 is singular (rank {rank} of {m} inputs): some input combination is not weighted in z, "
             "so the H2 problem is singular; add a weight on every input to C1/D12"
         )
-    return {"Q": C1.T @ C1, "R": R, "cross": C1.T @ D12, "X0": B1 @ B1.T}
+    return {"Q": C1.T @ C1, "R": R, "cross": C1.T @ D12, "X0": B1 @ B1.T, "cost_offset": offset}
 
 
 class H2Form(Transform):
@@ -180,12 +192,13 @@ class H2Form(Transform):
     def __init__(self, B1: Any, C1: Any, D12: Any, *, D11: Any = None, D21: Any = None):
         self.B1, self.C1, self.D12, self.D11, self.D21 = B1, C1, D12, D11, D21
 
-    def weights(self, ny: int | None = None) -> dict:
-        """Q, R, cross and X0 (:func:`h2_weights`); ``ny`` outputs to check D21 against."""
-        return h2_weights(self.B1, self.C1, self.D12, D11=self.D11, D21=self.D21, ny=ny)
+    def weights(self, ny: int | None = None, discrete: bool = False) -> dict:
+        """Q, R, cross, X0 and the cost offset (:func:`h2_weights`); ``ny`` outputs to check D21 against."""
+        return h2_weights(self.B1, self.C1, self.D12, D11=self.D11, D21=self.D21, ny=ny, discrete=discrete)
 
     def apply(self, problem: Problem) -> Problem:
-        return problem.derive(**self.weights(problem.n_outputs), info={**problem.info, "cost": COST})
+        wts = self.weights(problem.n_outputs, problem.discrete)
+        return problem.derive(**wts, info={**problem.info, "cost": COST})
 
     def __repr__(self) -> str:
         return "H2Form()"
@@ -253,10 +266,11 @@ def h2_problem(
     nonzero = [
         k for k, M in (("D11", D11), ("D21", D21)) if M is not None and np.size(M) and np.any(np.asarray(M) != 0)
     ]
-    if not nonzero or kwargs.get("dt") is not None:  # discrete time: refused by h2_weights with the reason
-        wts = H2Form(B1, C1, D12, D11=D11, D21=D21).weights(ny)
+    disc = kwargs.get("dt") is not None or plant.dt is not None
+    if not nonzero or disc:  # discrete time: D11 adds a constant, D21 != 0 refused by h2_weights with the reason
+        wts = H2Form(B1, C1, D12, D11=D11, D21=D21).weights(ny, discrete=disc)
         return Problem(plant, wts["Q"], wts["R"], wts["X0"], points, mask=mask, cross=wts["cross"], name=name,
-                       info=info, **kwargs)  # fmt: skip
+                       info=info, cost_offset=wts["cost_offset"], **kwargs)  # fmt: skip
     # continuous time with measurement noise or a feedthrough: the gains of finite norm, K D21 = F
     wts = h2_weights(B1, C1, D12)
     B1m = _mat("B1", B1)
@@ -335,7 +349,7 @@ def h2_norms_squared(problem: Problem, K: Any) -> np.ndarray:
             P = solve_discrete_lyapunov(Acl[i], problem.X0)
         else:
             P = solve_continuous_lyapunov(Acl[i], -problem.X0)
-        out[i] = float(np.sum(M[i] * P))
+        out[i] = float(np.sum(M[i] * P)) + problem.cost_offset
     return out
 
 

@@ -150,7 +150,7 @@ def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: 
     Mw = problem.closed_loop_weight(C)
     for i in np.flatnonzero(stable):
         S[i] = solve_S(Ac[i], Mw[i], disc)
-        per[i] = float(np.sum(S[i] * problem.X0))
+        per[i] = float(np.sum(S[i] * problem.X0)) + problem.cost_offset
         if gradient:
             L[i] = solve_L(Ac[i], problem.X0, disc)
     w = problem.weights

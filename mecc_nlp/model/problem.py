@@ -167,6 +167,10 @@ class Problem:
         Linear equalities on the entries: ``[({entry: coefficient, ...}, rhs)]``.
         With ties and fixed values they make the gain affine in its parameters,
         ``C = C0 + sum_k theta_k E_k`` (:attr:`gains`), what every method designs.
+    cost_offset : float, optional
+        A constant added to every point's cost (default 0): the discrete-time
+        H2 norm's feedthrough ``||D11||_F^2`` (:func:`mecc_nlp.forms.h2.h2_problem`).
+        It changes no design, only the costs reported.
     state_names, input_names, output_names : sequence of str, optional
         Names used in results and reports; default the plant's
         (:class:`Plant` carries them), else ``x1, ...``, ``u1, ...`` and, with
@@ -227,6 +231,7 @@ class Problem:
     ties: Any = None
     fixed: Any = None
     equations: Any = None
+    cost_offset: Any = 0.0
     # derived, set in __post_init__
     gains: GainMap = field(init=False, repr=False)
     A: np.ndarray = field(init=False, repr=False)
@@ -406,6 +411,12 @@ class Problem:
         if not isinstance(self.info, dict):
             raise ProblemError(f"info must be a dict (a free-form description); got {type(self.info).__name__}")
         put("info", dict(self.info))
+        off = self.cost_offset
+        if isinstance(off, bool) or not isinstance(off, (int, float, np.integer, np.floating)) or not np.isfinite(off):
+            raise ProblemError(
+                f"cost_offset must be a finite number (a constant added to every point's cost); got {off!r}"
+            )
+        put("cost_offset", float(off))
         rows = constraint_rows(mask, self.input_names, self.output_names, self.ties, self.fixed, self.equations)
         put("gains", gain_map(mask, rows, self.input_names, self.output_names))
         self._warn_if_gain_not_unique()
@@ -679,6 +690,7 @@ class Problem:
                 if self.structured
                 else {}
             ),
+            **({"cost_offset": self.cost_offset} if self.cost_offset else {}),
             "q_repair": self.q_repair,
             "q_min_eig": self.q_min_eig,
             "cross_weight": self.cross is not None,

@@ -122,6 +122,8 @@ def text_report(res: Result) -> str:
         lines.append(f"  start: {how}" + (f" ({stages} homotopy stage(s))" if stages else ""))
     cost = f"{res.fun:,.6g}" if np.isfinite(res.fun) else "inf (unstable at a design point)"
     lines.append(f"  expected cost J = {cost}; iterations {res.nit}")
+    if p.cost_offset:
+        lines.append(f"  (J includes the constant {p.cost_offset:,.6g} of every point: Problem.cost_offset)")
     if res.timings:
         lines.append("  time: " + ", ".join(f"{k} {v:.3f} s" for k, v in res.timings.items()))
     chk = res.checks
