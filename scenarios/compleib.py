@@ -22,9 +22,9 @@ norm with dt = 1 (COMPleib gives no sample time; margins read per sample).
 Measurement noise (D21 != 0) and a feedthrough (D11 != 0) in continuous time: the
 gain is constrained to the finite-norm set D12 K D21 = D11 (:mod:`mecc_nlp.forms.h2`);
 a model where that fixes the gain raises :class:`~mecc_nlp.forms.h2.ForcedGain` with
-the forced gain and, if its loop is stable, its norm. Refused with the reason: D11
-outside the range of D12, singular D12'D12, D11 or D21 != 0 in discrete time (see
-:func:`status`).
+the forced gain and, if its loop is stable, its norm. In discrete time the gain-dependent
+disturbance input and feedthrough are part of the cost (REA4, DIS5). Refused with the
+reason: D11 outside the range of D12, singular D12'D12 (see :func:`status`).
 """
 
 from __future__ import annotations

@@ -129,8 +129,6 @@ def test_compleib_models_the_method_cannot_treat_are_refused_with_the_reason():
         compleib.problem(model="AC4")
     with pytest.raises(ProblemError, match=r"COMPleib model AC12: R = D12'D12 is singular"):
         compleib.problem(model="AC12")
-    with pytest.raises(ProblemError, match=r"COMPleib model REA4: D21 != 0.*in discrete time"):
-        compleib.problem(model="REA4")
     with pytest.raises(ProblemError, match="the set AC5,AC15 mixes continuous- and discrete-time models"):
         compleib.problem(model="AC5,AC15")
     with pytest.raises(ProblemError, match=r"AC1: R = D12'D12 is singular \(rank 2 of 3 inputs\)"):
@@ -152,8 +150,11 @@ def test_h2_problem_input_errors():
     with warnings.catch_warnings():  # in discrete time a feedthrough is a constant share of the norm
         warnings.simplefilter("ignore", MeccWarning)
         assert h2_problem(A, B1, B, C1, C, D12, D11=np.ones((C1.shape[0], B1.shape[1])), dt=0.1).cost_offset == 12
-    with pytest.raises(ProblemError, match="D21 != 0"):
-        h2_problem(A, B1, B, C1, C, D12, D21=np.ones((3, 2)), dt=0.1)
+    with pytest.raises(ProblemError, match="supported in discrete time; in continuous time"):
+        from mecc_nlp import Plant, Problem
+        from mecc_nlp.model.disturbance import Disturbance
+
+        Problem(Plant(A, B, C), C1.T @ C1, D12.T @ D12, B1 @ B1.T, disturbance=Disturbance(B1, np.ones((3, 2))))
     with pytest.raises(ProblemError, match="give either per-model matrices"):
         h2_problem([A, A], B1, B, C1, C, D12, points=object())
     with pytest.raises(ProblemError, match="R = D12'D12 is singular"):
@@ -283,3 +284,70 @@ def test_in_discrete_time_a_feedthrough_adds_its_constant_to_the_norm_and_change
     assert res["reduced"].fun == pytest.approx(
         h2_norm_squared(Ad, B1d, Bd, C1, C, D12, K, D11=D11, discrete=True), rel=1e-9
     )
+
+
+def _noisy_discrete(seed: int = 0):
+    """Three sampled models (A and B differ) with measurement noise and a feedthrough."""
+    from scipy.signal import cont2discrete
+
+    A, B1, B, C1, C, D12 = random_h2(seed, nw=3)
+    rng = np.random.default_rng(seed)
+    dt = 0.2
+    As, Bs = [], []
+    for k in range(3):
+        Ak = A + 0.3 * k * rng.standard_normal(A.shape)
+        Bk = B * (1 + 0.2 * k)
+        Ad, Bd, *_ = cont2discrete((Ak, Bk, np.eye(4), np.zeros((4, 2))), dt)
+        As.append(Ad)
+        Bs.append(Bd)
+    D21 = 0.3 * rng.standard_normal((3, 3))
+    D11 = 0.2 * rng.standard_normal((C1.shape[0], 3))
+    return As, 0.5 * B1, Bs, C1, C, D12, D11, D21, dt
+
+
+def test_a_disturbance_through_the_measurement_in_discrete_time_is_the_closed_loop_h2_norm_by_every_method():
+    from mecc_nlp.methods.reduced import ReducedCost
+
+    As, B1, Bs, C1, C, D12, D11, D21, dt = _noisy_discrete()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeccWarning)
+        p = h2_problem(As, B1, Bs, C1, C, D12, D11=D11, D21=D21, dt=dt)
+    assert p.disturbance is not None
+    res = {m: design(p, method=m) for m in METHODS}
+    for m, r in res.items():
+        assert r.success, (m, r.message)
+    K = res["reduced"].gain
+    ind = np.mean([h2_norm_squared(A, B1, B, C1, C, D12, K, D11=D11, D21=D21, discrete=True) for A, B in zip(As, Bs)])
+    for m, r in res.items():
+        assert r.fun == pytest.approx(ind, rel=1e-9), m
+    # the gradient and the reduced method's exact Hessian against central differences
+    cost = ReducedCost(p)
+    x = cost.x_of(K * 0.9)
+    J, g, Hm = cost(x, 2)
+    h = 1e-6
+    fd_g = np.array([(cost(x + h * e) - cost(x - h * e)) / (2 * h) for e in np.eye(x.size)])
+    assert_allclose(g, fd_g, rtol=1e-5, atol=1e-7 * np.abs(g).max())
+    fd_H = np.array([(cost(x + h * e, 1)[1] - cost(x - h * e, 1)[1]) / (2 * h) for e in np.eye(x.size)])
+    assert_allclose(Hm, fd_H, rtol=1e-4, atol=1e-6 * np.abs(Hm).max())
+    ev = evaluate(p, K * 0.9, gradient=True)  # the unscaled gradient too
+    fd = np.zeros_like(K)
+    for i in range(K.shape[0]):
+        for j in range(K.shape[1]):
+            E = np.zeros_like(K)
+            E[i, j] = 1e-6
+            fd[i, j] = (evaluate(p, K * 0.9 + E).cost - evaluate(p, K * 0.9 - E).cost) / 2e-6
+    assert_allclose(ev.gradient, fd, rtol=1e-5, atol=1e-7 * np.abs(fd).max())
+
+
+def test_the_compleib_models_with_discrete_measurement_noise_are_designed():
+    for name in ("REA4", "DIS5"):
+        p = compleib.problem(model=name)
+        M = compleib.model(name)
+        res = {m: design(p, method=m) for m in METHODS}
+        assert all(r.success for r in res.values()), name
+        K = res["reduced"].gain
+        ind = h2_norm_squared(
+            M["A"], M["B1"], M["B"], M["C1"], M["C"], M["D12"], K, D11=M["D11"], D21=M["D21"], discrete=True
+        )
+        for r in res.values():
+            assert r.fun == pytest.approx(ind, rel=1e-9)

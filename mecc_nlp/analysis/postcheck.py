@@ -558,7 +558,8 @@ def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: P
     vals = []
     n_nodes = 0
     for w, A, B, H in nodes:
-        per = lq_costs(A, B, H, C, problem.Q, problem.R, problem.X0, problem.cross, problem.dt) + problem.cost_offset
+        X0 = problem.X0 if problem.disturbance is None else problem.covariances(C, B)
+        per = lq_costs(A, B, H, C, problem.Q, problem.R, X0, problem.cross, problem.dt) + problem.feedthrough_cost(C)
         n_nodes += w.shape[0]
         vals.append(float(w @ per) if np.isfinite(per[w > 0]).all() else np.inf)
     if pc is not None and pc.unstable_fraction > 0:
@@ -590,6 +591,11 @@ def pointwise_lqr_bound(problem, *, orders: Sequence[int] | None = None) -> Enve
         raise ProblemError(
             "the pointwise-LQR bound needs R positive definite; this problem has unweighted inputs "
             f"{list(problem.unweighted_inputs)} (a compensator's augmented problem): bound the plant's own problem"
+        )
+    if problem.disturbance is not None:
+        raise ProblemError(
+            "the pointwise-LQR bound assumes a noise-free state; with a disturbance through the measurement "
+            "(D21) it is not computed"
         )
     rule, (lo_k, hi_k), nodes = _cost_nodes(problem, orders)
     vals, n_nodes = [], 0

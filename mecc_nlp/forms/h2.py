@@ -31,10 +31,11 @@ that the structure cannot meet; and, when the constraint leaves no gain paramete
 squared H2 norm (the design there is that gain).
 
 Discrete time: the H2 norm is finite with a feedthrough; with D21 = 0 it is the
-constant ``||D11||_F^2`` plus the paper's cost (``Problem.cost_offset``). Not treated,
-refused with the reason: D21 != 0 in discrete time (the closed loop's feedthrough
-and input matrix then depend on the gain through ``D11 - D12 K D21`` and
-``B1 - B K D21``, which the paper's cost, eq. 10 with a fixed X0, does not cover).
+constant ``||D11||_F^2`` plus the paper's cost (``Problem.cost_offset``). With D21 != 0
+the closed loop's input matrix ``B1 - B K D21`` and feedthrough ``D11 - D12 K D21``
+depend on the gain: the problem carries a :class:`~mecc_nlp.model.disturbance.Disturbance`,
+``X0_i(K) = (B1 - B_i K D21)(B1 - B_i K D21)'`` and the term ``||D11 - D12 K D21||_F^2``,
+which every method differentiates.
 """
 
 from __future__ import annotations
@@ -267,7 +268,18 @@ def h2_problem(
         k for k, M in (("D11", D11), ("D21", D21)) if M is not None and np.size(M) and np.any(np.asarray(M) != 0)
     ]
     disc = kwargs.get("dt") is not None or plant.dt is not None
-    if not nonzero or disc:  # discrete time: D11 adds a constant, D21 != 0 refused by h2_weights with the reason
+    if disc and "D21" in nonzero:  # the disturbance through the measurement: X0(K) and the feedthrough term
+        from mecc_nlp.model.disturbance import Disturbance
+
+        wts = h2_weights(B1, C1, D12)
+        B1m, D12m = _mat("B1", B1), _mat("D12", D12)
+        nz, nw = D12m.shape[0], B1m.shape[1]
+        D11m = np.zeros((nz, nw)) if D11 is None or np.size(D11) == 0 else _mat("D11", D11)
+        dist = Disturbance(B1m, _mat("D21", D21), D11m, D12m)
+        info["disturbance"] = "through the measurement (D21 != 0): X0(K) = (B1 - B K D21)(B1 - B K D21)'"
+        return Problem(plant, wts["Q"], wts["R"], wts["X0"], points, mask=mask, cross=wts["cross"], name=name,
+                       info=info, disturbance=dist, **kwargs)  # fmt: skip
+    if not nonzero or disc:  # discrete time: D11 adds a constant
         wts = H2Form(B1, C1, D12, D11=D11, D21=D21).weights(ny, discrete=disc)
         return Problem(plant, wts["Q"], wts["R"], wts["X0"], points, mask=mask, cross=wts["cross"], name=name,
                        info=info, cost_offset=wts["cost_offset"], **kwargs)  # fmt: skip
@@ -340,16 +352,24 @@ def h2_norms_squared(problem: Problem, K: Any) -> np.ndarray:
     C = problem.check_gain(K, "K")
     Acl = problem.closed_loop(C)
     M = problem.closed_loop_weight(C)
+    d = problem.disturbance
     out = np.full(problem.n_points, np.inf)
     for i in range(problem.n_points):
         ev = np.linalg.eigvals(Acl[i])
         if (np.abs(ev).max() >= 1) if problem.discrete else (ev.real.max() >= 0):
             continue
+        X0 = problem.X0
+        extra = problem.cost_offset
+        if d is not None:  # the disturbance through the measurement, written out here
+            Bw = d.B1 - problem.B[i] @ C @ d.D21
+            X0 = Bw @ Bw.T
+            if d.D11 is not None:
+                extra += float(np.sum((d.D11 - d.D12 @ C @ d.D21) ** 2))
         if problem.discrete:
-            P = solve_discrete_lyapunov(Acl[i], problem.X0)
+            P = solve_discrete_lyapunov(Acl[i], X0)
         else:
-            P = solve_continuous_lyapunov(Acl[i], -problem.X0)
-        out[i] = float(np.sum(M[i] * P)) + problem.cost_offset
+            P = solve_continuous_lyapunov(Acl[i], -X0)
+        out[i] = float(np.sum(M[i] * P)) + extra
     return out
 
 

@@ -102,7 +102,8 @@ class CostEvaluation:
 
 
 def lq_costs(A, B, H, C, Q, R, X0, N=None, dt=None) -> np.ndarray:
-    """Tr(S_i X0) at stacked plants (M x n x n, ...), inf where the closed loop is unstable.
+    """Tr(S_i X0) at stacked plants (M x n x n, ...), inf where the closed loop is unstable; X0
+    one n x n matrix or one per plant (M x n x n).
 
     Batched (one eigendecomposition per point, :mod:`mecc_nlp.lq.lyapunov`, which
     hands ill-conditioned points to scipy): for the thousands of quadrature
@@ -120,7 +121,8 @@ def lq_costs(A, B, H, C, Q, R, X0, N=None, dt=None) -> np.ndarray:
     if idx.size:
         M = loop_weight(Q, R, N, C @ H[idx])
         S = EigLyapunov(Ac[idx], discrete=dt is not None).solve_transposed(M, symmetric=True)
-        out[idx] = np.einsum("ijk,jk->i", S, X0)
+        X0 = np.asarray(X0, dtype=float)
+        out[idx] = np.einsum("ijk,jk->i", S, X0) if X0.ndim == 2 else np.einsum("ijk,ijk->i", S, X0[idx])
     return out
 
 
@@ -148,11 +150,13 @@ def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: 
     S = np.full((N, n, n), np.nan)
     L = np.full((N, n, n), np.nan) if gradient else None
     Mw = problem.closed_loop_weight(C)
+    X0 = problem.covariances(C)  # X0, or X0_i(C) with a disturbance through the measurement
+    const = problem.feedthrough_cost(C)
     for i in np.flatnonzero(stable):
         S[i] = solve_S(Ac[i], Mw[i], disc)
-        per[i] = float(np.sum(S[i] * problem.X0)) + problem.cost_offset
+        per[i] = float(np.sum(S[i] * X0[i])) + const
         if gradient:
-            L[i] = solve_L(Ac[i], problem.X0, disc)
+            L[i] = solve_L(Ac[i], X0[i], disc)
     w = problem.weights
     if stable.all():
         cost = float(w @ per)
@@ -166,6 +170,8 @@ def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: 
         for i in range(N):
             G += w[i] * (F[i] @ L[i] @ problem.H[i].T)
         G *= 2.0
+        if problem.disturbance is not None:  # X0_i(C) and the feedthrough depend on the gain
+            G += problem.disturbance.gradient(problem.B, S, C, w)
     return CostEvaluation(cost, per, stable, absc, S, L, G)
 
 

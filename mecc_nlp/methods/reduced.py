@@ -90,6 +90,8 @@ class ReducedCost:
         self.Q, self.R, self.X0 = self.sc.weights(problem)
         self.N = self.sc.cross(problem)
         self.w = problem.weights
+        d = problem.disturbance  # X0_i(C) = W_i W_i', W_i = B1 - B_i C D21 (scaled)
+        self.dist = None if d is None else d.scaled(self.sc.tx, self.sc.tu, self.sc.ty)
         self.map = self.sc.gain_map(problem)  # the parameters: scaled independent entries
         self.free = self.map.independent  # (p, 2): input, output of each parameter's entry
         self.plain = self.map.is_mask  # each parameter one entry: unit directions below
@@ -150,16 +152,24 @@ class ReducedCost:
             RCH = gain_weight(self.R, self.N, CH)  # R C H - N^T, (M, m, n)
             M0 = loop_weight(self.Q, self.R, self.N, CH)  # Q + H^T C^T R C H - N C H - H^T C^T N^T
             S = E.solve_transposed(M0, symmetric=True)
-            J = float(w @ np.einsum("ijk,jk->i", S, self.X0))
+            if self.dist is None:
+                J = float(w @ np.einsum("ijk,jk->i", S, self.X0))
+            else:  # the covariance of the disturbance through the measurement, and its feedthrough
+                J = float(w @ np.einsum("ijk,ijk->i", S, self.dist.covariance(B, Cs)))
+                J += float(w.sum()) * self.dist.feedthrough(Cs)
             if sl.start == 0:
                 self._last.clear()
             self._last[key] = (E, RCH, S, J)
         if order == 0:
             return (J,)
-        L = E.solve(self.X0, symmetric=True)
+        dist = self.dist
+        X0 = self.X0 if dist is None else dist.covariance(B, Cs)
+        L = E.solve(X0, symmetric=True)
         Err = gradient_factor(RCH, B, S, Ac, self.problem.dt, self.shift)  # R C H - N^T - B^T S (Ac), (M, m, n)
         LHt = L @ np.swapaxes(H, 1, 2)  # (M, n, m')
         G = 2.0 * np.einsum("i,iab->ab", w, Err @ LHt)
+        if dist is not None:  # X0_i(C) and the feedthrough: -2 B'S W D21' - 2 D12'(D11 - D12 C D21) D21'
+            G = G + dist.gradient(B, S, Cs, w, float(w.sum()))
         a, b = self.free[:, 0], self.free[:, 1]
         g = G[a, b] if self.plain else self.map.pull(G)
         if order == 1:
@@ -185,17 +195,29 @@ class ReducedCost:
         dM = out + np.swapaxes(out, -1, -2)
         dAt = np.swapaxes(dA, -1, -2)
         Bt = np.swapaxes(B, 1, 2)
+        dX0 = 0.0
+        if dist is not None:  # dW_k = -B E_k D21, dX0_k = dW W' + W dW'
+            DD = self.map.basis @ dist.D21  # (p, m, nw)
+            Wd = dist.input(B, Cs)  # (M, n, nw)
+            dW = -np.einsum("iam,kmw->kiaw", B, DD)  # (p, M, n, nw)
+            dX0 = dW @ np.swapaxes(Wd, 1, 2)[None]
+            dX0 = dX0 + np.swapaxes(dX0, -1, -2)
         if disc:  # differentiate the Stein equations and Err = E - f B'S Ac
             AcT = np.swapaxes(Ac, -1, -2)
             dS = E.solve_transposed(dAt @ S @ Ac + AcT @ S @ dA + dM, symmetric=True)
-            dL = E.solve(dA @ L @ AcT + Ac @ L @ dAt, symmetric=True)
+            dL = E.solve(dA @ L @ AcT + Ac @ L @ dAt + dX0, symmetric=True)
             dErr = RDH - f * Bt @ (dS @ Ac + S @ dA)
         else:
             dS = E.solve_transposed(dAt @ S + S @ dA + dM, symmetric=True)
-            dL = E.solve(dA @ L + L @ dAt, symmetric=True)
+            dL = E.solve(dA @ L + L @ dAt + dX0, symmetric=True)
             dErr = RDH - Bt @ dS
         dG = dErr @ LHt + Err @ dL @ np.swapaxes(H, 1, 2)  # (p, M, m, m')
         dG = 2.0 * np.einsum("i,kiab->kab", w, dG)
+        if dist is not None:  # d(-2 B'S W D21') = -2 B'(dS W + S dW) D21'; the feedthrough's 2 D12'D12 E_k D21 D21'
+            dSW = dS @ Wd[None] + S[None] @ dW
+            dG = dG - 2.0 * np.einsum("i,iam,kian,bn->kmb", w, B, dSW, dist.D21)
+            if dist.D11 is not None:
+                dG = dG + 2.0 * float(w.sum()) * (dist.D12.T @ dist.D12) @ DD @ dist.D21.T
         if self.plain:
             Hm = dG[:, a, b]  # Hm[k, l] = d g_l / d x_k
         else:

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from mecc_nlp.errors import DimensionError, MeccWarning, OptionError, ProblemError
+from mecc_nlp.model.disturbance import Disturbance
 from mecc_nlp.model.gains import GainMap, constraint_rows, gain_map
 from mecc_nlp.model.plant import (
     MAX_ENTRY,
@@ -171,6 +172,12 @@ class Problem:
         A constant added to every point's cost (default 0): the discrete-time
         H2 norm's feedthrough ``||D11||_F^2`` (:func:`mecc_nlp.forms.h2.h2_problem`).
         It changes no design, only the costs reported.
+    disturbance : Disturbance, optional
+        Discrete time: a disturbance that reaches the control through the
+        measurement, ``y = H x + D21 w``, so that every point's covariance is
+        ``X0_i(C) = (B1 - B_i C D21)(B1 - B_i C D21)'`` (and, with D11 and D12,
+        the feedthrough term ``||D11 - D12 C D21||_F^2``); X0 must then be
+        ``B1 B1'`` (:mod:`mecc_nlp.model.disturbance`).
     state_names, input_names, output_names : sequence of str, optional
         Names used in results and reports; default the plant's
         (:class:`Plant` carries them), else ``x1, ...``, ``u1, ...`` and, with
@@ -232,6 +239,7 @@ class Problem:
     fixed: Any = None
     equations: Any = None
     cost_offset: Any = 0.0
+    disturbance: Any = None
     # derived, set in __post_init__
     gains: GainMap = field(init=False, repr=False)
     A: np.ndarray = field(init=False, repr=False)
@@ -417,6 +425,17 @@ class Problem:
                 f"cost_offset must be a finite number (a constant added to every point's cost); got {off!r}"
             )
         put("cost_offset", float(off))
+        if self.disturbance is not None:
+            dist = Disturbance.checked(self.disturbance, n, m, mp)
+            if self.dt is None:
+                raise ProblemError(
+                    "a disturbance through the measurement (D21) is supported in discrete time; in continuous time a "
+                    "finite H2 norm needs D12 C D21 = D11, on which X0 is fixed: use mecc_nlp.forms.h2.h2_problem, "
+                    "which imposes it"
+                )
+            if not np.allclose(dist.B1 @ dist.B1.T, self.X0, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(self.X0).max())):
+                raise ProblemError("with a disturbance, X0 must be B1 B1' (the covariance at the zero gain)")
+            put("disturbance", dist)
         rows = constraint_rows(mask, self.input_names, self.output_names, self.ties, self.fixed, self.equations)
         put("gains", gain_map(mask, rows, self.input_names, self.output_names))
         self._warn_if_gain_not_unique()
@@ -531,6 +550,19 @@ class Problem:
         """The number of gain parameters: the free entries, less those the ties, fixed values and
         equations determine."""
         return self.gains.n
+
+    def covariances(self, C: np.ndarray, B: np.ndarray | None = None) -> np.ndarray:
+        """X0 at every point (N x n x n) for the gain C: ``X0`` itself, or with a
+        :attr:`disturbance` ``X0_i(C)``; ``B`` other stacked input matrices (quadrature nodes)."""
+        B = self.B if B is None else B
+        if self.disturbance is None:
+            return np.broadcast_to(self.X0, (B.shape[0],) + self.X0.shape)
+        return self.disturbance.covariance(B, C)
+
+    def feedthrough_cost(self, C: np.ndarray) -> float:
+        """The constant part of every point's cost: ``cost_offset``, plus with a disturbance its
+        feedthrough term ``||D11 - D12 C D21||_F^2``."""
+        return self.cost_offset + (0.0 if self.disturbance is None else self.disturbance.feedthrough(C))
 
     @property
     def structured(self) -> bool:

@@ -111,6 +111,27 @@ class Structure:
     #: an affine gain structure in scaled coordinates, ``offset (m m') + basis (k m m')`` flattened;
     #: empty for a plain mask (each free entry a parameter)
     gains: tuple = ()
+    #: a disturbance through the measurement in scaled coordinates (mecc_nlp.model.disturbance):
+    #: ``(nw, nz, B1 (n nw), D21 (m' nw), D11 (nz nw), D12 (nz m))`` flattened, nz = 0 without a
+    #: feedthrough; empty without one
+    noise: tuple = ()
+
+    def disturbance(self):
+        """``(B1, D21, D11, D12)`` as numpy arrays (D11, D12 None without a feedthrough), or None."""
+        if not self.noise:
+            return None
+        v = np.asarray(self.noise[2:], dtype=float)
+        nw, nz = int(self.noise[0]), int(self.noise[1])
+        n, m, mp = self.n, self.m, self.mp
+        sizes = [n * nw, mp * nw, nz * nw, nz * m]
+        parts, k = [], 0
+        for size in sizes:
+            parts.append(v[k : k + size])
+            k += size
+        B1, D21 = parts[0].reshape(n, nw), parts[1].reshape(mp, nw)
+        if nz == 0:
+            return B1, D21, None, None
+        return B1, D21, parts[2].reshape(nz, nw), parts[3].reshape(nz, m)
 
     @property
     def free(self) -> np.ndarray:
@@ -236,7 +257,16 @@ class PointFunctions:
             imag = cz * (AtY - AtY.T) + sz * (AtX - AtX.T)  # Y Ac = -(Ac^T Y)^T; X Ac = (Ac^T X)^T
             g += [_upper(real), _upper(imag, strict=True)]
             traces.append(2 * ca.trace(X))
-        tr = ca.sum1(ca.sum2(S * X0))
+        noise = st.disturbance()
+        if noise is None:
+            tr = ca.sum1(ca.sum2(S * X0))
+        else:  # X0(C) = W W', W = B1 - B C D21; the feedthrough ||D11 - D12 C D21||^2 in every point's cost
+            B1n, D21n, D11n, D12n = noise
+            Wn = ca.DM(B1n) - ca.mtimes([B, Cm, ca.DM(D21n)])
+            tr = ca.sum1(ca.sum2(S * ca.mtimes(Wn, Wn.T)))
+            if D11n is not None:
+                En = ca.DM(D11n) - ca.mtimes([ca.DM(D12n), Cm, ca.DM(D21n)])
+                tr = tr + ca.sumsqr(En)
         g += traces
         if st.epigraph:
             g.append(tr / J_ref - u[nf])

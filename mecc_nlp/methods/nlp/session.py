@@ -202,6 +202,8 @@ class Session:
         self.blend = blend  # weight of the worst point cost (epigraph); None: the plain mean
         self.sc = Scaling.for_problem(problem)
         self.map = self.sc.gain_map(problem)  # the parameters: scaled independent entries
+        d = problem.disturbance
+        self.dist = None if d is None else d.scaled(self.sc.tx, self.sc.tu, self.sc.ty)
         As, Bs, Hs = self.sc.plants(problem)
         self.all = Points(As, Bs, Hs, np.asarray(problem.weights, dtype=float))
         self.Qs, self.Rs, self.X0s = self.sc.weights(problem)
@@ -235,6 +237,7 @@ class Session:
                 self.blend is not None,
                 direct,
                 () if not p.structured else (tuple(self.map.offset.reshape(-1)) + tuple(self.map.basis.reshape(-1))),
+                self._noise(),
             )
             self._graphs[key] = graph_for(st, N)
             self.t_build += time.perf_counter() - t
@@ -259,14 +262,28 @@ class Session:
             return bool(np.isfinite(ev).all() and np.abs(ev).max() < 1.0)
         return bool(np.isfinite(ev).all() and ev.real.max() < 0.0)
 
+    def _noise(self) -> tuple:
+        """The graph's disturbance through the measurement, scaled (``Structure.noise``)."""
+        d = self.dist
+        if d is None:
+            return ()
+        nz = 0 if d.D11 is None else d.D11.shape[0]
+        vals = [d.B1, d.D21] + ([d.D11, d.D12] if nz else [])
+        return (d.B1.shape[1], nz) + tuple(float(v) for M in vals for v in M.reshape(-1))
+
     def costs(self, Cs: np.ndarray, pts: Points, sigma: float):
-        """Per-point Tr(S_i X0), S_i and L_i at the scaled gain (batched Lyapunov solves)."""
+        """Per-point Tr(S_i X0_i) (with a disturbance's feedthrough), S_i and L_i at the scaled gain
+        (batched Lyapunov solves)."""
         Ac = self.loop(Cs, pts, sigma)
         lyap = EigLyapunov(Ac, discrete=self.problem.discrete)
         M = loop_weight(self.Qs, self.Rs, self.Ns, Cs @ pts.H)
         S = lyap.solve_transposed(M, symmetric=True)
-        L = lyap.solve(self.X0s, symmetric=True)
-        return np.einsum("ijk,jk->i", S, self.X0s), S, L
+        if self.dist is None:
+            L = lyap.solve(self.X0s, symmetric=True)
+            return np.einsum("ijk,jk->i", S, self.X0s), S, L
+        X0 = self.dist.covariance(pts.B, Cs)
+        L = lyap.solve(X0, symmetric=True)
+        return np.einsum("ijk,ijk->i", S, X0) + self.dist.feedthrough(Cs), S, L
 
     def params(self, g: NLPGraph, pts: Points, sigma, J_ref, rho=0.0, c_ref=None, levels=None):
         lev = self.levels if levels is None else levels
