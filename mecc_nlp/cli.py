@@ -139,15 +139,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     d.add_argument("--feedback", help="states fed back, comma separated (e.g. v,p,r); default all")
     _structure_args(d)
-    d.add_argument(
-        "--schedule",
-        metavar="VARS",
-        help="schedule the gain on these variables, comma separated: the envelope's coordinates (RPV: airspeed, "
-        "altitude) or the scenario's computed ones (RPV: dynamic_pressure); C(sigma) = sum_j phi_j(sigma) C_j",
-    )
-    d.add_argument(
-        "--degree", type=int, default=1, help="the schedule's polynomial degree (default 1: affine; 0: constant)"
-    )
+    _schedule_args(d)
     d.add_argument(
         "--method",
         choices=method_names(),
@@ -208,6 +200,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--points", type=int, help="design points at which the cost is evaluated")
     c.add_argument("--feedback", help="the gain structure, states fed back (default all)")
+    _schedule_args(c, given=True)
     c.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV)")
     c.add_argument("--q", choices=["printed", "psd"], help="Q as printed or nearest PSD (RPV)")
     c.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
@@ -260,6 +253,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--time", type=float, default=10.0, help="simulated time in s (default 10)")
     t.add_argument("--points", type=int, help="design points (for --gain design and the problem)")
     t.add_argument("--feedback", help="the gain structure (default all)")
+    _schedule_args(t, given=True)
     t.add_argument("--atmosphere", choices=["exponential", "isa"], help="density model (RPV)")
     t.add_argument("--out", help="write response.png and response.json to this folder")
     _set_arg(t)
@@ -475,6 +469,31 @@ def _postcheck_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--check-damping", type=float, metavar="ZETA", help="post-check: require damping >= ZETA")
 
 
+def _schedule_args(p, given: bool = False) -> None:
+    what = "the gain given is scheduled " if given else "schedule the gain "
+    p.add_argument(
+        "--schedule",
+        metavar="VARS",
+        help=f"{what}on these variables, comma separated: the envelope's coordinates (RPV: airspeed, altitude) or "
+        "the scenario's computed ones (RPV: dynamic_pressure); C(sigma) = sum_j phi_j(sigma) C_j",
+    )
+    p.add_argument(
+        "--degree", type=int, default=1, help="the schedule's polynomial degree (default 1: affine; 0: constant)"
+    )
+
+
+def _schedule(args, problem):
+    """The --schedule of the command line (None without one)."""
+    if getattr(args, "schedule", None) is None:
+        return None
+    from mecc_nlp.forms.schedule import Schedule
+
+    module = load(args.scenario)
+    funcs = getattr(module, "schedule_functions", None)
+    functions = funcs(problem.info.get("atmosphere", "exponential")) if callable(funcs) else None
+    return Schedule(args.schedule, degree=args.degree, functions=functions)
+
+
 def _structure_args(p) -> None:
     p.add_argument(
         "--tie",
@@ -565,6 +584,10 @@ def _problem(args, module=None):
         if points_file is not None:
             problem = _points_from_file(problem, points_file, "density" in options)
         problem = _structure(args, problem)
+        if getattr(args, "command", None) in ("check", "response") and getattr(args, "schedule", None) is not None:
+            from mecc_nlp.forms.schedule import scheduled_problem  # the given gain is C(sigma)'s coefficients
+
+            problem = scheduled_problem(problem, _schedule(args, problem))
     _check_envelope_density(problem, options.get("density"))
     return problem, [str(w.message) for w in caught if issubclass(w.category, MeccWarning)]
 
@@ -632,16 +655,12 @@ def _design(args) -> int:
         if options["spec"] is None:  # verify on the dense grid what was imposed at the points
             options["spec"] = Spec(min_decay=args.decay, min_damping=args.min_damping)
     if args.schedule is not None:
-        from mecc_nlp.forms.schedule import Schedule, design_scheduled
+        from mecc_nlp.forms.schedule import design_scheduled
 
         for flag, given in (("--order", args.order), ("--refine", args.refine), ("--starts", args.starts != 1)):
             if given:
                 raise OptionError(f"--schedule and {flag} do not go together yet; design the schedule alone")
-        module = load(args.scenario)
-        funcs = getattr(module, "schedule_functions", None)
-        functions = funcs(problem.info.get("atmosphere", "exponential")) if callable(funcs) else None
-        schedule = Schedule(args.schedule, degree=args.degree, functions=functions)
-        res = design_scheduled(problem, schedule, method=args.method, options=options)
+        res = design_scheduled(problem, _schedule(args, problem), method=args.method, options=options)
     elif args.order:
         from mecc_nlp.forms.compensator import design_compensator
 
@@ -738,6 +757,12 @@ def _gain_file_matches(text: str, data: dict, problem, notes: list[str] | None) 
                 )
             elif key == "scenario":
                 todo = f"check it on scenario {recorded[key]!r}, or give another gain"
+            elif recorded.get("schedule") != here.get("schedule"):
+                todo = (
+                    f"it is a scheduled gain ({recorded['schedule']}): give the same --schedule and --degree"
+                    if recorded.get("schedule")
+                    else "it is a constant gain: check it without --schedule"
+                )
             else:
                 todo = "give the same scenario options (e.g. --set model=...) or another gain"
             raise ProblemError(

@@ -124,3 +124,35 @@ def test_the_command_line_designs_a_schedule_and_reports_its_coefficients(capsys
         main(["design", "rpv_lateral", "--points", "9", "--schedule", "airspeed", "--order", "1", "-q"]) == EXIT_INPUT
     )
     assert "--schedule and --order do not go together" in capsys.readouterr().err
+
+
+def test_check_and_response_take_a_scheduled_gain_file(tmp_path, capsys):
+    import json
+
+    from mecc_nlp.cli import EXIT_INPUT, EXIT_OK, main
+
+    path = tmp_path / "sch.json"
+    assert main(["design", "rpv_lateral", "--points", "9", "--schedule", "airspeed", "--json", "-q"]) == EXIT_OK
+    designed = json.loads(capsys.readouterr().out)
+    path.write_text(json.dumps(designed))
+    assert main(["check", "rpv_lateral", "--points", "9", "--gain", str(path), "--schedule", "airspeed", "--json"]) == 0
+    checked = json.loads(capsys.readouterr().out)
+    assert checked["cost"] == pytest.approx(designed["cost"], rel=1e-12)
+    assert checked["envelope_cost"] == pytest.approx(designed["envelope_cost"], rel=1e-12)
+    argv = ["response", "rpv_lateral", "--gain", str(path), "--schedule", "airspeed", "--at", "300,25000"]
+    assert main([*argv, "--initial", "p=0.1", "-q"]) == EXIT_OK
+    assert "peak |p|" in capsys.readouterr().out
+    assert main(["check", "rpv_lateral", "--gain", str(path), "-q"]) == EXIT_INPUT
+    assert "it is a scheduled gain (affine in airspeed): give the same --schedule" in capsys.readouterr().err
+
+
+def test_the_python_control_export_of_a_schedule_closes_the_loop_with_the_gain_there():
+    pytest.importorskip("control")
+    from mecc_nlp.forms.interop import closed_loops
+
+    p = rpv_problem(9)
+    res = design_scheduled(p, Schedule(["airspeed", "altitude"], degree=1), method="reduced")
+    at = np.array([[310.0, 22_000.0]])
+    sys = closed_loops(res.problem, res.gain, at=at)[0]
+    A, B, H = p.plant.stack(p.envelope.parameters(at))
+    assert_allclose(sys.A, A[0] - B[0] @ res.schedule.at(at[0]) @ H[0], rtol=1e-12, atol=1e-12)
