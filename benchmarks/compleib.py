@@ -70,6 +70,12 @@ def run(models: list[str]) -> list[dict]:
     return rows
 
 
+def _section(title: str, head: list[str], rows: list[list[str]]) -> list[str]:
+    """A titled Markdown table's lines."""
+    lines = ["", f"## {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    return lines + ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+
+
 def _h2(r: dict) -> str:
     return f"{r['h2']:.8g}" if r["stable"] else "inf"
 
@@ -121,23 +127,13 @@ def markdown(rows: list[dict], took: float) -> str:
     ]
     out += [f"| {r['model']} | {r['reduced']['message']} |" for r in solved if r not in all_ok]
     forced = [r for r in rows if "forced" in r]
-    out += [
-        "",
-        "## The finite-norm constraint fixes the gain (measurement noise: D12 K D21 = D11 leaves no parameter)",
-        "",
-        "| model | forced gain's loop | squared H2 norm (the design where stable) | why |",
-        "|---|---|---|---|",
-    ]
-    out += [f"| {r['model']} | {'stable' if r['stable'] else 'unstable'} | {_h2(r)} | {r['forced']} |" for r in forced]
+    out += _section(
+        "The finite-norm constraint fixes the gain (measurement noise: D12 K D21 = D11 leaves no parameter)",
+        ["model", "forced gain's loop", "squared H2 norm (the design where stable)", "why"],
+        [[r["model"], "stable" if r["stable"] else "unstable", _h2(r), r["forced"]] for r in forced],
+    )
     skipped = [r for r in rows if "skipped" in r]
-    out += [
-        "",
-        "## Not treated",
-        "",
-        "| model | why |",
-        "|---|---|",
-    ]
-    out += [f"| {r['model']} | {r['skipped']} |" for r in skipped]
+    out += _section("Not treated", ["model", "why"], [[r["model"], r["skipped"]] for r in skipped])
     out += [
         "",
         f"All {len(rows)} rows: {len(solved)} designed ({len(all_ok)} verified optimal by all three methods), "
