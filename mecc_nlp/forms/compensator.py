@@ -45,6 +45,7 @@ from scipy.linalg import block_diag
 from mecc_nlp.errors import DimensionError, OptionError, ProblemError, compact, shown
 from mecc_nlp.forms.transform import Transform
 from mecc_nlp.lq.cost import spectral_abscissa
+from mecc_nlp.model.disturbance import Disturbance
 from mecc_nlp.model.plant import Plant, PlantModel, _matrix, real_array
 from mecc_nlp.model.problem import Problem
 
@@ -132,6 +133,20 @@ class Augmented(PlantModel):
 
     def __repr__(self) -> str:
         return f"Augmented({self.plant!r}, order={self.order})"
+
+
+def augmented_disturbance(d: Disturbance, order: int) -> Disturbance:
+    """A disturbance through the measurement on the augmented plant: ``[B1; 0]``, ``[D21; 0]`` (the
+    compensator's own state, fed back as an output, is noise-free) and ``[D12, 0]`` (its state
+    derivatives do not reach z). With ``C = [[Dc, Cc], [-Bc, -Ac]]`` the closed loop's disturbance
+    input is then ``[B1 - B Dc D21; Bc D21]`` and its feedthrough ``D11 - D12 Dc D21``."""
+    nc, nw = int(order), d.B1.shape[1]
+    return Disturbance(
+        np.vstack([d.B1, np.zeros((nc, nw))]),
+        np.vstack([d.D21, np.zeros((nc, nw))]),
+        d.D11,
+        None if d.D12 is None else np.hstack([d.D12, np.zeros((d.D12.shape[0], nc))]),
+    )
 
 
 def augmented_plant(plant: Plant, order: int) -> Plant:
@@ -222,6 +237,15 @@ class CompensatorForm(Transform):
         if X0c.shape != (nc, nc):
             raise DimensionError(f"X0c must be {nc}x{nc} (n_c x n_c); got {X0c.shape}")
         zero = np.zeros((nc, nc))
+        noise = {}
+        if problem.disturbance is not None:  # the compensator sees the noise of y, not of its own state
+            noise = {"disturbance": augmented_disturbance(problem.disturbance, nc)}
+            if np.any(X0c != 0):
+                raise ProblemError(
+                    "X0c must be zero (the compensator at rest) for a problem with a disturbance through the "
+                    "measurement: its covariance is the disturbance's, (B1 - B K D21)(B1 - B K D21)', which gives "
+                    "the compensator's state no covariance of its own"
+                )
         return problem.derive(
             augmented_plant(problem.labelled_plant(), nc),
             Q=block_diag(problem.Q, zero),
@@ -233,6 +257,7 @@ class CompensatorForm(Transform):
             name=f"{problem.name}, order-{nc} compensator",
             info={**problem.info, "compensator_order": nc},
             quiet=("X0 is singular",),  # by construction: the compensator starts at rest
+            **noise,
         )
 
     def gain_back(self, gain: Any) -> Compensator:

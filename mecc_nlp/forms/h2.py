@@ -62,6 +62,18 @@ def _mat(name: str, M: Any) -> np.ndarray:
     return M
 
 
+def _optional(name: str, M: Any) -> np.ndarray | None:
+    """An optional block (D11, D21) as a finite matrix, or None when absent or empty (COMPleib's n x 0)."""
+    if M is None:
+        return None
+    if isinstance(M, (list, tuple)) and len(M) == 0:
+        return None
+    M = real_array(name, M)
+    if M.size == 0:
+        return None
+    return _mat(name, M)
+
+
 def _zero_or_refuse(name: str, M: Any, rows: int, cols: int, why: str) -> None:
     if M is None:
         return
@@ -198,6 +210,11 @@ class H2Form(Transform):
         return h2_weights(self.B1, self.C1, self.D12, D11=self.D11, D21=self.D21, ny=ny, discrete=discrete)
 
     def apply(self, problem: Problem) -> Problem:
+        if problem.disturbance is not None:
+            raise ProblemError(
+                "H2Form reweights a problem whose X0 is fixed; this one already carries a disturbance through the "
+                "measurement (its own B1, D21, D11, D12): build the H2 problem with h2_problem instead"
+            )
         wts = self.weights(problem.n_outputs, problem.discrete)
         return problem.derive(**wts, info={**problem.info, "cost": COST})
 
@@ -264,9 +281,8 @@ def h2_problem(
     A0, B0, C0 = plant.at(points.w[0])
     ny = C0.shape[0]
     info = dict(kwargs.pop("info", {}), cost=COST)
-    nonzero = [
-        k for k, M in (("D11", D11), ("D21", D21)) if M is not None and np.size(M) and np.any(np.asarray(M) != 0)
-    ]
+    D11, D21 = _optional("D11", D11), _optional("D21", D21)  # read (and checked) once, before any test on them
+    nonzero = [k for k, M in (("D11", D11), ("D21", D21)) if M is not None and np.any(M != 0)]
     disc = kwargs.get("dt") is not None or plant.dt is not None
     if disc and "D21" in nonzero:  # the disturbance through the measurement: X0(K) and the feedthrough term
         from mecc_nlp.model.disturbance import Disturbance
@@ -291,8 +307,18 @@ def h2_problem(
     if D21m.shape != (ny, nw):
         raise DimensionError(f"D21 must be {ny}x{nw} (ny x nw); got {D21m.shape[0]}x{D21m.shape[1]}")
     D11m = None if D11 is None or np.size(D11) == 0 else _mat("D11", D11)
+    nz = _mat("D12", D12).shape[0]
+    if D11m is not None and D11m.shape != (nz, nw):
+        raise DimensionError(f"D11 must be {nz}x{nw} (nz x nw); got {D11m.shape[0]}x{D11m.shape[1]}")
     m = B0.shape[1]
-    full = np.ones((m, ny), dtype=bool) if mask is None else np.asarray(mask, dtype=bool).reshape(m, ny)
+    full = np.ones((m, ny), dtype=bool)
+    if mask is not None:  # read as Problem reads it (which checks its entries when the problem is built)
+        raw = real_array("mask", mask, what="an m x m' array of booleans (True = free gain entry)")
+        raw = raw.reshape(1, -1) if raw.ndim == 1 and m == 1 else raw
+        if raw.shape != (m, ny):
+            shape = "x".join(str(k) for k in raw.shape) or "a scalar"
+            raise DimensionError(f"mask must be {m}x{ny} (m x m', like C); got {shape}")
+        full = raw.astype(bool)
     inputs = kwargs.get("input_names") or [f"u{i + 1}" for i in range(m)]
     outputs = kwargs.get("output_names") or [f"y{j + 1}" for j in range(ny)]
     eqs, F = feedthrough_constraint(D11m, D12, D21m, full, list(inputs), list(outputs))
@@ -310,6 +336,13 @@ def h2_problem(
     try:
         return Problem(plant, wts["Q"], wts["R"], X0, points, equations=eqs or None, **base)
     except ProblemError as exc:
+        if "contradicts" in str(exc):  # the equations K D21 = F (ours) cannot hold on the given structure
+            why = str(exc).split(": drop one")[0]
+            raise ProblemError(
+                f"a finite H2 norm needs D12 K D21 = D11 ({', '.join(nonzero)} != 0), imposed as equations "
+                "K D21 = D12^+ D11 on the gain, and this gain structure (mask, ties, fixed values) cannot meet them "
+                f"({why}): no gain of it has a finite H2 norm"
+            ) from None
         if "no gain parameter is left" not in str(exc):
             raise
     # the constraint fixes every entry: the gain it forces, and its loop

@@ -265,6 +265,12 @@ def scheduled_problem(problem: Problem, schedule: Schedule) -> Problem:
     """The constant-gain problem of a scheduled gain (see the module docstring)."""
     if not isinstance(schedule, Schedule):
         raise OptionError(f"schedule must be a mecc_nlp.forms.schedule.Schedule; got {type(schedule).__name__}")
+    if problem.disturbance is not None:
+        raise ProblemError(
+            "a scheduled gain is not supported with a disturbance through the measurement (D21 != 0): the noise "
+            "would reach u through C(sigma) D21, different at every point, and the disturbance's X0(K) holds one "
+            "constant D21; design a constant gain (mecc_nlp.design) or a compensator instead"
+        )
     if np.any(problem.gains.offset != 0):
         raise ProblemError(
             "a scheduled gain takes a mask and ties, not fixed values or equations with a non-zero right-hand side "

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mecc_nlp.errors import DimensionError, ProblemError
+from mecc_nlp.model.plant import real_array
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,7 @@ class Disturbance:
                 f"disturbance must be a mecc_nlp.model.disturbance.Disturbance(B1, D21, D11, D12); got "
                 f"{type(value).__name__}"
             )
-        B1, D21 = np.asarray(value.B1, dtype=float), np.asarray(value.D21, dtype=float)
+        B1, D21 = real_array("the disturbance's B1", value.B1), real_array("the disturbance's D21", value.D21)
         if B1.ndim != 2 or B1.shape[0] != n:
             raise DimensionError(f"the disturbance's B1 must be n x nw with n = {n}; got shape {B1.shape}")
         nw = B1.shape[1]
@@ -49,7 +50,7 @@ class Disturbance:
         if (value.D11 is None) != (value.D12 is None):
             raise ProblemError("the disturbance's D11 and D12 go together (the feedthrough D11 - D12 C D21)")
         if value.D11 is not None:
-            D11, D12 = np.asarray(value.D11, dtype=float), np.asarray(value.D12, dtype=float)
+            D11, D12 = real_array("the disturbance's D11", value.D11), real_array("the disturbance's D12", value.D12)
             if D11.ndim != 2 or D11.shape[1] != nw or D12.shape != (D11.shape[0], m):
                 raise DimensionError(
                     f"the disturbance's D11 must be nz x {nw} and D12 nz x {m}; got {D11.shape} and {D12.shape}"

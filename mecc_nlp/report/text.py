@@ -193,7 +193,7 @@ def text_report(res: Result) -> str:
         rows.append(
             [str(i)]
             + coords
-            + [f"{p.weights[i]:.4g}", f"{c:,.1f}" if np.isfinite(c) else "inf", _eig_list(res.eigenvalues[i])]
+            + [f"{p.weights[i]:.4g}", f"{c:,.6g}" if np.isfinite(c) else "inf", _eig_list(res.eigenvalues[i])]
         )
     lines.append(table(["#"] + coord_heads + ["weight", "cost", "closed-loop eigenvalues"], rows))
     return "\n".join(lines)
