@@ -157,3 +157,39 @@ def test_the_report_shows_small_per_point_costs():
     text = text_report(res)
     assert f"{res.per_point_cost[0]:,.6g}" in text.split("Design points:")[1]
     assert "X0(K)" in text  # it says that the covariance depends on the gain
+
+
+def test_the_start_ranking_counts_the_feedthrough_term():
+    # the candidates were ranked by Tr(S X0(C)) alone: ||D11 - D12 C D21||^2 depends on C too. Here
+    # the gain that cancels the feedthrough is by far the cheaper start, and the zero gain looked cheaper
+    from mecc_nlp.lq.cost import evaluate
+    from mecc_nlp.methods.start import _cheapest_stabilizing
+
+    A, B1, B, C1, C, D12, _, _ = noisy_plant(5)
+    A, B, C = 0.2 * A, -0.05 * B, 0.01 * C  # u reaches z directly far more than through the states
+    D21 = np.eye(3)
+    Cf = np.array([[1.0, -1.0, 0.5], [0.5, 1.0, -1.0]])
+    D11 = D12 @ Cf @ D21  # cancelled by the gain Cf: J(0) = 82.97 (76.60 without the term), J(Cf) = 79.03
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeccWarning)
+        p = h2_problem(A, B1, B, C1, C, D12, D11=D11, D21=D21, dt=0.1)
+    cands = [("zero", np.zeros((2, 3))), ("cancelling", Cf)]
+    name, gain, cost = _cheapest_stabilizing(p, cands)
+    assert name == "cancelling"
+    assert cost == pytest.approx(evaluate(p, gain).cost, rel=1e-10)
+    assert cost == pytest.approx(h2_norm_squared(A, B1, B, C1, C, D12, gain, D11=D11, D21=D21, discrete=True))
+
+
+def test_a_problem_built_with_a_disturbance_says_that_x0_depends_on_the_gain():
+    # only h2_problem's info said so: Problem(..., disturbance=...) reported a fixed-looking X0
+    A, B1, B, C1, C, D12, D21, D11 = noisy_plant(6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeccWarning)
+        p = Problem(Plant(A, B, C), C1.T @ C1, D12.T @ D12, B1 @ B1.T, dt=0.1, cross=C1.T @ D12,
+                    disturbance=Disturbance(B1, D21, D11, D12))  # fmt: skip
+        res = design(p, method="reduced")
+    assert res.success
+    ref = h2_norm_squared(A, B1, B, C1, C, D12, res.gain, D11=D11, D21=D21, discrete=True)
+    assert res.fun == pytest.approx(ref, rel=1e-10)
+    assert "depends on the gain plus ||D11 - D12 C D21||^2" in text_report(res)
+    assert "X0 depends on the gain" in p.describe()["disturbance"]

@@ -111,7 +111,8 @@ def _cheapest_stabilizing(problem: Problem, cands: list[tuple[str, np.ndarray]])
     p = problem
     for name, C in cands:
         if spectral_abscissa(p, C).max() < 0:
-            cost = float(p.weights @ lq_costs(p.A, p.B, p.H, C, p.Q, p.R, p.covariances(C), p.cross, p.dt))
+            per = lq_costs(p.A, p.B, p.H, C, p.Q, p.R, p.covariances(C), p.cross, p.dt) + p.feedthrough_cost(C)
+            cost = float(p.weights @ per)
             if best is None or cost < best[2]:
                 best = (name, C, cost)
     return best

@@ -723,6 +723,7 @@ class Problem:
                 else {}
             ),
             **({"cost_offset": self.cost_offset} if self.cost_offset else {}),
+            **({} if self.disturbance is None else {"disturbance": "through the measurement: X0 depends on the gain"}),
             "q_repair": self.q_repair,
             "q_min_eig": self.q_min_eig,
             "cross_weight": self.cross is not None,

@@ -124,6 +124,11 @@ def text_report(res: Result) -> str:
     lines.append(f"  expected cost J = {cost}; iterations {res.nit}")
     if p.cost_offset:
         lines.append(f"  (J includes the constant {p.cost_offset:,.6g} of every point: Problem.cost_offset)")
+    if p.disturbance is not None and "disturbance" not in p.info:  # h2_problem's info says it already
+        feed = "" if p.disturbance.D11 is None else " plus ||D11 - D12 C D21||^2"
+        lines.append(
+            f"  (a disturbance through the measurement: X0_i(C) = (B1 - B_i C D21)(...)' depends on the gain{feed})"
+        )
     if res.timings:
         lines.append("  time: " + ", ".join(f"{k} {v:.3f} s" for k, v in res.timings.items()))
     chk = res.checks
