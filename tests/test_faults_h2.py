@@ -26,7 +26,8 @@ from .helpers import METHODS
 KINDS: list[tuple[str, list[str]]] = [
     (
         "H2 blocks D11/D21 that numpy cannot read as a matrix (ragged rows, strings): ValueError traceback; in "
-        "continuous time with D21 a D11 of the wrong shape (LinAlgError) or a mask of the wrong size (ValueError)",
+        "continuous time with D21 a D11 of the wrong shape (LinAlgError) or a mask of the wrong size (ValueError); "
+        "a Disturbance entry beyond 1e100 (a numerical breakdown of the method)",
         ["test_faults_h2::test_unreadable_or_misshapen_h2_blocks_are_refused_by_name"],
     ),
     (
@@ -41,6 +42,11 @@ KINDS: list[tuple[str, list[str]]] = [
             "test_faults_h2::test_a_compensator_for_a_disturbance_problem_has_the_closed_loop_h2_norm",
             "test_faults_h2::test_transforms_that_cannot_carry_a_disturbance_refuse_it",
         ],
+    ),
+    (
+        "a compensator for a continuous-time H2 problem with measurement noise (D21 != 0): a wrong 'mean squared "
+        "H2 norm' (the noise into the compensator's state left out)",
+        ["test_faults_h2::test_a_continuous_time_compensator_with_measurement_noise_is_refused"],
     ),
 ]
 
@@ -128,8 +134,10 @@ def test_unreadable_or_misshapen_h2_blocks_are_refused_by_name(kw, err, match):
         warnings.simplefilter("ignore", MeccWarning)
         with pytest.raises(err, match=match):
             h2_problem(A, B1, B, C1, C, D12, **kw)
-        with pytest.raises(ProblemError, match="the disturbance's D21 must be a real matrix"):
-            Problem(Plant(A, B, C), C1.T @ C1, D12.T @ D12, B1 @ B1.T, dt=0.1, disturbance=Disturbance(B1, "abc"))
+        for bad, why in (("abc", "must be a real matrix"), (1e200 * np.ones((3, 3)), "has an entry 1e\\+200")):
+            # the huge entry ended as 'the reduced method broke down numerically'
+            with pytest.raises(ProblemError, match="the disturbance's D21 " + why):
+                Problem(Plant(A, B, C), C1.T @ C1, D12.T @ D12, B1 @ B1.T, dt=0.1, disturbance=Disturbance(B1, bad))
 
 
 def test_a_finite_norm_constraint_nothing_can_meet_is_named_as_such():
@@ -193,3 +201,22 @@ def test_a_problem_built_with_a_disturbance_says_that_x0_depends_on_the_gain():
     assert res.fun == pytest.approx(ref, rel=1e-10)
     assert "depends on the gain plus ||D11 - D12 C D21||^2" in text_report(res)
     assert "X0 depends on the gain" in p.describe()["disturbance"]
+
+
+def test_a_continuous_time_compensator_with_measurement_noise_is_refused():
+    # the augmented problem kept X0 = blockdiag((B1 - B F)(B1 - B F)', 0): the noise Bc D21 w that drives
+    # the compensator's state was left out, and the "mean squared H2 norm" reported was 5.9 for a loop
+    # whose norm is 1e4. Refused, also after sampling (the sampled problem has the same fixed X0)
+    from mecc_nlp.forms.discrete import discretize
+
+    A, B1, B, C1, C, D12, _, _ = noisy_plant(0, discrete=False)
+    D21 = np.zeros((3, 3))
+    D21[0, 0], D21[1, 1] = 1.0, 0.5
+    D11 = D12 @ np.array([[0.2, 0.0, 0.0], [0.0, 0.0, 0.0]]) @ D21
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeccWarning)
+        p = h2_problem(A, B1, B, C1, C, D12, D11=D11, D21=D21)
+        for q in (p, discretize(p, 0.01)):
+            with pytest.raises(ProblemError, match="compensator for a continuous-time H2 problem with measurement"):
+                design_compensator(q, 1)
+        assert compensator_problem(p, 0).n_free == p.n_free  # order 0: the static problem, allowed

@@ -213,6 +213,13 @@ class CompensatorForm(Transform):
                 f"beyond what the methods solve in reasonable time, and an order beyond the plant's own states rarely "
                 f"lowers the cost further; give an order in 0..{top}"
             )
+        if self.order and str(problem.info.get("feedthrough", "")).startswith(NOISE_CONSTRAINT):
+            raise ProblemError(
+                "a compensator for a continuous-time H2 problem with measurement noise (D21 != 0) is not supported: "
+                "the noise also drives the compensator's state (through Bc D21), which this problem's fixed X0 "
+                "leaves out, so its cost would not be the closed loop's H2 norm; design the static gain (whose cost is "
+                "that norm); in discrete time a compensator carries the noise"
+            )
         m, mp = problem.n_inputs, problem.n_outputs
         fed = problem.mask.any(axis=0)
 
@@ -407,6 +414,10 @@ def design_compensator(problem: Problem, order: int, *, method: str | None = Non
     compensator = None if res.gain is None else compensator_of(aug, res.gain)
     return dataclasses.replace(res, start=start_record, compensator=compensator)
 
+
+#: How :func:`mecc_nlp.forms.h2.h2_problem` marks (``info["feedthrough"]``) a continuous-time problem
+#: whose gain is constrained by measurement noise, K D21 = D12^+ D11.
+NOISE_CONSTRAINT = "D12 K D21 = D11 imposed"
 
 #: The largest compensator order, as a multiple of the plant's states (:meth:`CompensatorForm.apply`).
 MAX_ORDER_FACTOR = 2

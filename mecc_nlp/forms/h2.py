@@ -300,6 +300,8 @@ def h2_problem(
         return Problem(plant, wts["Q"], wts["R"], wts["X0"], points, mask=mask, cross=wts["cross"], name=name,
                        info=info, cost_offset=wts["cost_offset"], **kwargs)  # fmt: skip
     # continuous time with measurement noise or a feedthrough: the gains of finite norm, K D21 = F
+    from mecc_nlp.forms.compensator import NOISE_CONSTRAINT  # (which refuses such a problem: see there)
+
     wts = h2_weights(B1, C1, D12)
     B1m = _mat("B1", B1)
     nw = B1m.shape[1]
@@ -331,7 +333,7 @@ def h2_problem(
             )
     Bc = B1m - B0 @ F
     X0 = Bc @ Bc.T
-    info["feedthrough"] = f"D12 K D21 = D11 imposed ({', '.join(nonzero)} != 0): K D21 = D12^+ D11"
+    info["feedthrough"] = f"{NOISE_CONSTRAINT} ({', '.join(nonzero)} != 0): K D21 = D12^+ D11"
     base = dict(mask=mask, cross=wts["cross"], name=name, info=info, **kwargs)
     try:
         return Problem(plant, wts["Q"], wts["R"], X0, points, equations=eqs or None, **base)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mecc_nlp.errors import DimensionError, ProblemError
-from mecc_nlp.model.plant import real_array
+from mecc_nlp.model.plant import check_scale, real_array
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,8 @@ class Disturbance:
         for name, M in (("B1", B1), ("D21", D21), ("D11", D11), ("D12", D12)):
             if M is not None and not np.isfinite(M).all():
                 raise ProblemError(f"the disturbance's {name} has non-finite entries")
+            if M is not None:
+                check_scale(f"the disturbance's {name}", M)
         return cls(B1, D21, D11, D12)
 
     def input(self, B: np.ndarray, C: np.ndarray) -> np.ndarray:
