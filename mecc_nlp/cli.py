@@ -640,7 +640,25 @@ def _out_dir(path, flag: str = "--out") -> Path:
 
 
 def _design(args) -> int:
-    problem, notes = _problem(args)
+    from mecc_nlp.forms.h2 import ForcedGain
+
+    try:
+        problem, notes = _problem(args)
+    except ForcedGain as exc:  # nothing to design: the one gain of finite norm is the answer (or none is)
+        if exc.problem is None:
+            raise
+        res = build_result(
+            exc.problem,
+            exc.gain,
+            status="optimal" if exc.stable else "not_stabilizing",
+            message=str(exc),
+            method="forced",
+            nit=0,
+            check_optimality=False,
+            grid=args.grid,
+            spec=_spec(args),
+        )
+        return _emit(res, [], args.json)
     options = {"grid": args.grid, "spec": _spec(args)}
     if args.starts != 1:
         options["starts"] = args.starts

@@ -153,7 +153,7 @@ def problem(*, model: str | Sequence[str] = "AC15", feedback: str | Sequence[str
     try:
         return _h2(first, As, mats, mask, label, feedback, d, discrete)
     except ForcedGain as exc:
-        raise ForcedGain(f"COMPleib model {label}: {exc}", exc.gain, exc.stable, exc.h2) from None
+        raise ForcedGain(f"COMPleib model {label}: {exc}", exc.gain, exc.stable, exc.h2, exc.problem) from None
     except ProblemError as exc:
         raise ProblemError(f"COMPleib model {label}: {exc}") from None
 

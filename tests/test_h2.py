@@ -351,3 +351,18 @@ def test_the_compleib_models_with_discrete_measurement_noise_are_designed():
         )
         for r in res.values():
             assert r.fun == pytest.approx(ind, rel=1e-9)
+
+
+def test_the_command_line_reports_a_forced_gain_as_the_design_or_as_no_stabilizing_gain(capsys):
+    import json
+
+    from mecc_nlp.cli import EXIT_NOT_STABILIZING, EXIT_OK, main
+
+    assert main(["design", "compleib", "--set", "model=EB1", "--json", "-q"]) == EXIT_OK
+    obj = json.loads(capsys.readouterr().out)
+    E = compleib.model("EB1")
+    ol = h2_norm_squared(E["A"], E["B1"], E["B"], E["C1"], E["C"], E["D12"], np.zeros((1, 1)), D21=E["D21"])
+    assert obj["success"] and obj["method"] == "forced" and obj["gain"] == [[0.0]]
+    assert obj["cost"] == pytest.approx(ol, rel=1e-12)
+    assert main(["design", "compleib", "--set", "model=AC8", "-q"]) == EXIT_NOT_STABILIZING
+    assert "the open loop is unstable, so no gain gives a finite H2 norm" in capsys.readouterr().out

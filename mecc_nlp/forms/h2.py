@@ -90,13 +90,15 @@ def _zero_or_refuse(name: str, M: Any, rows: int, cols: int, why: str) -> None:
 class ForcedGain(ProblemError):
     """The feedthrough constraint ``D12 K D21 = D11`` fixes every gain entry: nothing to design.
 
-    Attributes: ``gain`` (mecc_nlp's C = K of u = -K y), ``stable`` (at every model) and
-    ``h2`` (the squared H2 norm of that loop, the mean over the models; inf if unstable).
+    Attributes: ``gain`` (mecc_nlp's C = K of u = -K y), ``stable`` (at every model),
+    ``h2`` (the squared H2 norm of that loop, the mean over the models; inf if unstable) and
+    ``problem`` (the H2 problem without the constraint, on which the gain is evaluated: the
+    command line reports the forced gain as the design on it).
     """
 
-    def __init__(self, message: str, gain: np.ndarray, stable: bool, h2: float):
+    def __init__(self, message: str, gain: np.ndarray, stable: bool, h2: float, problem: Problem | None = None):
         super().__init__(message)
-        self.gain, self.stable, self.h2 = gain, stable, h2
+        self.gain, self.stable, self.h2, self.problem = gain, stable, h2, problem
 
 
 def feedthrough_constraint(D11: Any, D12: Any, D21: Any, mask: np.ndarray, inputs, outputs):
@@ -372,7 +374,7 @@ def h2_problem(
             else ("the open loop" if not K.any() else "that loop") + " is unstable, so no gain gives a finite H2 norm"
         )
     )
-    raise ForcedGain(message, K, stable, h2)
+    raise ForcedGain(message, K, stable, h2, loop)
 
 
 def h2_norms_squared(problem: Problem, K: Any) -> np.ndarray:
