@@ -165,8 +165,14 @@ CATALOGUE = [
 
 #: Issue 16's kinds, each module's own list in the same form ("module::test" refers to tests/):
 #: sweeps and their records, the command line's inputs and outputs, the Python API and the model;
-#: issue 17's gain structures.
-FAULT_MODULES = ("test_faults_sweep", "test_faults_cli", "test_faults_api", "test_gain_structure")
+#: issue 17's gain structures and their adversarial trial.
+FAULT_MODULES = (
+    "test_faults_sweep",
+    "test_faults_cli",
+    "test_faults_api",
+    "test_gain_structure",
+    "test_faults_structure",
+)
 for _name in FAULT_MODULES:
     CATALOGUE += importlib.import_module(f"tests.{_name}").KINDS
 

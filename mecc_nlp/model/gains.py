@@ -11,7 +11,8 @@ beside it a :class:`~mecc_nlp.Problem` takes
 
 Together they are one linear system on the free entries. :func:`gain_map` solves
 it once: some free entries stay *independent* (the parameters theta, each the
-value of its entry), the others are *dependent*, affine in theta. Every method
+value of its entry), the others are *dependent*, affine in theta (which are which is
+chosen by partial pivoting, so the dependent entries' coefficients stay small). Every method
 works on theta in the scaled coordinates of :mod:`mecc_nlp.lq.scaling`
 (:meth:`GainMap.scaled`), so the mask is the special case where every free entry
 is independent and nothing is offset.
@@ -226,9 +227,11 @@ def constraint_rows(
 def gain_map(mask: np.ndarray, rows: list, inputs: Sequence[str], outputs: Sequence[str]) -> GainMap:
     """Solve the structure's equalities on the free entries: :class:`GainMap`.
 
-    Gauss-Jordan elimination over the free entries taken from the last (so the
-    first entries stay independent: a tie ``(a, b)`` makes b follow a), rows
-    scaled to a largest coefficient of 1. Raises :class:`ProblemError` naming the
+    Gauss-Jordan elimination over the free entries with partial pivoting: each
+    constraint makes its entry of largest coefficient dependent, the last of equal
+    ones (so a tie ``(a, b)`` of ratio 1 makes b follow a; ``C[a] = r C[b]``
+    makes b follow a for ``|r| > 1`` and a follow b for ``|r| < 1``), rows scaled to
+    a largest coefficient of 1. Raises :class:`ProblemError` naming the
     first constraint that contradicts the ones before it, or when no parameter
     is left.
     """
@@ -259,7 +262,10 @@ def gain_map(mask: np.ndarray, rows: list, inputs: Sequence[str], outputs: Seque
                     "(ties first, then fixed values, then equations): drop one of them"
                 )
             continue  # implied by the others
-        pc = int(np.flatnonzero(left > PIVOT_TOL * left.max())[-1])  # the last entry it involves
+        # the pivot (the entry it makes dependent): its largest coefficient, the last of equal ones, so the
+        # dependent entries' coefficients stay at most 1 in size (a tie C[a] = 1e-9 C[b] makes a follow b,
+        # not b = 1e9 C[a], whose parameter would be badly scaled)
+        pc = int(np.flatnonzero(left >= left.max() * (1 - 1e-12))[-1])
         r /= r[pc]
         for q, pr in enumerate(piv_rows):  # keep the pivots' columns clean (reduced echelon form)
             if pr[pc] != 0:
