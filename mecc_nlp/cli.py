@@ -478,20 +478,32 @@ def _schedule_args(p, given: bool = False) -> None:
         "the scenario's computed ones (RPV: dynamic_pressure); C(sigma) = sum_j phi_j(sigma) C_j",
     )
     p.add_argument(
-        "--degree", type=int, default=1, help="the schedule's polynomial degree (default 1: affine; 0: constant)"
+        "--degree",
+        type=int,
+        help="the schedule's polynomial degree (default 1: affine; 0: constant); only with --schedule",
     )
 
 
 def _schedule(args, problem):
     """The --schedule of the command line (None without one)."""
     if getattr(args, "schedule", None) is None:
+        _no_degree_alone(args)
         return None
     from mecc_nlp.forms.schedule import Schedule
 
     module = load(args.scenario)
     funcs = getattr(module, "schedule_functions", None)
     functions = funcs(problem.info.get("atmosphere", "exponential")) if callable(funcs) else None
-    return Schedule(args.schedule, degree=args.degree, functions=functions)
+    return Schedule(args.schedule, degree=1 if args.degree is None else args.degree, functions=functions)
+
+
+def _no_degree_alone(args) -> None:
+    """--degree without --schedule would be ignored: refused."""
+    if getattr(args, "degree", None) is not None and getattr(args, "schedule", None) is None:
+        raise OptionError(
+            f"--degree {args.degree} is the degree of a scheduled gain and needs --schedule VARS "
+            "(e.g. --schedule airspeed,altitude); without --schedule the gain is constant"
+        )
 
 
 def _structure_args(p) -> None:
@@ -565,6 +577,7 @@ def _spec(args) -> Spec | None:
 
 
 def _problem(args, module=None):
+    _no_degree_alone(args)
     module = load(args.scenario) if module is None else module
     names = ("points", "feedback", "atmosphere", "q", "rule", "density")
     options = {k: getattr(args, k) for k in names if getattr(args, k, None) is not None}

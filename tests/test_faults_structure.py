@@ -1,5 +1,6 @@
 """An adversarial trial of issue 17's gain structures and gain schedules: the faults found, each
-with its test.
+with its test (badly scaled ties, a --degree without --schedule, a schedule's gain asked for at
+malformed coordinates, a user basis of no functions).
 
 :data:`KINDS` joins the catalogue of ``tests/test_bad_inputs.py``.
 """
@@ -10,13 +11,28 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
-from mecc_nlp import design, evaluate
+from mecc_nlp import ProblemError, design, evaluate
+from mecc_nlp.cli import EXIT_INPUT, main
+from mecc_nlp.forms.schedule import Schedule, design_scheduled, scheduled_problem
 
-from .helpers import random_plant_problem
+from .helpers import random_plant_problem, rpv_problem
 
 METHODS = ("nlp", "reduced", "gradient")
 
-KINDS: list[tuple[str, list[str]]] = []
+KINDS: list[tuple[str, list[str]]] = [
+    (
+        "--degree without --schedule (silently a constant gain)",
+        ["test_faults_structure::test_degree_without_schedule_is_refused_naming_schedule"],
+    ),
+    (
+        "ScheduledGain.at at coordinates of the wrong size, non-finite or not numbers",
+        ["test_faults_structure::test_a_scheduled_gain_at_bad_coordinates_is_refused_naming_them"],
+    ),
+    (
+        "a user schedule basis of no functions",
+        ["test_faults_structure::test_a_user_basis_of_no_functions_is_refused_as_such"],
+    ),
+]
 
 
 def _scipy_cost(p, C) -> float:
@@ -48,3 +64,71 @@ def test_a_tie_of_a_tiny_or_huge_ratio_is_designed_by_every_method_to_one_verifi
         assert res.fun == pytest.approx(_scipy_cost(p, res.gain), rel=1e-9)
         costs.append(res.fun)
     assert max(costs) == pytest.approx(min(costs), rel=1e-7)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["design", "rpv_lateral", "--points", "4", "--degree", "2"],
+        ["check", "rpv_lateral", "--points", "4", "--gain", "lqr", "--degree", "0"],
+        ["response", "rpv_lateral", "--gain", "lqr", "--at", "300,30000", "--degree", "1"],
+    ],
+)
+def test_degree_without_schedule_is_refused_naming_schedule(capsys, argv):
+    # the --degree was dropped and a constant gain designed or checked, as if it had been asked for
+    assert main(argv) == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert "--degree" in err and "needs --schedule" in err and "Traceback" not in err
+
+
+@pytest.fixture(scope="module")
+def scheduled_gain():
+    return design_scheduled(rpv_problem(4), Schedule(["airspeed", "altitude"]), method="reduced").schedule
+
+
+@pytest.mark.parametrize(
+    "coords, words",
+    [
+        ([300.0], "shape (1,)"),  # an IndexError
+        ([300.0, 30_000.0, 1.0], "shape (3,)"),  # silently the first two
+        (np.ones((4, 3)), "shape (4, 3)"),
+        (np.ones((2, 2, 2)), "shape (2, 2, 2)"),
+        ([], "shape (0,)"),
+        ([np.nan, 30_000.0], "finite"),  # a NaN gain
+        ([300.0, np.inf], "finite"),
+        (["a", "b"], "of numbers"),  # a ValueError
+    ],
+)
+def test_a_scheduled_gain_at_bad_coordinates_is_refused_naming_them(scheduled_gain, coords, words):
+    with pytest.raises(ProblemError, match="ScheduledGain.at takes") as exc:
+        scheduled_gain.at(coords)
+    assert words in str(exc.value) and "airspeed, altitude" in str(exc.value)
+
+
+def test_a_scheduled_gain_at_good_coordinates_is_the_schedule():
+    p = rpv_problem(4)
+    res = design_scheduled(p, Schedule(["airspeed", "altitude"]), method="reduced")
+    sg = res.schedule
+    one = sg.at([300.0, 30_000.0])
+    many = sg.at(np.array([[300.0, 30_000.0], [400.0, 22_000.0]]))
+    assert one.shape == (p.n_inputs, p.n_outputs) and many.shape == (2, p.n_inputs, p.n_outputs)
+    np.testing.assert_allclose(many[0], one, rtol=1e-15)
+    # the scheduled problem's cost is the pointwise cost of C(sigma_i) on the constant problem
+    sp = scheduled_problem(p, Schedule(["airspeed", "altitude"]))
+    C = sg.at(p.points.coords)
+    pointwise = sum(p.weights[i] * evaluate(_one_point(p, i), C[i]).cost for i in range(p.n_points))
+    assert res.fun == pytest.approx(evaluate(sp, res.gain).cost, rel=1e-12)
+    assert res.fun == pytest.approx(pointwise, rel=1e-9)
+
+
+def _one_point(p, i):
+    pts = p.points
+    one = type(pts)(pts.w[i : i + 1], np.ones(1), pts.coords[i : i + 1], pts.coord_names, pts.coord_units, pts.rule)
+    return p.derive(points=one)
+
+
+@pytest.mark.parametrize("basis", [lambda s: np.zeros((len(s), 0)), lambda s: np.zeros((0, 2))])
+def test_a_user_basis_of_no_functions_is_refused_as_such(basis):
+    # an empty basis was reported as "mask has no free entry"
+    with pytest.raises(ProblemError, match=r"J >= 1 functions.*M = 4 points; got shape"):
+        scheduled_problem(rpv_problem(4), Schedule(["airspeed"], basis=basis))

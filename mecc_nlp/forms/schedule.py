@@ -148,9 +148,11 @@ class BoundSchedule:
                 raise ProblemError(f"the schedule's basis raised {type(exc).__name__}: {exc}") from exc
             if P.ndim == 1:
                 P = P[:, None]
-            if P.ndim != 2 or P.shape[0] != s.shape[0] or not np.isfinite(P).all():
+            if P.ndim != 2 or P.shape[0] != s.shape[0] or P.shape[1] == 0 or not np.isfinite(P).all():
                 raise ProblemError(
-                    f"the schedule's basis must return an M x J array of finite numbers; got shape {P.shape}"
+                    f"the schedule's basis must return an M x J array (J >= 1 functions) of finite numbers at the "
+                    f"M = {s.shape[0]} points; got "
+                    + (f"shape {P.shape}" if np.isfinite(P).all() else f"non-finite values (shape {P.shape})")
                 )
             return P
         x = 2.0 * (s - self.lo) / (self.hi - self.lo) - 1.0
@@ -245,8 +247,18 @@ class ScheduledGain:
 
     def at(self, coords: Any) -> np.ndarray:
         """The gain at M x d coordinates (M x m x m'); one point gives m x m'."""
-        c = np.asarray(coords, dtype=float)
+        names = self.bound.coord_names
+        d = len(names)
+        want = f"{d} coordinate(s) ({', '.join(names)}) per point: a vector of {d} or an M x {d} array"
+        try:
+            c = np.asarray(coords, dtype=float)
+        except (TypeError, ValueError):
+            raise ProblemError(f"ScheduledGain.at takes {want} of numbers; got {coords!r}") from None
         one = c.ndim == 1
+        if c.ndim not in (1, 2) or c.shape[-1] != d or c.size == 0:
+            raise ProblemError(f"ScheduledGain.at takes {want}; got an array of shape {c.shape}")
+        if not np.isfinite(c).all():
+            raise ProblemError(f"ScheduledGain.at takes finite coordinates ({', '.join(names)}); got {coords!r}")
         P = self.bound.phi(np.atleast_2d(c))
         G = np.einsum("ij,jab->iab", P, self.coefficients)
         return G[0] if one else G
