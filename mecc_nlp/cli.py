@@ -494,7 +494,39 @@ def _schedule(args, problem):
     module = load(args.scenario)
     funcs = getattr(module, "schedule_functions", None)
     functions = funcs(problem.info.get("atmosphere", "exponential")) if callable(funcs) else None
-    return Schedule(args.schedule, degree=1 if args.degree is None else args.degree, functions=functions)
+    schedule = Schedule(args.schedule, degree=1 if args.degree is None else args.degree, functions=functions)
+    ranges = _recorded_ranges(args, schedule)
+    if ranges is not None:  # the gain file's coefficients mean C(sigma) over the ranges of their design
+        schedule = Schedule(schedule.variables, schedule.degree, functions, ranges=ranges)
+    return schedule
+
+
+def _recorded_ranges(args, schedule):
+    """check and response: the scheduling variables' ranges that the --gain files of this schedule were designed
+    with (None without one); files of this schedule with other ranges are refused."""
+    if getattr(args, "command", None) not in ("check", "response"):
+        return None
+    gains = args.gain if isinstance(args.gain, list) else [args.gain]
+    found: dict = {}
+    for text in gains:
+        if not (isinstance(text, str) and text.endswith(".json") and _is_file(text)):
+            continue
+        try:
+            sch = json.loads(Path(text).read_text(encoding="utf-8-sig")).get("schedule")
+        except (ValueError, OSError, UnicodeDecodeError, AttributeError):
+            continue  # said when the file is read as a gain
+        if not isinstance(sch, dict) or sch.get("schedule") != schedule.describe():
+            continue  # another schedule: the file's check says so
+        if sch.get("variables") != list(schedule.variables) or "ranges" not in sch:
+            continue
+        found[text] = sch["ranges"]
+    if len({json.dumps(r) for r in found.values()}) > 1:
+        raise ProblemError(
+            "the scheduled gain files "
+            + ", ".join(f"{t!r} (ranges {r})" for t, r in found.items())
+            + " scale the scheduling variables over different ranges; give them one at a time"
+        )
+    return next(iter(found.values()), None)
 
 
 def _no_degree_alone(args) -> None:

@@ -7,13 +7,16 @@ malformed coordinates, a user basis of no functions).
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import scipy.linalg as sl
 
-from mecc_nlp import ProblemError, design, evaluate
+from mecc_nlp import OptionError, ProblemError, design, evaluate
 from mecc_nlp.cli import EXIT_INPUT, main
 from mecc_nlp.forms.schedule import Schedule, design_scheduled, scheduled_problem
+from mecc_nlp.scenarios import rpv_lateral
 
 from .helpers import random_plant_problem, rpv_problem
 
@@ -31,6 +34,17 @@ KINDS: list[tuple[str, list[str]]] = [
     (
         "a user schedule basis of no functions",
         ["test_faults_structure::test_a_user_basis_of_no_functions_is_refused_as_such"],
+    ),
+    (
+        "a schedule's gain file checked on other points (a computed variable rescaled: another C(sigma))",
+        [
+            "test_faults_structure::test_a_schedule_file_is_checked_on_other_points_as_the_gain_it_was_designed_as",
+            "test_faults_structure::test_gain_files_of_one_schedule_over_other_ranges_are_refused_together",
+        ],
+    ),
+    (
+        "bad schedule ranges (not one finite lo < hi per variable)",
+        ["test_faults_structure::test_bad_schedule_ranges_are_refused_naming_what_they_must_be"],
     ),
 ]
 
@@ -132,3 +146,70 @@ def test_a_user_basis_of_no_functions_is_refused_as_such(basis):
     # an empty basis was reported as "mask has no free entry"
     with pytest.raises(ProblemError, match=r"J >= 1 functions.*M = 4 points; got shape"):
         scheduled_problem(rpv_problem(4), Schedule(["airspeed"], basis=basis))
+
+
+def _schedule_file(tmp_path, capsys):
+    """A dynamic-pressure schedule designed on four points (a narrow range of q) by the command line (it fails
+    the envelope post-check, exit 1, but its file holds the gain)."""
+    pts = tmp_path / "pts.csv"
+    pts.write_text("300,25000\n350,30000\n400,35000\n290,21000\n")
+    assert main(["design", "rpv_lateral", "--rule", "file", "--points-file", str(pts), "--schedule",
+                 "dynamic_pressure", "--method", "reduced", "--json", "-q"]) in (0, 1)  # fmt: skip
+    path = tmp_path / "q.json"
+    path.write_text(capsys.readouterr().out)
+    return path
+
+
+def test_a_schedule_file_is_checked_on_other_points_as_the_gain_it_was_designed_as(tmp_path, capsys):
+    # the check rescaled a computed variable over ITS points' range, so the coefficients meant another
+    # C(sigma): a designed schedule unstable at 425 kt, 20,000 ft was checked 'stabilizing' at J = 13,428
+    path = _schedule_file(tmp_path, capsys)
+    sch = json.loads(path.read_text())["schedule"]
+    (lo, hi), coef = sch["ranges"][0], np.array(sch["coefficients"])
+    main(["check", "rpv_lateral", "--points", "16", "--gain", str(path), "--schedule", "dynamic_pressure", "--json",
+          "-q"])  # fmt: skip
+    out = json.loads(capsys.readouterr().out)
+    # by hand: C(q) = C_0 + x C_1, x = q scaled to [-1, 1] over the design's range, at each of the 16 points
+    p = rpv_problem(16)
+    q = rpv_lateral.schedule_functions("exponential")["dynamic_pressure"](p.points.coords)
+    x = 2 * (q - lo) / (hi - lo) - 1
+    want = []
+    for i in range(p.n_points):
+        C = coef[0] + x[i] * coef[1]
+        Acl = p.A[i] - p.B[i] @ C @ p.H[i]
+        want.append(np.inf if np.linalg.eigvals(Acl).real.max() >= 0 else evaluate(_one_point(p, i), C).cost)
+    got = [np.inf if v is None else v for v in out["per_point_cost"]]
+    np.testing.assert_allclose(got, want, rtol=1e-9)
+    assert np.isinf(want).any() and out["status"] == "not_stabilizing"  # this one is unstable somewhere
+
+
+def test_gain_files_of_one_schedule_over_other_ranges_are_refused_together(tmp_path, capsys):
+    path = _schedule_file(tmp_path, capsys)
+    data = json.loads(path.read_text())
+    data["schedule"]["ranges"] = [[0.3, 1.4]]
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(data))
+    code = main(["response", "rpv_lateral", "--gain", str(path), "--gain", str(other), "--schedule",
+                 "dynamic_pressure", "--at", "300,30000", "--initial", "phi=0.1", "-q"])  # fmt: skip
+    assert code == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert "different ranges" in err and "one at a time" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    "ranges",
+    [[(1.0, 0.0)], [(0.0, 1.0), (0.0, 2.0)], [(0.0, np.nan)], [(0.0,)], "wide", [(0.0, 1.0, 2.0)], [(2.0, 2.0)]],
+)
+def test_bad_schedule_ranges_are_refused_naming_what_they_must_be(ranges):
+    with pytest.raises(OptionError, match=r"ranges must be one \(lo, hi\) per scheduling variable \(airspeed\)"):
+        Schedule(["airspeed"], ranges=ranges)
+
+
+def test_given_schedule_ranges_are_the_scaling_of_the_basis():
+    p = rpv_problem(4)
+    sp = scheduled_problem(p, Schedule(["airspeed"], ranges=[(290.0, 425.0)]))
+    free = scheduled_problem(p, Schedule(["airspeed"]))  # the envelope's bounds: the same
+    np.testing.assert_allclose(sp.H, free.H, rtol=1e-15)
+    half = scheduled_problem(p, Schedule(["airspeed"], ranges=[(290.0, 560.0)]))
+    x = 2 * (p.points.coords[:, 0] - 290.0) / 270.0 - 1  # the basis 1, x over the given range
+    np.testing.assert_allclose(half.H[:, p.n_outputs :], x[:, None, None] * p.H, rtol=1e-12, atol=1e-15)

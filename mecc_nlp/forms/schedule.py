@@ -63,12 +63,19 @@ class Schedule:
         ``basis(sigma) -> (M, J)``: the user's basis functions of the scheduling
         variables (M x s, unscaled); it should contain the constant for the
         constant design to be a schedule.
+    ranges : sequence of (lo, hi), optional
+        Each variable's range, over which the polynomial basis scales it to [-1, 1]
+        (default: the envelope's bounds for a coordinate, the design points' range for a
+        computed variable). A schedule's coefficients mean the gains they were designed as
+        only with the ranges of their design: give these (a gain file's ``schedule`` ->
+        ``ranges``) to evaluate them on other points.
     """
 
     variables: Sequence[str]
     degree: int = 1
     functions: dict | None = None
     basis: Callable[[np.ndarray], Any] | None = None
+    ranges: Sequence | None = None
 
     def __post_init__(self) -> None:
         v = self.variables
@@ -96,12 +103,26 @@ class Schedule:
             )
         if self.functions is not None and not isinstance(self.functions, dict):
             raise OptionError("the schedule's functions must be a dict name -> f(coords)")
+        if self.ranges is not None:
+            object.__setattr__(self, "ranges", _ranges(self.ranges, v))
 
     def describe(self) -> str:
         if self.basis is not None:
             return f"{getattr(self.basis, '__name__', 'a user basis')} of {', '.join(self.variables)}"
         kind = {0: "constant", 1: "affine", 2: "quadratic", 3: "cubic"}.get(int(self.degree), f"degree {self.degree}")
         return f"{kind} in {', '.join(self.variables)}"
+
+
+def _ranges(ranges: Any, variables: Sequence[str]) -> tuple:
+    """The schedule's ranges checked: one finite (lo, hi) with lo < hi per variable."""
+    want = f"one (lo, hi) per scheduling variable ({', '.join(variables)}), finite numbers with lo < hi"
+    try:
+        r = np.asarray(ranges, dtype=float)
+    except (TypeError, ValueError):
+        raise OptionError(f"the schedule's ranges must be {want}; got {ranges!r}") from None
+    if r.shape != (len(variables), 2) or not np.isfinite(r).all() or not (r[:, 0] < r[:, 1]).all():
+        raise OptionError(f"the schedule's ranges must be {want}; got {ranges!r}")
+    return tuple((float(a), float(b)) for a, b in r)
 
 
 def monomials(s: int, degree: int) -> list[tuple[int, ...]]:
@@ -193,6 +214,9 @@ def bind(schedule: Schedule, problem: Problem) -> BoundSchedule:
     env = problem.envelope
     tmp = BoundSchedule(schedule, names, tuple(cols), np.zeros(len(cols)), np.ones(len(cols)))
     s = tmp.sigma(pts.coords)
+    if schedule.ranges is not None:  # the ranges of the coefficients' design
+        r = np.array(schedule.ranges, dtype=float)
+        return BoundSchedule(schedule, names, tuple(cols), r[:, 0].copy(), r[:, 1].copy())
     lo, hi = s.min(axis=0), s.max(axis=0)
     flat = hi - lo <= 1e-12 * np.maximum(1.0, np.abs(hi))
     if flat.any() and schedule.basis is None and schedule.degree > 0:
