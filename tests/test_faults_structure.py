@@ -8,12 +8,13 @@ malformed coordinates, a user basis of no functions).
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pytest
 import scipy.linalg as sl
 
-from mecc_nlp import OptionError, ProblemError, design, evaluate
+from mecc_nlp import MeccWarning, OptionError, ProblemError, design, evaluate
 from mecc_nlp.cli import EXIT_INPUT, main
 from mecc_nlp.forms.schedule import Schedule, design_scheduled, scheduled_problem
 from mecc_nlp.scenarios import rpv_lateral
@@ -45,6 +46,10 @@ KINDS: list[tuple[str, list[str]]] = [
     (
         "bad schedule ranges (not one finite lo < hi per variable)",
         ["test_faults_structure::test_bad_schedule_ranges_are_refused_naming_what_they_must_be"],
+    ),
+    (
+        "a gain equation nearly implied by the others (a huge, silent gain map)",
+        ["test_faults_structure::test_a_nearly_implied_equation_is_warned_naming_it_and_the_coefficients_it_makes"],
     ),
 ]
 
@@ -213,3 +218,29 @@ def test_given_schedule_ranges_are_the_scaling_of_the_basis():
     half = scheduled_problem(p, Schedule(["airspeed"], ranges=[(290.0, 560.0)]))
     x = 2 * (p.points.coords[:, 0] - 290.0) / 270.0 - 1  # the basis 1, x over the given range
     np.testing.assert_allclose(half.H[:, p.n_outputs :], x[:, None, None] * p.H, rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("eps", [1e-9, 1e-7, -3e-8])
+def test_a_nearly_implied_equation_is_warned_naming_it_and_the_coefficients_it_makes(eps):
+    # two equations equal but for a 1e-9 coefficient made offsets of 1e6 in the gain map without a word
+    p = random_plant_problem(4, m=2, points=4)
+    eqs = [({(0, 0): 1.0, (0, 1): 1.0}, 0.2), ({(0, 0): 1.0, (0, 1): 1.0 + eps}, 0.2 + 1e-3)]
+    with pytest.warns(MeccWarning, match=r"equations\[1\] .* nearly implied by .* coefficients of order \de\+0[6-9]"):
+        q = p.derive(equations=eqs)
+    assert np.abs(q.gains.offset).max() > 1e3  # what it warned of: the structure is that ill-conditioned
+
+
+@pytest.mark.parametrize(
+    "structure",
+    [
+        {"ties": [((0, 0), (0, 1), 1e-9)]},
+        {"ties": [((0, 0), (0, 1)), ((0, 1), (0, 2)), ((0, 0), (0, 2))]},  # implied exactly
+        {"equations": [({(0, 0): 1.0, (0, 1): 1.0}, 0.2), ({(0, 0): 2.0, (0, 1): 2.0}, 0.4)]},
+        {"ties": [((0, 0), (1, 0), -2.0)], "fixed": [((1, 1), 0.2)]},
+    ],
+)
+def test_a_well_posed_structure_is_not_warned_of(structure):
+    p = random_plant_problem(4, m=2, points=4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MeccWarning)
+        p.derive(**structure)

@@ -23,17 +23,20 @@ problem's inputs and outputs.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from mecc_nlp.errors import ProblemError
+from mecc_nlp.errors import MeccWarning, ProblemError
 
 #: A pivot below this (relative to its row's largest coefficient) counts as zero; an equation
 #: whose remainder is below it on the left and above it on the right contradicts the others.
 PIVOT_TOL = 1e-10
+#: A pivot below this (but above PIVOT_TOL) is a constraint nearly implied by the ones before it: warned.
+NEAR_DEPENDENT = 1e-6
 
 
 @dataclass(frozen=True)
@@ -266,6 +269,15 @@ def gain_map(mask: np.ndarray, rows: list, inputs: Sequence[str], outputs: Seque
         # dependent entries' coefficients stay at most 1 in size (a tie C[a] = 1e-9 C[b] makes a follow b,
         # not b = 1e9 C[a], whose parameter would be badly scaled)
         pc = int(np.flatnonzero(left >= left.max() * (1 - 1e-12))[-1])
+        if left.max() < NEAR_DEPENDENT:
+            warnings.warn(
+                f"the gain structure's {text} is nearly implied by the ties, fixed values and equations before it "
+                f"(only {left.max():.1e} of it, relative to its largest coefficient, is independent of them), so the "
+                f"entries it determines follow with coefficients of order {1 / left.max():.0e}: if it is meant to be "
+                "implied by them, drop it or write it exactly",
+                MeccWarning,
+                stacklevel=4,
+            )
         r /= r[pc]
         for q, pr in enumerate(piv_rows):  # keep the pivots' columns clean (reduced echelon form)
             if pr[pc] != 0:
