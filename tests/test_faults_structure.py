@@ -51,6 +51,10 @@ KINDS: list[tuple[str, list[str]]] = [
         "a gain equation nearly implied by the others (a huge, silent gain map)",
         ["test_faults_structure::test_a_nearly_implied_equation_is_warned_naming_it_and_the_coefficients_it_makes"],
     ),
+    (
+        "Problem.gains.project or residual of a gain of the wrong shape",
+        ["test_faults_structure::test_a_gain_map_given_a_gain_of_the_wrong_shape_names_the_shape_it_takes"],
+    ),
 ]
 
 
@@ -244,3 +248,15 @@ def test_a_well_posed_structure_is_not_warned_of(structure):
     with warnings.catch_warnings():
         warnings.simplefilter("error", MeccWarning)
         p.derive(**structure)
+
+
+@pytest.mark.parametrize("C, words", [(np.ones((3, 3)), "shape (3, 3)"), (np.ones(8), "shape (8,)"), ("C", "numbers")])
+@pytest.mark.parametrize("method", ["project", "residual"])
+def test_a_gain_map_given_a_gain_of_the_wrong_shape_names_the_shape_it_takes(C, words, method):
+    # Problem.gains.project(C), which the refusal of a gain off the structure points to, raised numpy's
+    # "operands could not be broadcast together"
+    p = random_plant_problem(4, m=2, points=4).derive(ties=[((0, 0), (1, 0))])
+    with pytest.raises(ProblemError, match=rf"GainMap.{method} takes an m x m' = 2 x 4 matrix") as exc:
+        getattr(p.gains, method)(C)
+    assert words in str(exc.value)
+    np.testing.assert_allclose(p.gains.project(np.ones((2, 4))), np.ones((2, 4)))

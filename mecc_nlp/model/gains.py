@@ -100,16 +100,28 @@ class GainMap:
         """The gradient in theta of a function whose gradient in C is G (``E_k : G``)."""
         return np.tensordot(self.basis, np.asarray(G, dtype=float), axes=([1, 2], [-2, -1]))
 
+    def _matrix(self, C: Any, what: str) -> np.ndarray:
+        """C as an m x m' float array, or a ProblemError naming the shape wanted (non-finite entries pass: the
+        starts project candidates that may be)."""
+        m, mp = self.offset.shape
+        try:
+            A = np.asarray(C, dtype=float)
+        except (TypeError, ValueError):
+            raise ProblemError(f"{what} takes an m x m' = {m} x {mp} matrix of numbers; got {C!r}") from None
+        if A.shape != (m, mp):
+            raise ProblemError(f"{what} takes an m x m' = {m} x {mp} matrix; got one of shape {A.shape}")
+        return A
+
     def project(self, C: np.ndarray) -> np.ndarray:
         """The gain of the structure nearest to C (least squares over the entries)."""
         E = self.basis.reshape(self.n, -1)
-        r = (np.asarray(C, dtype=float) - self.offset).reshape(-1)
+        r = (self._matrix(C, "GainMap.project") - self.offset).reshape(-1)
         theta = np.linalg.lstsq(E.T, r, rcond=None)[0]
         return self.gain(theta)
 
     def residual(self, C: np.ndarray) -> np.ndarray:
         """C minus the nearest gain of the structure."""
-        return np.asarray(C, dtype=float) - self.project(C)
+        return self._matrix(C, "GainMap.residual") - self.project(C)
 
     def scaled(self, factor: np.ndarray) -> GainMap:
         """The map in scaled coordinates ``Cs = C * factor`` (elementwise, as the diagonal scalings
