@@ -260,3 +260,14 @@ def test_a_gain_map_given_a_gain_of_the_wrong_shape_names_the_shape_it_takes(C, 
         getattr(p.gains, method)(C)
     assert words in str(exc.value)
     np.testing.assert_allclose(p.gains.project(np.ones((2, 4))), np.ones((2, 4)))
+
+
+def test_no_stabilizing_gain_within_a_structure_says_the_search_was_within_it():
+    # the verdict said "no gain with feedback on x1, x2, x3, x4 was found", as if the feedback were the cause,
+    # when seven fixed values left one parameter to search
+    p = random_plant_problem(4, m=2, points=4)
+    fixed = [((i, j), 0.1) for i in range(2) for j in range(4) if (i, j) != (1, 3)]
+    res = design(p.derive(fixed=fixed), method="reduced")
+    assert res.status == "not_stabilizing" and res.gain is None
+    assert "within the gain structure (fixed[0] ((u1, x1) = 0.1);" in res.message
+    assert "and 4 more; 1 parameter(s) left)" in res.message

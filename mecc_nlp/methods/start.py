@@ -433,6 +433,10 @@ def no_start_message(problem: Problem, err: NoStabilizingStart) -> str:
     Re >= 0, :func:`blocking_modes`); otherwise the message says only that no gain was found.
     """
     fed = ", ".join(f"{problem.output_names[j]}" for j in range(problem.n_outputs) if problem.mask[:, j].any())
+    if problem.structured:  # the search was within the ties, fixed values and equations: say so
+        cons = list(problem.gains.constraints)
+        shown = "; ".join(cons[:3]) + (f"; and {len(cons) - 3} more" if len(cons) > 3 else "")
+        fed += f" within the gain structure ({shown}; {problem.n_free} parameter(s) left)"
     note = _sample_time_note(problem)
     if note:  # the structural verdicts below are unreliable then: say the cause instead
         i = int(np.argmax(err.abscissa))
