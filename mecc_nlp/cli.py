@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import importlib
 import json
 import os
@@ -632,7 +633,9 @@ def _problem(args, module=None):
         if getattr(args, "command", None) in ("check", "response") and getattr(args, "schedule", None) is not None:
             from mecc_nlp.forms.schedule import scheduled_problem  # the given gain is C(sigma)'s coefficients
 
-            problem = scheduled_problem(problem, _schedule(args, problem))
+            schedule = _schedule(args, problem)
+            args.given_schedule = (problem, schedule)  # for the report of the gain as C(sigma)
+            problem = scheduled_problem(problem, schedule)
     _check_envelope_density(problem, options.get("density"))
     return problem, [str(w.message) for w in caught if issubclass(w.category, MeccWarning)]
 
@@ -876,6 +879,11 @@ def _check(args) -> int:
             check_optimality=False,
             **post,
         )
+    given = getattr(args, "given_schedule", None)
+    if given is not None and res.gain is not None:  # reported as C(sigma): its table per basis function, ranges
+        from mecc_nlp.forms.schedule import scheduled_gain
+
+        res = dataclasses.replace(res, schedule=scheduled_gain(given[0], problem, res.gain, given[1]))
     _emit(res, notes, args.json)
     return EXIT_OK if res.success else EXIT_FAILED  # a given gain passes its check or fails it
 

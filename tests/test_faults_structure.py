@@ -271,3 +271,20 @@ def test_no_stabilizing_gain_within_a_structure_says_the_search_was_within_it():
     assert res.status == "not_stabilizing" and res.gain is None
     assert "within the gain structure (fixed[0] ((u1, x1) = 0.1);" in res.message
     assert "and 4 more; 1 parameter(s) left)" in res.message
+
+
+def test_a_checked_schedule_is_reported_as_the_schedule(tmp_path, capsys):
+    # check printed the coefficients as one flat row of 'v*airspeed'... outputs and its JSON had no schedule
+    assert main(["design", "rpv_lateral", "--points", "4", "--schedule", "airspeed", "--method", "reduced",
+                 "--json", "-q"]) in (0, 1)  # fmt: skip
+    path = tmp_path / "s.json"
+    path.write_text(capsys.readouterr().out)
+    designed = json.loads(path.read_text())["schedule"]
+    argv = ["check", "rpv_lateral", "--points", "9", "--gain", str(path), "--schedule", "airspeed", "-q"]
+    assert main([*argv, "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)["schedule"]
+    assert got["ranges"] == designed["ranges"] and got["basis"] == ["1", "airspeed"]
+    np.testing.assert_allclose(got["coefficients"], designed["coefficients"], rtol=1e-15)
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "C(sigma) = sum_j phi_j(sigma) C_j" in out and "scaled to [-1, 1] over airspeed 290..425" in out
