@@ -530,6 +530,15 @@ def _recorded_ranges(args, schedule):
     return next(iter(found.values()), None)
 
 
+def _no_scheduled_lqr(args) -> None:
+    """--gain lqr is a constant gain: with --schedule it would be read as a schedule's coefficients."""
+    if getattr(args, "schedule", None) is not None:
+        raise OptionError(
+            "--gain lqr is the nominal LQR gain, a constant one, not a schedule's coefficients: give it without "
+            "--schedule (or a gain file written by design --schedule)"
+        )
+
+
 def _no_degree_alone(args) -> None:
     """--degree without --schedule would be ignored: refused."""
     if getattr(args, "degree", None) is not None and getattr(args, "schedule", None) is None:
@@ -866,6 +875,7 @@ def _check(args) -> int:
     problem, notes = _problem(args)
     post = {"grid": args.grid, "spec": _spec(args)}
     if args.gain.strip().lower() == "lqr":
+        _no_scheduled_lqr(args)
         res = nominal_lqr(problem, **post)
     else:
         C = _parse_gain(args.gain, problem, notes)
@@ -994,6 +1004,7 @@ def _response(args) -> int:
     gains = []
     for g in args.gain:
         if g.strip().lower() == "lqr":
+            _no_scheduled_lqr(args)
             gains.append(("LQR", nominal_lqr(problem).judged_gain))
         elif g.strip().lower() == "design":
             res = run_design(problem)

@@ -55,6 +55,10 @@ KINDS: list[tuple[str, list[str]]] = [
         "Problem.gains.project or residual of a gain of the wrong shape",
         ["test_faults_structure::test_a_gain_map_given_a_gain_of_the_wrong_shape_names_the_shape_it_takes"],
     ),
+    (
+        "--gain lqr with --schedule (a constant gain read as a schedule's)",
+        ["test_faults_structure::test_the_lqr_gain_with_schedule_is_refused_as_a_constant_gain"],
+    ),
 ]
 
 
@@ -288,3 +292,17 @@ def test_a_checked_schedule_is_reported_as_the_schedule(tmp_path, capsys):
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "C(sigma) = sum_j phi_j(sigma) C_j" in out and "scaled to [-1, 1] over airspeed 290..425" in out
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["check", "rpv_lateral", "--points", "4", "--gain", "lqr", "--schedule", "airspeed"],
+        ["response", "rpv_lateral", "--points", "4", "--gain", "lqr", "--schedule", "airspeed", "--at", "300,30000"],
+    ],
+)
+def test_the_lqr_gain_with_schedule_is_refused_as_a_constant_gain(capsys, argv):
+    # it said "the LQR baseline needs the full state as output (H = I at every point)", of the scheduled outputs
+    assert main(argv) == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert "--gain lqr is the nominal LQR gain, a constant one" in err and "without --schedule" in err
