@@ -505,6 +505,8 @@ def _schedule(args, problem):
 def _recorded_ranges(args, schedule):
     """check and response: the scheduling variables' ranges that the --gain files of this schedule were designed
     with (None without one); files of this schedule with other ranges are refused."""
+    from mecc_nlp.forms.schedule import Schedule
+
     if getattr(args, "command", None) not in ("check", "response"):
         return None
     gains = args.gain if isinstance(args.gain, list) else [args.gain]
@@ -520,7 +522,11 @@ def _recorded_ranges(args, schedule):
             continue  # another schedule: the file's check says so
         if sch.get("variables") != list(schedule.variables) or "ranges" not in sch:
             continue
-        found[text] = sch["ranges"]
+        try:
+            checked = Schedule(schedule.variables, schedule.degree, ranges=sch["ranges"])
+        except MeccError as exc:
+            raise ProblemError(f"gain file {text!r}: its schedule's ranges are not valid ({exc})") from None
+        found[text] = [list(r) for r in checked.ranges]
     if len({json.dumps(r) for r in found.values()}) > 1:
         raise ProblemError(
             "the scheduled gain files "

@@ -45,7 +45,10 @@ KINDS: list[tuple[str, list[str]]] = [
     ),
     (
         "bad schedule ranges (not one finite lo < hi per variable)",
-        ["test_faults_structure::test_bad_schedule_ranges_are_refused_naming_what_they_must_be"],
+        [
+            "test_faults_structure::test_bad_schedule_ranges_are_refused_naming_what_they_must_be",
+            "test_faults_structure::test_a_schedule_file_with_bad_ranges_is_refused_naming_the_file",
+        ],
     ),
     (
         "a gain equation nearly implied by the others (a huge, silent gain map)",
@@ -306,3 +309,15 @@ def test_the_lqr_gain_with_schedule_is_refused_as_a_constant_gain(capsys, argv):
     assert main(argv) == EXIT_INPUT
     err = capsys.readouterr().err
     assert "--gain lqr is the nominal LQR gain, a constant one" in err and "without --schedule" in err
+
+
+@pytest.mark.parametrize("ranges", [[[0.7, 0.5]], [[0.5]], "wide", [[0.5, None]]])
+def test_a_schedule_file_with_bad_ranges_is_refused_naming_the_file(tmp_path, capsys, ranges):
+    path = _schedule_file(tmp_path, capsys)
+    data = json.loads(path.read_text())
+    data["schedule"]["ranges"] = ranges
+    path.write_text(json.dumps(data))
+    code = main(["check", "rpv_lateral", "--points", "4", "--gain", str(path), "--schedule", "dynamic_pressure", "-q"])
+    assert code == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert f"gain file {str(path)!r}: its schedule's ranges are not valid" in err and "Traceback" not in err
