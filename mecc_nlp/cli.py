@@ -596,6 +596,10 @@ def _structure(args, problem):
         if not sep or not left.strip() or not right.strip():
             raise OptionError(f"--tie {text!r}: write A=B or A=R*B (e.g. p=r or p=0.5*r)")
         ratio = None
+        if "*" not in right and right.strip()[:1] in ("-", "+"):
+            raise OptionError(
+                f"--tie {text!r}: a signed entry needs its ratio written out: A=-1*B for C[A] = -C[B] (A=R*B)"
+            )
         if "*" in right:
             r, _, right = right.partition("*")
             try:

@@ -62,6 +62,10 @@ KINDS: list[tuple[str, list[str]]] = [
         "--gain lqr with --schedule (a constant gain read as a schedule's)",
         ["test_faults_structure::test_the_lqr_gain_with_schedule_is_refused_as_a_constant_gain"],
     ),
+    (
+        "a --tie A=-B (a signed entry without its ratio)",
+        ["test_faults_structure::test_a_signed_tie_without_a_ratio_says_to_write_the_ratio"],
+    ),
 ]
 
 
@@ -321,3 +325,17 @@ def test_a_schedule_file_with_bad_ranges_is_refused_naming_the_file(tmp_path, ca
     assert code == EXIT_INPUT
     err = capsys.readouterr().err
     assert f"gain file {str(path)!r}: its schedule's ranges are not valid" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("tie", ["p=-r", "p= -r", "p=+r"])
+def test_a_signed_tie_without_a_ratio_says_to_write_the_ratio(capsys, tie):
+    # it said "there is no output named '-r'"
+    assert main(["design", "rpv_lateral", "--points", "4", "--tie", tie, "-q"]) == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert "A=-1*B for C[A] = -C[B]" in err and "Traceback" not in err
+
+
+def test_a_tie_of_ratio_minus_one_written_out_is_designed_as_such(capsys):
+    assert main(["design", "rpv_lateral", "--points", "4", "--tie", "p=-1*r", "--json", "-q"]) == 0
+    g = json.loads(capsys.readouterr().out)["gain"][0]
+    assert g[1] == pytest.approx(-g[2], rel=1e-12) and g[1] != 0
