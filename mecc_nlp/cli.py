@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import importlib
 import json
 import os
@@ -478,20 +479,79 @@ def _schedule_args(p, given: bool = False) -> None:
         "the scenario's computed ones (RPV: dynamic_pressure); C(sigma) = sum_j phi_j(sigma) C_j",
     )
     p.add_argument(
-        "--degree", type=int, default=1, help="the schedule's polynomial degree (default 1: affine; 0: constant)"
+        "--degree",
+        type=int,
+        help="the schedule's polynomial degree (default 1: affine; 0: constant); only with --schedule",
     )
 
 
 def _schedule(args, problem):
     """The --schedule of the command line (None without one)."""
     if getattr(args, "schedule", None) is None:
+        _no_degree_alone(args)
         return None
     from mecc_nlp.forms.schedule import Schedule
 
     module = load(args.scenario)
     funcs = getattr(module, "schedule_functions", None)
     functions = funcs(problem.info.get("atmosphere", "exponential")) if callable(funcs) else None
-    return Schedule(args.schedule, degree=args.degree, functions=functions)
+    schedule = Schedule(args.schedule, degree=1 if args.degree is None else args.degree, functions=functions)
+    ranges = _recorded_ranges(args, schedule)
+    if ranges is not None:  # the gain file's coefficients mean C(sigma) over the ranges of their design
+        schedule = Schedule(schedule.variables, schedule.degree, functions, ranges=ranges)
+    return schedule
+
+
+def _recorded_ranges(args, schedule):
+    """check and response: the scheduling variables' ranges that the --gain files of this schedule were designed
+    with (None without one); files of this schedule with other ranges are refused."""
+    from mecc_nlp.forms.schedule import Schedule
+
+    if getattr(args, "command", None) not in ("check", "response"):
+        return None
+    gains = args.gain if isinstance(args.gain, list) else [args.gain]
+    found: dict = {}
+    for text in gains:
+        if not (isinstance(text, str) and text.endswith(".json") and _is_file(text)):
+            continue
+        try:
+            sch = json.loads(Path(text).read_text(encoding="utf-8-sig")).get("schedule")
+        except (ValueError, OSError, UnicodeDecodeError, AttributeError):
+            continue  # said when the file is read as a gain
+        if not isinstance(sch, dict) or sch.get("schedule") != schedule.describe():
+            continue  # another schedule: the file's check says so
+        if sch.get("variables") != list(schedule.variables) or "ranges" not in sch:
+            continue
+        try:
+            checked = Schedule(schedule.variables, schedule.degree, ranges=sch["ranges"])
+        except MeccError as exc:
+            raise ProblemError(f"gain file {text!r}: its schedule's ranges are not valid ({exc})") from None
+        found[text] = [list(r) for r in checked.ranges]
+    if len({json.dumps(r) for r in found.values()}) > 1:
+        raise ProblemError(
+            "the scheduled gain files "
+            + ", ".join(f"{t!r} (ranges {r})" for t, r in found.items())
+            + " scale the scheduling variables over different ranges; give them one at a time"
+        )
+    return next(iter(found.values()), None)
+
+
+def _no_scheduled_lqr(args) -> None:
+    """--gain lqr is a constant gain: with --schedule it would be read as a schedule's coefficients."""
+    if getattr(args, "schedule", None) is not None:
+        raise OptionError(
+            "--gain lqr is the nominal LQR gain, a constant one, not a schedule's coefficients: give it without "
+            "--schedule (or a gain file written by design --schedule)"
+        )
+
+
+def _no_degree_alone(args) -> None:
+    """--degree without --schedule would be ignored: refused."""
+    if getattr(args, "degree", None) is not None and getattr(args, "schedule", None) is None:
+        raise OptionError(
+            f"--degree {args.degree} is the degree of a scheduled gain and needs --schedule VARS "
+            "(e.g. --schedule airspeed,altitude); without --schedule the gain is constant"
+        )
 
 
 def _structure_args(p) -> None:
@@ -536,6 +596,10 @@ def _structure(args, problem):
         if not sep or not left.strip() or not right.strip():
             raise OptionError(f"--tie {text!r}: write A=B or A=R*B (e.g. p=r or p=0.5*r)")
         ratio = None
+        if "*" not in right and right.strip()[:1] in ("-", "+"):
+            raise OptionError(
+                f"--tie {text!r}: a signed entry needs its ratio written out: A=-1*B for C[A] = -C[B] (A=R*B)"
+            )
         if "*" in right:
             r, _, right = right.partition("*")
             try:
@@ -565,6 +629,7 @@ def _spec(args) -> Spec | None:
 
 
 def _problem(args, module=None):
+    _no_degree_alone(args)
     module = load(args.scenario) if module is None else module
     names = ("points", "feedback", "atmosphere", "q", "rule", "density")
     options = {k: getattr(args, k) for k in names if getattr(args, k, None) is not None}
@@ -587,7 +652,9 @@ def _problem(args, module=None):
         if getattr(args, "command", None) in ("check", "response") and getattr(args, "schedule", None) is not None:
             from mecc_nlp.forms.schedule import scheduled_problem  # the given gain is C(sigma)'s coefficients
 
-            problem = scheduled_problem(problem, _schedule(args, problem))
+            schedule = _schedule(args, problem)
+            args.given_schedule = (problem, schedule)  # for the report of the gain as C(sigma)
+            problem = scheduled_problem(problem, schedule)
     _check_envelope_density(problem, options.get("density"))
     return problem, [str(w.message) for w in caught if issubclass(w.category, MeccWarning)]
 
@@ -836,6 +903,7 @@ def _check(args) -> int:
     problem, notes = _problem(args)
     post = {"grid": args.grid, "spec": _spec(args)}
     if args.gain.strip().lower() == "lqr":
+        _no_scheduled_lqr(args)
         res = nominal_lqr(problem, **post)
     else:
         C = _parse_gain(args.gain, problem, notes)
@@ -849,6 +917,11 @@ def _check(args) -> int:
             check_optimality=False,
             **post,
         )
+    given = getattr(args, "given_schedule", None)
+    if given is not None and res.gain is not None:  # reported as C(sigma): its table per basis function, ranges
+        from mecc_nlp.forms.schedule import scheduled_gain
+
+        res = dataclasses.replace(res, schedule=scheduled_gain(given[0], problem, res.gain, given[1]))
     _emit(res, notes, args.json)
     return EXIT_OK if res.success else EXIT_FAILED  # a given gain passes its check or fails it
 
@@ -959,6 +1032,7 @@ def _response(args) -> int:
     gains = []
     for g in args.gain:
         if g.strip().lower() == "lqr":
+            _no_scheduled_lqr(args)
             gains.append(("LQR", nominal_lqr(problem).judged_gain))
         elif g.strip().lower() == "design":
             res = run_design(problem)

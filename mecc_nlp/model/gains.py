@@ -11,7 +11,8 @@ beside it a :class:`~mecc_nlp.Problem` takes
 
 Together they are one linear system on the free entries. :func:`gain_map` solves
 it once: some free entries stay *independent* (the parameters theta, each the
-value of its entry), the others are *dependent*, affine in theta. Every method
+value of its entry), the others are *dependent*, affine in theta (which are which is
+chosen by partial pivoting, so the dependent entries' coefficients stay small). Every method
 works on theta in the scaled coordinates of :mod:`mecc_nlp.lq.scaling`
 (:meth:`GainMap.scaled`), so the mask is the special case where every free entry
 is independent and nothing is offset.
@@ -22,17 +23,20 @@ problem's inputs and outputs.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from mecc_nlp.errors import ProblemError
+from mecc_nlp.errors import MeccWarning, ProblemError
 
 #: A pivot below this (relative to its row's largest coefficient) counts as zero; an equation
 #: whose remainder is below it on the left and above it on the right contradicts the others.
 PIVOT_TOL = 1e-10
+#: A pivot below this (but above PIVOT_TOL) is a constraint nearly implied by the ones before it: warned.
+NEAR_DEPENDENT = 1e-6
 
 
 @dataclass(frozen=True)
@@ -96,16 +100,28 @@ class GainMap:
         """The gradient in theta of a function whose gradient in C is G (``E_k : G``)."""
         return np.tensordot(self.basis, np.asarray(G, dtype=float), axes=([1, 2], [-2, -1]))
 
+    def _matrix(self, C: Any, what: str) -> np.ndarray:
+        """C as an m x m' float array, or a ProblemError naming the shape wanted (non-finite entries pass: the
+        starts project candidates that may be)."""
+        m, mp = self.offset.shape
+        try:
+            A = np.asarray(C, dtype=float)
+        except (TypeError, ValueError):
+            raise ProblemError(f"{what} takes an m x m' = {m} x {mp} matrix of numbers; got {C!r}") from None
+        if A.shape != (m, mp):
+            raise ProblemError(f"{what} takes an m x m' = {m} x {mp} matrix; got one of shape {A.shape}")
+        return A
+
     def project(self, C: np.ndarray) -> np.ndarray:
         """The gain of the structure nearest to C (least squares over the entries)."""
         E = self.basis.reshape(self.n, -1)
-        r = (np.asarray(C, dtype=float) - self.offset).reshape(-1)
+        r = (self._matrix(C, "GainMap.project") - self.offset).reshape(-1)
         theta = np.linalg.lstsq(E.T, r, rcond=None)[0]
         return self.gain(theta)
 
     def residual(self, C: np.ndarray) -> np.ndarray:
         """C minus the nearest gain of the structure."""
-        return np.asarray(C, dtype=float) - self.project(C)
+        return self._matrix(C, "GainMap.residual") - self.project(C)
 
     def scaled(self, factor: np.ndarray) -> GainMap:
         """The map in scaled coordinates ``Cs = C * factor`` (elementwise, as the diagonal scalings
@@ -226,9 +242,11 @@ def constraint_rows(
 def gain_map(mask: np.ndarray, rows: list, inputs: Sequence[str], outputs: Sequence[str]) -> GainMap:
     """Solve the structure's equalities on the free entries: :class:`GainMap`.
 
-    Gauss-Jordan elimination over the free entries taken from the last (so the
-    first entries stay independent: a tie ``(a, b)`` makes b follow a), rows
-    scaled to a largest coefficient of 1. Raises :class:`ProblemError` naming the
+    Gauss-Jordan elimination over the free entries with partial pivoting: each
+    constraint makes its entry of largest coefficient dependent, the last of equal
+    ones (so a tie ``(a, b)`` of ratio 1 makes b follow a; ``C[a] = r C[b]``
+    makes b follow a for ``|r| > 1`` and a follow b for ``|r| < 1``), rows scaled to
+    a largest coefficient of 1. Raises :class:`ProblemError` naming the
     first constraint that contradicts the ones before it, or when no parameter
     is left.
     """
@@ -259,7 +277,19 @@ def gain_map(mask: np.ndarray, rows: list, inputs: Sequence[str], outputs: Seque
                     "(ties first, then fixed values, then equations): drop one of them"
                 )
             continue  # implied by the others
-        pc = int(np.flatnonzero(left > PIVOT_TOL * left.max())[-1])  # the last entry it involves
+        # the pivot (the entry it makes dependent): its largest coefficient, the last of equal ones, so the
+        # dependent entries' coefficients stay at most 1 in size (a tie C[a] = 1e-9 C[b] makes a follow b,
+        # not b = 1e9 C[a], whose parameter would be badly scaled)
+        pc = int(np.flatnonzero(left >= left.max() * (1 - 1e-12))[-1])
+        if left.max() < NEAR_DEPENDENT:
+            warnings.warn(
+                f"the gain structure's {text} is nearly implied by the ties, fixed values and equations before it "
+                f"(only {left.max():.1e} of it, relative to its largest coefficient, is independent of them), so the "
+                f"entries it determines follow with coefficients of order {1 / left.max():.0e}: if it is meant to be "
+                "implied by them, drop it or write it exactly",
+                MeccWarning,
+                stacklevel=4,
+            )
         r /= r[pc]
         for q, pr in enumerate(piv_rows):  # keep the pivots' columns clean (reduced echelon form)
             if pr[pc] != 0:
