@@ -46,7 +46,7 @@ from mecc_nlp.errors import DimensionError, OptionError, ProblemError, compact, 
 from mecc_nlp.forms.transform import Transform
 from mecc_nlp.lq.cost import spectral_abscissa
 from mecc_nlp.model.disturbance import Disturbance
-from mecc_nlp.model.plant import Plant, PlantModel, _matrix, real_array
+from mecc_nlp.model.plant import Plant, PlantTransform, _matrix, real_array
 from mecc_nlp.model.problem import Problem
 
 
@@ -67,7 +67,7 @@ class Compensator:
         return {k: np.asarray(getattr(self, k)).tolist() for k in ("Ac", "Bc", "Cc", "Dc")}
 
 
-class Augmented(PlantModel):
+class Augmented(PlantTransform):
     """A plant augmented with a compensator's state: ``[[A, 0], [0, 0]]``, ``[[B, 0], [0, I]]``,
     ``[[H, 0], [0, I]]`` (n_c extra states, inputs and outputs), padded on the stacks.
 
@@ -81,14 +81,6 @@ class Augmented(PlantModel):
 
     def __init__(self, plant: Plant, order: int):
         self.plant, self.order = plant, int(order)
-
-    @property
-    def thread_safe(self) -> bool:
-        return self.plant.thread_safe
-
-    @property
-    def expensive(self) -> bool:
-        return self.plant.expensive
 
     def stack(self, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         A, B, H = self.plant.stack(W)

@@ -27,7 +27,7 @@ import numpy as np
 
 from mecc_nlp.errors import MeccWarning, ProblemError
 from mecc_nlp.forms.transform import Transform
-from mecc_nlp.model.plant import Plant, PlantModel
+from mecc_nlp.model.plant import Plant, PlantTransform
 from mecc_nlp.model.problem import Problem
 
 # Higham (2005), "The scaling and squaring method for the matrix exponential revisited":
@@ -86,7 +86,7 @@ def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
     return E[..., :n, :n], E[..., :n, n:]
 
 
-class Sampled(PlantModel):
+class Sampled(PlantTransform):
     """The zero-order-hold sampling of a plant family: one batched matrix exponential per stack.
 
     Parameters
@@ -97,14 +97,10 @@ class Sampled(PlantModel):
         The sample time (s).
     """
 
-    expensive = True
+    expensive = True  # a matrix exponential per point, whatever the plant
 
     def __init__(self, plant: Plant, dt: float):
         self.plant, self.dt = plant, dt
-
-    @property
-    def thread_safe(self) -> bool:
-        return self.plant.thread_safe
 
     def stack(self, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         A, B, H = self.plant.stack(W)

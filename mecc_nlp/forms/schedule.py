@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from mecc_nlp.errors import OptionError, ProblemError
-from mecc_nlp.model.plant import Plant, PlantModel
+from mecc_nlp.model.plant import Plant, PlantTransform
 from mecc_nlp.model.points import Envelope, PointSet
 from mecc_nlp.model.problem import Problem
 
@@ -232,19 +232,11 @@ def bind(schedule: Schedule, problem: Problem) -> BoundSchedule:
     return BoundSchedule(schedule, names, tuple(cols), lo, hi)
 
 
-class Scheduled(PlantModel):
+class Scheduled(PlantTransform):
     """The plant with outputs ``phi(sigma) (x) H`` at parameters ``[w, coords]`` (see the module)."""
 
     def __init__(self, plant: Plant, bound: BoundSchedule, k: int):
         self.plant, self.bound, self.k = plant, bound, int(k)
-
-    @property
-    def thread_safe(self) -> bool:
-        return self.plant.thread_safe
-
-    @property
-    def expensive(self) -> bool:
-        return self.plant.expensive
 
     def stack(self, W: np.ndarray):
         W = np.atleast_2d(W)

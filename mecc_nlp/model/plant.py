@@ -365,6 +365,21 @@ class PlantModel(ABC):
         return None
 
 
+class PlantTransform(PlantModel):
+    """A :class:`PlantModel` made from another plant (``self.plant``): as thread-safe and as
+    expensive as that plant (the transforms of :mod:`mecc_nlp.forms`)."""
+
+    plant: Plant
+
+    @property
+    def thread_safe(self) -> bool:
+        return self.plant.thread_safe
+
+    @property
+    def expensive(self) -> bool:
+        return self.plant.expensive
+
+
 class _Joint(PlantModel):
     """A function ``w -> (A, B[, H])`` behind :meth:`Plant.from_function`, evaluated once per point."""
 
