@@ -366,3 +366,12 @@ def test_the_command_line_reports_a_forced_gain_as_the_design_or_as_no_stabilizi
     assert obj["cost"] == pytest.approx(ol, rel=1e-12)
     assert main(["design", "compleib", "--set", "model=AC8", "-q"]) == EXIT_NOT_STABILIZING
     assert "the open loop is unstable, so no gain gives a finite H2 norm" in capsys.readouterr().out
+
+
+def test_a_mode_the_finite_norm_constraint_hides_is_named_as_the_reason_no_gain_stabilizes():
+    # TF2: the integrators at 0 are seen only through y1, whose measurement is noisy; K D21 = 0 takes
+    # y1 out of the feedback, so no gain of finite norm moves them (a proof, not a failed search)
+    res = design(compleib.problem(model="TF2"), method="reduced")
+    assert res.status == "not_stabilizing"
+    assert "can stabilize design point 0" in res.message
+    assert "the mode 0 is not seen by the outputs the gain structure lets the gain use" in res.message

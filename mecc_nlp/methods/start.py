@@ -344,18 +344,27 @@ def _blocking(problem: Problem, i: int) -> list[tuple[float, str]]:
     structure can move (s-plane real part in discrete time); see :func:`blocking_modes`."""
     A, B, H = problem.A[i], problem.B[i], problem.H[i]
     n = A.shape[0]
-    fed = problem.mask.any(axis=0)
+    gm = problem.gains
+    # every loop of the structure is A0 - B (sum_k theta_k E_k) H, A0 = A - B C0 H: a mode of A0 that
+    # no B E_k reaches (left eigenvector) or that no E_k H sees (right eigenvector) stays where it is;
+    # for a plain mask the E_k H are the fed outputs' rows of H and the B E_k the fed inputs' columns
+    A0 = A - B @ gm.offset @ H
+    reach = np.hstack([B @ E for E in gm.basis])
+    see = np.vstack([E @ H for E in gm.basis])
+    where = "the outputs fed back" if not problem.structured else "the outputs the gain structure lets the gain use"
     out = []
-    for lam in np.linalg.eigvals(A):
+    for lam in np.linalg.eigvals(A0):
         re = float(problem.s_plane(lam).real)
         if re < 0 or (lam.imag < 0):
             continue
-        M = A - lam * np.eye(n)
-        tol = 1e-9 * max(1.0, float(np.abs(A).max()))
+        M = A0 - lam * np.eye(n)
+        tol = 1e-9 * max(1.0, float(np.abs(A0).max()))
         if np.linalg.matrix_rank(np.hstack([M, B]), tol=tol) < n:
             out.append((re, f"the mode {lam:.4g} is uncontrollable from the inputs"))
-        elif np.linalg.matrix_rank(np.vstack([M, H[fed]]), tol=tol) < n:
-            out.append((re, f"the mode {lam:.4g} is not seen by the outputs fed back"))
+        elif np.linalg.matrix_rank(np.hstack([M, reach]), tol=tol) < n:
+            out.append((re, f"the mode {lam:.4g} is uncontrollable from the inputs the gain structure uses"))
+        elif np.linalg.matrix_rank(np.vstack([M, see]), tol=tol) < n:
+            out.append((re, f"the mode {lam:.4g} is not seen by {where}"))
     return out
 
 
@@ -365,7 +374,10 @@ def blocking_modes(problem: Problem, i: int) -> list[str]:
     PBH tests: a mode lambda is uncontrollable if rank [A - lambda I, B] < n, and
     invisible to the outputs fed back if rank [A - lambda I; H_fed] < n (a static
     gain on those outputs then leaves it where it is). Either is a proof that no
-    gain on the structure stabilizes point i.
+    gain on the structure stabilizes point i. With ties, fixed values or equations
+    (C = C0 + sum theta_k E_k) the tests are on A0 = A - B C0 H with the directions
+    the structure allows: rank [A0 - lambda I, B E_1, ..., B E_p] < n (no allowed gain
+    reaches the mode) or rank [A0 - lambda I; E_1 H; ...; E_p H] < n (none sees it).
     """
     return [reason for _, reason in _blocking(problem, i)]
 
