@@ -156,3 +156,17 @@ def test_the_python_control_export_of_a_schedule_closes_the_loop_with_the_gain_t
     sys = closed_loops(res.problem, res.gain, at=at)[0]
     A, B, H = p.plant.stack(p.envelope.parameters(at))
     assert_allclose(sys.A, A[0] - B[0] @ res.schedule.at(at[0]) @ H[0], rtol=1e-12, atol=1e-12)
+
+
+def test_a_schedule_evaluated_outside_its_range_is_warned_of():
+    import warnings
+
+    from mecc_nlp import MeccWarning
+
+    p = rpv_problem(9)
+    res = design_scheduled(p, Schedule(["airspeed"], degree=1), method="reduced")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MeccWarning)
+        res.schedule.at([425.0, 20_000.0])  # on the edge: no warning
+    with pytest.warns(MeccWarning, match=r"outside the range it was designed over: airspeed = 500 \(range 290..425\)"):
+        res.schedule.at([500.0, 20_000.0])

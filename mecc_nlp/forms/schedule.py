@@ -28,13 +28,14 @@ from __future__ import annotations
 
 import functools
 import itertools
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from mecc_nlp.errors import OptionError, ProblemError
+from mecc_nlp.errors import MeccWarning, OptionError, ProblemError
 from mecc_nlp.model.plant import Plant, PlantTransform
 from mecc_nlp.model.points import Envelope, PointSet
 from mecc_nlp.model.problem import Problem
@@ -275,7 +276,22 @@ class ScheduledGain:
             raise ProblemError(f"ScheduledGain.at takes {want}; got an array of shape {c.shape}")
         if not np.isfinite(c).all():
             raise ProblemError(f"ScheduledGain.at takes finite coordinates ({', '.join(names)}); got {coords!r}")
-        P = self.bound.phi(np.atleast_2d(c))
+        c2 = np.atleast_2d(c)
+        sig = self.bound.sigma(c2)
+        lo, hi = self.bound.lo, self.bound.hi
+        slack = 1e-9 * np.maximum(hi - lo, np.abs(hi))
+        out = (sig < lo - slack) | (sig > hi + slack)
+        if out.any():  # the polynomial beyond its range: a gain no design or check has seen
+            q = int(np.argmax(out.any(axis=0)))
+            v = self.bound.schedule.variables[q]
+            warnings.warn(
+                f"the schedule is evaluated outside the range it was designed over: {v} = "
+                f"{sig[:, q][out[:, q]][0]:,.6g} (range {lo[q]:,.6g}..{hi[q]:,.6g}); the gain there is an "
+                "extrapolation, checked by nothing",
+                MeccWarning,
+                stacklevel=2,
+            )
+        P = self.bound.phi(c2)
         G = np.einsum("ij,jab->iab", P, self.coefficients)
         return G[0] if one else G
 
