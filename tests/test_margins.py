@@ -77,3 +77,31 @@ def test_margins_are_refused_for_several_inputs_or_an_unstable_nominal_loop():
     p = rpv_problem(4)
     with pytest.raises(ProblemError, match="continuous time"):
         loop_margins(p.derive(dt=0.05), np.zeros((1, 5)))
+
+
+def test_the_worst_margins_over_the_envelope_are_those_of_their_grid_points():
+    from mecc_nlp.analysis.margins import envelope_margins
+
+    p = rpv_problem(25)
+    res = design(p, method="reduced")
+    em = envelope_margins(p, res.gain, grid=9)  # 9 x 9: every point of the 5 x 5 design grid among them
+    assert em.n_points == 81 and em.phase is not None
+    at = np.array([em.phase_at])
+    again = loop_margins(p, res.gain, p.envelope.parameters(at))[0]
+    assert again.phase == pytest.approx(em.phase, rel=1e-12)
+    design_points = loop_margins(p, res.gain)
+    assert em.phase <= min(m.phase for m in design_points if m.phase is not None) + 1e-12
+    if em.gain_lower is not None:
+        at = np.array([em.gain_lower_at])
+        assert loop_margins(p, res.gain, p.envelope.parameters(at))[0].gain_lower == pytest.approx(em.gain_lower)
+    with pytest.raises(ProblemError, match="unstable on"):
+        envelope_margins(p, np.zeros((1, 5)), grid=5)  # the open loop is unstable on part of the envelope
+
+
+def test_a_factor_where_the_poles_only_approach_the_loop_zeros_is_no_gain_margin():
+    # at 310 kt / 30,560 ft the pencil has a real root near 3.8e13 where the loop's poles sit on
+    # its zeros in rounding: no crossing, so no (finite) upper gain margin
+    p = rpv_problem(25)
+    res = design(p, method="reduced")
+    m = loop_margins(p, res.gain, p.envelope.parameters(np.array([[310.25, 30_560.0]])))[0]
+    assert m.gain_upper is None

@@ -32,6 +32,12 @@ from mecc_nlp.errors import ProblemError
 
 #: An eigenvalue counts as on the imaginary axis within this (relative to the plant's scale).
 AXIS_TOL = 1e-7
+#: Gain factors beyond this (120 dB) are no margin: there the closed-loop poles sit at the loop's
+#: zeros and a zero on the axis would read as a crossing in rounding.
+MAX_FACTOR = 1e6
+#: A factor is a crossing when the loop is stable on its side of it and unstable on the other,
+#: this far (relative) away.
+CROSS_STEP = 1e-6
 
 
 @dataclass(frozen=True)
@@ -79,13 +85,20 @@ def siso_margins(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> Margins:
     ks = eigvals(np.kron(A, eye) + np.kron(eye, A), np.kron(bc, eye) + np.kron(eye, bc))
     ks = ks[np.isfinite(ks) & (np.abs(ks.imag) <= 1e-8 * np.maximum(1.0, np.abs(ks)))].real
     up, lo = None, None
+
+    def absc(k):
+        return float(np.linalg.eigvals(A - k * bc).real.max())
+
     for k in np.unique(np.round(ks, 12)):
+        if abs(k) > MAX_FACTOR or k == 1:
+            continue
         w = _axis_frequency(A - k * bc, scale * max(1.0, abs(k)))
         if w is None:
             continue
-        if k > 1 and (up is None or k < up[0]):
+        d = CROSS_STEP * max(1.0, abs(k))
+        if k > 1 and (up is None or k < up[0]) and absc(k - d) < 0 < absc(k + d):
             up = (float(k), w)
-        if k < 1 and (lo is None or k > lo[0]):
+        if k < 1 and (lo is None or k > lo[0]) and absc(k + d) < 0 < absc(k - d):
             lo = (float(k), w)
     # phase: gain crossovers |L(jw)| = 1, imaginary eigenvalues of the Hamiltonian
     Ham = np.block([[A, b @ b.T], [-c.T @ c, -A.T]])
@@ -126,3 +139,49 @@ def loop_margins(problem, C, W: np.ndarray | None = None) -> list[Margins]:
     C = problem.gain_matrix(C)
     A, B, H = problem.plant.stack(problem.points.w if W is None else np.atleast_2d(W))
     return [siso_margins(A[i], B[i][:, 0], (C @ H[i])[0]) for i in range(A.shape[0])]
+
+
+@dataclass(frozen=True)
+class EnvelopeMargins:
+    """The worst margins of a gain over a grid of the envelope, and where (coordinates)."""
+
+    n_points: int
+    gain_upper: float | None  # the smallest upper factor over the grid (None: none anywhere)
+    gain_upper_at: tuple | None
+    gain_lower: float | None  # the largest lower factor below 1 over the grid
+    gain_lower_at: tuple | None
+    phase: float | None  # the smallest phase margin (radians)
+    phase_at: tuple | None
+    delay: float | None  # the smallest delay margin (seconds)
+    delay_at: tuple | None
+
+
+def envelope_margins(problem, C, *, grid=None) -> EnvelopeMargins:
+    """:func:`loop_margins` at every point of the post-check's grid of the envelope, and the worst of
+    each (``grid`` as :func:`mecc_nlp.analysis.postcheck.postcheck`'s). The gain must stabilize
+    every grid point (the margins of an unstable loop are not defined)."""
+    from mecc_nlp.analysis.postcheck import postcheck
+
+    if problem.envelope is None:
+        raise ProblemError("envelope margins need a problem with an envelope")
+    pc = postcheck(problem, C, grid=grid)
+    if pc.unstable_fraction > 0:
+        raise ProblemError(
+            f"the gain is unstable on {100 * pc.unstable_fraction:.3g} % of the envelope grid: its margins are not "
+            "defined there"
+        )
+    coords = pc.coords
+    ms = loop_margins(problem, C, problem.envelope.parameters(coords))
+
+    def worst(values, pick):
+        idx = [i for i, v in enumerate(values) if v is not None]
+        if not idx:
+            return None, None
+        i = pick(idx, key=lambda j: values[j])
+        return float(values[i]), tuple(float(x) for x in coords[i])
+
+    up = worst([m.gain_upper for m in ms], min)
+    lo = worst([m.gain_lower for m in ms], max)
+    ph = worst([m.phase for m in ms], min)
+    de = worst([m.delay for m in ms], min)
+    return EnvelopeMargins(len(ms), up[0], up[1], lo[0], lo[1], ph[0], ph[1], de[0], de[1])
