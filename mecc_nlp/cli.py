@@ -485,14 +485,14 @@ def _schedule_args(p, given: bool = False) -> None:
     )
 
 
-def _schedule(args, problem):
-    """The --schedule of the command line (None without one)."""
+def _schedule(args, problem, module):
+    """The --schedule of the command line (None without one); ``module`` the scenario's, for its
+    computed scheduling variables."""
     if getattr(args, "schedule", None) is None:
         _no_degree_alone(args)
         return None
     from mecc_nlp.forms.schedule import Schedule
 
-    module = load(args.scenario)
     funcs = getattr(module, "schedule_functions", None)
     functions = funcs(problem.info.get("atmosphere", "exponential")) if callable(funcs) else None
     schedule = Schedule(args.schedule, degree=1 if args.degree is None else args.degree, functions=functions)
@@ -652,7 +652,7 @@ def _problem(args, module=None):
         if getattr(args, "command", None) in ("check", "response") and getattr(args, "schedule", None) is not None:
             from mecc_nlp.forms.schedule import scheduled_problem  # the given gain is C(sigma)'s coefficients
 
-            schedule = _schedule(args, problem)
+            schedule = _schedule(args, problem, module)
             args.given_schedule = (problem, schedule)  # for the report of the gain as C(sigma)
             problem = scheduled_problem(problem, schedule)
     _check_envelope_density(problem, options.get("density"))
@@ -709,8 +709,9 @@ def _out_dir(path, flag: str = "--out") -> Path:
 def _design(args) -> int:
     from mecc_nlp.forms.h2 import ForcedGain
 
+    module = load(args.scenario)  # once: a file scenario is executed on every load
     try:
-        problem, notes = _problem(args)
+        problem, notes = _problem(args, module)
     except ForcedGain as exc:  # nothing to design: the one gain of finite norm is the answer (or none is)
         if exc.problem is None:
             raise
@@ -745,7 +746,7 @@ def _design(args) -> int:
         for flag, given in (("--order", args.order), ("--refine", args.refine), ("--starts", args.starts != 1)):
             if given:
                 raise OptionError(f"--schedule and {flag} do not go together yet; design the schedule alone")
-        res = design_scheduled(problem, _schedule(args, problem), method=args.method, options=options)
+        res = design_scheduled(problem, _schedule(args, problem, module), method=args.method, options=options)
     elif args.order:
         from mecc_nlp.forms.compensator import design_compensator
 

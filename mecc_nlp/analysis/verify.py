@@ -47,9 +47,9 @@ def verify(problem: Problem, C: np.ndarray, S_solver: np.ndarray | None = None) 
     if S_solver is not None:
         out["max_lyapunov_residual"] = float(lyapunov_residuals(problem, C, S_solver).max())
     if ev.gradient is not None:
-        Gs = Scaling.for_problem(problem).gradient_to_scaled(ev.gradient)
-        gm = Scaling.for_problem(problem).gain_map(problem)
-        out["gradient_norm"] = float(np.linalg.norm(gm.pull(Gs)) / abs(ev.cost))
+        sc = Scaling.for_problem(problem)
+        gs = sc.gain_map(problem).pull(sc.gradient_to_scaled(ev.gradient))
+        out["gradient_norm"] = float(np.linalg.norm(gs) / abs(ev.cost))
     else:
         out["gradient_norm"] = float("inf")
     return out

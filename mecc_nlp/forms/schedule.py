@@ -307,6 +307,11 @@ class ScheduledGain:
 
 def scheduled_problem(problem: Problem, schedule: Schedule) -> Problem:
     """The constant-gain problem of a scheduled gain (see the module docstring)."""
+    return _scheduled(problem, schedule)[0]
+
+
+def _scheduled(problem: Problem, schedule: Schedule) -> tuple[Problem, BoundSchedule]:
+    """:func:`scheduled_problem` and the schedule bound to the problem's points."""
     if not isinstance(schedule, Schedule):
         raise OptionError(f"schedule must be a mecc_nlp.forms.schedule.Schedule; got {type(schedule).__name__}")
     if problem.disturbance is not None:
@@ -365,7 +370,7 @@ def scheduled_problem(problem: Problem, schedule: Schedule) -> Problem:
     if problem.equations:  # homogeneous ones only (checked above): per coefficient
         eqs = [({(e[0], _shift(problem, e[1], j * mp)): a for e, a in eq[0].items()}, 0.0)
                for j in range(J) for eq in problem.equations]  # fmt: skip
-    return problem.derive(
+    sp = problem.derive(
         plant,
         points=new_pts,
         envelope=new_env,
@@ -376,6 +381,7 @@ def scheduled_problem(problem: Problem, schedule: Schedule) -> Problem:
         name=f"{problem.name}, scheduled ({schedule.describe()})",
         info={**problem.info, "schedule": schedule.describe()},
     )
+    return sp, bound
 
 
 def _shift(problem: Problem, out: Any, offset: int) -> int:
@@ -384,9 +390,12 @@ def _shift(problem: Problem, out: Any, offset: int) -> int:
     return j + offset
 
 
-def scheduled_gain(problem: Problem, scheduled: Problem, C: np.ndarray, schedule: Schedule) -> ScheduledGain:
-    """The schedule of a gain of the scheduled problem."""
-    bound = bind(schedule, problem)
+def scheduled_gain(
+    problem: Problem, scheduled: Problem, C: np.ndarray, schedule: Schedule, bound: BoundSchedule | None = None
+) -> ScheduledGain:
+    """The schedule of a gain of the scheduled problem (``bound``: the schedule already bound to the
+    problem's points, :func:`bind`)."""
+    bound = bind(schedule, problem) if bound is None else bound
     mp = problem.n_outputs
     J = scheduled.n_outputs // mp
     C = np.asarray(C, dtype=float)
@@ -401,8 +410,7 @@ def design_scheduled(problem: Problem, schedule: Schedule, *, method: str | None
 
     from mecc_nlp.driver import design
 
-    sp = scheduled_problem(problem, schedule)
-    bound = bind(schedule, problem)
+    sp, bound = _scheduled(problem, schedule)
     P = bound.phi(problem.points.coords)
     first = design(problem, method=method, options=options, start=start)
     C0 = None
@@ -413,7 +421,7 @@ def design_scheduled(problem: Problem, schedule: Schedule, *, method: str | None
             C0 = np.concatenate([cj * first.gain for cj in c], axis=1)
             C0 = np.where(sp.mask, C0, 0.0)
     res = design(sp, method=method, options=options, start=C0)
-    sg = None if res.gain is None else scheduled_gain(problem, sp, res.gain, schedule)
+    sg = None if res.gain is None else scheduled_gain(problem, sp, res.gain, schedule, bound)
     start_info = res.start
     if C0 is not None and isinstance(res.start, dict):
         start_info = {**res.start, "how": "the constant design as the schedule's constant part"}

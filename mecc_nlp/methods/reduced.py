@@ -98,7 +98,7 @@ class ReducedCost:
         per_point = HESSIAN_BYTES_PER_POINT * max(self.n_free, 1) * problem.n_states**2
         self.chunk = max(1, min(self.chunk, HESSIAN_BATCH_BYTES // per_point))
         self.nfev = 0
-        self._last: dict = {}  # the last point's factorisation and S, per chunk
+        self._last: dict = {}  # the last point's factorisation, S, J and disturbance input W and X0, per chunk
 
     @property
     def n_free(self) -> int:
@@ -142,8 +142,9 @@ class ReducedCost:
         Ac = self.problem.shift_loop(A - B @ Cs @ H, self.shift)
         disc = self.problem.discrete
         key = (Cs.tobytes(), sl.start)
+        dist = self.dist
         if key in self._last:  # the line search's accepted point, now asked for derivatives
-            E, RCH, S, J = self._last[key]
+            E, RCH, S, J, Wd, X0 = self._last[key]
         else:
             E = EigLyapunov(Ac, discrete=disc)
             if not E.stable():
@@ -152,24 +153,24 @@ class ReducedCost:
             RCH = gain_weight(self.R, self.N, CH)  # R C H - N^T, (M, m, n)
             M0 = loop_weight(self.Q, self.R, self.N, CH)  # Q + H^T C^T R C H - N C H - H^T C^T N^T
             S = E.solve_transposed(M0, symmetric=True)
-            if self.dist is None:
-                J = float(w @ np.einsum("ijk,jk->i", S, self.X0))
+            if dist is None:
+                Wd, X0 = None, self.X0
+                J = float(w @ np.einsum("ijk,jk->i", S, X0))
             else:  # the covariance of the disturbance through the measurement, and its feedthrough
-                J = float(w @ np.einsum("ijk,ijk->i", S, self.dist.covariance(B, Cs)))
-                J += float(w.sum()) * self.dist.feedthrough(Cs)
+                Wd = dist.input(B, Cs)  # (M, n, nw)
+                X0 = Wd @ np.swapaxes(Wd, 1, 2)
+                J = float(w @ np.einsum("ijk,ijk->i", S, X0)) + float(w.sum()) * dist.feedthrough(Cs)
             if sl.start == 0:
                 self._last.clear()
-            self._last[key] = (E, RCH, S, J)
+            self._last[key] = (E, RCH, S, J, Wd, X0)
         if order == 0:
             return (J,)
-        dist = self.dist
-        X0 = self.X0 if dist is None else dist.covariance(B, Cs)
         L = E.solve(X0, symmetric=True)
         Err = gradient_factor(RCH, B, S, Ac, self.problem.dt, self.shift)  # R C H - N^T - B^T S (Ac), (M, m, n)
         LHt = L @ np.swapaxes(H, 1, 2)  # (M, n, m')
         G = 2.0 * np.einsum("i,iab->ab", w, Err @ LHt)
         if dist is not None:  # X0_i(C) and the feedthrough: -2 B'S W D21' - 2 D12'(D11 - D12 C D21) D21'
-            G = G + dist.gradient(B, S, Cs, w, float(w.sum()))
+            G = G + dist.gradient(B, S, Cs, w, float(w.sum()), W=Wd)
         a, b = self.free[:, 0], self.free[:, 1]
         g = G[a, b] if self.plain else self.map.pull(G)
         if order == 1:
@@ -198,7 +199,6 @@ class ReducedCost:
         dX0 = 0.0
         if dist is not None:  # dW_k = -B E_k D21, dX0_k = dW W' + W dW'
             DD = self.map.basis @ dist.D21  # (p, m, nw)
-            Wd = dist.input(B, Cs)  # (M, n, nw)
             dW = -np.einsum("iam,kmw->kiaw", B, DD)  # (p, M, n, nw)
             dX0 = dW @ np.swapaxes(Wd, 1, 2)[None]
             dX0 = dX0 + np.swapaxes(dX0, -1, -2)

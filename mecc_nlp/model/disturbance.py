@@ -78,9 +78,12 @@ class Disturbance:
         E = self.D11 - self.D12 @ np.asarray(C, dtype=float) @ self.D21
         return float(np.sum(E * E))
 
-    def gradient(self, B: np.ndarray, S: np.ndarray, C: np.ndarray, w: np.ndarray, feed: float = 1.0) -> np.ndarray:
-        """The gradient of ``sum_i w_i Tr(S_i X0_i(C)) + feed * feedthrough(C)`` in C with S held: m x m'."""
-        W = self.input(B, C)
+    def gradient(
+        self, B: np.ndarray, S: np.ndarray, C: np.ndarray, w: np.ndarray, feed: float = 1.0, W: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The gradient of ``sum_i w_i Tr(S_i X0_i(C)) + feed * feedthrough(C)`` in C with S held: m x m'
+        (``W``: :meth:`input` at B and C, when the caller has it)."""
+        W = self.input(B, C) if W is None else W
         G = -2.0 * np.einsum("i,iam,ian,bn->mb", w, B, S @ W, self.D21)
         if self.D11 is not None and feed:
             E = self.D11 - self.D12 @ C @ self.D21
