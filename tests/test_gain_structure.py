@@ -129,7 +129,7 @@ def test_the_gain_map_of_a_structure_reads_and_writes_its_parameters():
 
     names_in, names_out = ["a", "b"], ["x", "y", "z"]
     rows = constraint_rows(mask, names_in, names_out, ties=[(("a", "y"), ("b", "z"), 2.0)], fixed={("b", "x"): 3.0})
-    gm = gain_map(mask, rows, names_in, names_out)
+    gm = gain_map(mask, rows)
     assert gm.n == 3 and not gm.is_mask
     C = gm.gain([1.0, 2.0, 5.0])
     assert C[1, 0] == 3.0 and C[0, 1] == 2 * C[1, 2] and C[0, 2] == 0.0

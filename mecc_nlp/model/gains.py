@@ -239,7 +239,7 @@ def constraint_rows(
     return rows
 
 
-def gain_map(mask: np.ndarray, rows: list, inputs: Sequence[str], outputs: Sequence[str]) -> GainMap:
+def gain_map(mask: np.ndarray, rows: list) -> GainMap:
     """Solve the structure's equalities on the free entries: :class:`GainMap`.
 
     Gauss-Jordan elimination over the free entries with partial pivoting: each

@@ -437,7 +437,7 @@ class Problem:
                 raise ProblemError("with a disturbance, X0 must be B1 B1' (the covariance at the zero gain)")
             put("disturbance", dist)
         rows = constraint_rows(mask, self.input_names, self.output_names, self.ties, self.fixed, self.equations)
-        put("gains", gain_map(mask, rows, self.input_names, self.output_names))
+        put("gains", gain_map(mask, rows))
         self._warn_if_gain_not_unique()
         self._warn_if_plant_looks_continuous()
 
