@@ -468,6 +468,19 @@ def _postcheck_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grid", type=int, help=GRID_HELP)
     p.add_argument("--check-decay", type=float, metavar="ALPHA", help="post-check: require Re(eig) <= -ALPHA")
     p.add_argument("--check-damping", type=float, metavar="ZETA", help="post-check: require damping >= ZETA")
+    p.add_argument(
+        "--check-margins",
+        metavar="REQS",
+        help="post-check: stability margins at the plant input on the grid, comma separated: 6dB (gain margin "
+        "+-6 dB), 45deg (phase margin), delay=0.05s, disk=0.5 (balanced disk margin, all inputs at once), "
+        "sensitivity=2 (peak input sensitivity); e.g. 6dB,45deg (MIL-F-9490D). Continuous time",
+    )
+    p.add_argument(
+        "--margin-map",
+        metavar="PNG",
+        help="also draw the margins over a 2-D envelope (lower and upper gain, phase, input sensitivity) to this "
+        "PNG file (needs matplotlib)",
+    )
 
 
 def _schedule_args(p, given: bool = False) -> None:
@@ -622,10 +635,56 @@ def _structure(args, problem):
     return problem.derive(ties=ties or None, fixed=fixed or None)
 
 
+#: --check-margins items: a pattern of one item -> the Spec field it sets.
+_MARGIN_ITEMS = (
+    (re.compile(r"^([0-9.eE+-]+)\s*db$", re.I), "gain_margin_db"),
+    (re.compile(r"^([0-9.eE+-]+)\s*(?:deg|degrees?)$", re.I), "phase_margin_deg"),
+    (re.compile(r"^delay\s*=\s*([0-9.eE+-]+)\s*s?$", re.I), "delay_margin"),
+    (re.compile(r"^disk\s*=\s*([0-9.eE+-]+)$", re.I), "disk_margin"),
+    (re.compile(r"^sensitivity\s*=\s*([0-9.eE+-]+)$", re.I), "max_sensitivity"),
+)
+
+
+def parse_margins(text: str) -> dict:
+    """``"6dB,45deg"`` -> ``{"gain_margin_db": 6.0, "phase_margin_deg": 45.0}`` (the Spec fields), or an
+    OptionError naming the item that is not understood."""
+    out: dict = {}
+    items = [t.strip() for t in str(text).split(",")]
+    if not any(items):
+        raise OptionError("--check-margins names no requirement; give e.g. 6dB,45deg")
+    for item in items:
+        hits = [(p.match(item), field) for p, field in _MARGIN_ITEMS]
+        found = [(h, field) for h, field in hits if h]
+        value = None
+        if found:
+            try:
+                value = float(found[0][0].group(1))
+            except ValueError:
+                pass
+        if value is None:
+            raise OptionError(
+                f"--check-margins item {item!r} is not understood; give items such as 6dB, 45deg, delay=0.05s, "
+                "disk=0.5, sensitivity=2 (comma separated)"
+            )
+        name = found[0][1]
+        if name in out:
+            raise OptionError(f"--check-margins gives the {name.replace('_', ' ')} twice ({text!r}); give it once")
+        out[name] = value
+    return out
+
+
 def _spec(args) -> Spec | None:
-    if args.check_decay is None and args.check_damping is None:
+    margins = {} if getattr(args, "check_margins", None) is None else parse_margins(args.check_margins)
+    decay = args.check_decay if args.check_decay is not None else getattr(args, "decay", None)
+    damping = args.check_damping if args.check_damping is not None else getattr(args, "min_damping", None)
+    if decay is None and damping is None and not margins:
         return None
-    return Spec(min_decay=args.check_decay, min_damping=args.check_damping)
+    if not margins:
+        return Spec(min_decay=decay, min_damping=damping)
+    try:
+        return Spec(min_decay=decay, min_damping=damping, **margins)
+    except OptionError as exc:
+        raise OptionError(f"--check-margins {args.check_margins!r}: {exc}") from None
 
 
 def _problem(args, module=None):
@@ -657,6 +716,40 @@ def _problem(args, module=None):
             problem = scheduled_problem(problem, schedule)
     _check_envelope_density(problem, options.get("density"))
     return problem, [str(w.message) for w in caught if issubclass(w.category, MeccWarning)]
+
+
+def _margin_map_path(args) -> Path | None:
+    """--margin-map's file, checked before any work: a .png in a folder that can be written, matplotlib there."""
+    text = getattr(args, "margin_map", None)
+    if text is None:
+        return None
+    path = Path(text)
+    if path.suffix.lower() != ".png" or path.is_dir():
+        raise OptionError(f"--margin-map {text!r} must name a .png file (e.g. margins.png)")
+    _out_dir(path.parent if str(path.parent) else ".", "--margin-map's folder")
+    from mecc_nlp.report.plots import new_figure
+
+    new_figure(1, 1)  # PlotError (exit 2) now, not after the design, when matplotlib is missing
+    return path
+
+
+def _draw_margin_map(res, path: Path | None, notes: list[str]) -> None:
+    if path is None:
+        return
+    if res.postcheck is None or res.judged_gain is None:
+        notes.append(f"no margin map written to {str(path)!r}: the result has no gain to map")
+        return
+    if res.postcheck.unstable_fraction >= 1:
+        notes.append(f"no margin map written to {str(path)!r}: the gain is unstable on the whole envelope")
+        return
+    from mecc_nlp.report.plots import margin_maps
+
+    try:
+        margin_maps(res, path)
+    except MeccError as exc:  # a discrete plant, an envelope not 2-D: said, and the result still reported
+        notes.append(f"no margin map written to {str(path)!r}: {exc}")
+        return
+    _note(f"margin map written to {path}")
 
 
 def _emit(res, notes: list[str], as_json: bool) -> int:
@@ -710,6 +803,7 @@ def _design(args) -> int:
     from mecc_nlp.forms.h2 import ForcedGain
 
     module = load(args.scenario)  # once: a file scenario is executed on every load
+    map_path = _margin_map_path(args)
     try:
         problem, notes = _problem(args, module)
     except ForcedGain as exc:  # nothing to design: the one gain of finite norm is the answer (or none is)
@@ -759,6 +853,7 @@ def _design(args) -> int:
         res = refine(problem, method=args.method, options=options, max_rounds=args.max_rounds, progress=_progress(args))
     else:
         res = run_design(problem, method=args.method, options=options)
+    _draw_margin_map(res, map_path, notes)
     return _emit(res, notes, args.json)
 
 
@@ -901,6 +996,7 @@ def _parse_gain(text: str, problem, notes: list[str] | None = None) -> np.ndarra
 
 
 def _check(args) -> int:
+    map_path = _margin_map_path(args)
     problem, notes = _problem(args)
     post = {"grid": args.grid, "spec": _spec(args)}
     if args.gain.strip().lower() == "lqr":
@@ -923,6 +1019,7 @@ def _check(args) -> int:
         from mecc_nlp.forms.schedule import scheduled_gain
 
         res = dataclasses.replace(res, schedule=scheduled_gain(given[0], problem, res.gain, given[1]))
+    _draw_margin_map(res, map_path, notes)
     _emit(res, notes, args.json)
     return EXIT_OK if res.success else EXIT_FAILED  # a given gain passes its check or fails it
 

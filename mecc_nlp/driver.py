@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from mecc_nlp.analysis.curvature import SecondOrder, escape_saddle, second_order
-from mecc_nlp.analysis.postcheck import check_grid
+from mecc_nlp.analysis.postcheck import check_grid, check_margin_spec
 from mecc_nlp.analysis.verify import GRADIENT_TOL, assess
 from mecc_nlp.errors import OptionError, ProblemError, did_you_mean
 from mecc_nlp.lq.cost import evaluate, spectral_abscissa
@@ -276,6 +276,7 @@ def design(
         handover = False
     m.check(problem, spec, settings)
     check_grid(problem, spec.checks.grid)  # a post-check grid too large is refused before the solve
+    check_margin_spec(problem, spec.checks.spec)  # margins asked of a problem that has none: before the solve
     t0 = time.perf_counter()
     try:
         with _numerical_breakdown("the start search"):

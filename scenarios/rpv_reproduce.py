@@ -309,6 +309,7 @@ def _figures(data: dict, out: Path) -> list[Path]:
             [("LQR (nominal)", res["lqr"]), ("MDEC, N = 25", res["mdec25"])], out / "stability_map.png"
         )
     ]
+    paths.append(plots.margin_maps(res["mdec25"], out / "margin_map.png", "MDEC, N = 25: margins at the aileron input"))
     ours = {}
     for r in data["table2"]:
         cond = (r["airspeed_kt"], r["altitude_ft"])

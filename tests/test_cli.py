@@ -178,7 +178,7 @@ def test_reproduce_end_to_end(tmp_path, capsys):
     md = (out / "tables.md").read_text()
     assert md.count("|") > 100 and "## Table 3" in md
     pytest.importorskip("matplotlib")
-    for name in ("stability_map.png", "table2_eigenvalues.png", "cost_vs_n.png"):
+    for name in ("stability_map.png", "margin_map.png", "table2_eigenvalues.png", "cost_vs_n.png"):
         assert (out / name).stat().st_size > 10_000
 
 

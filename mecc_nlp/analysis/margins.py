@@ -26,7 +26,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import eigvals
 
 from mecc_nlp.errors import ProblemError
 
@@ -73,115 +72,621 @@ def siso_margins(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> Margins:
     ``A - b c`` must be stable (the nominal closed loop); the open loop A need not be.
     """
     A = np.asarray(A, dtype=float)
-    b = np.asarray(b, dtype=float).reshape(-1, 1)
+    b = np.asarray(b, dtype=float).reshape(1, -1)
     c = np.asarray(c, dtype=float).reshape(1, -1)
-    n = A.shape[0]
-    if np.linalg.eigvals(A - b @ c).real.max() >= 0:
+    out = siso_margins_batch(A[None], b, c)
+    vals = []
+    for name in Margins.__dataclass_fields__:
+        v = float(out[name][0])
+        vals.append(None if np.isnan(v) else v)
+    return Margins(*vals)
+
+
+def _gather_min(index: np.ndarray, values: np.ndarray, extra: np.ndarray, M: int, largest: bool = False):
+    """Per point (0..M-1): the smallest (largest) of ``values`` with that ``index``, and its ``extra``
+    (NaN where the point has none)."""
+    best = np.full(M, np.nan)
+    other = np.full(M, np.nan)
+    if index.size:
+        order = np.lexsort((-values if largest else values, index))
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = index[order][1:] != index[order][:-1]
+        sel = order[first]
+        best[index[sel]] = values[sel]
+        other[index[sel]] = extra[sel]
+    return best, other
+
+
+def siso_margins_batch(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> dict:
+    """:func:`siso_margins` of M loops at once (A: M x n x n, b and c: M x n), as arrays of M (NaN:
+    none), keyed by the fields of :class:`Margins`.
+
+    The gain factors: with ``A - k b c = Acl - (k - 1) b c`` (``Acl = A - b c`` stable, so its
+    Kronecker sum is invertible), ``1 / (k - 1)`` are the eigenvalues of
+    ``(Acl (+) Acl)^{-1} (b c (+) b c)``: one batched standard eigenproblem for all points.
+    """
+    A = np.asarray(A, dtype=float)
+    M, n, _ = A.shape
+    bc = b[:, :, None] * c[:, None, :]
+    Acl = A - bc
+    if M and np.linalg.eigvals(Acl).real.max() >= 0:
         raise ProblemError("margins need a stable nominal closed loop (A - B C H)")
-    scale = max(1.0, float(np.abs(A).max()), float(np.abs(b @ c).max()))
+    scale = np.maximum(1.0, np.maximum(np.abs(A).max(axis=(1, 2)), np.abs(bc).max(axis=(1, 2))))
     eye = np.eye(n)
-    bc = b @ c
-    # gain: det((A - k bc) (+) (A - k bc)) = 0, a pencil linear in k
-    ks = eigvals(np.kron(A, eye) + np.kron(eye, A), np.kron(bc, eye) + np.kron(eye, bc))
-    ks = ks[np.isfinite(ks) & (np.abs(ks.imag) <= 1e-8 * np.maximum(1.0, np.abs(ks)))].real
-    up, lo = None, None
 
-    def absc(k):
-        return float(np.linalg.eigvals(A - k * bc).real.max())
-
-    for k in np.unique(np.round(ks, 12)):
-        if abs(k) > MAX_FACTOR or k == 1:
-            continue
-        w = _axis_frequency(A - k * bc, scale * max(1.0, abs(k)))
-        if w is None:
-            continue
-        d = CROSS_STEP * max(1.0, abs(k))
-        if k > 1 and (up is None or k < up[0]) and absc(k - d) < 0 < absc(k + d):
-            up = (float(k), w)
-        if k < 1 and (lo is None or k > lo[0]) and absc(k + d) < 0 < absc(k - d):
-            lo = (float(k), w)
-    # phase: gain crossovers |L(jw)| = 1, imaginary eigenvalues of the Hamiltonian
-    Ham = np.block([[A, b @ b.T], [-c.T @ c, -A.T]])
-    ev = np.linalg.eigvals(Ham)
-    ws = np.unique(np.round(np.abs(ev[np.abs(ev.real) <= AXIS_TOL * scale].imag), 10))
-    pm, wpm, delay = None, None, None
-    for w in ws:
-        L = complex((c @ np.linalg.solve(1j * w * eye - A, b))[0, 0])
-        if not np.isfinite(L) or abs(abs(L) - 1) > 1e-6:
-            continue
-        phi = float(np.angle(-L))  # the rotation exp(-j phi) L = -1
-        if pm is None or abs(phi) < pm:
-            pm, wpm = abs(phi), float(w)
-        if w > 0:
-            tau = (phi if phi >= 0 else phi + 2 * np.pi) / w  # a delay tau rotates L by exp(-j w tau)
-            delay = tau if delay is None else min(delay, tau)
-    return Margins(
-        None if up is None else up[0],
-        None if lo is None else lo[0],
-        None if up is None else up[1],
-        None if lo is None else lo[1],
-        pm,
-        wpm,
-        delay,
-    )
-
-
-def loop_margins(problem, C, W: np.ndarray | None = None) -> list[Margins]:
-    """:func:`siso_margins` of the loop broken at the plant input at every row of W (default: the
-    design points) for a one-input problem and its gain C."""
-    if problem.n_inputs != 1:
-        raise ProblemError(
-            f"loop margins are computed for one input here; this problem has {problem.n_inputs} "
-            "(the disk margins of several inputs are not implemented yet)"
+    def ksum(X):
+        return np.einsum("mij,kl->mikjl", X, eye).reshape(M, n * n, n * n) + np.einsum("ij,mkl->mikjl", eye, X).reshape(
+            M, n * n, n * n
         )
+
+    mu = np.linalg.eigvals(np.linalg.solve(ksum(Acl), ksum(bc))) if M else np.zeros((0, n * n))
+    real = (np.abs(mu.imag) <= 1e-8 * np.maximum(np.abs(mu), 1e-300)) & (mu.real != 0)
+    with np.errstate(divide="ignore"):
+        k_all = 1.0 + 1.0 / np.where(real, mu.real, np.inf)
+    keep = real & (np.abs(k_all) <= MAX_FACTOR) & (k_all != 1)
+    pt, col = np.nonzero(keep)
+    ks = k_all[pt, col]
+    # a candidate counts where A - k b c really has an eigenvalue on the axis, and the loop crosses there
+    ev = np.linalg.eigvals(A[pt] - ks[:, None, None] * bc[pt]) if ks.size else np.zeros((0, n))
+    j = np.argmin(np.abs(ev.real), axis=1) if ks.size else np.zeros(0, dtype=int)
+    near = ev[np.arange(ks.size), j]
+    on_axis = np.abs(near.real) <= AXIS_TOL * scale[pt] * np.maximum(1.0, np.abs(ks))
+    d = CROSS_STEP * np.maximum(1.0, np.abs(ks))
+
+    def absc(kk):
+        if not kk.size:
+            return np.zeros(0)
+        return np.linalg.eigvals(A[pt] - kk[:, None, None] * bc[pt]).real.max(axis=1)
+
+    below, above = absc(ks - d), absc(ks + d)
+    w_axis = np.abs(near.imag)
+    is_up = on_axis & (ks > 1) & (below < 0) & (above > 0)
+    is_lo = on_axis & (ks < 1) & (above < 0) & (below > 0)
+    up, w_up = _gather_min(pt[is_up], ks[is_up], w_axis[is_up], M)
+    lo, w_lo = _gather_min(pt[is_lo], ks[is_lo], w_axis[is_lo], M, largest=True)
+    # phase: gain crossovers |L(jw)| = 1, imaginary eigenvalues of the Hamiltonian
+    Ham = np.zeros((M, 2 * n, 2 * n))
+    Ham[:, :n, :n] = A
+    Ham[:, :n, n:] = b[:, :, None] * b[:, None, :]
+    Ham[:, n:, :n] = -c[:, :, None] * c[:, None, :]
+    Ham[:, n:, n:] = -np.transpose(A, (0, 2, 1))
+    hv = np.linalg.eigvals(Ham) if M else np.zeros((0, 2 * n))
+    hp, hc = np.nonzero(np.abs(hv.real) <= AXIS_TOL * scale[:, None])
+    ws = np.abs(hv[hp, hc].imag)
+    if ws.size:
+        Z = 1j * ws[:, None, None] * eye - A[hp]
+        L = np.einsum("mi,mi->m", c[hp], np.linalg.solve(Z, b[hp][:, :, None].astype(complex))[:, :, 0])
+    else:
+        L = np.zeros(0, dtype=complex)
+    good = np.isfinite(L) & (np.abs(np.abs(L) - 1) <= 1e-6)
+    phi = np.angle(-L)  # the rotation exp(-j phi) L = -1
+    pm, wpm = _gather_min(hp[good], np.abs(phi[good]), ws[good], M)
+    pos = good & (ws > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tau = np.where(phi >= 0, phi, phi + 2 * np.pi) / ws  # a delay tau rotates L by exp(-j w tau)
+    delay, _ = _gather_min(hp[pos], tau[pos], ws[pos], M)
+    return {
+        "gain_upper": up,
+        "gain_lower": lo,
+        "w_gain_upper": w_up,
+        "w_gain_lower": w_lo,
+        "phase": pm,
+        "w_phase": wpm,
+        "delay": delay,
+    }
+
+
+def plant_inputs(problem) -> list[int]:
+    """The inputs at which the loop is broken: every input, or a compensator design's plant inputs
+    (its extra inputs, the compensator's state derivatives, are internal to the controller)."""
+    extra = int(getattr(problem.plant.model, "internal_inputs", 0) or 0)  # a compensator's (Augmented)
+    return list(range(problem.n_inputs - extra))
+
+
+def _check_kind(problem) -> None:
     if problem.discrete:
-        raise ProblemError("loop margins are computed in continuous time here (the unit circle is not implemented yet)")
+        raise ProblemError(
+            "loop margins are computed in continuous time here (the unit circle is not implemented yet); "
+            "check a discrete design's margins on its continuous plant"
+        )
+
+
+def loop_margins(problem, C, W: np.ndarray | None = None, *, channel: int = 0) -> list[Margins]:
+    """:func:`siso_margins` of the loop broken at plant input ``channel`` (the other inputs' loops
+    closed: loop at a time) at every row of W (default: the design points) for the gain C."""
+    _check_kind(problem)
+    chans = plant_inputs(problem)
+    if channel not in chans:
+        raise ProblemError(f"channel {channel!r} is not a plant input of this problem (give one of {chans})")
     C = problem.gain_matrix(C)
     A, B, H = problem.plant.stack(problem.points.w if W is None else np.atleast_2d(W))
-    return [siso_margins(A[i], B[i][:, 0], (C @ H[i])[0]) for i in range(A.shape[0])]
+    CH = C @ H  # N x m x n
+    rest = [k for k in range(B.shape[2]) if k != channel]
+    Ak = A - B[:, :, rest] @ CH[:, rest, :] if rest else A
+    out = siso_margins_batch(Ak, B[:, :, channel], CH[:, channel, :])
+    names = list(Margins.__dataclass_fields__)
+    return [Margins(*(None if np.isnan(out[k][i]) else float(out[k][i]) for k in names)) for i in range(A.shape[0])]
+
+
+# ---------------------------------------------------------------------------------------------
+# Disk margins and the input sensitivity, from batched frequency responses
+# ---------------------------------------------------------------------------------------------
+
+#: Log-spaced frequencies per point, from FREQ_DECADES decades below the slowest closed-loop pole to
+#: FREQ_DECADES above the fastest; every pole's |Im| and modulus are added (a resonant peak sits
+#: near a lightly damped pole's frequency).
+FREQ_POINTS = 160
+FREQ_DECADES = 2.0
+#: Golden-section steps refining each peak between its grid neighbours: the bracket shrinks by
+#: 0.618^REFINE_STEPS (about 4e-9 of a grid step); the peak value, where the function is smooth,
+#: is then exact to rounding.
+REFINE_STEPS = 40
+#: Eigenvector matrices worse conditioned than this are not used to diagonalise the resolvent:
+#: those points are evaluated by linear solves instead.
+COND_MAX = 1e8
+
+
+class _Resolvent:
+    """``G(s) = P (s I - A)^{-1} Q`` for stacks of A (M x n x n), P (M x p x n), Q (M x n x q) at
+    complex frequencies s (M x F): M x F x p x q. Diagonalised once where the eigenvectors are
+    well conditioned, by linear solves elsewhere."""
+
+    def __init__(self, A, P, Q):
+        self.A, self.P, self.Q = A, P, Q
+        lam, V = np.linalg.eig(A)
+        with np.errstate(all="ignore"):
+            cond = np.linalg.cond(V)
+        self.ok = np.isfinite(cond) & (cond < COND_MAX)
+        self.lam = lam
+        if self.ok.any():
+            Vo = V[self.ok]
+            self.PV = P[self.ok] @ Vo
+            self.VQ = np.linalg.solve(Vo, Q[self.ok].astype(complex))
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        M, F = s.shape
+        p, q = self.P.shape[1], self.Q.shape[2]
+        out = np.empty((M, F, p, q), dtype=complex)
+        ok = self.ok
+        if ok.any():
+            r = 1.0 / (s[ok][:, :, None] - self.lam[ok][:, None, :])  # Mk x F x n
+            out[ok] = np.einsum("kpn,kfn,knq->kfpq", self.PV, r, self.VQ)
+        if (~ok).any():
+            bad = ~ok
+            n = self.A.shape[1]
+            Z = s[bad][:, :, None, None] * np.eye(n) - self.A[bad][:, None]
+            X = np.linalg.solve(Z, np.broadcast_to(self.Q[bad][:, None], Z.shape[:2] + self.Q.shape[1:]))
+            out[bad] = self.P[bad][:, None] @ X
+        return out
+
+
+def _frequencies(lam: np.ndarray) -> np.ndarray:
+    """Per point (M x n eigenvalues): the sorted frequencies of its grid (M x F), log-spaced around
+    its closed-loop poles plus their |Im| and moduli."""
+    mag = np.abs(lam)
+    pos = np.where(mag > 0, mag, np.nan)
+    lo = np.nanmin(pos, axis=1, initial=np.inf)
+    hi = np.nanmax(pos, axis=1, initial=0.0)
+    lo = np.where(np.isfinite(lo), lo, 1.0)
+    hi = np.where(hi > 0, hi, 1.0)
+    t = np.linspace(0.0, 1.0, FREQ_POINTS)
+    a, b = np.log10(lo) - FREQ_DECADES, np.log10(hi) + FREQ_DECADES
+    grid = 10.0 ** (a[:, None] + (b - a)[:, None] * t[None, :])
+    extra = np.concatenate([np.abs(lam.imag), mag], axis=1)
+    extra = np.where(extra > 0, extra, grid[:, :1])
+    return np.sort(np.concatenate([np.zeros((lam.shape[0], 1)), grid, extra], axis=1), axis=1)
+
+
+def _osborne(M: np.ndarray, sweeps: int = 8) -> np.ndarray:
+    """The largest singular value of ``D M D^{-1}`` for Osborne's balancing diagonal D (batched over
+    the leading axes of the m x m matrices M): an upper bound of the structured singular value of M
+    for independent complex scalar perturbations of each loop (any positive diagonal D gives one)."""
+    m = M.shape[-1]
+    if m == 1:
+        return np.abs(M[..., 0, 0])
+    A = np.abs(M)
+    d = np.ones(M.shape[:-1])
+    off = 1.0 - np.eye(m)
+    for _ in range(sweeps):
+        for k in range(m):
+            row = (A[..., k, :] * off[k] * d / d[..., k : k + 1]).sum(-1)  # |M_kj| d_j / d_k, j != k
+            col = (A[..., :, k] * off[:, k] * d[..., k : k + 1] / d).sum(-1)  # |M_jk| d_k / d_j
+            with np.errstate(all="ignore"):
+                f = np.sqrt(np.where((row > 0) & (col > 0), row / col, 1.0))
+            d[..., k] = d[..., k] * np.where(np.isfinite(f) & (f > 0), f, 1.0)
+    scaled = M * (d[..., None, :] / d[..., :, None])  # D^{-1} M D, D = diag(d): entries M_ij d_j / d_i
+    return np.linalg.norm(scaled, ord=2, axis=(-2, -1))
+
+
+@dataclass(frozen=True)
+class DiskField:
+    """Per point (arrays of M): the input sensitivity's peak and the disk margins (balanced disk,
+    sigma = 0) of the loop broken at the plant inputs, with the frequencies of the peaks.
+
+    ``disk_loop``: loop at a time (each input perturbed alone, the others' loops closed), the smallest
+    over the inputs; ``disk_multi`` and ``disk_multi_upper``: all inputs perturbed at once and
+    independently, a guaranteed value (from an upper bound of the structured singular value by
+    diagonal scaling) and an upper limit (from its spectral-radius lower bound on the frequency
+    grid): the true multiloop disk margin lies between them. One input: all three are equal.
+    """
+
+    sensitivity_peak: np.ndarray
+    w_sensitivity: np.ndarray
+    disk_loop: np.ndarray
+    w_disk_loop: np.ndarray
+    disk_multi: np.ndarray
+    w_disk_multi: np.ndarray
+    disk_multi_upper: np.ndarray
+
+
+def _peaks(fun, resolvent: _Resolvent, freqs: np.ndarray):
+    """The peak over frequency of ``fun(G(j w))`` (per point, M x F -> values) on each point's
+    grid, refined by golden section between the grid neighbours of the largest grid value."""
+    vals = fun(resolvent(1j * freqs))
+    M, F = freqs.shape
+    k = np.argmax(vals, axis=1)
+    rows = np.arange(M)
+    wk = freqs[rows, k]
+    # the bracket: the nearest grid frequencies strictly below and above (the grid repeats some)
+    a = np.where(freqs < wk[:, None], freqs, -np.inf).max(axis=1)
+    b = np.where(freqs > wk[:, None], freqs, np.inf).min(axis=1)
+    a, b = np.where(np.isfinite(a), a, wk), np.where(np.isfinite(b), b, wk)
+    best_v, best_w = vals[rows, k], wk
+    g = (np.sqrt(5.0) - 1.0) / 2.0
+
+    def at(x):
+        return fun(resolvent(1j * x[:, None]))[:, 0]
+
+    x1, x2 = b - g * (b - a), a + g * (b - a)
+    f1, f2 = at(x1), at(x2)
+    for _ in range(REFINE_STEPS):
+        left = f1 > f2  # the peak lies in [a, x2]
+        b = np.where(left, x2, b)
+        a = np.where(left, a, x1)
+        x2n = np.where(left, x1, a + g * (b - a))
+        x1n = np.where(left, b - g * (b - a), x2)
+        fn = at(np.where(left, x1n, x2n))
+        f2, f1 = np.where(left, f1, fn), np.where(left, fn, f2)
+        x1, x2 = x1n, x2n
+    for x, f in ((x1, f1), (x2, f2)):
+        better = f > best_v
+        best_v = np.where(better, f, best_v)
+        best_w = np.where(better, x, best_w)
+    # the supremum may be the limit at infinite frequency (G strictly proper: G(j inf) = 0)
+    p, q = resolvent.P.shape[1], resolvent.Q.shape[2]
+    at_inf = fun(np.zeros((M, 1, p, q), dtype=complex))[:, 0]
+    better = at_inf > best_v
+    return np.where(better, at_inf, best_v), np.where(better, np.inf, best_w), vals
+
+
+def disk_field(Acl: np.ndarray, B: np.ndarray, CH: np.ndarray, channels: list[int] | None = None) -> DiskField:
+    """:class:`DiskField` of stable closed loops ``Acl = A - B C H`` (M x n x n; B: M x n x m; CH = C H:
+    M x m x n), the loop broken at the inputs ``channels`` (default all).
+
+    The input sensitivity ``S(s) = I - C H (s I - Acl)^{-1} B`` maps a disturbance at the inputs to
+    the inputs; with ``Mx = S - I / 2`` the balanced disk margin is ``1 / peak mu(Mx)``: every
+    simultaneous gain and phase change ``f`` of the loops in the disk ``|(f - 1) / (f + 1)| < alpha / 2``
+    leaves the loop stable. Peaks are found on each point's frequency grid (:func:`_frequencies`)
+    and refined by golden section (:data:`REFINE_STEPS`): a peak narrower than the grid's spacing away
+    from every closed-loop pole frequency could be missed.
+    """
+    chans = list(range(B.shape[2])) if channels is None else list(channels)
+    Bk, Ck = B[:, :, chans], CH[:, chans, :]
+    res = _Resolvent(Acl, Ck, Bk)
+    freqs = _frequencies(res.lam)
+    eye = np.eye(len(chans))
+
+    def sens(G):
+        S = eye - G
+        return np.abs(S[..., 0, 0]) if len(chans) == 1 else np.linalg.norm(S, ord=2, axis=(-2, -1))
+
+    def loop(G):
+        d = np.diagonal(G, axis1=-2, axis2=-1)
+        return np.abs(0.5 - d).max(axis=-1)  # |S_kk - 1/2|, S_kk = 1 - G_kk
+
+    def multi(G):
+        return _osborne(0.5 * eye - G)
+
+    s_pk, s_w, _ = _peaks(sens, res, freqs)
+    l_pk, l_w, _ = _peaks(loop, res, freqs)
+    if len(chans) == 1:
+        m_pk, m_w, lower = l_pk, l_w, l_pk
+    else:
+        m_pk, m_w, _ = _peaks(multi, res, freqs)
+        Mx = 0.5 * eye - res(1j * freqs)
+        lower = np.abs(np.linalg.eigvals(Mx)).max(axis=-1).max(axis=1)  # rho <= mu at every frequency
+
+    def alpha(peak):
+        with np.errstate(divide="ignore"):
+            return np.where(peak > 0, 1.0 / peak, np.inf)
+
+    return DiskField(s_pk, s_w, alpha(l_pk), l_w, alpha(m_pk), m_w, alpha(np.maximum(lower, 1e-300)))
+
+
+def disk_gains(alpha: float) -> tuple[float, float, float]:
+    """The gain factors (lower, upper) and the phase (radians) a balanced disk margin alpha
+    guarantees: ``(1 -+ alpha/2) / (1 +- alpha/2)`` and ``2 atan(alpha / 2)`` (upper inf from alpha >= 2)."""
+    a = float(alpha) / 2.0
+    upper = (1 + a) / (1 - a) if a < 1 else float("inf")
+    return (1 - a) / (1 + a) if a < 1 else 0.0, upper, 2.0 * float(np.arctan(a))
+
+
+def sensitivity_guarantee(gamma: float) -> tuple[float, float, float]:
+    """The gain factors (lower, upper) and phase (radians) a peak input sensitivity gamma guarantees:
+    ``|1 + L| >= 1 / gamma`` gives ``gamma / (gamma + 1)``, ``gamma / (gamma - 1)`` and ``2 asin(1 / (2 gamma))``."""
+    g = float(gamma)
+    return g / (g + 1), (g / (g - 1) if g > 1 else float("inf")), 2.0 * float(np.arcsin(min(1.0, 1 / (2 * g))))
+
+
+# ---------------------------------------------------------------------------------------------
+# All margins at many points, and the worst over the envelope
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MarginField:
+    """Per point (arrays of M, NaN where the closed loop is unstable): the classical margins, the
+    worst over the plant inputs loop at a time, in dB and degrees (inf: none, the loop never
+    crosses), the delay margin (s), and the disk margins and sensitivity peak (:class:`DiskField`)."""
+
+    gain_upper_db: np.ndarray  # 20 log10 of the smallest destabilising factor above 1
+    gain_lower_db: np.ndarray  # -20 log10 of the largest destabilising factor below 1 (inf: none above 0)
+    phase_deg: np.ndarray
+    delay: np.ndarray
+    disk: DiskField
+    stable: np.ndarray  # bool
+    #: The frequencies (rad/s) of the crossings: the closed-loop pole on the axis at the gain margins,
+    #: the gain crossover of the phase margin (NaN where there is none).
+    w_gain_upper: np.ndarray | None = None
+    w_gain_lower: np.ndarray | None = None
+    w_phase: np.ndarray | None = None
+
+    def frequency(self, kind: str) -> np.ndarray | None:
+        """The per-point frequency of a margin of :data:`MARGIN_KINDS` (None for the delay margin)."""
+        return {
+            "gain_upper_db": self.w_gain_upper,
+            "gain_lower_db": self.w_gain_lower,
+            "phase_deg": self.w_phase,
+            "disk_loop": self.disk.w_disk_loop,
+            "disk_multi": self.disk.w_disk_multi,
+            "sensitivity_peak": self.disk.w_sensitivity,
+        }.get(kind)
+
+
+#: Points per batch of :func:`margins_at` at n = 5, scaled by 25 / n^2 for larger plants (a point
+#: takes about 16 (FREQ_POINTS + 2n + 1) m^2 bytes of frequency responses and 16 n^4 of Kronecker
+#: sums: about 20 MB per batch at n = 5, 100 MB at n = 15).
+MARGIN_CHUNK = 2_048
+
+
+def margins_at(problem, C, W: np.ndarray) -> MarginField:
+    """:class:`MarginField` of the gain C at the rows of W (plant parameters), in batches of
+    :data:`MARGIN_CHUNK` points, a thread per core (numpy's LAPACK calls release the GIL)."""
+    _check_kind(problem)
+    C = problem.gain_matrix(C)
+    W = np.atleast_2d(np.asarray(W, dtype=float))
+    chans = plant_inputs(problem)
+    M = W.shape[0]
+    chunk = max(64, MARGIN_CHUNK * 25 // max(25, problem.n_states**2))
+    if M <= chunk:
+        return _margins_batch(problem.plant.stack(W), C, chans)
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    bounds = list(range(0, M, chunk)) + [M]
+    safe = problem.plant.thread_safe  # a user's Python plant is evaluated in this thread
+
+    def one(lo, hi, stacks=None):
+        return _margins_batch(stacks if stacks is not None else problem.plant.stack(W[lo:hi]), C, chans)
+
+    workers = max(1, min(os.cpu_count() or 1, 8))
+    with ThreadPoolExecutor(workers) as pool:
+        futures = [
+            pool.submit(one, lo, hi) if safe else pool.submit(one, lo, hi, problem.plant.stack(W[lo:hi]))
+            for lo, hi in zip(bounds[:-1], bounds[1:])
+        ]
+        parts = [f.result() for f in futures]
+    cat = {k: np.concatenate([getattr(p, k) for p in parts]) for k in MarginField.__dataclass_fields__ if k != "disk"}
+    disk = DiskField(**{k: np.concatenate([getattr(p.disk, k) for p in parts]) for k in DiskField.__dataclass_fields__})
+    return MarginField(disk=disk, **cat)
+
+
+def _margins_batch(stacks, C: np.ndarray, chans: list[int]) -> MarginField:
+    A, B, H = stacks
+    CH = C @ H
+    Acl = A - B @ CH
+    M = A.shape[0]
+    stable = np.linalg.eigvals(Acl).real.max(axis=1) < 0
+    up = np.full(M, np.inf)
+    lo, ph, de = up.copy(), up.copy(), up.copy()
+    wu, wl, wp = (np.full(M, np.nan) for _ in range(3))
+    idx = np.flatnonzero(stable)
+    for k in chans:  # loop at a time: input k's loop broken, the other inputs' loops closed
+        rest = [j for j in range(B.shape[2]) if j != k]
+        Ak = A[idx] - B[idx][:, :, rest] @ CH[idx][:, rest, :] if rest else A[idx]
+        m = siso_margins_batch(Ak, B[idx][:, :, k], CH[idx][:, k, :])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.where(np.isnan(m["gain_upper"]), np.inf, 20 * np.log10(m["gain_upper"]))
+            lw = np.where(np.isnan(m["gain_lower"]) | (m["gain_lower"] <= 0), np.inf, -20 * np.log10(m["gain_lower"]))
+        p = np.where(np.isnan(m["phase"]), np.inf, np.rad2deg(m["phase"]))
+        d = np.where(np.isnan(m["delay"]), np.inf, m["delay"])
+        for arr, warr, new, wnew in (
+            (up, wu, u, m["w_gain_upper"]),
+            (lo, wl, lw, m["w_gain_lower"]),
+            (ph, wp, p, m["w_phase"]),
+        ):
+            better = new < arr[idx]
+            arr[idx[better]] = new[better]
+            warr[idx[better]] = wnew[better]
+        de[idx] = np.minimum(de[idx], d)
+    for arr in (up, lo, ph, de):
+        arr[~stable] = np.nan
+    nan = np.full(M, np.nan)
+    if idx.size:
+        part = disk_field(Acl[idx], B[idx], CH[idx], chans)
+        fields = {}
+        for name in DiskField.__dataclass_fields__:
+            full = nan.copy()
+            full[idx] = getattr(part, name)
+            fields[name] = full
+        disk = DiskField(**fields)
+    else:
+        disk = DiskField(*(nan.copy() for _ in DiskField.__dataclass_fields__))
+    return MarginField(up, lo, ph, de, disk, stable, wu, wl, wp)
+
+
+#: Spec field -> (the margins of MARGIN_KINDS it bounds, unit, larger is better).
+MARGIN_REQUIREMENTS = {
+    "gain_margin_db": (("gain_upper_db", "gain_lower_db"), " dB", True),
+    "phase_margin_deg": (("phase_deg",), " deg", True),
+    "delay_margin": (("delay",), " s", True),
+    "disk_margin": (("disk_multi",), "", True),
+    "max_sensitivity": (("sensitivity_peak",), "", False),
+}
+
+
+#: What each margin is called in reports and JSON, and its unit.
+MARGIN_KINDS = {
+    "gain_upper_db": ("upper gain margin", "dB"),
+    "gain_lower_db": ("lower gain margin", "dB"),
+    "phase_deg": ("phase margin", "deg"),
+    "delay": ("delay margin", "s"),
+    "disk_loop": ("disk margin, loop at a time", ""),
+    "disk_multi": ("disk margin, all loops at once (guaranteed)", ""),
+    "sensitivity_peak": ("peak input sensitivity", ""),
+}
 
 
 @dataclass(frozen=True)
 class EnvelopeMargins:
-    """The worst margins of a gain over a grid of the envelope, and where (coordinates)."""
+    """The margins of a gain over a grid of the envelope: the worst of each and where (coordinates),
+    and the per-point field (:class:`MarginField`) for maps and refinement.
+
+    ``worst[kind] = (value, coords)``, kinds of :data:`MARGIN_KINDS`; the value is the smallest
+    margin (the largest sensitivity peak) over the stable grid points, inf where no point has one
+    (the loop never crosses), None where no point is stable."""
 
     n_points: int
-    gain_upper: float | None  # the smallest upper factor over the grid (None: none anywhere)
-    gain_upper_at: tuple | None
-    gain_lower: float | None  # the largest lower factor below 1 over the grid
-    gain_lower_at: tuple | None
-    phase: float | None  # the smallest phase margin (radians)
-    phase_at: tuple | None
-    delay: float | None  # the smallest delay margin (seconds)
-    delay_at: tuple | None
+    coords: np.ndarray
+    field: MarginField
+    worst: dict
+    names: tuple = ()
+    units: tuple = ()
+    inputs: int = 1
+    #: kind -> the frequency (rad/s) of the worst point's margin (None: none, or the delay margin)
+    frequency: dict | None = None
+
+    def _pick(self, kind):
+        v, at = self.worst[kind]
+        return v, at
+
+    # the classical margins as gain factors (the form of siso_margins), for callers that want them
+    @property
+    def gain_upper(self) -> float | None:
+        v = self.worst["gain_upper_db"][0]
+        return None if v is None or not np.isfinite(v) else float(10 ** (v / 20))
+
+    @property
+    def gain_upper_at(self):
+        return self.worst["gain_upper_db"][1] if self.gain_upper is not None else None
+
+    @property
+    def gain_lower(self) -> float | None:
+        v = self.worst["gain_lower_db"][0]
+        return None if v is None or not np.isfinite(v) else float(10 ** (-v / 20))
+
+    @property
+    def gain_lower_at(self):
+        return self.worst["gain_lower_db"][1] if self.gain_lower is not None else None
+
+    @property
+    def phase(self) -> float | None:
+        v = self.worst["phase_deg"][0]
+        return None if v is None or not np.isfinite(v) else float(np.deg2rad(v))
+
+    @property
+    def phase_at(self):
+        return self.worst["phase_deg"][1] if self.phase is not None else None
+
+    @property
+    def delay(self) -> float | None:
+        v = self.worst["delay"][0]
+        return None if v is None or not np.isfinite(v) else float(v)
+
+    @property
+    def delay_at(self):
+        return self.worst["delay"][1] if self.delay is not None else None
+
+    def where(self, kind: str) -> str:
+        """The worst point of a margin as ``290 kt, 36,000 ft`` ('' if none)."""
+        from mecc_nlp.model.points import format_point
+
+        at = self.worst[kind][1]
+        return "" if at is None else format_point(at, self.units)
+
+    def to_dict(self) -> dict:
+        out = {"n_points": int(self.n_points), "inputs": int(self.inputs)}
+        for kind in MARGIN_KINDS:
+            v, at = self.worst[kind]
+            finite = v is not None and np.isfinite(v)
+            out[kind] = float(v) if finite else None
+            if v is not None and not finite:
+                out[kind + "_note"] = "no crossing anywhere on the grid (infinite margin)"
+            out[kind + "_at"] = None if at is None else {n: float(x) for n, x in zip(self.names, at)}
+            if kind != "delay":
+                out[kind + "_frequency"] = (self.frequency or {}).get(kind)
+        return out
+
+    def report_lines(self, spec=None) -> list[str]:
+        """The worst of each margin, where and at what frequency, and whether a requirement is met."""
+        needs = {}
+        if spec is not None:
+            for name, (kinds, unit, larger) in MARGIN_REQUIREMENTS.items():
+                if getattr(spec, name) is not None:
+                    for kind in kinds:
+                        needs[kind] = (getattr(spec, name), unit, larger)
+        lines = []
+        for kind, (label, unit) in MARGIN_KINDS.items():
+            v, at = self.worst[kind]
+            if v is None or (self.inputs == 1 and kind == "disk_multi" and kind not in needs):
+                continue  # one input: the multiloop disk margin is the loop's
+            if self.inputs == 1 and kind.startswith("disk"):
+                label = "disk margin"
+            if not np.isfinite(v):
+                text = "none anywhere (the loop never crosses: no finite margin)"
+            else:
+                text = f"{v:.4g}{' ' + unit if unit else ''}"
+                if kind == "gain_upper_db":
+                    text += f" (factor {10 ** (v / 20):.4g})"
+                if kind == "gain_lower_db":
+                    text += f" (factor {10 ** (-v / 20):.4g})"
+                if kind.startswith("disk"):
+                    lo, hi, ph = disk_gains(v)
+                    text += f" (gains {lo:.3g} to {hi:.3g}, phase +-{np.rad2deg(ph):.3g} deg)"
+                text += f" at {self.where(kind)}"
+                w = (self.frequency or {}).get(kind)
+                if w is not None:
+                    text += f", {w:.4g} rad/s"
+            if kind in needs:
+                need, u, larger = needs[kind]
+                met = v >= need if larger else v <= need
+                text += f"; required {'>=' if larger else '<='} {need:g}{u}: {'met' if met else 'NOT MET'}"
+            lines.append(f"{label}: {text}")
+        return lines
 
 
-def envelope_margins(problem, C, *, grid=None) -> EnvelopeMargins:
-    """:func:`loop_margins` at every point of the post-check's grid of the envelope, and the worst of
-    each (``grid`` as :func:`mecc_nlp.analysis.postcheck.postcheck`'s). The gain must stabilize
-    every grid point (the margins of an unstable loop are not defined)."""
-    from mecc_nlp.analysis.postcheck import postcheck
-
-    if problem.envelope is None:
-        raise ProblemError("envelope margins need a problem with an envelope")
-    pc = postcheck(problem, C, grid=grid)
-    if pc.unstable_fraction > 0:
-        raise ProblemError(
-            f"the gain is unstable on {100 * pc.unstable_fraction:.3g} % of the envelope grid: its margins are not "
-            "defined there"
-        )
-    coords = pc.coords
-    ms = loop_margins(problem, C, problem.envelope.parameters(coords))
-
-    def worst(values, pick):
-        idx = [i for i, v in enumerate(values) if v is not None]
-        if not idx:
-            return None, None
-        i = pick(idx, key=lambda j: values[j])
-        return float(values[i]), tuple(float(x) for x in coords[i])
-
-    up = worst([m.gain_upper for m in ms], min)
-    lo = worst([m.gain_lower for m in ms], max)
-    ph = worst([m.phase for m in ms], min)
-    de = worst([m.delay for m in ms], min)
-    return EnvelopeMargins(len(ms), up[0], up[1], lo[0], lo[1], ph[0], ph[1], de[0], de[1])
+def summarize(field: MarginField, coords: np.ndarray, names=(), units=(), inputs: int = 1) -> EnvelopeMargins:
+    """The worst of each margin of a :class:`MarginField` over its points (coordinates ``coords``)."""
+    worst, freq = {}, {}
+    for kind in MARGIN_KINDS:
+        vals = getattr(field.disk, kind) if hasattr(field.disk, kind) else getattr(field, kind)
+        ok = field.stable & ~np.isnan(vals)
+        if not ok.any():
+            worst[kind], freq[kind] = (None, None), None
+            continue
+        v = np.where(ok, vals, -np.inf if kind == "sensitivity_peak" else np.inf)
+        i = int(np.argmax(v) if kind == "sensitivity_peak" else np.argmin(v))
+        worst[kind] = (float(v[i]), None if not np.isfinite(v[i]) else tuple(float(x) for x in coords[i]))
+        w = field.frequency(kind)
+        freq[kind] = None if w is None or not np.isfinite(v[i]) or np.isnan(w[i]) else float(w[i])
+    return EnvelopeMargins(int(len(coords)), coords, field, worst, tuple(names), tuple(units), inputs, freq)

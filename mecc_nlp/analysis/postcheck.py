@@ -21,6 +21,14 @@ from typing import Any
 
 import numpy as np
 
+from mecc_nlp.analysis.margins import (
+    MARGIN_KINDS,
+    MARGIN_REQUIREMENTS,
+    EnvelopeMargins,
+    margins_at,
+    plant_inputs,
+    summarize,
+)
 from mecc_nlp.errors import DimensionError, MeccError, OptionError, ProblemError, ResourceError, compact, shown
 from mecc_nlp.model.plant import relocate
 from mecc_nlp.model.points import DEFAULT_GRID, format_point, normalise_weights
@@ -35,11 +43,22 @@ class Spec:
 
     ``stable`` everywhere always; optionally every eigenvalue's real part at
     most ``-min_decay`` and every oscillatory mode's damping ratio at least
-    ``min_damping``.
+    ``min_damping``; and stability margins at the plant input
+    (:mod:`mecc_nlp.analysis.margins`, continuous time): ``gain_margin_db``
+    (the loop tolerates gain changes by that many dB up *and* down, e.g. 6 for
+    the classical +-6 dB), ``phase_margin_deg``, ``delay_margin`` (s),
+    ``disk_margin`` (the balanced disk margin alpha, all inputs at once) and
+    ``max_sensitivity`` (the peak of the input sensitivity). With several
+    inputs the classical margins are loop at a time.
     """
 
     min_decay: float | None = None
     min_damping: float | None = None
+    gain_margin_db: float | None = None
+    phase_margin_deg: float | None = None
+    delay_margin: float | None = None
+    disk_margin: float | None = None
+    max_sensitivity: float | None = None
 
     def __post_init__(self) -> None:
         def real(x) -> bool:
@@ -51,6 +70,42 @@ class Spec:
             raise OptionError(f"min_decay must be a finite rate >= 0 (1/s); got {self.min_decay!r}")
         if self.min_damping is not None and not (real(self.min_damping) and 0 <= self.min_damping <= 1):
             raise OptionError(f"min_damping must be a damping ratio in [0, 1]; got {self.min_damping!r}")
+        limits = {
+            "gain_margin_db": (0.0, None, "a gain margin in dB, > 0"),
+            "phase_margin_deg": (0.0, 180.0, "a phase margin in degrees, in (0, 180]"),
+            "delay_margin": (0.0, None, "a delay margin in seconds, > 0"),
+            "disk_margin": (0.0, 2.0, "a disk margin alpha in (0, 2] (2: gain margin infinite, phase 90 deg)"),
+            "max_sensitivity": (1.0, None, "a peak input sensitivity > 1 (it is 1 at infinite frequency)"),
+        }
+        for name, (lo, hi, what) in limits.items():
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if not (real(v) and np.isfinite(v) and v > lo and (hi is None or v <= hi)):
+                raise OptionError(f"{name} must be {what}; got {shown(v)}")
+            object.__setattr__(self, name, float(v))
+
+    @property
+    def margins(self) -> bool:
+        """Whether stability margins are asked for."""
+        return any(getattr(self, k) is not None for k in MARGIN_REQUIREMENTS)
+
+    def margin_failures(self, em) -> list[str]:
+        """What of the margin requirements the envelope's margins (an EnvelopeMargins) miss, and where."""
+        out = []
+        for name, (kinds, unit, larger) in MARGIN_REQUIREMENTS.items():
+            need = getattr(self, name)
+            if need is None:
+                continue
+            for kind in kinds:
+                v = em.worst[kind][0]
+                if v is None:
+                    continue
+                bad = v < need if larger else v > need
+                if bad:
+                    word = MARGIN_KINDS[kind][0]
+                    out.append(f"{word} {v:.4g}{unit} {'<' if larger else '>'} {need:g}{unit} at {em.where(kind)}")
+        return out
 
     def describe(self) -> str:
         parts = ["stable everywhere"]
@@ -58,7 +113,20 @@ class Spec:
             parts.append(f"Re(eig) <= -{self.min_decay:g}")
         if self.min_damping:
             parts.append(f"damping >= {self.min_damping:g}")
+        if self.gain_margin_db is not None:
+            parts.append(f"gain margin >= +-{self.gain_margin_db:g} dB")
+        if self.phase_margin_deg is not None:
+            parts.append(f"phase margin >= {self.phase_margin_deg:g} deg")
+        if self.delay_margin is not None:
+            parts.append(f"delay margin >= {self.delay_margin:g} s")
+        if self.disk_margin is not None:
+            parts.append(f"disk margin >= {self.disk_margin:g}")
+        if self.max_sensitivity is not None:
+            parts.append(f"input sensitivity <= {self.max_sensitivity:g}")
         return ", ".join(parts)
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
 @dataclass
@@ -82,6 +150,9 @@ class PostCheck:
     #: "tensor" (a grid of ``grid`` points per coordinate) or "sobol" (the default beyond
     #: SOBOL_FROM_DIMENSION coordinates: a scrambled Sobol set and the box's corners; ``grid`` = [points])
     rule: str = "tensor"
+    #: The stability margins on the grid (:class:`mecc_nlp.analysis.margins.EnvelopeMargins`) when the
+    #: spec asks for margins, computed at the stable points.
+    margins: Any = field(default=None, repr=False)
 
     def describe_grid(self) -> str:
         """``101x101 grid``, ``32,768-point Sobol set and 16 corners`` or ``4 design points``."""
@@ -114,6 +185,8 @@ class PostCheck:
             reasons.append(f"decay rate {-self.max_real_eig:.4g} < {self.spec.min_decay:g} at {self.labels['max']}")
         if self.spec.min_damping and self.min_damping is not None and self.min_damping < self.spec.min_damping:
             reasons.append(f"damping {self.min_damping:.4g} < {self.spec.min_damping:g} at {self.labels['damp']}")
+        if self.margins is not None:
+            reasons += self.spec.margin_failures(self.margins)
         return "fails the specification: " + "; ".join(reasons)
 
     def to_dict(self) -> dict:
@@ -131,7 +204,8 @@ class PostCheck:
             "grid": list(self.grid),
             "n_points": int(self.n_points),
             "where": self.where,
-            "spec": {"min_decay": self.spec.min_decay, "min_damping": self.spec.min_damping},
+            "spec": self.spec.to_dict(),
+            "margins": None if self.margins is None else self.margins.to_dict(),
             "meets_spec": bool(self.meets_spec),
             "verdict": self.verdict(),
         }
@@ -350,6 +424,7 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
     if spec is not None and not isinstance(spec, Spec):
         raise OptionError(f"the post-check spec must be a mecc_nlp.Spec; got {type(spec).__name__}")
     spec = Spec() if spec is None else spec
+    check_margin_spec(problem, spec)
     if hasattr(C, "judged_gain"):  # a Result stands for its gain
         C = C.judged_gain
         if C is None:
@@ -406,6 +481,10 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
         meets &= bool(absc.max() <= -spec.min_decay)
     if spec.min_damping and min_damping is not None:
         meets &= bool(min_damping >= spec.min_damping)
+    em = None
+    if spec.margins:
+        em = summarize(margins_at(problem, C, w), coords, names, units, len(plant_inputs(problem)))
+        meets &= not spec.margin_failures(em)
     pc = PostCheck(
         max_real_eig=float(absc[i_max]),
         max_real_eig_at=at,
@@ -422,8 +501,20 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
         damping=zeta,
         labels=labels,
         rule=rule,
+        margins=em,
     )
     return pc
+
+
+def check_margin_spec(problem, spec: Spec | None) -> None:
+    """Refuse, before any work, stability margins asked of a problem they are not computed for."""
+    if spec is None or not spec.margins:
+        return
+    if problem.discrete:
+        raise OptionError(
+            "stability margins are computed in continuous time here (the unit circle is not implemented yet); "
+            "drop the margin requirements, or check the margins of a continuous-time design"
+        )
 
 
 def check_grid(problem, grid) -> None:
@@ -617,3 +708,20 @@ def pointwise_lqr_bound(problem, *, orders: Sequence[int] | None = None) -> Enve
         return EnvelopeCost(np.inf, np.inf, (lo_k, hi_k), n_nodes, "infinite: a node's plant is not stabilizable")
     note = "pointwise LQR, " + _rule_note(rule, lo_k, hi_k)
     return EnvelopeCost(vals[1], abs(vals[1] - vals[0]), (lo_k, hi_k), n_nodes, note)
+
+
+def envelope_margins(problem, C, *, grid=None) -> EnvelopeMargins:
+    """The margins at every point of the post-check's grid of the envelope (``grid`` as
+    :func:`mecc_nlp.analysis.postcheck.postcheck`'s), and the worst of each. The gain must stabilize
+    every grid point (the margins of an unstable loop are not defined)."""
+    if problem.envelope is None:
+        raise ProblemError("envelope margins need a problem with an envelope")
+    pc = postcheck(problem, C, grid=grid)
+    if pc.unstable_fraction > 0:
+        raise ProblemError(
+            f"the gain is unstable on {100 * pc.unstable_fraction:.3g} % of the envelope grid: its margins are not "
+            "defined there"
+        )
+    env = problem.envelope
+    field = margins_at(problem, C, env.parameters(pc.coords))
+    return summarize(field, pc.coords, env.names, env.units, len(plant_inputs(problem)))

@@ -82,6 +82,12 @@ class Augmented(PlantTransform):
     def __init__(self, plant: Plant, order: int):
         self.plant, self.order = plant, int(order)
 
+    @property
+    def internal_inputs(self) -> int:
+        """The last inputs are the compensator's state derivatives, inside the controller: the loop
+        margins are taken at the plant's own inputs (:func:`mecc_nlp.analysis.margins.plant_inputs`)."""
+        return self.order
+
     def stack(self, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         A, B, H = self.plant.stack(W)
         N, n, m = B.shape

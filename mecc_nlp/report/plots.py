@@ -23,7 +23,7 @@ from mecc_nlp.errors import DimensionError, MeccError, ProblemError
 if TYPE_CHECKING:  # pragma: no cover
     from mecc_nlp.result import Result
 
-__all__ = ["PlotError", "convergence", "responses", "stability_maps"]
+__all__ = ["PlotError", "convergence", "margin_maps", "responses", "stability_maps"]
 
 #: Resolution of the saved PNGs.
 DPI = 150
@@ -284,6 +284,101 @@ def stability_maps(panels: Sequence[tuple[str, Result]], path: PathLike) -> Path
     ticks += [t for t in MaxNLocator(3).tick_values(0.0, hi) if 0 <= t <= hi]
     cbar.set_ticks(ticks)
     cbar.ax.yaxis.set_major_formatter("{x:+.3g}")
+    return save_png(fig, path)
+
+
+#: The panels of a margin map: (margin kind, colour bar label, larger is better, colour map).
+MARGIN_PANELS = (
+    ("gain_lower_db", "lower gain margin [dB]", True),
+    ("gain_upper_db", "upper gain margin [dB]", True),
+    ("phase_deg", "phase margin [deg]", True),
+    ("sensitivity_peak", "peak input sensitivity", False),
+)
+
+
+def margin_maps(result: Result, path: PathLike, title: str | None = None) -> PathLike:
+    """The stability margins at the plant input over a two-dimensional envelope, one panel each:
+    lower and upper gain margins (dB), phase margin (deg) and the peak input sensitivity.
+
+    The margins are the post-check's (:attr:`PostCheck.margins`, from a spec with margin
+    requirements) or, if it has none, computed on the post-check's grid
+    (:func:`mecc_nlp.analysis.margins.envelope_margins`). Grey: no crossing there (an infinite
+    margin); hatched white: the loop is unstable there (no margin). A requirement of the spec is
+    drawn as a black contour at its level; the worst point of each panel is a star.
+    """
+    from mecc_nlp.analysis.margins import margins_at, summarize
+
+    pc = result.postcheck
+    if pc is None:
+        raise ProblemError("margin_maps: the result has no envelope post-check (its gain is not finite)")
+    env = result.problem.envelope
+    if env is None or len(pc.grid) != 2:
+        raise DimensionError(
+            f"a margin map needs a post-check over a two-dimensional envelope; got a grid of {pc.grid}"
+        )
+    em = pc.margins
+    if em is None:
+        em = summarize(margins_at(result.problem, result.judged_gain, env.parameters(pc.coords)), pc.coords,
+                       env.names, env.units)  # fmt: skip
+    needs = {}
+    from mecc_nlp.analysis.margins import MARGIN_REQUIREMENTS
+
+    for name, (kinds, _, _) in MARGIN_REQUIREMENTS.items():
+        if getattr(pc.spec, name) is not None:
+            for kind in kinds:
+                needs[kind] = getattr(pc.spec, name)
+    n1, n2 = (int(k) for k in pc.grid)
+    coords = np.asarray(pc.coords, dtype=float)
+    x = coords[:, 0].reshape(n1, n2)[:, 0]
+    y = coords[:, 1].reshape(n1, n2)[0, :]
+    fig = new_figure(4.4 * len(MARGIN_PANELS), 4.3)
+    axes = fig.subplots(1, len(MARGIN_PANELS), sharey=True, squeeze=False)[0]
+    from matplotlib import colormaps
+
+    for k, (ax, (kind, label, larger)) in enumerate(zip(axes, MARGIN_PANELS)):
+        field = getattr(em.field.disk, kind) if hasattr(em.field.disk, kind) else getattr(em.field, kind)
+        z = np.asarray(field, dtype=float).reshape(n1, n2).T
+        unstable = np.isnan(z)
+        none = np.isinf(z)
+        ax.set_facecolor("0.82")  # masked cells show the face: grey where there is no crossing
+        cmap = colormaps["viridis" if larger else "viridis_r"].copy()
+        shown = np.ma.masked_where(unstable | none, z)
+        if shown.count():
+            norm = None
+            if kind == "sensitivity_peak" and shown.max() > 10 * shown.min():
+                from matplotlib.colors import LogNorm
+
+                norm = LogNorm(vmin=float(shown.min()), vmax=float(shown.max()))
+            mesh = ax.pcolormesh(x, y, shown, cmap=cmap, norm=norm, shading="nearest", rasterized=True)
+            cbar = fig.colorbar(mesh, ax=ax, orientation="horizontal", pad=0.02, shrink=0.9)
+            cbar.set_label(label)
+            need = needs.get(kind)
+            if need is not None and np.nanmin(shown) < need < np.nanmax(shown):
+                ax.contour(x, y, shown.filled(np.nan), levels=[need], colors="black", linewidths=1.6)
+        else:
+            ax.text(0.5, 0.5, "no crossing anywhere:\nno finite margin", ha="center", va="center",
+                    transform=ax.transAxes, fontsize=10)  # fmt: skip
+        if unstable.any():
+            ax.contourf(x, y, unstable.astype(float), levels=[0.5, 1.5], colors="white", hatches=["xx"], alpha=0.9)
+        v, at = em.worst[kind]
+        if at is not None:
+            ax.plot(*at, marker="*", ms=13, mfc="yellow", mec="black", mew=0.9, ls="none", zorder=6, clip_on=False)
+        unit = {"gain_lower_db": " dB", "gain_upper_db": " dB", "phase_deg": " deg"}.get(kind, "")
+        worst = "none" if v is None else ("inf" if not np.isfinite(v) else f"{v:.3g}{unit}")
+        required = f" (required {needs[kind]:g})" if kind in needs else ""
+        ax.set_title(f"{label.split(' [')[0]}: {'max' if not larger else 'min'} {worst}{required}", fontsize=10)
+        ax.set_xlabel(f"{env.names[0]} [{env.units[0]}]")
+        if k == 0:
+            ax.set_ylabel(f"{env.names[1]} [{env.units[1]}]")
+        (x0, x1), (y0, y1) = env.bounds
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.yaxis.set_major_formatter("{x:,.0f}")
+    fig.suptitle(
+        (title or f"Stability margins at the plant input ({pc.describe_grid()}, {result.method})")
+        + "; grey: no crossing (infinite margin), hatched: unstable (no margin), star: worst point",
+        fontsize=11,
+    )
     return save_png(fig, path)
 
 

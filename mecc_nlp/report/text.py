@@ -159,6 +159,11 @@ def text_report(res: Result) -> str:
         )
         if res.postcheck.min_damping is not None:
             lines.append(f"  smallest damping ratio {res.postcheck.min_damping:.3g} at {res.postcheck.labels['damp']}")
+        em = res.postcheck.margins
+        if em is not None:
+            inputs = "the plant input" if em.inputs == 1 else f"the {em.inputs} plant inputs (loop at a time)"
+            lines.append(f"  stability margins at {inputs}, worst over the {res.postcheck.describe_grid()}:")
+            lines += [f"    {line}" for line in em.report_lines(res.postcheck.spec)]
     lines.append("")
     C = res.judged_gain
     if res.success:

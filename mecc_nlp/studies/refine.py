@@ -33,10 +33,24 @@ MIN_SEPARATION = 0.1
 
 
 def _violation(pc, spec: Spec) -> np.ndarray:
-    """How far each grid point is from meeting the spec (positive: violated)."""
+    """How far each grid point is from meeting the spec (positive: violated): the decay and damping
+    shortfalls, and each margin requirement's relative shortfall (``1 - margin / required``)."""
     v = pc.abscissa + (spec.min_decay or 0.0)
     if spec.min_damping:
         v = np.maximum(v, spec.min_damping - pc.damping)
+    em = pc.margins
+    if em is not None:
+        from mecc_nlp.analysis.margins import MARGIN_REQUIREMENTS
+
+        for name, (kinds, _, larger) in MARGIN_REQUIREMENTS.items():
+            need = getattr(spec, name)
+            if need is None:
+                continue
+            for kind in kinds:
+                field = getattr(em.field.disk, kind) if hasattr(em.field.disk, kind) else getattr(em.field, kind)
+                with np.errstate(invalid="ignore"):
+                    short = 1.0 - field / need if larger else field / need - 1.0
+                v = np.maximum(v, np.nan_to_num(short, nan=-np.inf, neginf=-np.inf))  # unstable: counted above
     return v
 
 
@@ -113,6 +127,7 @@ def refine(
             "cost": float(res.fun) if np.isfinite(res.fun) else None,
             "max_real_eig": pc.max_real_eig,
             "min_damping": pc.min_damping,
+            **({} if pc.margins is None else {"margins": pc.margins.to_dict()}),
             "meets_spec": pc.meets_spec,
             "added": [],
         }
