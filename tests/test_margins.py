@@ -427,3 +427,15 @@ def test_margins_in_batches_are_the_margins_in_one(monkeypatch):
     for name in ("gain_upper_db", "gain_lower_db", "phase_deg", "delay", "w_phase", "stable"):
         np.testing.assert_array_equal(getattr(parts, name), getattr(whole, name))
     np.testing.assert_array_equal(parts.disk.sensitivity_peak, whole.disk.sensitivity_peak)
+
+
+def test_refinement_adds_the_point_of_the_worst_margin_first():
+    from mecc_nlp.studies.refine import refine
+
+    p = rpv_problem(9, feedback="p,r")
+    res = refine(p, method="reduced", options={"spec": Spec(phase_margin_deg=60), "grid": 15}, max_rounds=2, add=2)
+    first, second = res.refinement
+    assert not first["meets_spec"] and first["margins"]["phase_deg"] < 60
+    worst = first["margins"]["phase_deg_at"]
+    assert first["added"][0] == pytest.approx(worst)  # the point of the smallest phase margin comes first
+    assert second["n_points"] == 11 and second["margins"]["phase_deg"] > first["margins"]["phase_deg"]
