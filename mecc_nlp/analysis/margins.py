@@ -97,13 +97,28 @@ def _gather_min(index: np.ndarray, values: np.ndarray, extra: np.ndarray, M: int
     return best, other
 
 
+def _antisymmetric_basis(n: int) -> np.ndarray:
+    """An orthonormal basis of the antisymmetric n x n matrices, as columns of vec (row-major)."""
+    cols = []
+    for i in range(n):
+        for j in range(i + 1, n):
+            V = np.zeros((n, n))
+            V[i, j], V[j, i] = 1 / np.sqrt(2), -1 / np.sqrt(2)
+            cols.append(V.ravel())
+    return np.array(cols).T if cols else np.zeros((n * n, 0))
+
+
 def siso_margins_batch(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> dict:
     """:func:`siso_margins` of M loops at once (A: M x n x n, b and c: M x n), as arrays of M (NaN:
     none), keyed by the fields of :class:`Margins`.
 
-    The gain factors: with ``A - k b c = Acl - (k - 1) b c`` (``Acl = A - b c`` stable, so its
-    Kronecker sum is invertible), ``1 / (k - 1)`` are the eigenvalues of
-    ``(Acl (+) Acl)^{-1} (b c (+) b c)``: one batched standard eigenproblem for all points.
+    The gain factors: with ``A - k b c = Acl - (k - 1) b c`` (``Acl = A - b c`` stable), a pole
+    reaches the axis at 0 when ``det(Acl - d b c) = det(Acl) (1 - d c Acl^{-1} b) = 0``, so at
+    ``d = 1 / (c Acl^{-1} b)``, and a pair reaches it at +-j w when two eigenvalues sum to zero:
+    when the Kronecker sum ``X (+) X`` restricted to antisymmetric matrices (``V -> X V + V X'``,
+    eigenvalues ``lambda_i + lambda_j``, i < j; size n(n-1)/2) is singular. That restriction is
+    affine in d and invertible at d = 0, so ``1 / d`` are the eigenvalues of ``T(Acl)^{-1} T(b c)``:
+    one batched standard eigenproblem for all points.
     """
     A = np.asarray(A, dtype=float)
     M, n, _ = A.shape
@@ -112,14 +127,18 @@ def siso_margins_batch(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> dict:
     if M and np.linalg.eigvals(Acl).real.max() >= 0:
         raise ProblemError("margins need a stable nominal closed loop (A - B C H)")
     scale = np.maximum(1.0, np.maximum(np.abs(A).max(axis=(1, 2)), np.abs(bc).max(axis=(1, 2))))
-    eye = np.eye(n)
+    E = _antisymmetric_basis(n)  # n^2 x n(n-1)/2, orthonormal
 
-    def ksum(X):
-        return np.einsum("mij,kl->mikjl", X, eye).reshape(M, n * n, n * n) + np.einsum("ij,mkl->mikjl", eye, X).reshape(
-            M, n * n, n * n
-        )
+    def restricted(X):  # V -> X V + V X' on the antisymmetric V, in the basis E
+        XV = np.einsum("mij,jkq->mikq", X, E.reshape(n, n, -1))  # X V for every basis V
+        LV = XV - np.transpose(XV, (0, 2, 1, 3))  # V X' = -(X V)' for an antisymmetric V
+        return np.einsum("ikp,mikq->mpq", E.reshape(n, n, -1), LV)
 
-    mu = np.linalg.eigvals(np.linalg.solve(ksum(Acl), ksum(bc))) if M else np.zeros((0, n * n))
+    zero = np.einsum("mi,mi->m", c, np.linalg.solve(Acl, b[:, :, None])[:, :, 0]) if M else np.zeros(0)
+    mus = [zero[:, None]]
+    if n > 1 and M:
+        mus.append(np.linalg.eigvals(np.linalg.solve(restricted(Acl), restricted(bc))))
+    mu = np.concatenate(mus, axis=1) if M else np.zeros((0, 1))
     real = (np.abs(mu.imag) <= 1e-8 * np.maximum(np.abs(mu), 1e-300)) & (mu.real != 0)
     with np.errstate(divide="ignore"):
         k_all = 1.0 + 1.0 / np.where(real, mu.real, np.inf)
@@ -154,7 +173,7 @@ def siso_margins_batch(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> dict:
     hp, hc = np.nonzero(np.abs(hv.real) <= AXIS_TOL * scale[:, None])
     ws = np.abs(hv[hp, hc].imag)
     if ws.size:
-        Z = 1j * ws[:, None, None] * eye - A[hp]
+        Z = 1j * ws[:, None, None] * np.eye(n) - A[hp]
         L = np.einsum("mi,mi->m", c[hp], np.linalg.solve(Z, b[hp][:, :, None].astype(complex))[:, :, 0])
     else:
         L = np.zeros(0, dtype=complex)
