@@ -439,3 +439,16 @@ def test_refinement_adds_the_point_of_the_worst_margin_first():
     worst = first["margins"]["phase_deg_at"]
     assert first["added"][0] == pytest.approx(worst)  # the point of the smallest phase margin comes first
     assert second["n_points"] == 11 and second["margins"]["phase_deg"] > first["margins"]["phase_deg"]
+
+
+def test_several_inputs_report_loop_at_a_time_and_all_loops_at_once(capsys):
+    import json
+
+    argv = ["design", "compleib", "--set", "model=HE1", "--check-margins", "disk=0.5"]
+    assert main(argv) == EXIT_OK
+    out = capsys.readouterr().out
+    assert "stability margins at the 2 plant inputs (loop at a time), worst over the 1 design point:" in out
+    assert "disk margin, all loops at once (guaranteed):" in out and "at the design point" in out
+    assert main([*argv, "--json"]) == EXIT_OK
+    m = json.loads(capsys.readouterr().out)["postcheck"]["margins"]
+    assert m["inputs"] == 2 and m["disk_multi"] <= m["disk_loop"]

@@ -594,6 +594,8 @@ class EnvelopeMargins:
     inputs: int = 1
     #: kind -> the frequency (rad/s) of the worst point's margin (None: none, or the delay margin)
     frequency: dict | None = None
+    #: kind -> how the report names the worst point (default: its coordinates with their units)
+    labels: dict | None = None
 
     def _pick(self, kind):
         v, at = self.worst[kind]
@@ -640,6 +642,8 @@ class EnvelopeMargins:
         """The worst point of a margin as ``290 kt, 36,000 ft`` ('' if none)."""
         from mecc_nlp.model.points import format_point
 
+        if self.labels and kind in self.labels:
+            return self.labels[kind]
         at = self.worst[kind][1]
         return "" if at is None else format_point(at, self.units)
 
@@ -694,9 +698,12 @@ class EnvelopeMargins:
         return lines
 
 
-def summarize(field: MarginField, coords: np.ndarray, names=(), units=(), inputs: int = 1) -> EnvelopeMargins:
-    """The worst of each margin of a :class:`MarginField` over its points (coordinates ``coords``)."""
-    worst, freq = {}, {}
+def summarize(
+    field: MarginField, coords: np.ndarray, names=(), units=(), inputs: int = 1, label=None
+) -> EnvelopeMargins:
+    """The worst of each margin of a :class:`MarginField` over its points (coordinates ``coords``;
+    ``label(i)`` names point i in the report, default its coordinates with their units)."""
+    worst, freq, labels = {}, {}, {}
     for kind in MARGIN_KINDS:
         vals = getattr(field.disk, kind) if hasattr(field.disk, kind) else getattr(field, kind)
         ok = field.stable & ~np.isnan(vals)
@@ -708,4 +715,6 @@ def summarize(field: MarginField, coords: np.ndarray, names=(), units=(), inputs
         worst[kind] = (float(v[i]), None if not np.isfinite(v[i]) else tuple(float(x) for x in coords[i]))
         w = field.frequency(kind)
         freq[kind] = None if w is None or not np.isfinite(v[i]) or np.isnan(w[i]) else float(w[i])
-    return EnvelopeMargins(int(len(coords)), coords, field, worst, tuple(names), tuple(units), inputs, freq)
+        if label is not None and np.isfinite(v[i]):
+            labels[kind] = label(i)
+    return EnvelopeMargins(int(len(coords)), coords, field, worst, tuple(names), tuple(units), inputs, freq, labels)

@@ -483,7 +483,13 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
         meets &= bool(min_damping >= spec.min_damping)
     em = None
     if spec.margins:
-        em = summarize(margins_at(problem, C, w), coords, names, units, len(plant_inputs(problem)))
+
+        def point(i: int) -> str:
+            if where == "envelope":
+                return label(i)
+            return "the design point" if M == 1 else f"design point {i} ({problem.points.label(i)})"
+
+        em = summarize(margins_at(problem, C, w), coords, names, units, len(plant_inputs(problem)), point)
         meets &= not spec.margin_failures(em)
     pc = PostCheck(
         max_real_eig=float(absc[i_max]),
