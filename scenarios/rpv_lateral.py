@@ -234,6 +234,10 @@ def envelope(atmosphere: str = "exponential", density=None) -> Envelope:
         (AIRSPEED_KT, ALTITUDE_FT),
         functools.partial(envelope_to_w, atmosphere=atmosphere),
         resolve_density(density),
+        # w1 = rho(h) V / V0 - 1 and w2 = rho(h) V^2 / V0^2 - 1 with rho > 0 decreasing in altitude (both
+        # atmospheres) and V > 0: each increases with airspeed and decreases with altitude over the whole
+        # box, so the range of w over a sub-box is spanned by its corners (the certificate's rigorous range)
+        monotone=True,
     )
 
 

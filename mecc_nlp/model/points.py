@@ -406,6 +406,16 @@ class Envelope:
         ``density(coords) -> (M,)``: the probability density of the operating
         point over the box, up to a constant (default uniform). It weighs the
         design points of the quadrature rules and the envelope cost.
+    monotone : bool, optional
+        A declaration for the continuous-envelope certificate
+        (:mod:`mecc_nlp.analysis.certificate`): every component of ``to_w`` is
+        monotone in each coordinate over the box (either direction), so the range
+        of w over any sub-box is spanned by its corners. Default False (the range
+        is then sampled, and the certificate labelled an estimate).
+    w_bounds : callable, optional
+        ``w_bounds(lo, hi) -> (w_lo, w_hi)``: for M sub-boxes (``lo``, ``hi``: M x d
+        corners) M x k arrays enclosing ``to_w`` over each, a rigorous range the
+        certificate takes instead of the corners or samples.
     """
 
     names: Sequence[str]
@@ -413,6 +423,8 @@ class Envelope:
     bounds: Sequence[tuple[float, float]]
     to_w: Callable[[np.ndarray], np.ndarray]
     density: Callable[[np.ndarray], np.ndarray] | None = None
+    monotone: bool = False
+    w_bounds: Callable[[np.ndarray, np.ndarray], tuple] | None = None
 
     def __post_init__(self) -> None:
         raw = real_array("envelope bounds", self.bounds, what="(low, high) pairs of real numbers, one per coordinate")
@@ -434,6 +446,15 @@ class Envelope:
             raise ProblemError(
                 f"the envelope's density must be a callable (M x d coordinates -> M values) or None; got "
                 f"{type(self.density).__name__}"
+            )
+        if not isinstance(self.monotone, (bool, np.bool_)):
+            raise ProblemError(
+                f"the envelope's monotone is a declaration, True or False; got {shown(self.monotone)}"
+            )
+        if self.w_bounds is not None and not callable(self.w_bounds):
+            raise ProblemError(
+                f"the envelope's w_bounds must be a callable (lo, hi) -> (w_lo, w_hi) or None; got "
+                f"{type(self.w_bounds).__name__}"
             )
         if not (len(names) == len(units) == len(b)):
             raise DimensionError(

@@ -1,0 +1,922 @@
+"""Stability certified on the continuous envelope, not only on a grid.
+
+The post-check (:mod:`mecc_nlp.analysis.postcheck`) looks at the closed loop at the
+points of a grid; between them it says nothing. :func:`certify` covers the whole
+envelope box with cells and proves every closed loop ``A_cl(w) = A(w) - B(w) C H(w)``
+over each cell Hurwitz (optionally ``A_cl + alpha I`` Hurwitz: a decay rate alpha):
+
+1. At the cell's centre x_c (envelope coordinates, w_c = to_w(x_c)) the closed loop
+   ``A_c = A_cl(w_c)`` is computed; an unstable one is a counterexample.
+2. ``delta``, an upper bound of ``||A_cl(w) - A_cl(w_c)||_2`` over the cell, is formed
+   (:func:`affine_delta` for a family affine in w; a Lipschitz bound; or an estimate
+   from samples, labelled so).
+3. Every matrix within distance ``r(A_c) = min_omega sigma_min(A_c - j omega I)`` (the
+   complex stability radius) of A_c is Hurwitz, so ``delta < r(A_c)`` proves the cell.
+   The comparison is Byers' test, not a frequency grid: ``sigma_min(A - j omega I) =
+   delta`` for some real omega iff the Hamiltonian ``[[A, -delta I], [delta I, -A']]``
+   has an eigenvalue j omega (:func:`radius_exceeds`).
+4. A cell not proved is bisected along its longest side (scaled by the envelope's
+   widths), up to a budget of cells.
+
+Numerical rules (the tolerance the test states): a Hamiltonian eigenvalue counts as
+imaginary when ``|Re| <= IMAG_TOL (||A||_2 + delta)``; the test runs at
+``delta (1 + DELTA_MARGIN)``; near-imaginary eigenvalues (``|Re| <= sqrt(IMAG_TOL) (...)``)
+are checked again by ``sigma_min(A - j Im(lambda) I) > delta`` directly, and so is omega = 0;
+delta is inflated by ``BOUND_ROUNDING`` for the rounding of its norms. Each rule can
+only refuse a cell, never prove one the exact test would not.
+
+Continuous time only: a discrete-time problem (stability is the unit circle) is refused.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mecc_nlp.errors import DimensionError, MeccError, OptionError, ProblemError, shown
+from mecc_nlp.model.plant import Affine, Stacked, _matrix
+from mecc_nlp.model.points import format_point
+
+#: Cells examined at most unless told otherwise.
+DEFAULT_BUDGET = 20_000
+#: Cells per envelope coordinate of the starting grid unless told otherwise.
+DEFAULT_INITIAL = 2
+#: A Hamiltonian eigenvalue counts as imaginary when |Re| <= IMAG_TOL (||A||_2 + delta).
+IMAG_TOL = 1e-7
+#: The radius test runs at delta (1 + DELTA_MARGIN): a cell is proved with that much room.
+DELTA_MARGIN = 1e-6
+#: delta is inflated by this relative amount for the rounding of the norms it sums.
+BOUND_ROUNDING = 1e-9
+#: And by ROUNDING_ABS (n + m + m') eps times the size of the centre's closed-loop terms (a family
+#: affine in w: ||A0|| + sum |w_k| ||A_k|| + ||B|| ||C|| ||H||), the rounding of that matrix itself.
+ROUNDING_ABS = 32
+#: The range of w over a cell (its corners' values, or the declared bounds) is widened by this
+#: relative amount (of |w| + 1) for the rounding of to_w.
+RANGE_ROUNDING = 1e-13
+#: Up to this many parameters the linear part of the affine bound is the exact maximum over the
+#: parameter box's 2^k vertices; beyond, the triangle inequality over the parameters.
+MAX_VERTEX_PARAMS = 10
+#: Relative precision of the stability radius reported (bisection on Byers' test).
+RADIUS_RTOL = 1e-4
+#: A non-affine family without a Lipschitz bound: delta is the largest sampled deviation times this.
+ESTIMATE_SAFETY = 1.5
+#: Random points per cell added to the sampled estimates (the corners and a 3^d lattice besides).
+ESTIMATE_RANDOM = 4
+#: Cells evaluated together (vectorised).
+BATCH = 512
+
+#: The keys of a per-matrix Lipschitz bound.
+LIPSCHITZ_KEYS = ("A", "B", "H")
+
+
+# ------------------------------------------------------------------ Byers' test and the radius
+def _norm2(M: np.ndarray) -> np.ndarray:
+    """Spectral norms of a stack of matrices (... x p x q)."""
+    if M.shape[-1] == 0 or M.shape[-2] == 0:
+        return np.zeros(M.shape[:-2])
+    return np.linalg.norm(M, ord=2, axis=(-2, -1))
+
+
+def _sigma_min(M: np.ndarray) -> np.ndarray:
+    return np.linalg.svd(M, compute_uv=False)[..., -1]
+
+
+def _stack(A: Any) -> tuple[np.ndarray, bool]:
+    A = np.asarray(A, dtype=float)
+    one = A.ndim == 2
+    A = A[None] if one else A
+    if A.ndim != 3 or A.shape[1] != A.shape[2]:
+        raise DimensionError(f"the test takes a square matrix or a stack of them; got shape {np.shape(A)}")
+    return A, one
+
+
+def _shifted(A: np.ndarray, decay: float | None) -> np.ndarray:
+    return A if not decay else A + decay * np.eye(A.shape[-1])
+
+
+def _clear(A: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """Byers' test, batched: whether no ``sigma_min(A_i - j omega I)`` equals ``delta_i`` (for Hurwitz
+    A_i: the stability radius exceeds delta_i), with the module's tolerances."""
+    M, n, _ = A.shape
+    eye = np.eye(n)
+    d = delta[:, None, None]
+    Hm = np.empty((M, 2 * n, 2 * n))
+    Hm[:, :n, :n] = A
+    Hm[:, :n, n:] = -d * eye
+    Hm[:, n:, :n] = d * eye
+    Hm[:, n:, n:] = -np.swapaxes(A, 1, 2)
+    ev = np.linalg.eigvals(Hm)
+    scale = (_norm2(A) + delta)[:, None]
+    clear = ~(np.abs(ev.real) <= IMAG_TOL * scale).any(axis=1)
+    clear &= _sigma_min(A) > delta  # omega = 0 directly
+    near = (np.abs(ev.real) <= math.sqrt(IMAG_TOL) * scale) & clear[:, None]
+    if near.any():  # a computed eigenvalue close to the axis: sigma_min there, directly
+        cells, cols = np.nonzero(near)
+        omega = ev.imag[cells, cols]
+        S = _sigma_min(A[cells] - 1j * omega[:, None, None] * eye)
+        bad = np.unique(cells[S <= delta[cells]])
+        clear[bad] = False
+    return clear
+
+
+def _abscissa(A: np.ndarray) -> np.ndarray:
+    return np.linalg.eigvals(A).real.max(axis=1)
+
+
+def radius_exceeds(A: Any, delta: Any, *, decay: float | None = None) -> np.ndarray | bool:
+    """Whether the complex stability radius of A (of ``A + decay I``) exceeds ``delta``: every
+    complex perturbation E with ``||E||_2 <= delta`` leaves ``A + E`` Hurwitz (its eigenvalues left
+    of ``-decay``).
+
+    False for a matrix that is not Hurwitz itself. Byers' test at ``delta (1 + DELTA_MARGIN)``
+    with the module's tolerance (:data:`IMAG_TOL`). ``A`` one matrix (a bool is returned) or a
+    stack (one answer per matrix; ``delta`` a number or one per matrix).
+    """
+    A, one = _stack(A)
+    A = _shifted(A, decay)
+    delta = np.broadcast_to(np.asarray(delta, dtype=float), (A.shape[0],)).copy()
+    if not np.isfinite(delta).all() or (delta < 0).any():
+        raise ProblemError(f"delta must be finite numbers >= 0; got {shown(delta.tolist())}")
+    ok = _abscissa(A) < 0
+    if ok.any():
+        ok[ok] = _clear(A[ok], delta[ok] * (1 + DELTA_MARGIN))
+    return bool(ok[0]) if one else ok
+
+
+def stability_radius(A: Any, *, decay: float | None = None) -> np.ndarray | float:
+    """The complex stability radius ``min_omega sigma_min(A - j omega I)`` of a Hurwitz A (of
+    ``A + decay I``): the largest delta :func:`radius_exceeds` clears, by bisection to
+    :data:`RADIUS_RTOL` (a lower bound, to that precision). 0 for a matrix that is not Hurwitz."""
+    A, one = _stack(A)
+    r = _radius(_shifted(A, decay))
+    return float(r[0]) if one else r
+
+
+def _radius(A: np.ndarray, cleared: np.ndarray | None = None) -> np.ndarray:
+    """:func:`stability_radius` of a stack; ``cleared``: a delta per matrix the test has cleared
+    already (the bisection starts there)."""
+    r = np.zeros(A.shape[0])
+    ok = _abscissa(A) < 0
+    if ok.any():
+        As = A[ok]
+        hi = np.minimum(_sigma_min(As), -_abscissa(As))  # omega = 0, and the shift onto the axis
+        lo = np.zeros_like(hi) if cleared is None else np.minimum(np.asarray(cleared, dtype=float)[ok], hi)
+        for _ in range(200):
+            open_ = hi - lo > RADIUS_RTOL * hi
+            if not open_.any():
+                break
+            mid = 0.5 * (lo + hi)
+            c = _clear(As[open_], mid[open_] * (1 + DELTA_MARGIN))
+            idx = np.flatnonzero(open_)
+            lo[idx[c]] = mid[idx[c]]
+            hi[idx[~c]] = mid[idx[~c]]
+        r[ok] = lo
+    return r
+
+
+# ------------------------------------------------------------------ the plant family's bound
+@dataclass(frozen=True)
+class AffineFamily:
+    """``A(w) = A0 + sum_k w_k A_k`` and likewise B and H (H0 the identity when the plant has none)."""
+
+    A0: np.ndarray
+    Ak: np.ndarray  # k x n x n
+    B0: np.ndarray
+    Bk: np.ndarray  # k x n x m
+    H0: np.ndarray
+    Hk: np.ndarray  # k x m' x n
+
+    @property
+    def k(self) -> int:
+        return self.Ak.shape[0]
+
+    def at(self, W: np.ndarray):
+        def ev(M0, Mk):
+            return M0[None] + np.tensordot(W, Mk, axes=(1, 0))
+
+        return ev(self.A0, self.Ak), ev(self.B0, self.Bk), ev(self.H0, self.Hk)
+
+    def closed_loops(self, W: np.ndarray, C: np.ndarray) -> np.ndarray:
+        A, B, H = self.at(W)
+        return A - B @ C @ H
+
+
+_NOT_AFFINE = object()
+
+
+def _coefficients(spec: Any, k: int, name: str):
+    """(M0, Mk) of one matrix spec, or _NOT_AFFINE (a callable or a batched spec other than Affine)."""
+    if isinstance(spec, Affine):
+        if spec.n_params == 0:
+            return spec.M0, np.zeros((k,) + spec.M0.shape)
+        if spec.n_params != k:
+            raise DimensionError(
+                f"{name} is affine in {spec.n_params} parameter(s) but the envelope maps to {k}; give one "
+                "sensitivity matrix per parameter"
+            )
+        return spec.M0, spec.Mk
+    if isinstance(spec, Stacked) or callable(spec):
+        return _NOT_AFFINE
+    M = _matrix(name, spec)
+    return M, np.zeros((k,) + M.shape)
+
+
+def affine_family(plant, k: int) -> AffineFamily | None:
+    """The plant's coefficient matrices when A, B and H are each constant or :class:`Affine` in the k
+    parameters (the paper's form, :meth:`Plant.affine`), also augmented with a compensator's state
+    (:class:`~mecc_nlp.forms.compensator.Augmented`, a constant padding); None otherwise."""
+    from mecc_nlp.forms.compensator import Augmented
+
+    model = plant.model
+    if model is not None:
+        if not isinstance(model, Augmented):
+            return None
+        inner = affine_family(model.plant, k)
+        if inner is None:
+            return None
+        nc = model.order
+
+        def pad(M0, Mk, eye: bool):
+            r, c = M0.shape
+            P0 = np.zeros((r + nc, c + nc))
+            P0[:r, :c] = M0
+            if eye:
+                P0[r:, c:] = np.eye(nc)
+            Pk = np.zeros((Mk.shape[0], r + nc, c + nc))
+            Pk[:, :r, :c] = Mk
+            return P0, Pk
+
+        A0, Ak = pad(inner.A0, inner.Ak, False)
+        B0, Bk = pad(inner.B0, inner.Bk, True)
+        H0, Hk = pad(inner.H0, inner.Hk, True)
+        return AffineFamily(A0, Ak, B0, Bk, H0, Hk)
+    parts = []
+    for name, spec in (("A", plant.A), ("B", plant.B)):
+        c = _coefficients(spec, k, name)
+        if c is _NOT_AFFINE:
+            return None
+        parts.append(c)
+    n = parts[0][0].shape[0]
+    if plant.H is None:
+        parts.append((np.eye(n), np.zeros((k, n, n))))
+    else:
+        c = _coefficients(plant.H, k, "H")
+        if c is _NOT_AFFINE:
+            return None
+        parts.append(c)
+    (A0, Ak), (B0, Bk), (H0, Hk) = parts
+    if A0.shape != (n, n) or B0.shape[0] != n or H0.shape[1] != n:
+        return None  # let the plant's own stack give the shape error
+    return AffineFamily(A0, Ak, B0, Bk, H0, Hk)
+
+
+def _vertices(dlo: np.ndarray, dhi: np.ndarray) -> np.ndarray:
+    """The 2^k vertices of each parameter box [dlo_i, dhi_i]: M x 2^k x k."""
+    M, k = dlo.shape
+    bits = ((np.arange(2**k)[:, None] >> np.arange(k)[None, :]) & 1).astype(bool)
+    return np.where(bits[None], dhi[:, None, :], dlo[:, None, :])
+
+
+def affine_delta(
+    family: AffineFamily,
+    C: np.ndarray,
+    Wc: np.ndarray,
+    dlo: np.ndarray,
+    dhi: np.ndarray,
+    scale: np.ndarray | None = None,
+) -> np.ndarray:
+    """An upper bound of ``||D^-1 (A_cl(w_c + d) - A_cl(w_c)) D||_2`` over ``dlo <= d <= dhi``, per row
+    of Wc (``D = diag(scale_i)``, one row of ``scale`` per cell; default the identity).
+
+    With ``Bc = B(w_c)``, ``Hc = H(w_c)`` and ``dB = sum d_k B_k`` (likewise dA, dH),
+    ``A_cl(w_c + d) - A_cl(w_c) = sum_k d_k L_k - dB C dH``, ``L_k = A_k - B_k C Hc - Bc C H_k``
+    (each matrix scaled: ``D^-1 A_k D``, ``D^-1 B_k``, ``H_k D``).
+    The norm of the linear part is convex in d, so its maximum over the box is attained at a vertex:
+    the exact maximum over the 2^k vertices (k <= MAX_VERTEX_PARAMS; beyond, ``sum h_k ||L_k||``
+    with ``h_k = max(|dlo_k|, |dhi_k|)``). The quadratic part is bounded by the smaller of
+    ``sum_kl h_k h_l ||B_k C H_l||`` and ``max_vertex ||dB C|| max_vertex ||dH||``. Every norm is a
+    spectral norm; the sum is inflated by BOUND_ROUNDING for their rounding.
+    """
+    k = family.k
+    M = Wc.shape[0]
+    if k == 0:
+        return np.zeros(M)
+    n = family.A0.shape[0]
+    s = np.ones((M, n)) if scale is None else np.asarray(scale, dtype=float)
+    _, Bc, Hc = family.at(Wc)
+    Ak = family.Ak[None] * (s[:, None, None, :] / s[:, None, :, None])  # M x k x n x n
+    Bk = family.Bk[None] / s[:, None, :, None]
+    Hk = family.Hk[None] * s[:, None, None, :]
+    Bc, Hc = Bc / s[:, :, None], Hc * s[:, None, :]
+    BkC = Bk @ C  # M x k x n x m'
+    L = Ak - BkC @ Hc[:, None] - (Bc @ C)[:, None] @ Hk
+    h = np.maximum(np.abs(dlo), np.abs(dhi))
+    if k <= MAX_VERTEX_PARAMS:
+        V = _vertices(dlo, dhi)  # M x 2^k x k
+        lin = _norm2(np.einsum("mvk,mkab->mvab", V, L)).max(axis=1)
+        dBC = _norm2(np.einsum("mvk,mkab->mvab", V, BkC)).max(axis=1)
+        dH = _norm2(np.einsum("mvk,mkab->mvab", V, Hk)).max(axis=1)
+    else:
+        lin = np.einsum("mk,mk->m", h, _norm2(L))
+        dBC = np.einsum("mk,mk->m", h, _norm2(BkC))
+        dH = np.einsum("mk,mk->m", h, _norm2(Hk))
+    N = _norm2(BkC[:, :, None] @ Hk[:, None])  # M x k x k: ||B_k C H_l||
+    quad = np.minimum(np.einsum("mk,mkl,ml->m", h, N, h), dBC * dH)
+    # the centre's closed loop is itself computed in floating point: its rounding, as a perturbation
+    A0 = family.A0[None] * (s[:, None, :] / s[:, :, None])
+    terms = _norm2(A0) + np.einsum("mk,mk->m", np.abs(Wc), _norm2(Ak)) + _norm2(Bc) * _norm2(C) * _norm2(Hc)
+    rounding = ROUNDING_ABS * (n + C.shape[0] + C.shape[1]) * np.finfo(float).eps * terms
+    return (lin + quad) * (1 + BOUND_ROUNDING) + rounding
+
+
+def balancing(A: np.ndarray) -> np.ndarray:
+    """Per matrix of a stack, a diagonal similarity ``D = diag(s)`` of powers of two that balances it
+    (LAPACK's gebal, without permutations): ``D^-1 A D`` has the same eigenvalues and is usually
+    much nearer normal, so its stability radius is larger. Powers of two scale exactly in floating
+    point, so the scaled family is the same family to the last bit."""
+    from scipy.linalg import matrix_balance
+
+    out = np.ones(A.shape[:2])
+    for i in range(A.shape[0]):
+        try:
+            _, (s, _) = matrix_balance(A[i], permute=False, separate=True)
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+        with np.errstate(divide="ignore", invalid="ignore"):
+            e = np.rint(np.log2(s))
+        out[i] = np.where(np.isfinite(e), np.exp2(np.clip(e, -300, 300)), 1.0)
+    return out
+
+
+# ------------------------------------------------------------------ the result
+@dataclass(frozen=True)
+class Cell:
+    """One cell of the cover: its box in envelope coordinates and what was found there."""
+
+    lo: tuple
+    hi: tuple
+    centre: tuple
+    status: str  # "certified", "uncertified", "unstable", "unexamined"
+    delta: float | None = None  # the bound on ||A_cl(w) - A_cl(w_c)|| over the cell
+    radius: float | None = None  # the stability radius at the centre
+    abscissa: float | None = None  # max Re eig at the centre (of A_cl + decay I)
+
+    @property
+    def ratio(self) -> float | None:
+        """delta / r (< 1 on a certified cell)."""
+        if self.delta is None or self.radius is None:
+            return None
+        return math.inf if self.radius <= 0 else self.delta / self.radius
+
+    def contains(self, point: Sequence[float]) -> bool:
+        return all(lo <= x <= hi for lo, x, hi in zip(self.lo, point, self.hi))
+
+    def box(self, units: Sequence[str]) -> str:
+        """``290-323.8 kt by 20,000-24,000 ft``."""
+        return " by ".join(
+            f"{format_point([lo], [''])}-{format_point([hi], [u])}" for lo, hi, u in zip(self.lo, self.hi, units)
+        )
+
+    def to_dict(self) -> dict:
+        def num(x):
+            return None if x is None or not np.isfinite(x) else float(x)
+
+        return {
+            "lo": [float(v) for v in self.lo],
+            "hi": [float(v) for v in self.hi],
+            "centre": [float(v) for v in self.centre],
+            "status": self.status,
+            "delta": num(self.delta),
+            "radius": num(self.radius),
+            "ratio": num(self.ratio),
+            "max_real_eig_centre": num(self.abscissa),
+        }
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """What :func:`certify` proved (or estimated) over the envelope box.
+
+    ``certified``: every cell of a cover of the box was proved (no unstable centre, none left);
+    ``rigorous``: the bound used is a proof under ``assumption`` (else an estimate, labelled).
+    """
+
+    certified: bool
+    rigorous: bool
+    assumption: str
+    basis: str  # the short label: "affine family, monotone envelope map"
+    decay: float | None
+    cells: int  # examined
+    budget: int
+    certified_cells: tuple = field(repr=False)
+    uncertified_cells: tuple = field(repr=False)
+    unstable_cells: tuple = field(repr=False)
+    seconds: float = 0.0
+    stopped: str = ""  # "", "budget", "time", "unstable"
+    names: tuple = ()
+    units: tuple = ()
+
+    @property
+    def worst(self) -> Cell | None:
+        """The certified cell with the largest delta / r (the least room)."""
+        if not self.certified_cells:
+            return None
+        return max(self.certified_cells, key=lambda c: c.ratio)
+
+    @property
+    def worst_ratio(self) -> float | None:
+        w = self.worst
+        return None if w is None else w.ratio
+
+    def _what(self) -> str:
+        return "stable" if not self.decay else f"decays at rate >= {self.decay:g} 1/s"
+
+    def _label(self) -> str:
+        kind = "rigorous" if self.rigorous else "an estimate, not a proof"
+        return f"{kind}: {self.basis}; {self.cells:,} cell{'s' if self.cells != 1 else ''}, {self.seconds:.2g} s"
+
+    def describe(self, limit: int = 8) -> str:
+        """One paragraph: the verdict, its basis, the cells it could not certify."""
+        if self.certified:
+            w = self.worst
+            tail = f"; worst delta/r {w.ratio:.4f} on {w.box(self.units)}" if w is not None else ""
+            return f"certified {self._what()} on the whole envelope ({self._label()}){tail}"
+        lines = []
+        if self.unstable_cells:
+            c = self.unstable_cells[0]
+            where = format_point(c.centre, self.units)
+            if self.decay:
+                lines.append(
+                    f"not certified: decay rate below {self.decay:g} 1/s at {where} (max Re(eig) "
+                    f"{c.abscissa - self.decay:+.4g}; cell {c.box(self.units)})"
+                )
+            else:
+                lines.append(
+                    f"not certified: unstable at {where} (max Re(eig) {c.abscissa:+.4g}; cell {c.box(self.units)})"
+                )
+        else:
+            why = {"budget": f"within the budget of {self.budget:,} cells", "time": "within the time limit"}
+            lines.append(
+                f"not certified: {len(self.uncertified_cells):,} cell(s) could not be certified "
+                f"{why.get(self.stopped, '')}".rstrip()
+            )
+        lines[0] += f" ({self._label()})"
+        rest = [c for c in self.uncertified_cells]
+        if rest:
+            lines.append("cells not certified:" if self.unstable_cells else "they are:")
+            for c in rest[:limit]:
+                extra = f"delta/r {c.ratio:.3g}" if c.ratio is not None else "not examined"
+                lines.append(f"  {c.box(self.units)} ({extra})")
+            if len(rest) > limit:
+                lines.append(f"  ... and {len(rest) - limit:,} more")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict:
+        w = self.worst
+        return {
+            "certified": bool(self.certified),
+            "rigorous": bool(self.rigorous),
+            "assumption": self.assumption,
+            "basis": self.basis,
+            "decay": self.decay,
+            "cells": int(self.cells),
+            "budget": int(self.budget),
+            "stopped": self.stopped,
+            "seconds": float(self.seconds),
+            "coordinates": list(self.names),
+            "units": list(self.units),
+            "worst_ratio": None if w is None else float(w.ratio),
+            "worst_cell": None if w is None else w.to_dict(),
+            "n_certified": len(self.certified_cells),
+            "n_uncertified": len(self.uncertified_cells),
+            "n_unstable": len(self.unstable_cells),
+            "unstable_cells": [c.to_dict() for c in self.unstable_cells],
+            "uncertified_cells": [c.to_dict() for c in self.uncertified_cells],
+            "certified_cells": [[list(map(float, c.lo)), list(map(float, c.hi))] for c in self.certified_cells],
+            "describe": self.describe(),
+        }
+
+
+# ------------------------------------------------------------------ options
+def _whole(name: str, value: Any, least: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+        raise OptionError(f"{name} must be a whole number >= {least}; got {shown(value)}")
+    return int(value)
+
+
+def _rate(name: str, value: Any) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise OptionError(f"{name} must be a rate >= 0 (1/s) or None; got {shown(value)}")
+    if not (np.isfinite(value) and value >= 0):
+        raise OptionError(f"{name} must be a finite rate >= 0 (1/s); got {shown(value)}")
+    return float(value) or None
+
+
+def _lipschitz(value: Any):
+    """None, a closed-loop constant, or {"A": L_A, "B": L_B, "H": L_H} (missing keys: 0)."""
+    if value is None:
+        return None
+
+    def number(key, x):
+        if (
+            isinstance(x, bool)
+            or not isinstance(x, (int, float, np.integer, np.floating))
+            or not (np.isfinite(x) and x >= 0)
+        ):
+            raise OptionError(f"the Lipschitz bound{key} must be a finite number >= 0; got {shown(x)}")
+        return float(x)
+
+    if isinstance(value, dict):
+        bad = sorted(set(map(str, value)) - set(LIPSCHITZ_KEYS))
+        if bad:
+            raise OptionError(
+                f"a per-matrix Lipschitz bound takes the keys A, B, H (the plant's matrices); got {', '.join(bad)}"
+            )
+        return {k: number(f" of {k}", value.get(k, 0.0)) for k in LIPSCHITZ_KEYS}
+    return number("", value)
+
+
+def _initial(initial: Any, d: int) -> list[int]:
+    if initial is None:
+        return [DEFAULT_INITIAL] * d
+    given = [initial] * d if np.isscalar(initial) else list(initial)
+    if len(given) != d:
+        raise DimensionError(f"initial needs one count of cells per envelope coordinate ({d}); got {len(given)}")
+    return [_whole("initial (cells per coordinate)", k) for k in given]
+
+
+# ------------------------------------------------------------------ the cells' bounds
+def _corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """M x 2^d x d corners of the boxes."""
+    return _vertices(lo, hi)
+
+
+def _lattice(lo: np.ndarray, hi: np.ndarray, seed: int) -> np.ndarray:
+    """Sample points of each box for the estimates: a 3^d lattice (corners, edge and face midpoints,
+    centre; 2^d corners beyond 5 coordinates) and ESTIMATE_RANDOM random points: M x P x d."""
+    M, d = lo.shape
+    if d <= 5:
+        t = np.array(np.meshgrid(*[[0.0, 0.5, 1.0]] * d, indexing="ij")).reshape(d, -1).T
+    else:
+        t = ((np.arange(2**d)[:, None] >> np.arange(d)[None, :]) & 1).astype(float)
+    rng = np.random.default_rng(seed)
+    t = np.vstack([t, rng.random((ESTIMATE_RANDOM, d))])
+    return lo[:, None, :] + t[None] * (hi - lo)[:, None, :]
+
+
+class _Bounder:
+    """delta per cell, and how it is known (rigorous or estimated)."""
+
+    def __init__(self, problem, C: np.ndarray, lipschitz):
+        self.problem, self.C = problem, C
+        self.env = problem.envelope
+        k = problem.points.w.shape[1]
+        self.family = affine_family(problem.plant, k)
+        self.lipschitz = lipschitz
+        if lipschitz is None and self.family is None:
+            declared = getattr(problem.plant.model, "lipschitz", None)
+            self.lipschitz = _lipschitz(declared) if declared is not None else None
+        self.needs_range = self.family is not None or self.lipschitz is not None
+        env = self.env
+        if not self.needs_range:
+            self.range_rigorous, range_text = True, ""
+        elif env.w_bounds is not None:
+            self.range_rigorous, range_text = True, "the envelope's declared w_bounds"
+        elif env.monotone:
+            self.range_rigorous, range_text = True, "monotone envelope map"
+        else:
+            self.range_rigorous, range_text = False, "envelope map's range sampled"
+        if self.family is not None:
+            fam = "affine family"
+            fam_long = (
+                "the family is affine in w (A, B, H each constant or Affine), so the bound on "
+                "||A_cl(w) - A_cl(w_c)||_2 is exact arithmetic on its coefficient matrices"
+            )
+            self.family_rigorous = True
+        elif self.lipschitz is not None:
+            if isinstance(self.lipschitz, dict):
+                L = ", ".join(f"L_{k} = {v:g}" for k, v in self.lipschitz.items())
+                fam = f"Lipschitz bound ({L})"
+                fam_long = (
+                    f"the plant family's matrices are Lipschitz in w (Euclidean norm) with {L} as given "
+                    "(a missing matrix: 0, i.e. constant), so ||A_cl(w) - A_cl(w_c)||_2 <= L_A r + ||C|| "
+                    "(L_B r (||H_c|| + L_H r) + ||B_c|| L_H r), r = ||w - w_c||"
+                )
+            else:
+                fam = f"Lipschitz bound L = {self.lipschitz:g}"
+                fam_long = f"||A_cl(w) - A_cl(w')||_2 <= {self.lipschitz:g} ||w - w'|| as given, for this gain"
+            self.family_rigorous = True
+        else:
+            fam = "non-affine family, delta sampled"
+            fam_long = (
+                f"the family is not affine and no Lipschitz bound was given, so delta is the largest "
+                f"||A_cl - A_cl(w_c)||_2 at a 3^d lattice and {ESTIMATE_RANDOM} random points of each cell, "
+                f"times {ESTIMATE_SAFETY:g}"
+            )
+            self.family_rigorous = False
+        self.rigorous = self.family_rigorous and self.range_rigorous
+        range_long = {
+            "the envelope's declared w_bounds": "the range of w over a cell is the envelope's w_bounds, as declared",
+            "monotone envelope map": (
+                "the envelope declares to_w monotone in each coordinate, so the range of w over a cell is "
+                "spanned by its corners"
+            ),
+            "envelope map's range sampled": (
+                "the envelope map is not declared monotone (Envelope(monotone=True)) and has no w_bounds, so the "
+                f"range of w over a cell is sampled (a 3^d lattice and {ESTIMATE_RANDOM} random points)"
+            ),
+            "": "",
+        }[range_text]
+        self.basis = ", ".join(x for x in (fam, range_text) if x)
+        self.assumption = (
+            ("Rigorous: " if self.rigorous else "An estimate, not a proof: ")
+            + "; ".join(x for x in (fam_long, range_long) if x)
+            + "; and every matrix within the complex stability radius of a Hurwitz matrix is Hurwitz (Byers' "
+            f"Hamiltonian test, eigenvalues with |Re| <= {IMAG_TOL:g} (||A||_2 + delta) counted imaginary, run at "
+            f"delta (1 + {DELTA_MARGIN:g}))."
+        )
+
+    def closed(self, W: np.ndarray) -> np.ndarray:
+        if self.family is not None:
+            return self.family.closed_loops(W, self.C)
+        return self.problem.plant.closed_loops(W, self.C)
+
+    def parameters(self, X: np.ndarray) -> np.ndarray:
+        return self.env.parameters(X)
+
+    def w_range(self, lo, hi, Wc, seed):
+        env = self.env
+        M = lo.shape[0]
+        if env.w_bounds is not None:
+            try:
+                out = env.w_bounds(lo.copy(), hi.copy())
+                wlo, whi = (np.asarray(v, dtype=float) for v in out)
+            except MeccError:
+                raise
+            except Exception as exc:
+                raise ProblemError(
+                    f"the envelope's w_bounds(lo, hi) must return (w_lo, w_hi), two M x k arrays; it raised "
+                    f"{type(exc).__name__}: {exc}"
+                ) from exc
+            wlo, whi = wlo.reshape(M, -1), whi.reshape(M, -1)
+            if wlo.shape != Wc.shape or whi.shape != Wc.shape:
+                raise DimensionError(
+                    f"the envelope's w_bounds must return two {M} x {Wc.shape[1]} arrays; got shapes {wlo.shape}, "
+                    f"{whi.shape}"
+                )
+            if not (np.isfinite(wlo).all() and np.isfinite(whi).all()) or (wlo > whi).any():
+                raise ProblemError(
+                    "the envelope's w_bounds must return finite ranges w_lo <= w_hi for every cell; got "
+                    + (
+                        "non-finite values"
+                        if not (np.isfinite(wlo).all() and np.isfinite(whi).all())
+                        else "w_lo > w_hi"
+                    )
+                )
+        else:
+            if env.monotone:
+                P = _corners(lo, hi)
+            else:
+                P = _lattice(lo, hi, seed)
+            Wp = self.parameters(P.reshape(-1, P.shape[2])).reshape(M, P.shape[1], -1)
+            wlo, whi = Wp.min(axis=1), Wp.max(axis=1)
+            if not env.monotone:
+                wlo, whi = np.minimum(wlo, Wc), np.maximum(whi, Wc)
+        scale = np.maximum(np.abs(wlo), np.abs(whi)) + 1.0
+        outside = ((Wc < wlo - 1e-12 * scale) | (Wc > whi + 1e-12 * scale)).any(axis=1)
+        if outside.any():
+            i = int(np.argmax(outside))
+            how = "the corners' range (declared monotone)" if env.w_bounds is None else "the range its w_bounds give"
+            raise ProblemError(
+                f"the envelope's to_w at the centre of the cell {format_point(lo[i], env.units)} to "
+                f"{format_point(hi[i], env.units)} lies outside {how}: w = {Wc[i].tolist()}, range "
+                f"{wlo[i].tolist()}..{whi[i].tolist()}; the declaration is wrong: fix Envelope(monotone=..., "
+                "w_bounds=...)"
+            )
+        pad = RANGE_ROUNDING * (np.maximum(np.abs(wlo), np.abs(whi)) + 1.0)
+        return np.minimum(wlo, Wc) - pad, np.maximum(whi, Wc) + pad
+
+    def delta(self, lo, hi, Xc, Wc, Ac, seed, scale) -> np.ndarray:
+        """The bound on ``||D^-1 (A_cl(w) - A_cl(w_c)) D||_2`` over each cell, ``D = diag(scale)``."""
+        if self.family is not None:
+            wlo, whi = self.w_range(lo, hi, Wc, seed)
+            return affine_delta(self.family, self.C, Wc, wlo - Wc, whi - Wc, scale)
+        if self.lipschitz is not None:  # the constants are for the unscaled norm: times cond(D)
+            wlo, whi = self.w_range(lo, hi, Wc, seed)
+            r = np.linalg.norm(np.maximum(Wc - wlo, whi - Wc), axis=1)
+            L = self.lipschitz
+            if isinstance(L, dict):
+                _, Bc, Hc = self.problem.plant.stack(Wc)
+                nC = float(_norm2(self.C))
+                d = L["A"] * r + nC * (L["B"] * r * (_norm2(Hc) + L["H"] * r) + _norm2(Bc) * L["H"] * r)
+            else:
+                d = L * r
+            return d * (scale.max(axis=1) / scale.min(axis=1)) * (1 + BOUND_ROUNDING)
+        P = _lattice(lo, hi, seed)
+        M, S, dd = P.shape
+        Wp = self.parameters(P.reshape(-1, dd))
+        Ap = self.closed(Wp).reshape(M, S, *Ac.shape[1:])
+        _finite(Ap.reshape(M * S, *Ac.shape[1:]), P.reshape(-1, dd), self.env)
+        E = (Ap - Ac[:, None]) * (scale[:, None, None, :] / scale[:, None, :, None])
+        return ESTIMATE_SAFETY * _norm2(E).max(axis=1)
+
+
+def _finite(Acl: np.ndarray, X: np.ndarray, env) -> None:
+    bad = ~np.isfinite(Acl).reshape(Acl.shape[0], -1).all(axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ProblemError(
+            f"the plant is not finite at {format_point(X[i], env.units)} (A, B or H has a NaN or Inf entry there); "
+            "check the plant's model over the whole envelope"
+        )
+
+
+# ------------------------------------------------------------------ the cover
+def certify(
+    problem,
+    C: Any = None,
+    *,
+    decay: float | None = None,
+    budget: int = DEFAULT_BUDGET,
+    initial: int | Sequence[int] | None = None,
+    time_limit: float | None = None,
+    lipschitz: Any = None,
+) -> Certificate:
+    """Prove the closed loop of gain C stable (or decaying at rate ``decay``) on the whole envelope box.
+
+    Parameters
+    ----------
+    problem : Problem or Result
+        A continuous-time problem with an envelope; a :class:`~mecc_nlp.Result` stands for its
+        problem and gain.
+    C : array_like, m x m', optional
+        The gain (a Result's by default).
+    decay : float, optional
+        Require every eigenvalue's real part below ``-decay`` (``A_cl + decay I`` Hurwitz).
+    budget : int
+        Cells examined at most (default :data:`DEFAULT_BUDGET`).
+    initial : int or sequence of int
+        Cells per coordinate of the starting grid (default 2).
+    time_limit : float, optional
+        Seconds at most; cells left then are reported not certified.
+    lipschitz : float or dict, optional
+        For a family that is not affine: ``||A_cl(w) - A_cl(w')||_2 <= L ||w - w'||`` (a number, for
+        this gain), or per matrix ``{"A": L_A, "B": L_B, "H": L_H}`` (missing: 0). A plant model may
+        declare the dict as its attribute ``lipschitz``. Without either the bound is estimated from
+        samples and the certificate says so.
+
+    Returns
+    -------
+    Certificate
+    """
+    from mecc_nlp.model.problem import Problem
+
+    started = time.perf_counter()
+    if hasattr(problem, "judged_gain") and hasattr(problem, "problem"):  # a Result
+        res = problem
+        problem = res.problem
+        if C is None:
+            C = res.judged_gain
+            if C is None:
+                raise ProblemError("certify was given a Result without a gain")
+    if not isinstance(problem, Problem):
+        raise ProblemError(f"certify needs a mecc_nlp.Problem (or a Result) first; got {type(problem).__name__}")
+    if C is None:
+        raise ProblemError("certify needs a gain C (m x m'), or a Result that carries one")
+    if hasattr(C, "judged_gain"):
+        C = C.judged_gain
+    env = problem.envelope
+    if env is None:
+        raise ProblemError(
+            "certify needs a problem with an envelope (the region to certify); this one has design points only, "
+            "which the post-check already covers: give the problem an Envelope"
+        )
+    if problem.discrete:
+        raise ProblemError(
+            f"the envelope certificate is for continuous time only for now; this problem is discrete-time "
+            f"(dt = {problem.dt:g} s: stability is the unit circle). Certify the continuous plant's design, or "
+            "rely on the post-check's grid"
+        )
+    C = problem.gain_matrix(C)
+    decay = _rate("decay", decay)
+    budget = _whole("the certificate's budget (cells)", budget)
+    if time_limit is not None and (
+        isinstance(time_limit, bool)
+        or not isinstance(time_limit, (int, float, np.integer, np.floating))
+        or not (np.isfinite(time_limit) and time_limit > 0)
+    ):
+        raise OptionError(f"time_limit must be a number of seconds > 0; got {shown(time_limit)}")
+    lipschitz = _lipschitz(lipschitz)
+    d = len(env.bounds)
+    per = _initial(initial, d)
+    n_start = math.prod(per)
+    if n_start > budget:
+        raise OptionError(
+            f"the starting grid has {n_start:,} cells, more than the budget of {budget:,}; give a larger budget or "
+            "fewer cells per coordinate (initial)"
+        )
+    bounder = _Bounder(problem, C, lipschitz)
+    B_lo = np.array([b[0] for b in env.bounds])
+    B_hi = np.array([b[1] for b in env.bounds])
+    width = B_hi - B_lo
+    inv = np.where(width > 0, 1.0 / np.where(width > 0, width, 1.0), 0.0)
+
+    edges = [np.linspace(lo, hi, k + 1) for (lo, hi), k in zip(env.bounds, per)]
+    idx = np.array(np.meshgrid(*[np.arange(k) for k in per], indexing="ij")).reshape(d, -1).T
+    queue: deque = deque()
+    for row in idx:
+        lo = np.array([edges[j][i] for j, i in enumerate(row)])
+        hi = np.array([edges[j][i + 1] for j, i in enumerate(row)])
+        queue.append((lo, hi))
+
+    certified, uncertified, unstable = [], [], []
+    examined, stopped, batch_no = 0, "", 0
+    while queue:
+        if time_limit is not None and time.perf_counter() - started > time_limit:
+            stopped = "time"
+            break
+        take = min(len(queue), BATCH)
+        batch = [queue.popleft() for _ in range(take)]
+        lo = np.array([b[0] for b in batch])
+        hi = np.array([b[1] for b in batch])
+        Xc = 0.5 * (lo + hi)
+        Wc = bounder.parameters(Xc)
+        Ac = bounder.closed(Wc)
+        _finite(Ac, Xc, env)
+        As = _shifted(Ac, decay)
+        absc = _abscissa(As)
+        stable = absc < 0
+        delta = np.full(take, np.nan)
+        radius = np.zeros(take)
+        ok = np.zeros(take, dtype=bool)
+        if stable.any():
+            s = np.flatnonzero(stable)
+            # two similarities: the balancing D (usually far better) and, where it fails, the identity
+            for balance in (True, False):
+                scale = balancing(Ac[s]) if balance else np.ones((s.size, Ac.shape[1]))
+                dl = bounder.delta(lo[s], hi[s], Xc[s], Wc[s], Ac[s], batch_no, scale)
+                if not np.isfinite(dl).all():
+                    raise ProblemError("the perturbation bound is not finite over a cell; check the plant's model")
+                Ash = As[s] * (scale[:, None, :] / scale[:, :, None])
+                good = _clear(Ash, dl * (1 + DELTA_MARGIN))
+                first = np.isnan(delta[s])
+                take_it = first | good
+                delta[s[take_it]] = dl[take_it]
+                radius[s[take_it]] = _radius(Ash[take_it], np.where(good, dl, 0.0)[take_it])
+                ok[s[good]] = True
+                s = s[~good]
+                if not s.size:
+                    break
+        examined += take
+        batch_no += 1
+        for i in range(take):
+            rec = dict(lo=tuple(lo[i]), hi=tuple(hi[i]), centre=tuple(Xc[i]), abscissa=float(absc[i]))
+            if not stable[i]:
+                unstable.append(Cell(status="unstable", radius=0.0, **rec))
+                continue
+            rec.update(delta=float(delta[i]), radius=float(radius[i]))
+            if ok[i]:
+                certified.append(Cell(status="certified", **rec))
+                continue
+            scaled = (hi[i] - lo[i]) * inv
+            j = int(np.argmax(scaled))
+            if unstable or scaled[j] <= 0 or examined + len(queue) + 2 > budget:
+                uncertified.append(Cell(status="uncertified", **rec))
+                if not unstable and scaled[j] > 0:
+                    stopped = stopped or "budget"
+                continue
+            mid = 0.5 * (lo[i, j] + hi[i, j])
+            a_hi, b_lo = hi[i].copy(), lo[i].copy()
+            a_hi[j], b_lo[j] = mid, mid
+            queue.append((lo[i].copy(), a_hi))
+            queue.append((b_lo, hi[i].copy()))
+        if unstable:
+            stopped = "unstable"
+            break
+    for lo_, hi_ in queue:  # left when stopped (an unstable cell found, or the time limit)
+        uncertified.append(Cell(lo=tuple(lo_), hi=tuple(hi_), centre=tuple(0.5 * (lo_ + hi_)), status="unexamined"))
+    done = not uncertified and not unstable
+    return Certificate(
+        certified=done,
+        rigorous=bounder.rigorous,
+        assumption=bounder.assumption,
+        basis=bounder.basis,
+        decay=decay,
+        cells=examined,
+        budget=budget,
+        certified_cells=tuple(certified),
+        uncertified_cells=tuple(uncertified),
+        unstable_cells=tuple(unstable),
+        seconds=time.perf_counter() - started,
+        stopped="" if done else stopped,
+        names=tuple(env.names),
+        units=tuple(env.units),
+    )
