@@ -468,6 +468,40 @@ def _postcheck_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grid", type=int, help=GRID_HELP)
     p.add_argument("--check-decay", type=float, metavar="ALPHA", help="post-check: require Re(eig) <= -ALPHA")
     p.add_argument("--check-damping", type=float, metavar="ZETA", help="post-check: require damping >= ZETA")
+    p.add_argument(
+        "--certify",
+        action="store_true",
+        help="also prove the closed loop stable (and the --check-decay/--decay rate) on the whole continuous "
+        "envelope, not only the grid (analysis.certificate; continuous time); not certified: exit 1",
+    )
+    p.add_argument(
+        "--certify-budget", type=int, metavar="CELLS", help="--certify: cells examined at most (default 20000)"
+    )
+
+
+def _certify_early(args, problem) -> None:
+    """Refuse --certify's bad input before any design: a budget not a positive whole number, the budget
+    without --certify, a problem the certificate cannot take (no envelope, discrete time)."""
+    from mecc_nlp.analysis.certificate import certifiable
+
+    if args.certify_budget is not None and not args.certify:
+        raise OptionError("--certify-budget goes with --certify; add --certify")
+    if args.certify:
+        if args.certify_budget is not None and args.certify_budget < 1:
+            raise OptionError(f"--certify-budget must be a whole number of cells >= 1; got {args.certify_budget}")
+        certifiable(problem)
+
+
+def _certificate(args, res):
+    """The envelope certificate of a result's gain (--certify; the gain judged when none stabilizes the
+    design points, which the certificate then shows unstable somewhere), or None: without --certify."""
+    if not args.certify or res.judged_gain is None:
+        return None
+    from mecc_nlp.analysis.certificate import DEFAULT_BUDGET, certify
+
+    decay = res.postcheck.spec.min_decay if res.postcheck is not None else None
+    budget = DEFAULT_BUDGET if args.certify_budget is None else args.certify_budget
+    return certify(res.problem, res.judged_gain, decay=decay, budget=budget)
 
 
 def _schedule_args(p, given: bool = False) -> None:
@@ -659,22 +693,27 @@ def _problem(args, module=None):
     return problem, [str(w.message) for w in caught if issubclass(w.category, MeccWarning)]
 
 
-def _emit(res, notes: list[str], as_json: bool) -> int:
+def _emit(res, notes: list[str], as_json: bool, cert=None) -> int:
     comp = res.compensator
     if as_json:
         out = res.to_dict()
         out["warnings"] = notes
+        if cert is not None:
+            out["certificate"] = cert.to_dict()
         _out(strict_json(out, indent=2))
     else:
         for n in notes:
             _note(f"warning: {n}")
         print(text_report(res))
+        if cert is not None:
+            print(f"\nEnvelope certificate: {cert.describe()}")
         if comp is not None:
             print(f"\nCompensator of order {comp.order}: xc' = Ac xc + Bc y, u = -(Dc y + Cc xc) "
                   "(the gain above is [[Dc, Cc], [-Bc, -Ac]])")  # fmt: skip
             for k in ("Ac", "Bc", "Cc", "Dc"):
                 print(f"  {k} = {np.array2string(getattr(comp, k), precision=6, suppress_small=True)}")
-    return exit_code(res)
+    code = exit_code(res)
+    return EXIT_FAILED if code == EXIT_OK and cert is not None and not cert.certified else code
 
 
 def _out_folder_name(path, flag: str = "--out") -> Path:
@@ -726,7 +765,8 @@ def _design(args) -> int:
             grid=args.grid,
             spec=_spec(args),
         )
-        return _emit(res, [], args.json)
+        return _emit(res, [], args.json, _certificate(args, res))
+    _certify_early(args, problem)
     options = {"grid": args.grid, "spec": _spec(args)}
     if args.starts != 1:
         options["starts"] = args.starts
@@ -759,7 +799,7 @@ def _design(args) -> int:
         res = refine(problem, method=args.method, options=options, max_rounds=args.max_rounds, progress=_progress(args))
     else:
         res = run_design(problem, method=args.method, options=options)
-    return _emit(res, notes, args.json)
+    return _emit(res, notes, args.json, _certificate(args, res))
 
 
 def _ipopt_options(pairs: list[str]) -> dict:
@@ -902,6 +942,7 @@ def _parse_gain(text: str, problem, notes: list[str] | None = None) -> np.ndarra
 
 def _check(args) -> int:
     problem, notes = _problem(args)
+    _certify_early(args, problem)
     post = {"grid": args.grid, "spec": _spec(args)}
     if args.gain.strip().lower() == "lqr":
         _no_scheduled_lqr(args)
@@ -923,8 +964,10 @@ def _check(args) -> int:
         from mecc_nlp.forms.schedule import scheduled_gain
 
         res = dataclasses.replace(res, schedule=scheduled_gain(given[0], problem, res.gain, given[1]))
-    _emit(res, notes, args.json)
-    return EXIT_OK if res.success else EXIT_FAILED  # a given gain passes its check or fails it
+    cert = _certificate(args, res)
+    _emit(res, notes, args.json, cert)
+    passed = res.success and (cert is None or cert.certified)
+    return EXIT_OK if passed else EXIT_FAILED  # a given gain passes its check (and --certify's) or fails it
 
 
 def _convergence(args) -> int:

@@ -355,6 +355,14 @@ def balancing(A: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ the result
+def _interval(lo: float, hi: float, unit: str) -> str:
+    """``290-323.8 kt``: as many digits as tell the ends apart (format_point's for a wide interval)."""
+    if hi - lo <= 0 or abs(hi - lo) >= 1e-3 * max(abs(lo), abs(hi), 1e-300) and max(abs(lo), abs(hi)) >= 100:
+        return f"{format_point([lo], [''])}-{format_point([hi], [unit])}"
+    sig = min(15, max(4, math.ceil(math.log10(max(abs(lo), abs(hi)) / (hi - lo))) + 2))
+    return f"{lo:,.{sig}g}-{hi:,.{sig}g} {unit}".rstrip()
+
+
 @dataclass(frozen=True)
 class Cell:
     """One cell of the cover: its box in envelope coordinates and what was found there."""
@@ -379,9 +387,7 @@ class Cell:
 
     def box(self, units: Sequence[str]) -> str:
         """``290-323.8 kt by 20,000-24,000 ft``."""
-        return " by ".join(
-            f"{format_point([lo], [''])}-{format_point([hi], [u])}" for lo, hi, u in zip(self.lo, self.hi, units)
-        )
+        return " by ".join(_interval(lo, hi, u) for lo, hi, u in zip(self.lo, self.hi, units))
 
     def to_dict(self) -> dict:
         def num(x):
@@ -521,7 +527,9 @@ def _rate(name: str, value: Any) -> float | None:
 
 
 def _lipschitz(value: Any):
-    """None, a closed-loop constant, or {"A": L_A, "B": L_B, "H": L_H} (missing keys: 0)."""
+    """None; a closed-loop bound L; or {"A": L_A, "B": L_B, "H": L_H} (missing keys: 0). Each bound is
+    a number (for the Euclidean norm of the change of w) or one number per parameter (a tuple: the
+    bound ``sum_k L_k |w_k - w'_k|``)."""
     if value is None:
         return None
 
@@ -531,8 +539,17 @@ def _lipschitz(value: Any):
             or not isinstance(x, (int, float, np.integer, np.floating))
             or not (np.isfinite(x) and x >= 0)
         ):
-            raise OptionError(f"the Lipschitz bound{key} must be a finite number >= 0; got {shown(x)}")
+            raise OptionError(
+                f"the Lipschitz bound{key} must be a finite number >= 0 (or one per parameter); got {shown(x)}"
+            )
         return float(x)
+
+    def bound(key, x):
+        if isinstance(x, (list, tuple, np.ndarray)):
+            if len(x) == 0:
+                raise OptionError(f"the Lipschitz bound{key} per parameter needs one number per parameter; got none")
+            return tuple(number(key, v) for v in x)
+        return number(key, x)
 
     if isinstance(value, dict):
         bad = sorted(set(map(str, value)) - set(LIPSCHITZ_KEYS))
@@ -540,8 +557,19 @@ def _lipschitz(value: Any):
             raise OptionError(
                 f"a per-matrix Lipschitz bound takes the keys A, B, H (the plant's matrices); got {', '.join(bad)}"
             )
-        return {k: number(f" of {k}", value.get(k, 0.0)) for k in LIPSCHITZ_KEYS}
-    return number("", value)
+        return {k: bound(f" of {k}", value.get(k, 0.0)) for k in LIPSCHITZ_KEYS}
+    return bound("", value)
+
+
+def _text(L) -> str:
+    return f"{L:g}" if isinstance(L, float) else "(" + ", ".join(f"{v:g}" for v in L) + ") per parameter"
+
+
+def _spread(L, h: np.ndarray) -> np.ndarray:
+    """The bound ``L ||h||_2`` (a number) or ``sum_k L_k h_k`` (one per parameter) per row of h."""
+    if isinstance(L, float):
+        return L * np.linalg.norm(h, axis=1)
+    return h @ np.asarray(L)
 
 
 def _initial(initial: Any, d: int) -> list[int]:
@@ -602,17 +630,24 @@ class _Bounder:
             )
             self.family_rigorous = True
         elif self.lipschitz is not None:
-            if isinstance(self.lipschitz, dict):
-                L = ", ".join(f"L_{k} = {v:g}" for k, v in self.lipschitz.items())
-                fam = f"Lipschitz bound ({L})"
+            L = self.lipschitz
+            for v in L.values() if isinstance(L, dict) else (L,):
+                if not isinstance(v, float) and len(v) != k:
+                    raise DimensionError(
+                        f"a Lipschitz bound per parameter needs {k} numbers (one per parameter of w); got {len(v)}"
+                    )
+            if isinstance(L, dict):
+                text = ", ".join(f"L_{key} = {_text(v)}" for key, v in L.items())
+                fam = f"Lipschitz bound ({text})"
                 fam_long = (
-                    f"the plant family's matrices are Lipschitz in w (Euclidean norm) with {L} as given "
-                    "(a missing matrix: 0, i.e. constant), so ||A_cl(w) - A_cl(w_c)||_2 <= L_A r + ||C|| "
-                    "(L_B r (||H_c|| + L_H r) + ||B_c|| L_H r), r = ||w - w_c||"
+                    f"the plant family's matrices are Lipschitz in w with {text} as given (a number: for the "
+                    "Euclidean norm of the change of w; per parameter: sum_k L_k |dw_k|; a matrix not given: 0, "
+                    "i.e. constant), so ||A_cl(w) - A_cl(w_c)||_2 <= e_A + ||C|| (e_B (||H_c|| + e_H) + ||B_c|| e_H), "
+                    "e_M the bound of matrix M over the cell"
                 )
             else:
-                fam = f"Lipschitz bound L = {self.lipschitz:g}"
-                fam_long = f"||A_cl(w) - A_cl(w')||_2 <= {self.lipschitz:g} ||w - w'|| as given, for this gain"
+                fam = f"Lipschitz bound L = {_text(L)}"
+                fam_long = f"||A_cl(w) - A_cl(w')||_2 <= L ||w - w'|| with L = {_text(L)} as given, for this gain"
             self.family_rigorous = True
         else:
             fam = "non-affine family, delta sampled"
@@ -711,14 +746,15 @@ class _Bounder:
             return affine_delta(self.family, self.C, Wc, wlo - Wc, whi - Wc, scale)
         if self.lipschitz is not None:  # the constants are for the unscaled norm: times cond(D)
             wlo, whi = self.w_range(lo, hi, Wc, seed)
-            r = np.linalg.norm(np.maximum(Wc - wlo, whi - Wc), axis=1)
+            h = np.maximum(Wc - wlo, whi - Wc)
             L = self.lipschitz
             if isinstance(L, dict):
                 _, Bc, Hc = self.problem.plant.stack(Wc)
                 nC = float(_norm2(self.C))
-                d = L["A"] * r + nC * (L["B"] * r * (_norm2(Hc) + L["H"] * r) + _norm2(Bc) * L["H"] * r)
+                eA, eB, eH = (_spread(L[key], h) for key in LIPSCHITZ_KEYS)
+                d = eA + nC * (eB * (_norm2(Hc) + eH) + _norm2(Bc) * eH)
             else:
-                d = L * r
+                d = _spread(L, h)
             return d * (scale.max(axis=1) / scale.min(axis=1)) * (1 + BOUND_ROUNDING)
         P = _lattice(lo, hi, seed)
         M, S, dd = P.shape
@@ -727,6 +763,10 @@ class _Bounder:
         _finite(Ap.reshape(M * S, *Ac.shape[1:]), P.reshape(-1, dd), self.env)
         E = (Ap - Ac[:, None]) * (scale[:, None, None, :] / scale[:, None, :, None])
         return ESTIMATE_SAFETY * _norm2(E).max(axis=1)
+
+
+def _floats(x) -> tuple:
+    return tuple(float(v) for v in x)
 
 
 def _finite(Acl: np.ndarray, X: np.ndarray, env) -> None:
@@ -740,6 +780,26 @@ def _finite(Acl: np.ndarray, X: np.ndarray, env) -> None:
 
 
 # ------------------------------------------------------------------ the cover
+def certifiable(problem) -> None:
+    """Refuse (:class:`ProblemError`) a problem the certificate cannot take: not a Problem, without an
+    envelope, or in discrete time (continuous time only for now)."""
+    from mecc_nlp.model.problem import Problem
+
+    if not isinstance(problem, Problem):
+        raise ProblemError(f"certify needs a mecc_nlp.Problem (or a Result) first; got {type(problem).__name__}")
+    if problem.envelope is None:
+        raise ProblemError(
+            "certify needs a problem with an envelope (the region to certify); this one has design points only, "
+            "which the post-check already covers: give the problem an Envelope"
+        )
+    if problem.discrete:
+        raise ProblemError(
+            f"the envelope certificate is for continuous time only for now; this problem is discrete-time "
+            f"(dt = {problem.dt:g} s: stability is the unit circle). Certify the continuous plant's design, or "
+            "rely on the post-check's grid"
+        )
+
+
 def certify(
     problem,
     C: Any = None,
@@ -777,8 +837,6 @@ def certify(
     -------
     Certificate
     """
-    from mecc_nlp.model.problem import Problem
-
     started = time.perf_counter()
     if hasattr(problem, "judged_gain") and hasattr(problem, "problem"):  # a Result
         res = problem
@@ -787,24 +845,12 @@ def certify(
             C = res.judged_gain
             if C is None:
                 raise ProblemError("certify was given a Result without a gain")
-    if not isinstance(problem, Problem):
-        raise ProblemError(f"certify needs a mecc_nlp.Problem (or a Result) first; got {type(problem).__name__}")
+    certifiable(problem)
     if C is None:
         raise ProblemError("certify needs a gain C (m x m'), or a Result that carries one")
     if hasattr(C, "judged_gain"):
         C = C.judged_gain
     env = problem.envelope
-    if env is None:
-        raise ProblemError(
-            "certify needs a problem with an envelope (the region to certify); this one has design points only, "
-            "which the post-check already covers: give the problem an Envelope"
-        )
-    if problem.discrete:
-        raise ProblemError(
-            f"the envelope certificate is for continuous time only for now; this problem is discrete-time "
-            f"(dt = {problem.dt:g} s: stability is the unit circle). Certify the continuous plant's design, or "
-            "rely on the post-check's grid"
-        )
     C = problem.gain_matrix(C)
     decay = _rate("decay", decay)
     budget = _whole("the certificate's budget (cells)", budget)
@@ -878,7 +924,7 @@ def certify(
         examined += take
         batch_no += 1
         for i in range(take):
-            rec = dict(lo=tuple(lo[i]), hi=tuple(hi[i]), centre=tuple(Xc[i]), abscissa=float(absc[i]))
+            rec = dict(lo=_floats(lo[i]), hi=_floats(hi[i]), centre=_floats(Xc[i]), abscissa=float(absc[i]))
             if not stable[i]:
                 unstable.append(Cell(status="unstable", radius=0.0, **rec))
                 continue
@@ -888,12 +934,13 @@ def certify(
                 continue
             scaled = (hi[i] - lo[i]) * inv
             j = int(np.argmax(scaled))
-            if unstable or scaled[j] <= 0 or examined + len(queue) + 2 > budget:
+            mid = 0.5 * (lo[i, j] + hi[i, j])
+            splits = scaled[j] > 0 and lo[i, j] < mid < hi[i, j]  # (not once the side is a few ulps)
+            if unstable or not splits or examined + len(queue) + 2 > budget:
                 uncertified.append(Cell(status="uncertified", **rec))
-                if not unstable and scaled[j] > 0:
+                if not unstable and splits:
                     stopped = stopped or "budget"
                 continue
-            mid = 0.5 * (lo[i, j] + hi[i, j])
             a_hi, b_lo = hi[i].copy(), lo[i].copy()
             a_hi[j], b_lo[j] = mid, mid
             queue.append((lo[i].copy(), a_hi))
@@ -902,7 +949,9 @@ def certify(
             stopped = "unstable"
             break
     for lo_, hi_ in queue:  # left when stopped (an unstable cell found, or the time limit)
-        uncertified.append(Cell(lo=tuple(lo_), hi=tuple(hi_), centre=tuple(0.5 * (lo_ + hi_)), status="unexamined"))
+        uncertified.append(
+            Cell(lo=_floats(lo_), hi=_floats(hi_), centre=_floats(0.5 * (lo_ + hi_)), status="unexamined")
+        )
     done = not uncertified and not unstable
     return Certificate(
         certified=done,
