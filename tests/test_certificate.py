@@ -300,10 +300,51 @@ def test_a_compensator_problem_is_certified_as_an_affine_family():
         aug = compensator_problem(base, 1)
     D = np.array([rpv_lateral.PAPER_TABLE1[25][0]])
     Ca = augmented_gain(Compensator(Ac=np.array([[-1.0]]), Bc=np.zeros((1, 5)), Cc=np.zeros((1, 1)), Dc=D))
-    cert = certify(aug, Ca, budget=20_000)
+    cert = certify(aug, Ca)
     assert cert.rigorous and cert.basis.startswith("affine family")
     static = certify(base, D)
-    assert cert.certified == static.certified  # a decoupled compensator pole at -1: the plant's verdict
+    assert cert.certified and static.certified  # a decoupled compensator pole at -1: the plant's verdict
+    coupled = augmented_gain(Compensator(Ac=np.array([[-1.0]]), Bc=0.01 * np.ones((1, 5)), Cc=np.array([[0.01]]), Dc=D))
+    cert = certify(aug, coupled)
+    assert cert.certified and cert.rigorous
+    assert postcheck(aug, coupled).meets_spec
+    # unstable compensator dynamics (Ac = +0.5, decoupled): unstable everywhere, said at the centre
+    cert = certify(
+        aug,
+        augmented_gain(Compensator(Ac=np.array([[0.5]]), Bc=np.zeros((1, 5)), Cc=np.zeros((1, 1)), Dc=D)),
+        initial=1,
+    )
+    assert not cert.certified and cert.unstable_cells[0].abscissa == pytest.approx(0.5)
+
+
+def test_an_h2_problem_over_an_envelope_is_certified_as_an_affine_family():
+    from mecc_nlp.forms.h2 import h2_problem
+    from mecc_nlp.model.plant import Affine
+
+    env = Envelope(("w",), ("",), ((0.0, 0.5),), lambda c: np.atleast_2d(c)[:, :1], monotone=True)
+    pts = PointSet([[0.0], [0.25], [0.5]], None, [[0.0], [0.25], [0.5]], ("w",), ("",))
+    A = Affine([[-1.0, 1.0], [0.0, -2.0]], [[1.0, 0.0], [0.0, 0.0]])  # -1 + w: stable up to w = 1 (K below)
+    C1, D12 = np.vstack([np.eye(2), np.zeros((1, 2))]), np.array([[0.0], [0.0], [1.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        problem = h2_problem(A, np.eye(2), [[0.0], [1.0]], C1, np.eye(2), D12, points=pts, envelope=env)
+    cert = certify(problem, [[0.0, 1.0]])
+    assert cert.certified and cert.rigorous and cert.basis == "affine family, monotone envelope map"
+    assert not certify(problem, [[0.0, -3.0]]).certified  # the second mode at +1
+
+
+def test_a_result_that_stabilizes_nothing_is_certified_by_the_gain_it_judged():
+    from mecc_nlp.analysis.verify import build_result
+    from mecc_nlp.scenarios import rpv_lateral
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        problem = rpv_lateral.problem(points=4)
+        res = build_result(problem, -np.array([rpv_lateral.PAPER_TABLE1[25][0]]), status="stabilizing",
+                           message="given", method="given", nit=0, check_optimality=False)  # fmt: skip
+    assert res.gain is None and res.best_gain is not None
+    cert = certify(res, initial=1)
+    assert not cert.certified and cert.unstable_cells
 
 
 def test_a_certificate_is_rigorous_only_with_a_declared_range():

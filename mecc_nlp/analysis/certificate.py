@@ -755,14 +755,22 @@ class _Bounder:
                 d = eA + nC * (eB * (_norm2(Hc) + eH) + _norm2(Bc) * eH)
             else:
                 d = _spread(L, h)
-            return d * (scale.max(axis=1) / scale.min(axis=1)) * (1 + BOUND_ROUNDING)
+            return d * (scale.max(axis=1) / scale.min(axis=1)) * (1 + BOUND_ROUNDING) + _rounding(Ac, scale)
         P = _lattice(lo, hi, seed)
         M, S, dd = P.shape
         Wp = self.parameters(P.reshape(-1, dd))
         Ap = self.closed(Wp).reshape(M, S, *Ac.shape[1:])
         _finite(Ap.reshape(M * S, *Ac.shape[1:]), P.reshape(-1, dd), self.env)
         E = (Ap - Ac[:, None]) * (scale[:, None, None, :] / scale[:, None, :, None])
-        return ESTIMATE_SAFETY * _norm2(E).max(axis=1)
+        return ESTIMATE_SAFETY * _norm2(E).max(axis=1) + _rounding(Ac, scale)
+
+
+def _rounding(Ac: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """ROUNDING_ABS n eps ||D^-1 A_c D||: the rounding of the centre's loop as a perturbation (for a family
+    that is not affine, whose terms are not known), so that a loop whose eigenvalue rounding put on the
+    wrong side of the axis is never cleared."""
+    n = Ac.shape[1]
+    return ROUNDING_ABS * n * np.finfo(float).eps * _norm2(Ac * (scale[:, None, :] / scale[:, :, None]))
 
 
 def _floats(x) -> tuple:
