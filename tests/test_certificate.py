@@ -209,6 +209,48 @@ def test_the_perturbation_bound_is_an_upper_bound(k):
     assert worst > 0.3  # the bound is not vacuous: the deviations come near it
 
 
+@pytest.mark.parametrize("schedule", [None, ("altitude", 1), ("airspeed,altitude", 2)])
+def test_the_bound_over_envelope_cells_holds_at_their_points(schedule):
+    """Through the envelope's nonlinear map (the RPV's atmosphere), and for a scheduled gain through its
+    monomials' interval ranges: the deviation of the real plant's closed loop (evaluated by the plant
+    itself, not the certificate's family) at random points of random cells is within delta."""
+    from mecc_nlp.analysis.certificate import _Bounder
+    from mecc_nlp.forms.schedule import Schedule, scheduled_problem
+    from mecc_nlp.scenarios import rpv_lateral
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        problem = rpv_lateral.problem(points=9)
+        if schedule is not None:
+            problem = scheduled_problem(problem, Schedule(schedule[0], degree=schedule[1]))
+    rng = np.random.default_rng(5)
+    C = rng.standard_normal(problem.mask.shape) * 0.3
+    bounder = _Bounder(problem, C, None)
+    assert bounder.rigorous and bounder.family is not None
+    env = problem.envelope
+    blo, bhi = np.array(env.bounds).T
+    M = 40
+    a, b = rng.random((M, 2)), rng.random((M, 2)) * 0.5
+    lo = blo + a * (1 - b) * (bhi - blo)
+    hi = lo + b * (bhi - blo)
+    Xc = 0.5 * (lo + hi)
+    Wc = bounder.parameters(Xc)
+    Ac = bounder.closed(Wc)
+    assert np.allclose(Ac, problem.plant.closed_loops(env.parameters(Xc), C), rtol=1e-12, atol=1e-12)
+    scale = balancing(Ac)
+    delta = bounder.delta(lo, hi, Xc, Wc, Ac, 0, scale)
+    worst = 0.0
+    for _ in range(30):
+        t = rng.random((M, 2))
+        t[:, 0] = np.round(t[:, 0]) if _ % 2 else t[:, 0]  # edges too
+        X = lo + t * (hi - lo)
+        E = (problem.plant.closed_loops(env.parameters(X), C) - Ac) * (scale[:, None, :] / scale[:, :, None])
+        dev = np.linalg.norm(E, 2, axis=(1, 2))
+        assert (dev <= delta).all()
+        worst = max(worst, float((dev / delta).max()))
+    assert worst > 0.2
+
+
 def test_balancing_is_a_power_of_two_similarity():
     rng = np.random.default_rng(0)
     A = rng.standard_normal((4, 5, 5)) * np.exp2(rng.integers(-8, 8, (1, 5, 5)))
@@ -287,6 +329,27 @@ def test_a_callable_family_is_an_estimate_unless_a_lipschitz_bound_is_given():
     assert declared.rigorous and declared.certified
     with pytest.raises(DimensionError, match="needs 1 numbers"):
         certify(problem, C, lipschitz={"A": [0.9, 0.1]})
+
+
+@pytest.mark.slow
+def test_a_scheduled_gain_is_certified_rigorously_when_scheduled_on_coordinates():
+    from mecc_nlp.forms.schedule import Schedule, design_scheduled
+    from mecc_nlp.scenarios import rpv_lateral
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        problem = rpv_lateral.problem(points=9)
+        res = design_scheduled(problem, Schedule("airspeed,altitude", degree=1))
+    cert = certify(res)
+    assert cert.certified and cert.rigorous
+    assert cert.basis == "scheduled gain, affine family, monotone envelope map"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        computed = design_scheduled(
+            problem, Schedule("q", functions={"q": rpv_lateral.dynamic_pressure}, degree=1)
+        )  # a computed variable: its range over a cell is not known
+    est = certify(computed, budget=30)
+    assert not est.rigorous and "an estimate, not a proof" in est.describe()
 
 
 @pytest.mark.slow

@@ -276,6 +276,73 @@ def affine_family(plant, k: int) -> AffineFamily | None:
     return AffineFamily(A0, Ak, B0, Bk, H0, Hk)
 
 
+def scheduled_family(plant):
+    """For a scheduled gain's plant (:class:`~mecc_nlp.forms.schedule.Scheduled`: outputs
+    ``phi(sigma) (x) H``) whose plant is affine in w with H constant and whose basis is the schedule's
+    polynomial in coordinates: the family affine in ``p = (w, phi)`` (``A(w)``, ``B(w)``,
+    ``H_t = sum_j phi_j (e_j (x) H)``), and the bound schedule; else None."""
+    from mecc_nlp.forms.schedule import Scheduled
+
+    model = plant.model
+    if not isinstance(model, Scheduled):
+        return None
+    bound = model.bound
+    if bound.schedule.basis is not None or any(j is None for j in bound.columns):
+        return None  # a user's basis, or a computed variable: no range known for phi
+    inner = affine_family(model.plant, model.k)
+    if inner is None or np.any(inner.Hk):
+        return None
+    from mecc_nlp.forms.schedule import monomials
+
+    J = len(monomials(len(bound.columns), int(bound.schedule.degree)))
+    kw = inner.k
+    mp, n = inner.H0.shape
+
+    def pad(Mk):
+        return np.concatenate([Mk, np.zeros((J,) + Mk.shape[1:])])
+
+    H0 = np.zeros((J * mp, n))
+    Hk = np.zeros((kw + J, J * mp, n))
+    for j in range(J):
+        Hk[kw + j, j * mp : (j + 1) * mp] = inner.H0
+    return AffineFamily(inner.A0, pad(inner.Ak), inner.B0, pad(inner.Bk), H0, Hk), bound
+
+
+def _power(a: np.ndarray, b: np.ndarray, e: int) -> tuple[np.ndarray, np.ndarray]:
+    """The exact range of x^e over intervals [a, b]."""
+    if e == 0:
+        return np.ones_like(a), np.ones_like(b)
+    pa, pb = a**e, b**e
+    if e % 2:
+        return pa, pb
+    lo = np.where((a <= 0) & (b >= 0), 0.0, np.minimum(pa, pb))
+    return lo, np.maximum(pa, pb)
+
+
+def phi_range(bound, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Interval ranges of the schedule's monomials over cells (coordinates ``lo``..``hi``, M x d): each
+    scaled variable's range is exact (affine in its coordinate), a power's and a product's follow by
+    interval arithmetic (rigorous), widened by RANGE_ROUNDING for rounding. M x J each."""
+    from mecc_nlp.forms.schedule import monomials
+
+    cols = list(bound.columns)
+    scale = 2.0 / (bound.hi - bound.lo)
+    a = (lo[:, cols] - bound.lo) * scale - 1.0
+    b = (hi[:, cols] - bound.lo) * scale - 1.0
+    out_lo, out_hi = [], []
+    for e in monomials(len(cols), int(bound.schedule.degree)):
+        plo, phi = np.ones(lo.shape[0]), np.ones(lo.shape[0])
+        for i, ei in enumerate(e):
+            flo, fhi = _power(a[:, i], b[:, i], int(ei))
+            cands = np.stack([plo * flo, plo * fhi, phi * flo, phi * fhi])
+            plo, phi = cands.min(axis=0), cands.max(axis=0)
+        out_lo.append(plo)
+        out_hi.append(phi)
+    plo, phi = np.stack(out_lo, axis=1), np.stack(out_hi, axis=1)
+    pad = RANGE_ROUNDING * (np.maximum(np.abs(plo), np.abs(phi)) + 1.0)
+    return plo - pad, phi + pad
+
+
 def _vertices(dlo: np.ndarray, dhi: np.ndarray) -> np.ndarray:
     """The 2^k vertices of each parameter box [dlo_i, dhi_i]: M x 2^k x k."""
     M, k = dlo.shape
@@ -608,6 +675,11 @@ class _Bounder:
         self.env = problem.envelope
         k = problem.points.w.shape[1]
         self.family = affine_family(problem.plant, k)
+        self.schedule = None
+        if self.family is None:
+            sched = scheduled_family(problem.plant)
+            if sched is not None:
+                self.family, self.schedule = sched
         self.lipschitz = lipschitz
         if lipschitz is None and self.family is None:
             declared = getattr(problem.plant.model, "lipschitz", None)
@@ -622,7 +694,16 @@ class _Bounder:
             self.range_rigorous, range_text = True, "monotone envelope map"
         else:
             self.range_rigorous, range_text = False, "envelope map's range sampled"
-        if self.family is not None:
+        if self.schedule is not None:
+            fam = "scheduled gain, affine family"
+            fam_long = (
+                "the plant is affine in w with H constant and the gain a polynomial schedule in coordinates, so "
+                "the closed loop is affine in (w, phi), phi the schedule's monomials (their range over a cell by "
+                "interval arithmetic), and the bound on ||A_cl - A_cl(centre)||_2 is exact arithmetic on its "
+                "coefficient matrices"
+            )
+            self.family_rigorous = True
+        elif self.family is not None:
             fam = "affine family"
             fam_long = (
                 "the family is affine in w (A, B, H each constant or Affine), so the bound on "
@@ -685,7 +766,12 @@ class _Bounder:
         return self.problem.plant.closed_loops(W, self.C)
 
     def parameters(self, X: np.ndarray) -> np.ndarray:
-        return self.env.parameters(X)
+        """The family's parameters at coordinates X: w, or for a scheduled gain (w, phi)."""
+        W = self.env.parameters(X)
+        if self.schedule is None:
+            return W
+        kw = self.problem.plant.model.k
+        return np.concatenate([W[:, :kw], self.schedule.phi(X)], axis=1)
 
     def w_range(self, lo, hi, Wc, seed):
         env = self.env
@@ -721,7 +807,7 @@ class _Bounder:
                 P = _corners(lo, hi)
             else:
                 P = _lattice(lo, hi, seed)
-            Wp = self.parameters(P.reshape(-1, P.shape[2])).reshape(M, P.shape[1], -1)
+            Wp = self.env.parameters(P.reshape(-1, P.shape[2])).reshape(M, P.shape[1], -1)
             wlo, whi = Wp.min(axis=1), Wp.max(axis=1)
             if not env.monotone:
                 wlo, whi = np.minimum(wlo, Wc), np.maximum(whi, Wc)
@@ -741,6 +827,15 @@ class _Bounder:
 
     def delta(self, lo, hi, Xc, Wc, Ac, seed, scale) -> np.ndarray:
         """The bound on ``||D^-1 (A_cl(w) - A_cl(w_c)) D||_2`` over each cell, ``D = diag(scale)``."""
+        if self.schedule is not None:  # p = (w, phi): w's range from the envelope, phi's by intervals
+            kw = self.problem.plant.model.k
+            We = self.env.parameters(Xc)
+            wlo, whi = self.w_range(lo, hi, We, seed)
+            plo, phi = phi_range(self.schedule, lo, hi)
+            plo, phi = np.minimum(plo, Wc[:, kw:]), np.maximum(phi, Wc[:, kw:])
+            wlo = np.concatenate([wlo[:, :kw], plo], axis=1)
+            whi = np.concatenate([whi[:, :kw], phi], axis=1)
+            return affine_delta(self.family, self.C, Wc, wlo - Wc, whi - Wc, scale)
         if self.family is not None:
             wlo, whi = self.w_range(lo, hi, Wc, seed)
             return affine_delta(self.family, self.C, Wc, wlo - Wc, whi - Wc, scale)

@@ -350,7 +350,10 @@ def _scheduled(problem: Problem, schedule: Schedule) -> tuple[Problem, BoundSche
     env = problem.envelope
     new_env = None
     if env is not None:
-        new_env = Envelope(env.names, env.units, env.bounds, functools.partial(_extended_w, to_w=env.to_w), env.density)
+        new_env = Envelope(  # [to_w(c), c] is monotone where to_w is (the certificate's declaration carried)
+            env.names, env.units, env.bounds, functools.partial(_extended_w, to_w=env.to_w), env.density,
+            monotone=env.monotone,
+        )  # fmt: skip
     mp = problem.n_outputs
     mask = np.tile(problem.mask, (1, J))
     ties = None
