@@ -7,7 +7,8 @@ minimising the weighted mean of the LQ costs Tr(S_i X0): ``design(problem)``.
 :class:`CostEvaluation`).
 """
 
-from mecc_nlp.analysis.postcheck import PostCheck, Spec, postcheck
+from mecc_nlp.analysis.certificate import Certificate, certify
+from mecc_nlp.analysis.postcheck import PostCheck, Spec, envelope_margins, postcheck
 from mecc_nlp.driver import available_methods, choose_method, design, method_names
 from mecc_nlp.errors import (
     DimensionError,
@@ -33,6 +34,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Affine",
+    "Certificate",
     "Checks",
     "CostEvaluation",
     "Constraints",
@@ -63,8 +65,10 @@ __all__ = [
     "ScenarioError",
     "Spec",
     "StartError",
+    "certify",
     "choose_method",
     "design",
+    "envelope_margins",
     "evaluate",
     "nearest_psd",
     "postcheck",
