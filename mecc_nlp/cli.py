@@ -164,6 +164,13 @@ def _parser() -> argparse.ArgumentParser:
         "--min-damping", type=float, metavar="ZETA", help="constrain damping >= ZETA at every design point (NLP)"
     )
     d.add_argument(
+        "--max-sensitivity",
+        type=float,
+        metavar="GAMMA",
+        help="constrain the input sensitivity's peak ||(I + L)^-1||_inf <= GAMMA (> 1) at every design point "
+        "(NLP, continuous time; GAMMA = 2 guarantees -3.5/+6.0 dB and 29 deg at the plant input)",
+    )
+    d.add_argument(
         "--refine", action="store_true", help="add the worst envelope points and redesign until the spec holds"
     )
     d.add_argument("--max-rounds", type=int, default=5, help="refinement rounds at most (default 5)")
@@ -740,6 +747,8 @@ def _design(args) -> int:
         options.update(decay=args.decay, min_damping=args.min_damping)
         if options["spec"] is None:  # verify on the dense grid what was imposed at the points
             options["spec"] = Spec(min_decay=args.decay, min_damping=args.min_damping)
+    if args.max_sensitivity is not None:  # verified at the design points (Result.checks["sensitivity"])
+        options["max_sensitivity"] = args.max_sensitivity
     if args.schedule is not None:
         from mecc_nlp.forms.schedule import design_scheduled
 

@@ -94,7 +94,7 @@ def auto_choice(spec: DesignSpec | dict | None = None, problem: Problem | None =
     m = REGISTRY[name]
     title = m.long_title or m.title
     if not spec.plain:
-        what = "decay and damping constraints" if spec.constraints.any else f"the {spec.objective.kind} objective"
+        what = spec.constraints.describe() if spec.constraints.any else f"the {spec.objective.kind} objective"
         return name, f"auto: {title}, which takes {what}"
     if problem is None or name != "nlp":
         return name, f"auto: {title}"
@@ -121,7 +121,7 @@ def _refusal(m: Method, spec: DesignSpec) -> str:
     able = [x for x in available_methods().values() if x.supports(spec)]
     use = f"{able[0].long_title or able[0].title} (method='{able[0].name}')" if able else "a method that takes it"
     if spec.constraints.any and not m.constraints:
-        return f"decay and damping constraints need {use}, not {m.title}"
+        return f"{spec.constraints.describe()} need {use}, not {m.title}"
     return f"{m.title} minimises the mean cost only; use method='{able[0].name if able else '?'}' for max or blend"
 
 
@@ -134,7 +134,7 @@ def _valid_option_names(m: Method) -> list[str]:
     if m.objectives != {"mean"}:
         names += ["objective", "blend"]
     if m.constraints:
-        names += ["decay", "min_damping"]
+        names += ["decay", "min_damping", "max_sensitivity"]
     return sorted(names)
 
 

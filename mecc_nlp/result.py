@@ -62,7 +62,8 @@ class Verdict:
 
     ``word``: ``"passed"``; ``"unstable"`` (a design point is not stable);
     ``"first_order"`` (a Lyapunov residual or the gradient (13) too large);
-    ``"saddle"`` (the reduced Hessian has negative curvature);
+    ``"saddle"`` (the reduced Hessian has negative curvature); ``"constraint"`` (a design point
+    exceeds a constraint the independent check recomputes: the sensitivity bound);
     ``"postcheck_failed"`` (the dense envelope grid fails the specification).
     ``problems`` says each failure in words; ``checked`` lists what was checked.
     """
@@ -95,7 +96,7 @@ def derive_status(termination: Termination, verdict: Verdict) -> tuple[bool, str
         return True, t
     if verdict.word == "unstable" and t == "stabilizing":
         return False, "not_stabilizing"
-    if verdict.word in ("unstable", "first_order"):
+    if verdict.word in ("unstable", "first_order", "constraint"):
         return False, "verification_failed"
     return False, verdict.word
 

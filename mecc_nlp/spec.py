@@ -97,11 +97,15 @@ class Constraints:
     """Constraints on the closed loop at every design point.
 
     ``decay``: every eigenvalue has Re <= -decay (1/s); ``min_damping``:
-    every oscillatory mode has damping ratio >= min_damping.
+    every oscillatory mode has damping ratio >= min_damping; ``max_sensitivity``:
+    the input sensitivity's peak ``||(I + L)^{-1}||_inf <= max_sensitivity`` (the loop
+    broken at the plant input, :mod:`mecc_nlp.analysis.sensitivity`; continuous time, more
+    than 1 since ``S_u(inf) = I``).
     """
 
     decay: float | None = None
     min_damping: float | None = None
+    max_sensitivity: float | None = None
 
     def __post_init__(self) -> None:
         a, z = self.decay, self.min_damping
@@ -115,17 +119,39 @@ class Constraints:
             )
         if z is not None and not (_real(z) and 0 < z < 1):
             raise OptionError(f"min_damping must be a damping ratio strictly between 0 and 1; got {z!r}")
+        g = self.max_sensitivity
+        if g is not None and not (_real(g) and np.isfinite(g) and 1 < g <= MAX_ENTRY):
+            why = (
+                "; the input sensitivity (I + L)^-1 tends to I at high frequency, so its peak is at least 1 and a "
+                "bound gamma <= 1 cannot be met (gamma = 2 guarantees gain margins -3.5/+6.0 dB and 29 degrees)"
+                if _real(g) and g <= 1
+                else ""
+            )
+            raise OptionError(
+                f"max_sensitivity must be a finite number greater than 1 (at most {MAX_ENTRY:.0e}); got {shown(g)}{why}"
+            )
 
     @property
     def any(self) -> bool:
-        return self.decay is not None or self.min_damping is not None
+        return self.decay is not None or self.min_damping is not None or self.max_sensitivity is not None
 
     @property
-    def levels(self) -> tuple[float | None, float | None]:
+    def levels(self) -> tuple[float | None, float | None, float | None]:
+        """(decay, min_damping, max_sensitivity), None where not constrained."""
         return (
             None if self.decay is None else float(self.decay),
             None if self.min_damping is None else float(self.min_damping),
+            None if self.max_sensitivity is None else float(self.max_sensitivity),
         )
+
+    def describe(self) -> str:
+        """The constraints given, in words: "decay and damping constraints" (either or both),
+        "sensitivity constraints", or "decay, damping and sensitivity constraints"."""
+        if self.max_sensitivity is None:
+            return "decay and damping constraints"
+        if self.decay is None and self.min_damping is None:
+            return "sensitivity constraints (max_sensitivity)"
+        return "decay, damping and sensitivity constraints"
 
 
 @dataclass(frozen=True)
@@ -227,7 +253,7 @@ def spec_from_options(options: dict | None) -> tuple[DesignSpec, dict]:
     opts = dict(options or {})
     kind = opts.pop("objective", None) or "mean"
     blend = opts.pop("blend", None)
-    constraints = Constraints(opts.pop("decay", None), opts.pop("min_damping", None))
+    constraints = Constraints(opts.pop("decay", None), opts.pop("min_damping", None), opts.pop("max_sensitivity", None))
     checks = Checks(opts.pop("grid", None), opts.pop("spec", None))
     starts = opts.pop("starts", None)
     escapes = opts.pop("escapes", None)

@@ -173,6 +173,7 @@ FAULT_MODULES = (
     "test_gain_structure",
     "test_faults_structure",
     "test_faults_h2",
+    "test_sensitivity_constraint",
 )
 for _name in FAULT_MODULES:
     CATALOGUE += importlib.import_module(f"tests.{_name}").KINDS

@@ -123,7 +123,8 @@ def test_user_start_from_a_result(method):
 def test_unknown_nlp_option_lists_valid_ones():
     # the start search is one for every method (issue 14): the NLP's own stage tolerance is gone
     valid = (
-        "blend, decay, escapes, grid, ipopt, max_memory_mb, min_damping, objective, prox, rounds, spec, starts, verbose"
+        "blend, decay, escapes, grid, ipopt, max_memory_mb, max_sensitivity, min_damping, objective, prox, rounds, "
+        "spec, starts, verbose"
     )
     with pytest.raises(OptionError, match=f"unknown option 'tol' for the NLP; valid options are: {valid}"):
         design(rpv_problem(points=4), method="nlp", options={"tol": 1e-6})

@@ -55,6 +55,36 @@ def verify(problem: Problem, C: np.ndarray, S_solver: np.ndarray | None = None) 
     return out
 
 
+#: A design point's input-sensitivity peak may exceed max_sensitivity by this (relative) and pass: the
+#: accuracy of :func:`mecc_nlp.analysis.sensitivity.sensitivity_peaks`, twice.
+SENSITIVITY_TOL = 2e-6
+
+
+def sensitivity_record(problem: Problem, C: np.ndarray, gamma: float) -> dict:
+    """What a sensitivity bound ``gamma`` certified at the design points (``Result.checks["sensitivity"]``):
+    the peaks computed independently (:func:`mecc_nlp.analysis.sensitivity.sensitivity_peaks`), the worst
+    and where, whether every one is within gamma (to :data:`SENSITIVITY_TOL`), and the disk margins that
+    gamma and the worst peak guarantee at the plant input."""
+    from mecc_nlp.analysis.sensitivity import guaranteed_margins, sensitivity_peaks
+
+    peaks, freqs = sensitivity_peaks(problem, C)
+    i = int(np.argmax(peaks))
+    worst = float(peaks[i])
+    return {
+        "gamma": gamma,
+        "met": bool(worst <= gamma * (1 + SENSITIVITY_TOL)),
+        "tolerance": SENSITIVITY_TOL,
+        "worst_peak": worst,
+        "worst_point": i,
+        "worst_label": problem.points.label(i),
+        "worst_frequency": float(freqs[i]),
+        "peaks": [float(v) for v in peaks],
+        "frequencies": [float(v) for v in freqs],
+        "guaranteed_margins": guaranteed_margins(gamma),
+        "achieved_margins": guaranteed_margins(worst) if worst > 1 else None,
+    }
+
+
 def assess(
     problem: Problem,
     C: np.ndarray,
@@ -79,7 +109,9 @@ def assess(
     default: the specification is the mean cost without constraints) the
     gradient (13) vanishes to :data:`GRADIENT_TOL` and the reduced Hessian has no
     negative curvature beyond :data:`mecc_nlp.analysis.curvature.CURVATURE_TOL`
-    (:func:`~mecc_nlp.analysis.curvature.second_order`). Then
+    (:func:`~mecc_nlp.analysis.curvature.second_order`); with a sensitivity bound
+    (``max_sensitivity``) every design point's peak within it (:func:`sensitivity_record`,
+    recorded in ``checks["sensitivity"]``). Then
     the envelope post-check on the grid against the specification, and the
     envelope cost. ``spec`` (a :class:`~mecc_nlp.spec.DesignSpec`) supplies the
     post-check grid and specification and the objective; ``grid`` and
@@ -140,6 +172,17 @@ def assess(
                 word = "saddle"
                 problems.append(f"a saddle, not a minimum: {so.describe()}")
     t_second = time.perf_counter() - t if "second_order" in checked else None
+    gamma = None if spec is None else spec.constraints.max_sensitivity
+    if gamma is not None and chk["stable"] and not problem.discrete:
+        checked.append("sensitivity")
+        chk["sensitivity"] = sensitivity_record(problem, C, float(gamma))
+        if not chk["sensitivity"]["met"]:
+            s = chk["sensitivity"]
+            problems.append(
+                f"the input sensitivity peaks at {s['worst_peak']:.6g} > {gamma:g} (max_sensitivity) at design point "
+                f"{s['worst_point']} ({s['worst_label']}), {s['worst_frequency']:.4g} rad/s"
+            )
+            word = "constraint" if word == "passed" else word
     success, status = derive_status(termination, Verdict(word, tuple(problems)))
     if status in ("verification_failed", "saddle"):
         message = f"{message}; independent check failed: " + "; ".join(problems)

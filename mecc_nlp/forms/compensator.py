@@ -377,6 +377,11 @@ def design_compensator(problem: Problem, order: int, *, method: str | None = Non
         raise OptionError(
             f"design_compensator: unknown argument {', '.join(unknown)}; the masks are {', '.join(known)}"
         )
+    if order and isinstance(options, dict) and options.get("max_sensitivity") is not None:
+        raise OptionError(
+            "the sensitivity constraint (max_sensitivity) is not implemented for dynamic compensators yet: on the "
+            "augmented plant it would bound the sensitivity at [u; xc'], not at the plant's input u"
+        )
     aug = compensator_problem(problem, order, **masks)
     if order == 0:
         res = design(aug, method=method, options=options)

@@ -159,6 +159,10 @@ def text_report(res: Result) -> str:
         )
         if res.postcheck.min_damping is not None:
             lines.append(f"  smallest damping ratio {res.postcheck.min_damping:.3g} at {res.postcheck.labels['damp']}")
+    if chk.get("sensitivity"):  # a sensitivity bound was asked for: what it certified
+        from mecc_nlp.analysis.sensitivity import describe_record
+
+        lines += describe_record(chk["sensitivity"])
     lines.append("")
     C = res.judged_gain
     if res.success:

@@ -1,8 +1,11 @@
-"""Decay- and damping-constrained solves: a continuation of the levels from the unconstrained optimum.
+"""Decay-, damping- and sensitivity-constrained solves: a continuation of the levels from the
+unconstrained optimum.
 
 The unconstrained optimum is solved first (same objective). Its worst decay rate and damping
-ratio over the design points are where the continuation starts; each step asks for a little
-more, up to the targets, and is solved from the previous step's primal and dual point:
+ratio over the design points, and its largest certified sensitivity peak (1 % above, so that
+the first steps start from a feasible certificate: the stabilizing Riccati solution), are
+where the continuation starts; each step asks for a little more, up to the targets, and is
+solved from the previous step's primal and dual point:
 
 - the primal start is a secant prediction through the last two accepted steps;
 - the constraint and bound multipliers are the previous step's, and Ipopt starts from them
@@ -44,6 +47,10 @@ STEP_IPOPT = {
     "warm_start_mult_bound_push": 1e-9,
 }
 FIRST_IPOPT = {"mu_strategy": "monotone", "mu_init": 1e-6}
+#: The sensitivity level starts this far (relative) above the unconstrained optimum's certified peak.
+SENSITIVITY_START_MARGIN = 1e-2
+#: Levels that are met at or above the target (decay, damping), or at or below it (the sensitivity peak).
+MET_ABOVE = np.array([True, True, False])
 
 
 def achieved_levels(problem: Problem, C: np.ndarray) -> tuple[float, float]:
@@ -54,31 +61,36 @@ def achieved_levels(problem: Problem, C: np.ndarray) -> tuple[float, float]:
 
 
 def constrained_solve(problem: Problem, session: Session, C0: np.ndarray, opts: dict, levels) -> Solve:
-    """Decay/damping-constrained solve: the unconstrained optimum, then the continuation of the
-    levels from what that optimum achieves at the design points to the targets."""
+    """Constrained solve: the unconstrained optimum, then the continuation of the levels
+    (decay, damping, sensitivity) from what that optimum achieves at the design points to the targets."""
     t = time.perf_counter()
-    session.levels = (None, None)
+    levels = tuple(levels) + (None,) * (3 - len(levels))
+    session.levels = (None, None, None)
     free = session.solve(C0, 0.0, prox_start=opts["prox"])
     session.levels = levels
     log = list(free.stats.get("rounds", []))
     C_free = free.gain
     J_free = float(problem.weights @ _costs(session, C_free))
     a0, z0 = achieved_levels(problem, C_free)
+    pts = session.all
+    Cs = session.sc.gain_to_scaled(C_free)
+    g0 = np.nan
+    if levels[2] is not None:  # the certified peak (the certificate's margin included)
+        g0 = float(session.sensitivity_level(Cs, pts).max())
     target = np.array([np.nan if v is None else v for v in levels], dtype=float)
-    origin = np.array([a0, z0])
+    origin = np.array([a0, z0, g0 * (1 + SENSITIVITY_START_MARGIN)])
+    met = np.where(MET_ABOVE, origin >= target, origin <= target)
 
     def at(frac: float):
-        lev = np.where(origin >= target, target, origin + frac * (target - origin))
+        lev = np.where(met, target, origin + frac * (target - origin))
         return tuple(None if np.isnan(v) else float(v) for v in lev)
 
-    pts = session.all
     g = session.graph(pts.N, True, session.region)
     base = dict(session.ipopt)
-    Cs = session.sc.gain_to_scaled(C_free)
     history: list = []
     accepted: list[tuple[float, Iterate]] = []
     frac, step = 0.0, FIRST_STEP
-    if np.all((origin >= target) | np.isnan(target)):
+    if np.all(met | np.isnan(target)):
         step = 1.0  # the unconstrained optimum meets the targets: one solve at them
     J_ref = None
     stats: dict = {}
@@ -98,8 +110,8 @@ def constrained_solve(problem: Problem, session: Session, C0: np.ndarray, opts: 
             ip = dict(base, **STEP_IPOPT, max_iter=STEP_MAX_ITER)
         new, stats = session._call(g, ip, it, session.params(g, pts, 0.0, J_ref, levels=lev))
         ok = session._ok(stats, new, pts, 0.0)
-        history.append({"levels": list(lev), "status": stats.get("return_status"), "iter": stats.get("iter_count")})
-        log.append(session.record("continuation", stats, levels=list(lev)))
+        history.append({"levels": _shown(lev), "status": stats.get("return_status"), "iter": stats.get("iter_count")})
+        log.append(session.record("continuation", stats, levels=_shown(lev)))
         if ok:
             accepted.append((trial, new))
             frac = trial
@@ -109,7 +121,7 @@ def constrained_solve(problem: Problem, session: Session, C0: np.ndarray, opts: 
     extra = {
         "continuation": history,
         "unconstrained_cost": J_free,
-        "unconstrained_levels": [a0, z0],
+        "unconstrained_levels": [a0, z0] + ([g0] if levels[2] is not None else []),
         "unconstrained_path": free.stats.get("path"),
     }
     if frac >= 1.0:
@@ -117,10 +129,8 @@ def constrained_solve(problem: Problem, session: Session, C0: np.ndarray, opts: 
         return session._finish(accepted[-1][1], stats, "continuation", J_ref, g, log, t, extra)
     reached = at(frac)
     if accepted:
-        path = (
-            f"continuation's last feasible gain (levels {[None if v is None else round(v, 4) for v in reached]} "
-            f"of the targets {list(levels)})"
-        )
+        shown = [None if v is None else round(v, 4) for v in _shown(reached)]
+        path = f"continuation's last feasible gain (levels {shown} of the targets {_shown(levels)})"
         it = accepted[-1][1]
     else:
         path = "unconstrained optimum (no step of the continuation converged)"
@@ -128,6 +138,11 @@ def constrained_solve(problem: Problem, session: Session, C0: np.ndarray, opts: 
         J_ref = free.J_ref
     stats = {"return_status": "Maximum_Iterations_Exceeded"}
     return session._finish(it, stats, path, J_ref, g, log, t, extra)
+
+
+def _shown(levels) -> list:
+    """The levels as reported: (decay, damping), and the sensitivity peak when it is constrained."""
+    return list(levels) if levels[2] is not None else list(levels[:2])
 
 
 def _costs(session: Session, C: np.ndarray) -> np.ndarray:

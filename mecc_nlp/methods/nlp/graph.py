@@ -54,6 +54,21 @@ part antisymmetric). Such a P_i exists exactly when T_i is Hurwitz, that is
 when every eigenvalue of Ac_i has damping ratio zeta or more. It is the same set
 as the real 2n x 2n form [[X, -Y], [Y, X]] of ``X + jY``, with a quarter of its
 unknowns.
+
+An input-sensitivity bound ``||S_u||_inf <= gamma`` (``S_u = (I + L)^{-1}``, the loop broken at
+the plant input) adds per point the strict bounded-real lemma in Riccati form for the
+realisation ``(Ac_i, Bc_i, Cc_i, I)`` of S_u:
+
+    Ac' P + P Ac + Cc' Cc + eps I + (P Bc + Cc')(Bc' P + Cc) / (gamma^2 - 1) = 0,   P = G G',
+
+G lower triangular with a non-negative diagonal, ``trace P <= CERT_TRACE_MAX``. Any P >= 0
+solving it certifies Ac Hurwitz (``Ac' P + P Ac < 0``) and ``||S_u||_inf < gamma``; such a P
+exists exactly when ``||[S_u; sqrt(eps) (sI - Ac)^{-1} Bc]||_inf < gamma`` (it is the
+bounded-real Riccati equation of that augmented system), so :data:`SENSITIVITY_EPS` is the
+certificate's only conservatism. The states are the scaled ones; the inputs are the physical
+ones times one common factor kappa (the geometric mean of the input scalings: a common factor
+leaves S_u unchanged, a per-input one would not), ``Bc = Bs diag(tu / kappa)^{-1}``,
+``Cc = -diag(tu / kappa) Cs Hs``, so that the certified S_u is the unscaled one.
 """
 
 from __future__ import annotations
@@ -70,6 +85,12 @@ import numpy as np
 #: at an optimum on the boundary, at the price of a margin of about 1 / (2 CERT_TRACE_MAX)
 #: (scaled units) inside it.
 CERT_TRACE_MAX = 1e4
+#: The margin eps of the sensitivity certificate (scaled states, inputs in units of kappa: see the
+#: module). It certifies ``||[S_u; sqrt(eps) Tx^-1 (sI - Acl)^-1 B kappa]||_inf <= gamma``, where
+#: ``Tx^-1 = diag(Q)^1/2`` weighs the states as the cost does: the input sensitivity alone is
+#: then below ``sqrt(gamma^2 - eps |Tx^-1 (jw I - Acl)^-1 B kappa|^2)`` at each frequency. On the RPV
+#: the margin moves the certified peak by 1e-6 (full state) to 4e-5 (output feedback) relative.
+SENSITIVITY_EPS = 1e-4
 
 
 def _lower(v, k: int):
@@ -115,6 +136,8 @@ class Structure:
     #: ``(nw, nz, B1 (n nw), D21 (m' nw), D11 (nz nw), D12 (nz m))`` flattened, nz = 0 without a
     #: feedthrough; empty without one
     noise: tuple = ()
+    #: the input-sensitivity certificate (a bound on ||S_u||_inf, continuous time)
+    sensitivity: bool = False
 
     def disturbance(self):
         """``(B1, D21, D11, D12)`` as numpy arrays (D11, D12 None without a feedthrough), or None."""
@@ -165,7 +188,8 @@ class PointFunctions:
     Arguments of every function: ``u`` the shared variables (free gains, then the
     epigraph variable t), ``z`` the point's variables (S_i, then its certificates),
     ``d`` the point's data ``[vec A; vec B; vec H; p_i]`` and ``s`` the shared data
-    ``[vec Q; vec R; vec X0; (vec N); sigma; alpha; zeta; J_ref; rho; c_ref; blend; 1/N]``.
+    ``[vec Q; vec R; vec X0; (vec N); sigma; alpha; zeta; J_ref; rho; c_ref; blend; 1/N]``, and with
+    the sensitivity certificate ``[gamma; tu / kappa]`` after them.
     """
 
     def __init__(self, st: Structure):
@@ -181,10 +205,12 @@ class PointFunctions:
             sizes.append(nt)
         if st.damping:
             sizes.append(n * n)
+        if st.sensitivity:
+            sizes.append(nt)
         self.nz = int(sum(sizes))
         nq = 2 * n * n + m * m + (n * m if st.cross else 0)
         self.nd = n * n + n * m + mp * n + 1
-        self.ns = nq + 5 + nf + 2
+        self.ns = nq + 5 + nf + 2 + (1 + m if st.sensitivity else 0)
 
         u = ca.SX.sym("u", self.nu)
         z = ca.SX.sym("z", self.nz)
@@ -241,6 +267,7 @@ class PointFunctions:
             diag = z[k0 : k0 + n]
             re = z[k0 + n : k0 + n + nsl]
             im = z[k0 + n + nsl : k0 + n + 2 * nsl]
+            k0 += n * n
             Gr = ca.SX.zeros(n, n)
             Gi = ca.SX.zeros(n, n)
             for q in range(n):
@@ -257,6 +284,21 @@ class PointFunctions:
             imag = cz * (AtY - AtY.T) + sz * (AtX - AtX.T)  # Y Ac = -(Ac^T Y)^T; X Ac = (Ac^T X)^T
             g += [_upper(real), _upper(imag, strict=True)]
             traces.append(2 * ca.trace(X))
+        if st.sensitivity:  # the strict bounded-real lemma of S_u = (Ac, Bc, Cc, I), Riccati form
+            if st.dt is not None:
+                raise ValueError("the sensitivity certificate is continuous-time only")
+            G = _lower(z[k0 : k0 + nt], n)
+            k0 += nt
+            P = ca.mtimes(G, G.T)
+            gamma = s[k + 7 + nf]
+            ratio = s[k + 8 + nf : k + 8 + nf + m]
+            Bc = ca.mtimes(B, ca.diag(1 / ratio))
+            Cc = -ca.mtimes(ca.diag(ratio), CH)
+            PA = ca.mtimes(P, Ac)
+            PBC = ca.mtimes(P, Bc) + Cc.T
+            Ric = PA + PA.T + ca.mtimes(Cc.T, Cc) + SENSITIVITY_EPS * I + ca.mtimes(PBC, PBC.T) / (gamma**2 - 1)
+            g.append(_upper(Ric))
+            traces.append(ca.trace(P))
         noise = st.disturbance()
         if noise is None:
             tr = ca.sum1(ca.sum2(S * X0))
@@ -316,6 +358,9 @@ class PointFunctions:
             k0 += nt
         if st.damping:
             lbz[k0 : k0 + n] = 0.0
+            k0 += n * n
+        if st.sensitivity:
+            lbz[k0 + np.flatnonzero(il == jl)] = 0.0
         self.lbz = lbz
         ubg = np.zeros(self.ng)
         lbg = np.zeros(self.ng)
@@ -622,6 +667,7 @@ class NLPGraph:
         c_ref=None,
         levels=(0.0, 0.0),
         blend=0.0,
+        input_ratio=None,
     ) -> np.ndarray:
         N = As.shape[0]
 
@@ -635,6 +681,9 @@ class NLPGraph:
         s.append([sigma, levels[0], levels[1], J_ref, rho])
         s.append(np.zeros(self.nf) if c_ref is None else c_ref)
         s.append([blend, 1.0 / N])
+        if self.st.sensitivity:  # gamma, and the inputs' scalings over their common factor
+            s.append([levels[2] if len(levels) > 2 else 0.0])
+            s.append(np.ones(self.st.m) if input_ratio is None else input_ratio)
         return np.concatenate([D.reshape(-1)] + [np.asarray(a, dtype=float).reshape(-1) for a in s])
 
     def pack(self, c: np.ndarray, S: np.ndarray, certs=(), t: float = 1.0) -> np.ndarray:

@@ -87,6 +87,12 @@ class NLPMethod(Method):
     constraints = True
 
     def check(self, problem: Problem, spec: DesignSpec, settings: NLPSettings) -> None:
+        if problem.discrete and spec.constraints.max_sensitivity is not None:
+            raise OptionError(
+                "the sensitivity constraint (max_sensitivity) is continuous-time only for now (the discrete-time "
+                "bounded-real lemma is not implemented); design without it and check the loop's sensitivity on the "
+                "unit circle yourself, or constrain the decay rate (options['decay'])"
+            )
         if problem.discrete and spec.constraints.min_damping is not None:
             raise OptionError(
                 "damping constraints are continuous-time only for now (the damping sector is not a circle in the "
@@ -97,8 +103,9 @@ class NLPMethod(Method):
         # needs no NLP graph: its stages are reduced-space solves)
         graphs = 2 if spec.constraints.any else 1
         n = problem.n_states
-        alpha, zeta = spec.constraints.levels
+        alpha, zeta, gamma = spec.constraints.levels
         cert = (n * (n + 1) // 2 if alpha is not None else 0) + (n * n if zeta is not None else 0)
+        cert += n * (n + 1) // 2 if gamma is not None else 0
         check_nlp_memory(n, problem.n_free, problem.n_points, settings.max_memory_mb, graphs, cert, plain=spec.plain)
 
     def solve(self, problem: Problem, start: StartPoint, spec: DesignSpec, settings: NLPSettings) -> Outcome:
@@ -106,7 +113,7 @@ class NLPMethod(Method):
         levels = spec.constraints.levels
         blend = spec.objective.weight_of_max
         session = Session(problem, opts, levels, blend)
-        if levels == (None, None):
+        if all(v is None for v in levels):
             out = session.solve(start.gain, 0.0, prox_start=settings.prox)
         else:
             out = constrained_solve(problem, session, start.gain, opts, levels)

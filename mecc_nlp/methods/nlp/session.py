@@ -35,7 +35,7 @@ from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from mecc_nlp.lq.lyapunov import EigLyapunov
 from mecc_nlp.lq.scaling import Scaling
-from mecc_nlp.methods.nlp.graph import CERT_TRACE_MAX, NLPGraph, Structure, graph_for
+from mecc_nlp.methods.nlp.graph import CERT_TRACE_MAX, SENSITIVITY_EPS, NLPGraph, Structure, graph_for
 from mecc_nlp.model.problem import Problem, loop_weight
 
 #: Ipopt options used unless the user overrides them (``options={"ipopt": {...}}``).
@@ -198,7 +198,8 @@ class Session:
 
     def __init__(self, problem: Problem, opts: dict, levels=(None, None), blend: float | None = None):
         self.problem = problem
-        self.levels = levels  # (decay rate alpha, damping ratio zeta); None: not constrained
+        # (decay rate alpha, damping ratio zeta, sensitivity peak gamma); None: not constrained
+        self.levels = tuple(levels) + (None,) * (3 - len(levels))
         self.blend = blend  # weight of the worst point cost (epigraph); None: the plain mean
         self.sc = Scaling.for_problem(problem)
         self.map = self.sc.gain_map(problem)  # the parameters: scaled independent entries
@@ -208,10 +209,12 @@ class Session:
         self.all = Points(As, Bs, Hs, np.asarray(problem.weights, dtype=float))
         self.Qs, self.Rs, self.X0s = self.sc.weights(problem)
         self.Ns = self.sc.cross(problem)
+        # the sensitivity certificate's inputs: the physical ones over a common factor (graph.py)
+        self.input_ratio = self.sc.tu / np.exp(np.mean(np.log(self.sc.tu)))
         ip = dict(IPOPT_DEFAULTS)
         if opts["verbose"]:
             ip.update({"print_level": 5, "sb": "no"})
-        if levels == (None, None) and blend is None:
+        if all(v is None for v in self.levels) and blend is None:
             ip["tol"] = PLAIN_TOL
         ip.update(opts["ipopt"] or {})
         self.ipopt = ip
@@ -220,7 +223,8 @@ class Session:
         self.t_build = 0.0
 
     # ------------------------------------------------------------------ graphs and data
-    def graph(self, N: int, direct: bool = True, region: tuple[bool, bool] = (False, False)) -> NLPGraph:
+    def graph(self, N: int, direct: bool = True, region: tuple = (False, False, False)) -> NLPGraph:
+        region = tuple(region) + (False,) * (3 - len(region))
         key = (N, direct, region)
         if key not in self._graphs:
             t = time.perf_counter()
@@ -238,14 +242,15 @@ class Session:
                 direct,
                 () if not p.structured else (tuple(self.map.offset.reshape(-1)) + tuple(self.map.basis.reshape(-1))),
                 self._noise(),
+                sensitivity=region[2],
             )
             self._graphs[key] = graph_for(st, N)
             self.t_build += time.perf_counter() - t
         return self._graphs[key]
 
     @property
-    def region(self) -> tuple[bool, bool]:
-        return (self.levels[0] is not None, self.levels[1] is not None)
+    def region(self) -> tuple[bool, bool, bool]:
+        return tuple(v is not None for v in self.levels)
 
     def subset(self) -> Points:
         P = self.all
@@ -302,6 +307,7 @@ class Session:
             c_ref=c_ref,
             levels=tuple(0.0 if v is None else float(v) for v in lev),
             blend=0.0 if self.blend is None else self.blend,
+            input_ratio=self.input_ratio,
         )
 
     def start(self, g: NLPGraph, Cs: np.ndarray, pts: Points, sigma: float, levels=None):
@@ -318,20 +324,24 @@ class Session:
             J_ref = float(max(np.abs(per).max(), 1.0))
         if not g.st.direct:
             S = _factor(S)
-        certs = self.certificate_start(Cs, pts, sigma, levels) if (g.st.decay or g.st.damping) else []
+        certified = g.st.decay or g.st.damping or g.st.sensitivity
+        certs = self.certificate_start(Cs, pts, sigma, levels) if certified else []
         t0 = 1.01 * float(per.max()) / J_ref
         x0 = g.pack(self.map.theta(Cs), S, certs, t0)
         Lam = L * (pts.w / J_ref)[:, None, None]
         return Iterate(x0, g.lam_g(Lam), None, Cs), J_ref
 
     def certificate_start(self, Cs: np.ndarray, pts: Points, sigma: float, levels=None) -> list[np.ndarray]:
-        """Factors of the decay/damping certificates at the gain (N x n x n each; complex for damping).
+        """Factors of the decay/damping/sensitivity certificates at the gain (N x n x n each; complex
+        for damping).
 
         Where the gain violates a constraint at a point, the certificate of the nearest Hurwitz
-        matrix (T shifted left just past its abscissa) is used: Ipopt then starts infeasible
-        there and restores feasibility itself.
+        matrix (T shifted left just past its abscissa) is used, and for the sensitivity the
+        stabilizing Riccati solution at a level just above the point's certified peak: Ipopt then
+        starts infeasible there and restores feasibility itself.
         """
-        alpha, zeta = self.levels if levels is None else levels
+        lev = tuple(self.levels if levels is None else levels)
+        alpha, zeta, gamma = lev + (None,) * (3 - len(lev))
         n = self.problem.n_states
         disc = self.problem.discrete
         Ac = self.loop(Cs, pts, sigma)
@@ -354,6 +364,50 @@ class Session:
             for i in range(Ac.shape[0]):
                 F[i] = _cap_factor(_hurwitz_certificate(rot * Ac[i]), CERT_TRACE_MAX / 2)
             out.append(F)
+        if gamma is not None:
+            out.append(self._sensitivity_start(Cs, pts, sigma, gamma))
+        return out
+
+    def sensitivity_matrices(self, Cs: np.ndarray, pts: Points, sigma: float = 0.0):
+        """The sensitivity certificate's realisation ``(Ac, Bc, Cc)`` of S_u at the scaled gain (graph.py)."""
+        Ac = self.loop(Cs, pts, sigma)
+        r = self.input_ratio
+        return Ac, pts.B / r[None, None, :], -(r[:, None] * Cs)[None] @ pts.H
+
+    def sensitivity_level(self, Cs: np.ndarray, pts: Points, sigma: float = 0.0) -> np.ndarray:
+        """Per point, the peak the certificate bounds: ``||[S_u; sqrt(eps) (sI - Ac)^-1 Bc]||_inf``."""
+        from mecc_nlp.analysis.sensitivity import hinf_peaks
+
+        return hinf_peaks(*self.sensitivity_matrices(Cs, pts, sigma), SENSITIVITY_EPS)[0]
+
+    def _sensitivity_start(self, Cs: np.ndarray, pts: Points, sigma: float, gamma: float) -> np.ndarray:
+        from mecc_nlp.analysis.sensitivity import brl_certificate
+
+        Ac, Bc, Cc = self.sensitivity_matrices(Cs, pts, sigma)
+        n = Ac.shape[1]
+        F = np.empty_like(Ac)
+        level = None
+        for i in range(Ac.shape[0]):
+            P = brl_certificate(Ac[i], Bc[i], Cc[i], gamma, SENSITIVITY_EPS) if _hurwitz(Ac[i]) else None
+            if P is None:  # the bound fails here: the certificate of a level just above what the point has
+                if level is None:
+                    level = self._start_levels(Ac, Bc, Cc)
+                P = brl_certificate(Ac[i], Bc[i], Cc[i], max(level[i], gamma), SENSITIVITY_EPS)
+            if P is None:  # (an unstable loop): the certificate of the nearest Hurwitz matrix
+                P = _hurwitz_certificate(Ac[i])
+            F[i] = _cap_factor(P + 1e-12 * np.trace(P) * np.eye(n), CERT_TRACE_MAX)
+        return F
+
+    @staticmethod
+    def _start_levels(Ac, Bc, Cc) -> np.ndarray:
+        """Per point a level whose bounded-real Riccati equation has a stabilizing solution (the point's
+        certified peak plus 1 %; 1e6 where the loop is unstable)."""
+        from mecc_nlp.analysis.sensitivity import hinf_peaks
+
+        out = np.full(Ac.shape[0], 1e6)
+        ok = np.array([_hurwitz(a) for a in Ac])
+        if ok.any():
+            out[ok] = 1.01 * hinf_peaks(Ac[ok], Bc[ok], Cc[ok], SENSITIVITY_EPS)[0]
         return out
 
     # ------------------------------------------------------------------ Ipopt calls
@@ -518,6 +572,11 @@ def _factor(S: np.ndarray) -> np.ndarray:
             lam = np.linalg.eigvalsh(S[i])
             out[i] = np.linalg.cholesky(S[i] + (1e-8 * max(lam[-1], 1.0) - min(lam[0], 0.0)) * np.eye(n))
     return out
+
+
+def _hurwitz(T: np.ndarray) -> bool:
+    ev = np.linalg.eigvals(T)
+    return bool(np.isfinite(ev).all() and ev.real.max() < 0)
 
 
 def _hurwitz_certificate(T: np.ndarray) -> np.ndarray:
