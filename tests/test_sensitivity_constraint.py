@@ -48,6 +48,10 @@ KINDS: list[tuple[str, list[str]]] = [
         ["test_sensitivity_constraint::test_sensitivity_peaks_refuse_an_unstable_loop_and_discrete_time"],
     ),
     (
+        "bad plant parameters W for the sensitivity peaks (wrong width or rank, non-finite, not numbers)",
+        ["test_sensitivity_constraint::test_bad_plant_parameters_for_the_peaks_are_refused_naming_w"],
+    ),
+    (
         "a design whose sensitivity exceeds the bound at a design point (never reported as a success)",
         ["test_sensitivity_constraint::test_a_gain_over_the_bound_fails_the_independent_check"],
     ),
@@ -335,3 +339,31 @@ def test_a_gain_over_the_bound_fails_the_independent_check():
     assert (
         "the input sensitivity peaks at 2.88" in res.message and "> 2 (max_sensitivity) at design point" in res.message
     )
+
+
+def test_bad_plant_parameters_for_the_peaks_are_refused_naming_w():
+    p = rpv_problem(4)
+    C = rpv_design(4).gain
+    for W, what in (
+        (np.zeros((3, 5)), "got shape 3x5"),
+        (np.full((2, 2), np.nan), "got non-finite values"),
+        ("fast", "got 'fast'"),
+        (np.zeros((2, 2, 2)), "got shape 2x2x2"),
+    ):
+        with pytest.raises(ProblemError, match="W must be plant parameters") as e:
+            sensitivity_peaks(p, C, W)
+        assert what in str(e.value)
+    peaks, freqs = sensitivity_peaks(p, C, np.zeros((0, 2)))  # no plants: nothing to compute
+    assert peaks.shape == freqs.shape == (0,)
+    with pytest.raises(ProblemError, match="non-finite entry nan"):
+        sensitivity_peaks(p, C * np.nan)
+
+
+def test_a_defective_loop_and_a_peak_at_zero_frequency():
+    # a Jordan block (the eigenvectors are not a basis: the response is solved directly) and a peak at w = 0
+    A = np.array([[-1.0, 1.0, 0.0], [0.0, -1.0, 1.0], [0.0, 0.0, -1.0]])
+    B, Cc = np.array([[0.0], [0.0], [1.0]]), np.array([[2.0, -1.0, 0.5]])
+    peak, _ = hinf_peaks(A[None], B[None], Cc[None])
+    assert peak[0] == pytest.approx(reference_peak(A, B, Cc), rel=RTOL)
+    peak, freq = hinf_peaks(np.array([[[-0.01]]]), np.array([[[1.0]]]), np.array([[[0.009]]]))
+    assert peak[0] == pytest.approx(1.9, rel=1e-12) and freq[0] == 0.0  # |1 + 0.009 / (jw + 0.01)| at w = 0

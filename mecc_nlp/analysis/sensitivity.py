@@ -44,7 +44,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
-from mecc_nlp.errors import ProblemError
+from mecc_nlp.errors import ProblemError, shown
 
 #: Relative accuracy of the peaks (see the module's docstring).
 RTOL = 1e-6
@@ -72,7 +72,20 @@ def loop_matrices(problem, C, W=None) -> tuple[np.ndarray, np.ndarray, np.ndarra
         raise ProblemError("the gain has non-finite entries: its sensitivity is not defined")
     if W is None:
         W = problem.points.w
-    W = np.atleast_2d(np.asarray(W, dtype=float))
+    k = problem.points.w.shape[1]
+    try:
+        W = np.asarray(W, dtype=float)
+    except (TypeError, ValueError):
+        raise ProblemError(
+            f"W must be plant parameters, a table of numbers with {k} column(s); got {shown(W)}"
+        ) from None
+    W = W.reshape(0, k) if W.size == 0 else np.atleast_2d(W)
+    if W.ndim != 2 or W.shape[1] != k or not np.isfinite(W).all():
+        raise ProblemError(
+            f"W must be plant parameters, one row per plant with {k} finite column(s) (as the design points' "
+            f"Problem.points.w); got "
+            f"{'non-finite values' if W.ndim == 2 and W.shape[1] == k else 'shape ' + 'x'.join(map(str, W.shape))}"
+        )
     A, B, H = problem.plant.stack(W)
     CH = C[None] @ H
     return A - B @ CH, B, -CH

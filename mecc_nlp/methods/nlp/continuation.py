@@ -49,6 +49,12 @@ STEP_IPOPT = {
 FIRST_IPOPT = {"mu_strategy": "monotone", "mu_init": 1e-6}
 #: The sensitivity level starts this far (relative) above the unconstrained optimum's certified peak.
 SENSITIVITY_START_MARGIN = 1e-2
+#: With a sensitivity bound, a step may take at most this many times the median time of the accepted
+#: steps (rounded up to a power of two seconds, at least STEP_TIME_MIN): where more design points
+#: are on the bound than there are free gains the constraints are degenerate, and an Ipopt call that
+#: fails there can take 20-50 times a normal step (repeated factorisations); it is cut and the step halved.
+STEP_TIME_FACTOR = 8.0
+STEP_TIME_MIN = 0.25
 #: Levels that are met at or above the target (decay, damping), or at or below it (the sensitivity peak).
 MET_ABOVE = np.array([True, True, False])
 
@@ -94,6 +100,7 @@ def constrained_solve(problem: Problem, session: Session, C0: np.ndarray, opts: 
         step = 1.0  # the unconstrained optimum meets the targets: one solve at them
     J_ref = None
     stats: dict = {}
+    times: list[float] = []  # of the accepted steps after the first
     while frac < 1.0 and step >= MIN_STEP and len(history) < MAX_STEPS:
         trial = min(1.0, frac + step)
         lev = at(trial)
@@ -108,11 +115,16 @@ def constrained_solve(problem: Problem, session: Session, C0: np.ndarray, opts: 
                 r = (trial - f1) / (f1 - f0)
                 it = Iterate(it1.x + r * (it1.x - it0.x), it1.lam_g, it1.lam_x, it1.Cs)
             ip = dict(base, **STEP_IPOPT, max_iter=STEP_MAX_ITER)
+            if levels[2] is not None and len(times) >= 2:
+                cap = max(STEP_TIME_MIN, STEP_TIME_FACTOR * float(np.median(times)))
+                ip["max_wall_time"] = float(2.0 ** np.ceil(np.log2(cap)))  # a few distinct solvers at most
         new, stats = session._call(g, ip, it, session.params(g, pts, 0.0, J_ref, levels=lev))
         ok = session._ok(stats, new, pts, 0.0)
         history.append({"levels": _shown(lev), "status": stats.get("return_status"), "iter": stats.get("iter_count")})
         log.append(session.record("continuation", stats, levels=_shown(lev)))
         if ok:
+            if accepted:
+                times.append(stats["seconds"])
             accepted.append((trial, new))
             frac = trial
             step *= GROW
