@@ -241,7 +241,7 @@ def design(
         ``GradientSettings``); default its defaults.
     options : dict, optional
         The dictionary form of ``spec`` and ``settings`` together (kept for
-        compatibility): ``objective``, ``blend``, ``decay``, ``min_damping``,
+        compatibility): ``objective``, ``blend``, ``decay``, ``min_damping``, ``max_sensitivity``,
         ``grid``, ``spec`` (the post-check's :class:`~mecc_nlp.Spec`),
         ``starts``, ``escapes``, and the method's settings by name.
 

@@ -244,6 +244,20 @@ def test_two_inputs_of_different_scales():
     res = design(p, options={"max_sensitivity": gamma})
     ref = _check_design(res, p, gamma)
     assert ref.max() == pytest.approx(gamma, rel=1e-4) and res.fun >= free.fun
+    # what the certificate bounds: ||[S_u; sqrt(eps) Tx^-1 (sI - Acl)^-1 B kappa]||_inf <= gamma, kappa the
+    # inputs' common scale (graph.SENSITIVITY_EPS); a per-input scaling would have bounded another S_u
+    from mecc_nlp.lq.scaling import Scaling
+
+    eps = res.solver_stats["sensitivity_eps"]
+    sc = Scaling.for_problem(p)
+    kappa = np.exp(np.log(sc.tu).mean())
+    Acl, B, Cc = loop_matrices(p, res.gain)
+    T = np.diag(sc.tx)
+    Ti = np.diag(1 / sc.tx)
+    certified = hinf_peaks(Ti @ Acl @ T, Ti @ B * kappa, Cc @ T / kappa, eps)[0]
+    assert eps == 1e-4 and certified.max() <= gamma * (1 + 1e-6) and (certified >= ref * (1 - 1e-9)).all()
+    per_input = hinf_peaks(Ti @ Acl @ T, Ti @ B * sc.tu, (Cc @ T) / sc.tu[:, None])[0]  # Tu^-1 S_u Tu
+    assert np.abs(per_input - ref).max() > 1e-3  # not the same: the scaled inputs' S_u is another matrix
 
 
 def test_auto_chooses_the_nlp_and_the_command_line_takes_the_bound(capsys):

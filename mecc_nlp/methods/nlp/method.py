@@ -9,6 +9,7 @@ from mecc_nlp.errors import OptionError
 from mecc_nlp.methods.base import Method, Outcome, StartPoint, register
 from mecc_nlp.methods.limits import check_nlp_memory
 from mecc_nlp.methods.nlp.continuation import constrained_solve
+from mecc_nlp.methods.nlp.graph import SENSITIVITY_EPS
 from mecc_nlp.methods.nlp.ipopt_options import check_ipopt_options
 from mecc_nlp.methods.nlp.session import Session
 from mecc_nlp.model.problem import Problem
@@ -139,6 +140,7 @@ class NLPMethod(Method):
                 "unconstrained_cost": stats.get("unconstrained_cost"),
                 "unconstrained_levels": stats.get("unconstrained_levels"),
                 "path": stats.get("path"),
+                **({"sensitivity_eps": SENSITIVITY_EPS} if levels[2] is not None else {}),
                 "n_variables": graph.nx,
                 "n_constraints": graph.ng,
             },
