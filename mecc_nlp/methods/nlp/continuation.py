@@ -117,7 +117,8 @@ def constrained_solve(problem: Problem, session: Session, C0: np.ndarray, opts: 
             ip = dict(base, **STEP_IPOPT, max_iter=STEP_MAX_ITER)
             if levels[2] is not None and len(times) >= 2:
                 cap = max(STEP_TIME_MIN, STEP_TIME_FACTOR * float(np.median(times)))
-                ip["max_wall_time"] = float(2.0 ** np.ceil(np.log2(cap)))  # a few distinct solvers at most
+                cap = float(2.0 ** np.ceil(np.log2(cap)))  # a few distinct solvers at most
+                ip["max_wall_time"] = min(cap, float(base.get("max_wall_time", np.inf)))  # a user's limit stands
         new, stats = session._call(g, ip, it, session.params(g, pts, 0.0, J_ref, levels=lev))
         ok = session._ok(stats, new, pts, 0.0)
         history.append({"levels": _shown(lev), "status": stats.get("return_status"), "iter": stats.get("iter_count")})

@@ -63,9 +63,10 @@ realisation ``(Ac_i, Bc_i, Cc_i, I)`` of S_u:
 
 G lower triangular with a non-negative diagonal, ``trace P <= CERT_TRACE_MAX``. Any P >= 0
 solving it certifies Ac Hurwitz (``Ac' P + P Ac < 0``) and ``||S_u||_inf < gamma``; such a P
-exists exactly when ``||[S_u; sqrt(eps) (sI - Ac)^{-1} Bc]||_inf < gamma`` (it is the
-bounded-real Riccati equation of that augmented system), so :data:`SENSITIVITY_EPS` is the
-certificate's only conservatism. The states are the scaled ones; the inputs are the physical
+exists when ``||[S_u; sqrt(eps) (sI - Ac)^{-1} Bc]||_inf < gamma`` (the stabilizing solution of
+the bounded-real Riccati equation of that augmented system) and only if it is <= gamma (at an
+active bound the solution is at the fold where the stabilizing one ceases to exist), so
+:data:`SENSITIVITY_EPS` and the trace bound are the certificate's only conservatism. The states are the scaled ones; the inputs are the physical
 ones times one common factor kappa (the geometric mean of the input scalings: a common factor
 leaves S_u unchanged, a per-input one would not), ``Bc = Bs diag(tu / kappa)^{-1}``,
 ``Cc = -diag(tu / kappa) Cs Hs``, so that the certified S_u is the unscaled one.
