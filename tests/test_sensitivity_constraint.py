@@ -381,3 +381,16 @@ def test_a_defective_loop_and_a_peak_at_zero_frequency():
     assert peak[0] == pytest.approx(reference_peak(A, B, Cc), rel=RTOL)
     peak, freq = hinf_peaks(np.array([[[-0.01]]]), np.array([[[1.0]]]), np.array([[[0.009]]]))
     assert peak[0] == pytest.approx(1.9, rel=1e-12) and freq[0] == 0.0  # |1 + 0.009 / (jw + 0.01)| at w = 0
+
+
+def test_a_peak_at_infinite_frequency_is_reported_in_strict_json():
+    # x' = a x + u, u = -c x with a < 0 < c: |S_u(jw)| = |jw - a| / |jw - a + c| < 1 at every finite w
+    pts = PointSet(uniform_grid([(-1.0, 1.0)], [2]))
+    p = Problem(Plant(Affine([[-1.0]], [[0.5]]), [[1.0]]), [[1.0]], [[1.0]], [[1.0]], pts)
+    res = design(p, options={"max_sensitivity": 1.5})
+    s = res.checks["sensitivity"]
+    assert res.success and s["peaks"] == [1.0, 1.0] and s["frequencies"] == [np.inf, np.inf]
+    obj = json.loads(json.dumps(res.to_dict(), allow_nan=False))
+    assert obj["checks"]["sensitivity"]["frequencies"] == [None, None]
+    assert obj["non_finite"]["checks.sensitivity.worst_frequency"] == "inf"
+    assert "worst design-point peak 1 at point 0 (-1), infinite frequency" in text_report(res)
