@@ -164,6 +164,10 @@ def text_report(res: Result) -> str:
             inputs = "the plant input" if em.inputs == 1 else f"the {em.inputs} plant inputs (loop at a time)"
             lines.append(f"  stability margins at {inputs}, worst over the {res.postcheck.describe_grid()}:")
             lines += [f"    {line}" for line in em.report_lines(res.postcheck.spec)]
+    if chk.get("sensitivity"):  # a sensitivity bound was asked for: what it certified
+        from mecc_nlp.analysis.sensitivity import describe_record
+
+        lines += describe_record(chk["sensitivity"])
     lines.append("")
     C = res.judged_gain
     if res.success:

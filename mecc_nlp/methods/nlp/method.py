@@ -9,6 +9,7 @@ from mecc_nlp.errors import OptionError
 from mecc_nlp.methods.base import Method, Outcome, StartPoint, register
 from mecc_nlp.methods.limits import check_nlp_memory
 from mecc_nlp.methods.nlp.continuation import constrained_solve
+from mecc_nlp.methods.nlp.graph import SENSITIVITY_EPS
 from mecc_nlp.methods.nlp.ipopt_options import check_ipopt_options
 from mecc_nlp.methods.nlp.session import Session
 from mecc_nlp.model.problem import Problem
@@ -87,6 +88,12 @@ class NLPMethod(Method):
     constraints = True
 
     def check(self, problem: Problem, spec: DesignSpec, settings: NLPSettings) -> None:
+        if problem.discrete and spec.constraints.max_sensitivity is not None:
+            raise OptionError(
+                "the sensitivity constraint (max_sensitivity) is continuous-time only for now (the discrete-time "
+                "bounded-real lemma is not implemented); design without it and check the loop's sensitivity on the "
+                "unit circle yourself, or constrain the decay rate (options['decay'])"
+            )
         if problem.discrete and spec.constraints.min_damping is not None:
             raise OptionError(
                 "damping constraints are continuous-time only for now (the damping sector is not a circle in the "
@@ -97,8 +104,9 @@ class NLPMethod(Method):
         # needs no NLP graph: its stages are reduced-space solves)
         graphs = 2 if spec.constraints.any else 1
         n = problem.n_states
-        alpha, zeta = spec.constraints.levels
+        alpha, zeta, gamma = spec.constraints.levels
         cert = (n * (n + 1) // 2 if alpha is not None else 0) + (n * n if zeta is not None else 0)
+        cert += n * (n + 1) // 2 if gamma is not None else 0
         check_nlp_memory(n, problem.n_free, problem.n_points, settings.max_memory_mb, graphs, cert, plain=spec.plain)
 
     def solve(self, problem: Problem, start: StartPoint, spec: DesignSpec, settings: NLPSettings) -> Outcome:
@@ -106,7 +114,7 @@ class NLPMethod(Method):
         levels = spec.constraints.levels
         blend = spec.objective.weight_of_max
         session = Session(problem, opts, levels, blend)
-        if levels == (None, None):
+        if all(v is None for v in levels):
             out = session.solve(start.gain, 0.0, prox_start=settings.prox)
         else:
             out = constrained_solve(problem, session, start.gain, opts, levels)
@@ -132,6 +140,7 @@ class NLPMethod(Method):
                 "unconstrained_cost": stats.get("unconstrained_cost"),
                 "unconstrained_levels": stats.get("unconstrained_levels"),
                 "path": stats.get("path"),
+                **({"sensitivity_eps": SENSITIVITY_EPS} if levels[2] is not None else {}),
                 "n_variables": graph.nx,
                 "n_constraints": graph.ng,
             },
