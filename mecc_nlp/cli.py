@@ -715,15 +715,21 @@ def parse_margins(text: str) -> dict:
 
 
 def _spec(args) -> Spec | None:
+    """The post-check's Spec: the --check-* requirements, and what the design imposes at its points
+    (--decay, --min-damping, --max-sensitivity), verified on the grid too."""
     margins = {} if getattr(args, "check_margins", None) is None else parse_margins(args.check_margins)
     decay = args.check_decay if args.check_decay is not None else getattr(args, "decay", None)
     damping = args.check_damping if args.check_damping is not None else getattr(args, "min_damping", None)
-    if decay is None and damping is None and not margins:
+    sens = getattr(args, "max_sensitivity", None)
+    imposed = {}
+    if sens is not None and "max_sensitivity" not in margins and np.isfinite(sens) and sens > 1:
+        imposed["max_sensitivity"] = float(sens)  # a bad value is refused by the design's constraints
+    if decay is None and damping is None and not margins and not imposed:
         return None
     if not margins:
-        return Spec(min_decay=decay, min_damping=damping)
+        return Spec(min_decay=decay, min_damping=damping, **imposed)
     try:
-        return Spec(min_decay=decay, min_damping=damping, **margins)
+        return Spec(min_decay=decay, min_damping=damping, **margins, **imposed)
     except OptionError as exc:
         raise OptionError(f"--check-margins {args.check_margins!r}: {exc}") from None
 
@@ -881,8 +887,8 @@ def _design(args) -> int:
         options.update(decay=args.decay, min_damping=args.min_damping)
         if options["spec"] is None:  # verify on the dense grid what was imposed at the points
             options["spec"] = Spec(min_decay=args.decay, min_damping=args.min_damping)
-    if args.max_sensitivity is not None:  # verified at the design points (Result.checks["sensitivity"])
-        options["max_sensitivity"] = args.max_sensitivity
+    if args.max_sensitivity is not None:  # verified at the design points (Result.checks["sensitivity"]) and on
+        options["max_sensitivity"] = args.max_sensitivity  # the post-check's grid (the spec, _spec)
     if args.schedule is not None:
         from mecc_nlp.forms.schedule import design_scheduled
 

@@ -235,7 +235,8 @@ class DesignSpec:
     def postcheck_spec(self) -> Spec | None:
         """The post-check's specification: the one given, else what the constraints impose."""
         if self.checks.spec is None and self.constraints.any:
-            return Spec(min_decay=self.constraints.decay, min_damping=self.constraints.min_damping)
+            c = self.constraints
+            return Spec(min_decay=c.decay, min_damping=c.min_damping, max_sensitivity=c.max_sensitivity)
         return self.checks.spec
 
 

@@ -13,10 +13,10 @@ from mecc_nlp.analysis.margins import (
     disk_gains,
     loop_margins,
     margins_at,
-    sensitivity_guarantee,
     siso_margins,
     siso_margins_batch,
 )
+from mecc_nlp.analysis.sensitivity import guaranteed_margins
 from mecc_nlp.cli import EXIT_FAILED, EXIT_INPUT, EXIT_OK, main, parse_margins
 
 from .helpers import random_plant_problem, rpv_design, rpv_problem
@@ -168,7 +168,7 @@ def test_the_siso_disk_margin_and_sensitivity_peak_equal_a_refined_sweep(seed):
 
         sens = max(_sweep_peak(lambda x: abs(s_of(x)), w), 1.0)  # 1: the limit at infinite frequency
         disk = max(_sweep_peak(lambda x: abs(s_of(x) - 0.5), w), 0.5)
-        assert f.sensitivity_peak[i] == pytest.approx(sens, rel=1e-7)
+        assert f.sensitivity_peak[i] == pytest.approx(sens, rel=1e-6)  # hinf_peaks: certified to 1e-6
         assert f.disk_loop[i] == pytest.approx(1 / disk, rel=1e-7)
         assert f.disk_multi[i] == f.disk_loop[i] == f.disk_multi_upper[i]  # one input: one disk margin
 
@@ -223,9 +223,10 @@ def test_the_disk_margin_guarantees_lie_within_the_classical_margins_over_the_rp
     assert np.all(f.phase_deg >= np.rad2deg(ph) - 1e-9)
     # and the sensitivity peak's guarantee holds too: |1 + L| >= 1 / peak
     for gl, gu, pm, g in zip(f.gain_lower_db, f.gain_upper_db, f.phase_deg, f.disk.sensitivity_peak):
-        lo_s, hi_s, ph_s = sensitivity_guarantee(g)
-        assert gu >= 20 * np.log10(hi_s) - 1e-9 and gl >= -20 * np.log10(lo_s) - 1e-9
-        assert pm >= np.rad2deg(ph_s) - 1e-9
+        if g > 1:
+            gm = guaranteed_margins(g)
+            assert gu >= gm["gain_upper_db"] - 1e-9 and gl >= -gm["gain_lower_db"] - 1e-9
+            assert pm >= gm["phase_deg"] - 1e-9
 
 
 def test_the_batched_margins_are_the_one_loop_margins():
@@ -452,3 +453,14 @@ def test_several_inputs_report_loop_at_a_time_and_all_loops_at_once(capsys):
     assert main([*argv, "--json"]) == EXIT_OK
     m = json.loads(capsys.readouterr().out)["postcheck"]["margins"]
     assert m["inputs"] == 2 and m["disk_multi"] <= m["disk_loop"]
+
+
+def test_a_sensitivity_bound_imposed_at_the_points_is_checked_on_the_grid_too():
+    p = rpv_problem(4, feedback="p,phi,delta_a")
+    res = design(p, options={"max_sensitivity": 2.0, "grid": 21})
+    pc = res.postcheck
+    assert pc.spec.max_sensitivity == 2.0 and pc.margins is not None  # the default spec is what was imposed
+    grid_peak = pc.margins.worst["sensitivity_peak"][0]
+    points_peak = res.checks["sensitivity"]["worst_peak"]
+    assert grid_peak >= points_peak * (1 - 1e-6)  # the design points (corners) lie on the grid
+    assert res.success == (grid_peak <= 2.0 * (1 + 2e-6))

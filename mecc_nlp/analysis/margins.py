@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mecc_nlp.analysis.sensitivity import hinf_peaks
 from mecc_nlp.errors import ProblemError
 
 #: An eigenvalue counts as on the imaginary axis within this (relative to the plant's scale).
@@ -385,19 +386,17 @@ def disk_field(Acl: np.ndarray, B: np.ndarray, CH: np.ndarray, channels: list[in
     The input sensitivity ``S(s) = I - C H (s I - Acl)^{-1} B`` maps a disturbance at the inputs to
     the inputs; with ``Mx = S - I / 2`` the balanced disk margin is ``1 / peak mu(Mx)``: every
     simultaneous gain and phase change ``f`` of the loops in the disk ``|(f - 1) / (f + 1)| < alpha / 2``
-    leaves the loop stable. Peaks are found on each point's frequency grid (:func:`_frequencies`)
-    and refined by golden section (:data:`REFINE_STEPS`): a peak narrower than the grid's spacing away
-    from every closed-loop pole frequency could be missed.
+    leaves the loop stable. The disk margins' peaks are found on each point's frequency grid
+    (:func:`_frequencies`) and refined by golden section (:data:`REFINE_STEPS`): a peak narrower than
+    the grid's spacing away from every closed-loop pole frequency could be missed. The sensitivity's
+    peak is :func:`mecc_nlp.analysis.sensitivity.hinf_peaks`'s, certified by the bounded-real
+    Hamiltonian to a relative 1e-6.
     """
     chans = list(range(B.shape[2])) if channels is None else list(channels)
     Bk, Ck = B[:, :, chans], CH[:, chans, :]
     res = _Resolvent(Acl, Ck, Bk)
     freqs = _frequencies(res.lam)
     eye = np.eye(len(chans))
-
-    def sens(G):
-        S = eye - G
-        return np.abs(S[..., 0, 0]) if len(chans) == 1 else np.linalg.norm(S, ord=2, axis=(-2, -1))
 
     def loop(G):
         d = np.diagonal(G, axis1=-2, axis2=-1)
@@ -406,7 +405,7 @@ def disk_field(Acl: np.ndarray, B: np.ndarray, CH: np.ndarray, channels: list[in
     def multi(G):
         return _osborne(0.5 * eye - G)
 
-    s_pk, s_w, _ = _peaks(sens, res, freqs)
+    s_pk, s_w = hinf_peaks(Acl, Bk, -Ck)  # certified by the bounded-real Hamiltonian (relative 1e-6)
     l_pk, l_w, _ = _peaks(loop, res, freqs)
     if len(chans) == 1:
         m_pk, m_w, lower = l_pk, l_w, l_pk
@@ -428,13 +427,6 @@ def disk_gains(alpha: float) -> tuple[float, float, float]:
     a = float(alpha) / 2.0
     upper = (1 + a) / (1 - a) if a < 1 else float("inf")
     return (1 - a) / (1 + a) if a < 1 else 0.0, upper, 2.0 * float(np.arctan(a))
-
-
-def sensitivity_guarantee(gamma: float) -> tuple[float, float, float]:
-    """The gain factors (lower, upper) and phase (radians) a peak input sensitivity gamma guarantees:
-    ``|1 + L| >= 1 / gamma`` gives ``gamma / (gamma + 1)``, ``gamma / (gamma - 1)`` and ``2 asin(1 / (2 gamma))``."""
-    g = float(gamma)
-    return g / (g + 1), (g / (g - 1) if g > 1 else float("inf")), 2.0 * float(np.arcsin(min(1.0, 1 / (2 * g))))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -553,6 +545,11 @@ def _margins_batch(stacks, C: np.ndarray, chans: list[int]) -> MarginField:
         disk = DiskField(*(nan.copy() for _ in DiskField.__dataclass_fields__))
     return MarginField(up, lo, ph, de, disk, stable, wu, wl, wp)
 
+
+#: A margin requirement counts as met within this relative amount: the sensitivity bound of the
+#: NLP is verified at its design points to 2e-6 (mecc_nlp.analysis.verify), the peaks are accurate
+#: to 1e-6, and a design point on the post-check grid must not fail by rounding.
+MARGIN_RTOL = 2e-6
 
 #: Spec field -> (the margins of MARGIN_KINDS it bounds, unit, larger is better).
 MARGIN_REQUIREMENTS = {
@@ -692,7 +689,7 @@ class EnvelopeMargins:
                     text += f", {w:.4g} rad/s"
             if kind in needs:
                 need, u, larger = needs[kind]
-                met = v >= need if larger else v <= need
+                met = v >= need * (1 - MARGIN_RTOL) if larger else v <= need * (1 + MARGIN_RTOL)
                 text += f"; required {'>=' if larger else '<='} {need:g}{u}: {'met' if met else 'NOT MET'}"
             lines.append(f"{label}: {text}")
         return lines

@@ -24,6 +24,7 @@ import numpy as np
 from mecc_nlp.analysis.margins import (
     MARGIN_KINDS,
     MARGIN_REQUIREMENTS,
+    MARGIN_RTOL,
     EnvelopeMargins,
     margins_at,
     plant_inputs,
@@ -101,7 +102,7 @@ class Spec:
                 v = em.worst[kind][0]
                 if v is None:
                     continue
-                bad = v < need if larger else v > need
+                bad = v < need * (1 - MARGIN_RTOL) if larger else v > need * (1 + MARGIN_RTOL)
                 if bad:
                     word = MARGIN_KINDS[kind][0]
                     out.append(f"{word} {v:.4g}{unit} {'<' if larger else '>'} {need:g}{unit} at {em.where(kind)}")

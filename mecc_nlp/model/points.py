@@ -448,9 +448,7 @@ class Envelope:
                 f"{type(self.density).__name__}"
             )
         if not isinstance(self.monotone, (bool, np.bool_)):
-            raise ProblemError(
-                f"the envelope's monotone is a declaration, True or False; got {shown(self.monotone)}"
-            )
+            raise ProblemError(f"the envelope's monotone is a declaration, True or False; got {shown(self.monotone)}")
         if self.w_bounds is not None and not callable(self.w_bounds):
             raise ProblemError(
                 f"the envelope's w_bounds must be a callable (lo, hi) -> (w_lo, w_hi) or None; got "
