@@ -90,12 +90,12 @@ def main() -> None:
     p_full = rpv_lateral.problem(points=args.points)
     lqr = nominal_lqr(p_full)
     row = {"design": "nominal LQR (full state)", "cost": None, "status": lqr.status}
-    row.update(margins_row(p_full, lqr.gain))
-    row["certificate"] = certificate_row(p_full, lqr.gain)
+    row.update(margins_row(p_full, lqr.judged_gain))
+    row["certificate"] = certificate_row(p_full, lqr.judged_gain)
     # the LQR's own point: its classical guarantee (gain margin infinite up, -6 dB down, 60 deg)
     from mecc_nlp.analysis.margins import margins_at
 
-    at = margins_at(p_full, lqr.gain, rpv_lateral.nominal_w()[None, :])
+    at = margins_at(p_full, lqr.judged_gain, rpv_lateral.nominal_w()[None, :])
     row["at_nominal"] = {
         "gain_lower_db": float(at.gain_lower_db[0]),
         "gain_upper_db": float(at.gain_upper_db[0]),
