@@ -57,6 +57,9 @@ def certificate_row(p, C):
         "cells": int(cert.cells),
         "seconds": float(cert.seconds),
         "text": cert.describe(limit=2),
+        "uncertified": len(cert.uncertified_cells),
+        "unstable": len(cert.unstable_cells),
+        "first_unstable": cert.unstable_cells[0].box(cert.units) if cert.unstable_cells else None,
     }
 
 
@@ -152,8 +155,10 @@ def main() -> None:
     for r in rows:
         c = r["certificate"]
         cert = f"{'certified' if c['certified'] else 'NOT certified'}, {c['cells']:,} cells, {c['seconds']:.1f} s"
-        if not c["certified"]:
-            cert += f": {c['text'].split(':', 1)[-1].strip()[:90]}"
+        if c["unstable"]:
+            cert += f": unstable in the cell {c['first_unstable']}"
+        elif not c["certified"]:
+            cert += f": {c['uncertified']:,} cells left unproved at the budget"
         out.append(
             f"| {r['design']} | {fmt(r['cost'], '', 7)} | {100 * r['unstable_fraction']:.3g} % "
             f"| {fmt(r['gain_lower_db'], ' dB')} ({r['gain_lower_db_at']}) | {fmt(r['gain_upper_db'], ' dB')} "
