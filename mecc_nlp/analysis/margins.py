@@ -376,7 +376,7 @@ def _peaks(fun, resolvent: _Resolvent, freqs: np.ndarray):
     p, q = resolvent.P.shape[1], resolvent.Q.shape[2]
     at_inf = fun(np.zeros((M, 1, p, q), dtype=complex))[:, 0]
     better = at_inf > best_v
-    return np.where(better, at_inf, best_v), np.where(better, np.inf, best_w), vals
+    return np.where(better, at_inf, best_v), np.where(better, np.inf, best_w)
 
 
 def disk_field(Acl: np.ndarray, B: np.ndarray, CH: np.ndarray, channels: list[int] | None = None) -> DiskField:
@@ -406,11 +406,11 @@ def disk_field(Acl: np.ndarray, B: np.ndarray, CH: np.ndarray, channels: list[in
         return _osborne(0.5 * eye - G)
 
     s_pk, s_w = hinf_peaks(Acl, Bk, -Ck)  # certified by the bounded-real Hamiltonian (relative 1e-6)
-    l_pk, l_w, _ = _peaks(loop, res, freqs)
+    l_pk, l_w = _peaks(loop, res, freqs)
     if len(chans) == 1:
         m_pk, m_w, lower = l_pk, l_w, l_pk
     else:
-        m_pk, m_w, _ = _peaks(multi, res, freqs)
+        m_pk, m_w = _peaks(multi, res, freqs)
         Mx = 0.5 * eye - res(1j * freqs)
         lower = np.abs(np.linalg.eigvals(Mx)).max(axis=-1).max(axis=1)  # rho <= mu at every frequency
 
@@ -593,10 +593,6 @@ class EnvelopeMargins:
     frequency: dict | None = None
     #: kind -> how the report names the worst point (default: its coordinates with their units)
     labels: dict | None = None
-
-    def _pick(self, kind):
-        v, at = self.worst[kind]
-        return v, at
 
     # the classical margins as gain factors (the form of siso_margins), for callers that want them
     @property
