@@ -175,6 +175,7 @@ FAULT_MODULES = (
     "test_faults_h2",
     "test_certificate",
     "test_sensitivity_constraint",
+    "test_interop",
 )
 for _name in FAULT_MODULES:
     CATALOGUE += importlib.import_module(f"tests.{_name}").KINDS

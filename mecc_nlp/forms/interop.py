@@ -1,8 +1,12 @@
 """python-control interoperability (the optional ``control`` extra).
 
-In: a plant family, or a plant at each design point, given as
-``control.StateSpace`` models (:func:`plant_from_statespace`,
-:func:`problem_from_statespace`). Out: the closed loops of any gain at any
+In: one ``control.StateSpace``, one per design point, or a family
+``w -> control.StateSpace`` straight into a problem
+(:meth:`mecc_nlp.Problem.from_control`: the models' signal labels become the
+problem's names, their sample time its ``dt``; a family is a
+:class:`~mecc_nlp.model.plant.StateSpaceFamily`); the older :func:`plant_from_statespace` and
+:func:`problem_from_statespace` are the same conversions for a plant, and for a
+list of models. Out: the closed loops of any gain at any
 parameter or envelope points as ``control.StateSpace`` (:func:`closed_loops`,
 also :meth:`mecc_nlp.Result.closed_loops`), for the user's own analysis
 (Bode plots, margins, time responses, ...).
@@ -14,9 +18,9 @@ and the outputs ``y`` and ``u``::
     x' = (A - B C H) x + B v,    [y; u] = [H; -C H] x + [0; I] v
 
 Only models without direct feedthrough (D = 0) fit the method (u = -C y with
-y = H x); anything else is refused with the reason. Discrete-time models (dt > 0)
-make a discrete-time problem (:func:`problem_from_statespace`); the closed loops
-handed back keep the problem's sample time.
+y = H x); anything else is refused with the reason, as is a transfer function (its
+states, which Q weighs, are not defined). Discrete-time models (dt > 0) make a
+discrete-time problem; the closed loops handed back keep the problem's sample time.
 """
 
 from __future__ import annotations
@@ -27,46 +31,15 @@ from typing import Any
 import numpy as np
 
 from mecc_nlp.errors import DimensionError, ProblemError
-from mecc_nlp.model.plant import Plant, by_model, real_array
-from mecc_nlp.model.points import PointSet
-from mecc_nlp.model.problem import Problem
-
-
-def _control():
-    try:
-        import control
-    except ImportError as exc:  # pragma: no cover - the extra is installed for the tests
-        raise ImportError(
-            "python-control is not installed; it is an optional extra: pip install 'mecc_nlp[control]'"
-        ) from exc
-    return control
-
-
-def _matrices(sys: Any, where: str, discrete_ok: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    control = _control()
-    if not isinstance(sys, control.StateSpace):
-        raise ProblemError(f"{where}: expected a control.StateSpace; got {type(sys).__name__} (use control.ss(...))")
-    if control.isdtime(sys, strict=True) and not discrete_ok:
-        raise ProblemError(
-            f"{where}: the model is discrete-time (dt = {sys.dt}); plant_from_statespace makes continuous-time "
-            f"plant families: use problem_from_statespace, or Plant(..., dt={sys.dt}) with this model's matrices"
-        )
-    A, B, C, D = (real_array(f"{where}: {k}", getattr(sys, k)) for k in "ABCD")
-    if np.any(D != 0):
-        raise ProblemError(
-            f"{where}: the model has a direct feedthrough (D != 0, largest |D| = {np.abs(D).max():.3g}); "
-            f"with u = -C y this closes an algebraic loop. Give y = H x (D = 0), e.g. by adding the "
-            f"feedthrough's actuator state"
-        )
-    return A, B, C
-
-
-def _labels(sys: Any) -> dict[str, list[str]]:
-    return {
-        "state_names": list(sys.state_labels),
-        "input_names": list(sys.input_labels),
-        "output_names": list(sys.output_labels),
-    }
+from mecc_nlp.model.plant import (
+    Plant,
+    StateSpaceFamily,
+    _python_control,
+    _signal_labels,
+    _statespace_matrices,
+    real_array,
+)
+from mecc_nlp.model.problem import Problem, _problem_from_models
 
 
 def plant_from_statespace(model: Any) -> Plant:
@@ -74,12 +47,23 @@ def plant_from_statespace(model: Any) -> Plant:
 
     A single model is a plant that does not depend on the parameters; it
     carries the model's signal names. The callable is evaluated once per point
-    (A, B and H from the same call, :meth:`Plant.from_function`).
+    (A, B and H from the same call, :class:`StateSpaceFamily`); its models must be
+    continuous-time (:meth:`Problem.from_control` also takes a discrete-time family
+    and carries the models' names).
     """
-    if callable(model) and not isinstance(model, _control().StateSpace):
-        return Plant.from_function(lambda w: _matrices(model(w), f"the model at w = {w.tolist()}"))
-    A, B, H = _matrices(model, "plant")
-    return Plant(A, B, None if H.shape == A.shape and np.array_equal(H, np.eye(A.shape[0])) else H, **_labels(model))
+    control = _python_control()
+    if callable(model) and not isinstance(model, control.InputOutputSystem):
+        origin = "plant_from_statespace makes continuous-time families; Problem.from_control takes discrete ones"
+        return Plant.from_model(StateSpaceFamily(model, origin=origin))
+    A, B, H = _statespace_matrices(model, "plant")
+    if control.isdtime(model, strict=True):
+        raise ProblemError(
+            f"plant: the model is discrete-time (dt = {model.dt}); plant_from_statespace makes continuous-time "
+            f"plant families: use Problem.from_control (it carries the sample time to the problem's dt), or "
+            f"Plant(..., dt={model.dt}) with this model's matrices"
+        )
+    identity = H.shape == A.shape and np.array_equal(H, np.eye(A.shape[0]))
+    return Plant(A, B, None if identity else H, **_signal_labels(model))
 
 
 def problem_from_statespace(
@@ -98,39 +82,18 @@ def problem_from_statespace(
     The points are numbered 0..N-1 (a one-parameter family ``w = i``); their
     weights default to equal. The plant is the models' matrices stacked
     (:func:`~mecc_nlp.model.plant.by_model`: a grid of them is indexed, not looped
-    over), with the first model's signal labels as its names and the models'
-    sample time as its ``dt``; names given here override them. ``X0`` defaults
-    to the identity. There is no envelope: the post-check looks at the design
-    points themselves. Other keyword arguments go to :class:`Problem`.
+    over), with the models' signal labels as its names and their sample time as
+    its ``dt``; names given here override them. ``X0`` defaults to the identity.
+    There is no envelope: the post-check looks at the design points themselves.
+    Other keyword arguments go to :class:`Problem`. The same as
+    :meth:`Problem.from_control` with a list (one model is a list of one here).
     """
-    if hasattr(systems, "A") or hasattr(systems, "num"):  # one model (a StateSpace is not a list of them)
+    control = _python_control()
+    if isinstance(systems, control.InputOutputSystem) or hasattr(
+        systems, "A"
+    ):  # one model (a StateSpace is not a list of them)
         systems = [systems]
-    if isinstance(systems, (str, bytes, set, frozenset, dict)) or not np.iterable(systems):
-        raise ProblemError(
-            "problem_from_statespace takes a control.StateSpace or a list of them (one per design point, in "
-            f"order); got a {type(systems).__name__}"
-        )
-    systems = list(systems)
-    if not systems:
-        raise ProblemError("problem_from_statespace needs at least one model")
-    mats = [_matrices(s, f"model {i}", discrete_ok=True) for i, s in enumerate(systems)]
-    dts = {0.0 if s.dt in (0, None) else (None if s.dt is True else float(s.dt)) for s in systems}
-    if len(dts) > 1 or None in dts:
-        raise ProblemError(
-            f"the models must share one time base with a known sample time; got dt = {sorted(map(str, dts))}"
-        )
-    dt = dts.pop() or None  # 0: continuous
-    n, m, mp = mats[0][0].shape[0], mats[0][1].shape[1], mats[0][2].shape[0]
-    for i, (A, B, H) in enumerate(mats):
-        if (A.shape[0], B.shape[1], H.shape[0]) != (n, m, mp):
-            raise DimensionError(
-                f"model {i} has {A.shape[0]} states, {B.shape[1]} inputs, {H.shape[0]} outputs; "
-                f"model 0 has {n}, {m}, {mp}: every design point needs the same dimensions"
-            )
-
-    plant = Plant(*(by_model([M[k] for M in mats], "ABH"[k]) for k in range(3)), **_labels(systems[0]), dt=dt)
-    points = PointSet(np.arange(len(systems), dtype=float), weights, coord_names=("model",), rule="statespace")
-    return Problem(plant, Q, R, np.eye(n) if X0 is None else X0, points, mask=mask, name=name, **kwargs)
+    return _problem_from_models(systems, Q, R, X0, weights, name, {"mask": mask, **kwargs}, "problem_from_statespace")
 
 
 def closed_loops(problem: Problem, C: Any, *, w: Any = None, at: Any = None) -> list[Any]:
@@ -145,7 +108,7 @@ def closed_loops(problem: Problem, C: Any, *, w: Any = None, at: Any = None) -> 
         points outside it are refused.
     Default: the problem's design points.
     """
-    control = _control()
+    control = _python_control()
     C = problem.gain_matrix(C)
     if w is not None and at is not None:
         raise ProblemError("give the points as parameters (w) or envelope coordinates (at), not both")

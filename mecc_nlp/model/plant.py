@@ -625,3 +625,133 @@ def by_model(matrices: Sequence[Any], name: str = "M") -> ByModel:
     """A matrix spec for one model per design point: ``matrices[i]`` at ``w = (i,)`` (the points
     of a multi-model problem are numbered 0..K-1); batched (:class:`ByModel`)."""
     return ByModel(matrices, name)
+
+
+# ------------------------------------------------------------ python-control models (the control extra)
+
+
+def _python_control():
+    """The python-control package (the optional ``control`` extra), or an ImportError saying how to install it."""
+    try:
+        import control
+    except ImportError as exc:  # pragma: no cover - the extra is installed for the tests
+        raise ImportError(
+            "python-control is not installed; it is an optional extra: pip install 'mecc_nlp[control]'"
+        ) from exc
+    return control
+
+
+def _refuse_other(sys: Any, where: str) -> None:
+    """Refuse anything that is not a ``control.StateSpace``, with what to do instead."""
+    control = _python_control()
+    if isinstance(sys, control.StateSpace):
+        return
+    if isinstance(sys, control.TransferFunction):
+        raise ProblemError(
+            f"{where}: got a control.TransferFunction; a design needs a state-space model, since Q weighs its "
+            "states and a transfer function's realisation (its states) is not unique. Convert it yourself with "
+            "control.ss(G), then choose Q for the states of that realisation (or build the model in state space)"
+        )
+    if isinstance(sys, control.InputOutputSystem):  # a nonlinear system
+        raise ProblemError(
+            f"{where}: got a {type(sys).__name__}, not a linear control.StateSpace; linearise it at the operating "
+            "point, control.linearize(sys, xeq, ueq) (a family: one linearisation per w)"
+        )
+    raise ProblemError(f"{where}: expected a control.StateSpace; got {type(sys).__name__} (use control.ss(...))")
+
+
+def _sample_time(sys: Any, where: str) -> float | None:
+    """The model's sample time: None for continuous time (python-control's dt = 0, or None:
+    either), a float > 0 for discrete time; an unspecified one (dt = True) is refused."""
+    dt = sys.dt
+    if dt is True:
+        raise ProblemError(
+            f"{where}: the model is discrete-time with an unspecified sample time (dt = True); give it, "
+            "e.g. control.ss(A, B, C, D, dt=0.05): the problem's dt is that sample time"
+        )
+    return None if dt in (0, None) else float(dt)
+
+
+def _statespace_matrices(sys: Any, where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A, B and H (the model's C) of a ``control.StateSpace`` without feedthrough; anything else refused."""
+    _refuse_other(sys, where)
+    A, B, C, D = (real_array(f"{where}: {k}", getattr(sys, k)) for k in "ABCD")
+    if np.any(D != 0):
+        raise ProblemError(
+            f"{where} has a direct feedthrough (D != 0, largest |D| = {np.abs(D).max():.3g}); "
+            f"with u = -C y and y = H x + D u this closes an algebraic loop, which the LQ problem here "
+            f"(y = H x) does not have. Give y = H x (D = 0), e.g. by adding the feedthrough's actuator state; "
+            f"a feedthrough into a performance output (D12) or from measurement noise (D21) is the H2 form's "
+            f"(mecc_nlp.forms.h2.h2_problem)"
+        )
+    return A, B, C
+
+
+def _signal_labels(sys: Any) -> dict[str, list[str]]:
+    return {
+        "state_names": list(sys.state_labels),
+        "input_names": list(sys.input_labels),
+        "output_names": list(sys.output_labels),
+    }
+
+
+def _dims(A: np.ndarray, B: np.ndarray, H: np.ndarray) -> tuple[int, int, int]:
+    return A.shape[0], B.shape[1], H.shape[0]
+
+
+def _dim_text(d: tuple[int, int, int]) -> str:
+    return f"{d[0]} states, {d[1]} inputs, {d[2]} outputs"
+
+
+class StateSpaceFamily(PlantModel):
+    """A plant family given as a callable ``w -> control.StateSpace``, called once per point.
+
+    Each model is checked where it is evaluated (a design point or, for the post-check, an
+    envelope grid point): a ``control.StateSpace``, D = 0, the family's sample time ``dt``
+    (None: continuous) and the dimensions ``dims`` (states, inputs, outputs) of the first.
+    An error names the point (``at point i (w = [...])``, which the post-check turns into
+    the grid point's coordinates).
+    """
+
+    def __init__(
+        self,
+        function: Any,
+        dt: float | None = None,
+        dims: tuple[int, int, int] | None = None,
+        origin: str = "that of the model at the first design point",
+    ):
+        self.function, self.dt, self.dims, self.origin = function, dt, dims, origin
+
+    def stack(self, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        parts: list[list[np.ndarray]] = [[], [], []]
+        dims = self.dims
+        for i in range(W.shape[0]):
+            where = f"the model at point {i} (w = {W[i].tolist()})"
+            with _at_point(i):
+                try:
+                    sys = self.function(W[i].copy())
+                except MeccError:
+                    raise
+                except Exception as exc:  # the user's function failed: say where
+                    raise ProblemError(f"{where}: the model function raised {type(exc).__name__}: {exc}") from exc
+                mats = _statespace_matrices(sys, where)
+                dt = _sample_time(sys, where)
+                if dt != self.dt:
+                    raise ProblemError(
+                        f"{where}: the model's sample time is {_dt_text(dt)} but the family's is {_dt_text(self.dt)} "
+                        f"({self.origin}): every model needs the same time base"
+                    )
+                if dims is None:
+                    dims = _dims(*mats)
+                elif _dims(*mats) != dims:
+                    raise DimensionError(
+                        f"{where}: the model has {_dim_text(_dims(*mats))}; the family has {_dim_text(dims)} "
+                        "(its model at the first point evaluated): every point needs the same dimensions"
+                    )
+            for k in range(3):
+                parts[k].append(mats[k])
+        return tuple(np.stack(p) for p in parts)
+
+
+def _dt_text(dt: float | None) -> str:
+    return "continuous (dt = 0)" if dt is None else f"dt = {dt:g}"

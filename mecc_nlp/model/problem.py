@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
 
-from mecc_nlp.errors import DimensionError, MeccWarning, OptionError, ProblemError
+from mecc_nlp.errors import DimensionError, MeccError, MeccWarning, OptionError, ProblemError
 from mecc_nlp.model.disturbance import Disturbance
 from mecc_nlp.model.gains import GainMap, constraint_rows, gain_map
 from mecc_nlp.model.plant import (
@@ -39,9 +39,19 @@ from mecc_nlp.model.plant import (
     Affine,
     Plant,
     Stacked,
+    StateSpaceFamily,
+    _dim_text,
+    _dims,
+    _dt_text,
     _matrix,
+    _python_control,
     _readonly,
+    _refuse_other,
+    _sample_time,
     _shape,
+    _signal_labels,
+    _statespace_matrices,
+    by_model,
     check_scale,
     nearest_psd,
     real_array,
@@ -441,6 +451,57 @@ class Problem:
         self._warn_if_gain_not_unique()
         self._warn_if_plant_looks_continuous()
 
+    @classmethod
+    def from_control(
+        cls,
+        model: Any,
+        Q: Any = None,
+        R: Any = None,
+        X0: Any = None,
+        *,
+        points: PointSet | None = None,
+        weights: Any = None,
+        envelope: Envelope | None = None,
+        **kwargs: Any,
+    ) -> Problem:
+        """A design problem from python-control models (the ``control`` extra, python-control >= 0.10).
+
+        A constructor beside ``Problem(plant, ...)`` rather than a second meaning of its
+        ``plant`` argument: the problem stays one value with one field per argument (what
+        :meth:`derive` and ``dataclasses.replace`` rebuild it from), the models' signal names
+        and sample time are read once here, and ``X0`` can default to the identity, which
+        ``Problem`` itself asks for explicitly.
+
+        Parameters
+        ----------
+        model : control.StateSpace, list of them, or callable
+            One model (one design point of weight 1); a list of models, one per design point
+            (numbered 0..N-1, the same states, inputs, outputs and sample time; an error names
+            the model that differs); or a callable ``w -> control.StateSpace``, evaluated at the
+            design points and, for the post-check, on the envelope grid (once per point, the
+            batched :class:`~mecc_nlp.model.plant.StateSpaceFamily`: a point whose model is not a
+            StateSpace, has D != 0 or another time base or size is named). Discrete-time models
+            (dt > 0) make a discrete-time problem of that ``dt``. A transfer function is refused
+            (its states, which Q weighs, are not defined: convert it with ``control.ss``).
+        Q, R : array_like
+            The LQ weights, required (they are the design's choice, not the model's).
+        X0 : array_like, optional
+            The initial-state covariance; default the identity (the paper's choice).
+        points : PointSet
+            The design points of a callable family (required there, refused otherwise).
+        weights : array_like, optional
+            The weights of a list's models (default equal).
+        envelope : Envelope, optional
+            A callable family's envelope: the post-check's grid.
+        **kwargs
+            Any other argument of :class:`Problem` (mask, names overriding the models' labels, ...).
+
+        The models' ``state_labels``, ``input_labels`` and ``output_labels`` become the
+        problem's names (what the reports and the gain table print). The models must have
+        D = 0 (``u = -C y`` with ``y = H x``): a feedthrough is refused with the reason.
+        """
+        return _problem_from_control(model, Q, R, X0, points=points, weights=weights, envelope=envelope, **kwargs)
+
     def _warn_if_plant_looks_continuous(self) -> None:
         """Warn when ``dt`` is this problem's own (the plant was not sampled) and A is stable as a
         continuous-time matrix at every point but not as a discrete-time one: ``Problem(..., dt=...)``
@@ -730,3 +791,121 @@ class Problem:
             "dt": self.dt,
             **self.info,
         }
+
+
+# ------------------------------------------------------------ Problem.from_control
+
+
+def _weights_needed(Q: Any, R: Any, n: int, m: int) -> None:
+    missing = [k for k, v in (("Q", Q), ("R", R)) if v is None]
+    if missing:
+        raise ProblemError(
+            f"{' and '.join(missing)} {'is' if len(missing) == 1 else 'are'} needed: the LQ weights are the "
+            f"design's choice, not the model's (Q n x n = {n} x {n} on the states, R m x m = {m} x {m} on the "
+            "inputs; np.eye(n) and np.eye(m) weigh every state and input alike)"
+        )
+
+
+def _problem_from_models(
+    systems: Sequence[Any], Q: Any, R: Any, X0: Any, weights: Any, name: str, kwargs: dict, who: str
+) -> Problem:
+    if isinstance(systems, (str, bytes, set, frozenset, dict)) or not np.iterable(systems):
+        raise ProblemError(
+            f"{who} takes a control.StateSpace or a list of them (one per design point, in order)"
+            f"{' or a callable w -> control.StateSpace' if who == 'Problem.from_control' else ''}; got a "
+            f"{type(systems).__name__}"
+        )
+    systems = list(systems)
+    if not systems:
+        raise ProblemError(f"{who} needs at least one model")
+    mats = [_statespace_matrices(s, f"model {i}") for i, s in enumerate(systems)]
+    dts = [_sample_time(s, f"model {i}") for i, s in enumerate(systems)]
+    for i, dt in enumerate(dts):
+        if dt != dts[0]:
+            raise ProblemError(
+                f"model {i} has {_dt_text(dt)} but model 0 has {_dt_text(dts[0])}: the models must share one "
+                "time base (sample the continuous ones with control.c2d(sys, dt), or give them all continuous)"
+            )
+    dims = _dims(*mats[0])
+    for i, M in enumerate(mats):
+        if _dims(*M) != dims:
+            raise DimensionError(
+                f"model {i} has {_dim_text(_dims(*M))}; model 0 has {_dim_text(dims)}: every design point needs "
+                "the same dimensions"
+            )
+    labels = _signal_labels(systems[0])
+    for i, s in enumerate(systems[1:], start=1):
+        for key, value in _signal_labels(s).items():
+            if value != labels[key] and kwargs.get(key) is None:
+                kind = key.split("_")[0]
+                raise ProblemError(
+                    f"model {i}'s {kind} labels {value} differ from model 0's {labels[key]}: the design points must "
+                    f"describe the same signals in the same order (give {key}=[...] to name them yourself)"
+                )
+    _weights_needed(Q, R, dims[0], dims[1])
+    n = dims[0]
+    plant = Plant(*(by_model([M[k] for M in mats], "ABH"[k]) for k in range(3)), **labels, dt=dts[0])
+    points = PointSet(np.arange(len(systems), dtype=float), weights, coord_names=("model",), rule="statespace")
+    return Problem(plant, Q, R, np.eye(n) if X0 is None else X0, points, name=name, **kwargs)
+
+
+def _problem_from_control(
+    model: Any,
+    Q: Any = None,
+    R: Any = None,
+    X0: Any = None,
+    *,
+    points: PointSet | None = None,
+    weights: Any = None,
+    envelope: Envelope | None = None,
+    name: str = "statespace",
+    **kwargs: Any,
+) -> Problem:
+    """A design problem from python-control models: the implementation of :meth:`Problem.from_control`."""
+    control = _python_control()
+    who = "Problem.from_control"
+    known = {f.name for f in fields(Problem) if f.init} - {"plant", "Q", "R", "X0", "points", "envelope"}
+    unknown = sorted(set(kwargs) - known)
+    if unknown:
+        raise ProblemError(
+            f"{who} takes no argument {', '.join(map(repr, unknown))} (the plant is the model's); Problem's "
+            f"other arguments are: {', '.join(sorted(known))}"
+        )
+    if isinstance(model, control.InputOutputSystem) or not callable(model):
+        if points is not None or envelope is not None:
+            raise ProblemError(
+                f"{who}: points and envelope belong to a family given as a callable w -> control.StateSpace; a "
+                "model or a list of models is its own design points (weights= weighs a list's models)"
+            )
+        if isinstance(model, control.InputOutputSystem) or hasattr(model, "A"):
+            _refuse_other(model, "the model")
+            if weights is not None:
+                raise ProblemError(f"{who}: one model is one design point of weight 1; weights= is for a list")
+            A, B, H = _statespace_matrices(model, "the model")
+            dt = _sample_time(model, "the model")
+            _weights_needed(Q, R, A.shape[0], B.shape[1])
+            plant = Plant(A, B, H, **_signal_labels(model), dt=dt)
+            return Problem(plant, Q, R, np.eye(A.shape[0]) if X0 is None else X0, name=name, **kwargs)
+        return _problem_from_models(model, Q, R, X0, weights, name, kwargs, who)
+    # a family w -> StateSpace
+    if not isinstance(points, PointSet):
+        raise ProblemError(
+            f"{who}: a family w -> control.StateSpace needs its design points, points=PointSet(w=[[...], ...]) "
+            f"(got {'none' if points is None else type(points).__name__}); an envelope adds the post-check grid"
+        )
+    if weights is not None:
+        raise ProblemError(f"{who}: the family's weights are its PointSet's (PointSet(w, weights))")
+    w0 = points.w[0].copy()
+    where = f"the model at point 0 (w = {w0.tolist()})"
+    try:  # the first design point's model gives the family's names, sample time and dimensions
+        sys0 = model(w0)
+    except MeccError:
+        raise
+    except Exception as exc:
+        raise ProblemError(f"{where}: the model function raised {type(exc).__name__}: {exc}") from exc
+    mats = _statespace_matrices(sys0, where)
+    first = StateSpaceFamily(model, _sample_time(sys0, where), _dims(*mats))
+    _weights_needed(Q, R, mats[0].shape[0], mats[1].shape[1])
+    plant = Plant.from_model(first, **_signal_labels(sys0), dt=first.dt)
+    X0 = np.eye(mats[0].shape[0]) if X0 is None else X0
+    return Problem(plant, Q, R, X0, points, name=name, envelope=envelope, **kwargs)
