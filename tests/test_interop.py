@@ -21,7 +21,7 @@ from .helpers import rpv_design, rpv_problem
 KINDS: list[tuple[str, list[str]]] = [
     (
         "a python-control model that does not fit Problem.from_control (a transfer function, a non-zero D, an "
-        "unspecified sample time, no Q or R, a family without design points)",
+        "unspecified sample time, no Q or R, dt= beside the models, a family without design points)",
         ["test_interop::test_from_control_refuses_models_that_do_not_fit_with_the_reason"],
     ),
     (
@@ -220,6 +220,11 @@ def test_from_control_a_family_over_an_envelope_is_evaluated_at_the_points_and_o
     assert res.postcheck.n_points == 49 and res.postcheck.where == "envelope"
     assert res.postcheck.max_real_eig == pytest.approx(expected.postcheck.max_real_eig, rel=1e-8)
     assert "delta_a_c" in text_report(res).split("Gain C")[1]
+    # the same matrices given by hand, through Plant.from_function
+    by_hand = Plant.from_function(lambda w: (named_model(w).A, rpv_lateral.B, np.eye(5)))
+    hand = design(Problem(by_hand, ref.Q, ref.R, np.eye(5), ref.points, envelope=ref.envelope, q_repair="keep"), spec)
+    assert_allclose(res.gain, hand.gain, rtol=1e-10, atol=1e-12)
+    assert res.fun == pytest.approx(hand.fun, rel=1e-10)
 
 
 def test_from_control_carries_a_discrete_models_sample_time():
@@ -266,6 +271,8 @@ def test_from_control_refuses_models_that_do_not_fit_with_the_reason():
         Problem.from_control(nonlinear, np.eye(1), np.eye(1))
     with pytest.raises(ProblemError, match=r"takes no argument 'maks' \(the plant is the model's\)"):
         Problem.from_control(named_model([0, 0]), Q, R, maks=[[1, 0, 0, 0, 0]])
+    with pytest.raises(ProblemError, match=r"takes the sample time from the models .* control\.c2d\(sys, 0\.05\)"):
+        Problem.from_control(named_model([0, 0]), Q, R, dt=0.05)  # would read continuous matrices as sampled
     with pytest.raises(ProblemError, match=r"one model is one design point of weight 1"):
         Problem.from_control(named_model([0, 0]), Q, R, weights=[1.0])
     with pytest.raises(ProblemError, match=r"the family's weights are its PointSet's"):

@@ -864,7 +864,12 @@ def _problem_from_control(
     """A design problem from python-control models: the implementation of :meth:`Problem.from_control`."""
     control = _python_control()
     who = "Problem.from_control"
-    known = {f.name for f in fields(Problem) if f.init} - {"plant", "Q", "R", "X0", "points", "envelope"}
+    if "dt" in kwargs:
+        raise ProblemError(
+            f"{who} takes the sample time from the models (a discrete-time StateSpace carries its dt), not dt=: "
+            f"sample a continuous model with control.c2d(sys, {kwargs['dt']!r}) (a zero-order hold)"
+        )
+    known = {f.name for f in fields(Problem) if f.init} - {"plant", "Q", "R", "X0", "points", "envelope", "dt"}
     unknown = sorted(set(kwargs) - known)
     if unknown:
         raise ProblemError(
