@@ -53,6 +53,7 @@ class Termination:
     nit: int = 0
 
     def to_dict(self) -> dict:
+        """The status, the message and the iteration count as a dict."""
         return {"status": self.status, "message": self.message, "iterations": int(self.nit)}
 
 
@@ -74,9 +75,11 @@ class Verdict:
 
     @property
     def passed(self) -> bool:
+        """Whether the checks passed."""
         return self.word == "passed"
 
     def to_dict(self) -> dict:
+        """The verdict word, its problems and what was checked, as a dict."""
         return {"word": self.word, "problems": list(self.problems), "checked": list(self.checked)}
 
 
@@ -345,6 +348,7 @@ class Result:
         return out
 
     def to_json(self, **kw) -> str:
+        """The result as a JSON string (:meth:`to_dict`; keyword arguments go to ``json.dumps``)."""
         return json.dumps(self.to_dict(), **kw)
 
     def counting(self, earlier: Result) -> Result:

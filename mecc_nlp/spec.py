@@ -88,6 +88,7 @@ class Objective:
         return {"mean": None, "max": 1.0}.get(self.kind, self.blend)
 
     def value(self, mean: float, worst: float) -> float:
+        """The objective from the mean and the worst point's cost: the mean, or ``(1 - lambda) mean + lambda worst``."""
         lam = self.weight_of_max
         return float(mean if lam is None else (1 - lam) * mean + lam * worst)
 
@@ -133,6 +134,7 @@ class Constraints:
 
     @property
     def any(self) -> bool:
+        """Whether any constraint is set (decay, damping or the sensitivity bound)."""
         return self.decay is not None or self.min_damping is not None or self.max_sensitivity is not None
 
     @property

@@ -47,17 +47,17 @@ from mecc_nlp.model.points import format_point
 DEFAULT_BUDGET = 20_000
 #: Cells per envelope coordinate of the starting grid unless told otherwise.
 DEFAULT_INITIAL = 2
-#: A Hamiltonian eigenvalue counts as imaginary when |Re| <= IMAG_TOL (||A||_2 + delta).
+#: A Hamiltonian eigenvalue counts as imaginary when ``|Re| <= IMAG_TOL (||A||_2 + delta)``.
 IMAG_TOL = 1e-7
 #: The radius test runs at delta (1 + DELTA_MARGIN): a cell is proved with that much room.
 DELTA_MARGIN = 1e-6
 #: delta is inflated by this relative amount for the rounding of the norms it sums.
 BOUND_ROUNDING = 1e-9
 #: And by ROUNDING_ABS (n + m + m') eps times the size of the centre's closed-loop terms (a family
-#: affine in w: ||A0|| + sum |w_k| ||A_k|| + ||B|| ||C|| ||H||), the rounding of that matrix itself.
+#: affine in w: ``||A0|| + sum |w_k| ||A_k|| + ||B|| ||C|| ||H||``), the rounding of that matrix itself.
 ROUNDING_ABS = 32
 #: The range of w over a cell (its corners' values, or the declared bounds) is widened by this
-#: relative amount (of |w| + 1) for the rounding of to_w.
+#: relative amount (of ``|w| + 1``) for the rounding of to_w.
 RANGE_ROUNDING = 1e-13
 #: Up to this many parameters the linear part of the affine bound is the exact maximum over the
 #: parameter box's 2^k vertices; beyond, the triangle inequality over the parameters.
@@ -194,15 +194,19 @@ class AffineFamily:
 
     @property
     def k(self) -> int:
+        """The number of parameters."""
         return self.Ak.shape[0]
 
     def at(self, W: np.ndarray):
+        """The matrices A, B and H at the parameter points ``W`` (rows): three stacks."""
+
         def ev(M0, Mk):
             return M0[None] + np.tensordot(W, Mk, axes=(1, 0))
 
         return ev(self.A0, self.Ak), ev(self.B0, self.Bk), ev(self.H0, self.Hk)
 
     def closed_loops(self, W: np.ndarray, C: np.ndarray) -> np.ndarray:
+        """The closed-loop matrices ``A - B C H`` at the parameter points ``W``."""
         A, B, H = self.at(W)
         return A - B @ C @ H
 
@@ -450,6 +454,7 @@ class Cell:
         return math.inf if self.radius <= 0 else self.delta / self.radius
 
     def contains(self, point: Sequence[float]) -> bool:
+        """Whether the point lies in the cell's box (bounds included)."""
         return all(lo <= x <= hi for lo, x, hi in zip(self.lo, point, self.hi))
 
     def box(self, units: Sequence[str]) -> str:
@@ -457,6 +462,8 @@ class Cell:
         return " by ".join(_interval(lo, hi, u) for lo, hi, u in zip(self.lo, self.hi, units))
 
     def to_dict(self) -> dict:
+        """The cell as plain JSON types (non-finite numbers as None)."""
+
         def num(x):
             return None if x is None or not np.isfinite(x) else float(x)
 
@@ -504,6 +511,7 @@ class Certificate:
 
     @property
     def worst_ratio(self) -> float | None:
+        """The worst cell's ratio of its bound to its stability radius (below 1: certified), or None."""
         w = self.worst
         return None if w is None else w.ratio
 
@@ -551,6 +559,7 @@ class Certificate:
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
+        """The certificate as plain JSON types (the CLI's ``certificate`` object)."""
         w = self.worst
         return {
             "certified": bool(self.certified),

@@ -233,7 +233,7 @@ def loop_margins(problem, C, W: np.ndarray | None = None, *, channel: int = 0) -
 # ---------------------------------------------------------------------------------------------
 
 #: Log-spaced frequencies per point, from FREQ_DECADES decades below the slowest closed-loop pole to
-#: FREQ_DECADES above the fastest; every pole's |Im| and modulus are added (a resonant peak sits
+#: FREQ_DECADES above the fastest; every pole's ``|Im|`` and modulus are added (a resonant peak sits
 #: near a lightly damped pole's frequency).
 FREQ_POINTS = 160
 FREQ_DECADES = 2.0
@@ -601,38 +601,46 @@ class EnvelopeMargins:
     # the classical margins as gain factors (the form of siso_margins), for callers that want them
     @property
     def gain_upper(self) -> float | None:
+        """The smallest upward gain margin on the grid as a factor (above 1), or None."""
         v = self.worst["gain_upper_db"][0]
         return None if v is None or not np.isfinite(v) else float(10 ** (v / 20))
 
     @property
     def gain_upper_at(self):
+        """Where the smallest upward gain margin is (envelope coordinates), or None."""
         return self.worst["gain_upper_db"][1] if self.gain_upper is not None else None
 
     @property
     def gain_lower(self) -> float | None:
+        """The smallest downward gain margin on the grid as a factor (below 1), or None."""
         v = self.worst["gain_lower_db"][0]
         return None if v is None or not np.isfinite(v) else float(10 ** (-v / 20))
 
     @property
     def gain_lower_at(self):
+        """Where the smallest downward gain margin is (envelope coordinates), or None."""
         return self.worst["gain_lower_db"][1] if self.gain_lower is not None else None
 
     @property
     def phase(self) -> float | None:
+        """The smallest phase margin on the grid in radians, or None."""
         v = self.worst["phase_deg"][0]
         return None if v is None or not np.isfinite(v) else float(np.deg2rad(v))
 
     @property
     def phase_at(self):
+        """Where the smallest phase margin is (envelope coordinates), or None."""
         return self.worst["phase_deg"][1] if self.phase is not None else None
 
     @property
     def delay(self) -> float | None:
+        """The smallest delay margin on the grid in seconds, or None (no crossing anywhere)."""
         v = self.worst["delay"][0]
         return None if v is None or not np.isfinite(v) else float(v)
 
     @property
     def delay_at(self):
+        """Where the smallest delay margin is (envelope coordinates), or None."""
         return self.worst["delay"][1] if self.delay is not None else None
 
     def where(self, kind: str) -> str:
@@ -645,6 +653,7 @@ class EnvelopeMargins:
         return "" if at is None else format_point(at, self.units)
 
     def to_dict(self) -> dict:
+        """The worst margins, where and at what frequency, as JSON types (infinite: None, with a note)."""
         out = {"n_points": int(self.n_points), "inputs": int(self.inputs)}
         for kind in MARGIN_KINDS:
             v, at = self.worst[kind]

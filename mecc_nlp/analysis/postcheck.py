@@ -34,7 +34,7 @@ from mecc_nlp.errors import DimensionError, MeccError, OptionError, ProblemError
 from mecc_nlp.model.plant import relocate
 from mecc_nlp.model.points import DEFAULT_GRID, format_point, normalise_weights
 
-#: A mode counts as oscillatory when |Im(lambda)| exceeds this fraction of |lambda|.
+#: A mode counts as oscillatory when ``|Im(lambda)|`` exceeds this fraction of ``|lambda|``.
 OSCILLATORY_TOL = 1e-9
 
 
@@ -109,6 +109,7 @@ class Spec:
         return out
 
     def describe(self) -> str:
+        """The specification in words, e.g. ``stable everywhere, damping >= 0.1``."""
         parts = ["stable everywhere"]
         if self.min_decay:
             parts.append(f"Re(eig) <= -{self.min_decay:g}")
@@ -127,6 +128,7 @@ class Spec:
         return ", ".join(parts)
 
     def to_dict(self) -> dict:
+        """The specification's fields as a dict."""
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
@@ -573,6 +575,8 @@ class EnvelopeCost:
     note: str
 
     def to_dict(self) -> dict:
+        """The envelope cost, its error estimate, the orders and the note as plain JSON types (infinite as None)."""
+
         def num(x):  # strict JSON: an infinite cost is null, the note says why
             return float(x) if np.isfinite(x) else None
 

@@ -61,9 +61,11 @@ class Compensator:
 
     @property
     def order(self) -> int:
+        """The compensator's order (its number of states)."""
         return self.Ac.shape[0]
 
     def to_dict(self) -> dict:
+        """The matrices Ac, Bc, Cc and Dc as nested lists."""
         return {k: np.asarray(getattr(self, k)).tolist() for k in ("Ac", "Bc", "Cc", "Dc")}
 
 

@@ -120,7 +120,7 @@ def _sample_time(dt: Any) -> float:
 def sampled_plant(plant: Plant, dt: float) -> Plant:
     """The plant sampled every ``dt`` seconds with a zero-order hold, its names and units kept.
 
-    A plant model that knows its sampled form gives it (:meth:`PlantModel.sampled`:
+    A plant model that knows its sampled form gives it (:meth:`~mecc_nlp.model.plant.PlantModel.sampled`:
     a compensator's augmentation samples its plant and keeps the compensator
     digital); any other plant is sampled as a whole (:class:`Sampled`).
     """
@@ -139,10 +139,10 @@ def sampled_plant(plant: Plant, dt: float) -> Plant:
 MAX_GROWTH_PER_SAMPLE = 1e8
 
 
-#: Below this |lambda| dt for the plant's fastest mode a sampled plant is the identity to within
-#: rounding's reach: the Stein equations lose about log10(1 / (|lambda| dt)) digits (a warning).
+#: Below this ``|lambda| dt`` for the plant's fastest mode a sampled plant is the identity to within
+#: rounding's reach: the Stein equations lose about ``log10(1 / (|lambda| dt))`` digits (a warning).
 MIN_PHASE_PER_SAMPLE = 1e-6
-#: Below this |lambda| dt the sampled plant equals the identity to within 1e-12 and the Stein
+#: Below this ``|lambda| dt`` the sampled plant equals the identity to within 1e-12 and the Stein
 #: equations keep fewer than four digits: refused (an error) rather than solved into noise.
 MIN_PHASE_REFUSED = 1e-12
 

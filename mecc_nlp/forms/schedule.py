@@ -108,6 +108,7 @@ class Schedule:
             object.__setattr__(self, "ranges", _ranges(self.ranges, v))
 
     def describe(self) -> str:
+        """The schedule in words, e.g. ``affine in airspeed, altitude``."""
         if self.basis is not None:
             return f"{getattr(self.basis, '__name__', 'a user basis')} of {', '.join(self.variables)}"
         kind = {0: "constant", 1: "affine", 2: "quadratic", 3: "cubic"}.get(int(self.degree), f"degree {self.degree}")
@@ -296,6 +297,7 @@ class ScheduledGain:
         return G[0] if one else G
 
     def to_dict(self) -> dict:
+        """The schedule, its variables, ranges, basis and coefficients as plain JSON types."""
         return {
             "schedule": self.bound.schedule.describe(),
             "variables": list(self.bound.schedule.variables),

@@ -3,13 +3,13 @@
 A transform maps a :class:`~mecc_nlp.Problem` to the problem whose static
 gain solves the original one, and maps that gain back to the user's object:
 
-===============================================  ==============================  ==========================
-transform                                        the problem it makes            ``gain_back``
-===============================================  ==============================  ==========================
-:class:`mecc_nlp.forms.discrete.Sampling`              the zero-order-hold sampling    the gain itself
-:class:`mecc_nlp.forms.compensator.CompensatorForm`    the compensator-augmented plant a ``Compensator``
-:class:`mecc_nlp.forms.h2.H2Form`                      the H2 norm as the LQ cost      the gain itself
-===============================================  ==============================  ==========================
+===================================================  ===============================  =================
+transform                                            the problem it makes             ``gain_back``
+===================================================  ===============================  =================
+:class:`mecc_nlp.forms.discrete.Sampling`            the zero-order-hold sampling     the gain itself
+:class:`mecc_nlp.forms.compensator.CompensatorForm`  the compensator-augmented plant  a ``Compensator``
+:class:`mecc_nlp.forms.h2.H2Form`                    the H2 norm as the LQ cost       the gain itself
+===================================================  ===============================  =================
 
 Transforms compose (``Sampling(0.05).then(CompensatorForm(1))``, or
 ``Chain(...)``); sampling and the compensator form commute. A transform

@@ -79,7 +79,7 @@ class CostEvaluation:
     per_point : ndarray (N,)
         ``Tr(S_i X0)`` at each design point, inf where the closed loop is unstable.
     stable : ndarray (N,) of bool
-        Whether the closed loop is stable at each point (discrete time: every |z| < 1).
+        Whether the closed loop is stable at each point (discrete time: every ``|z| < 1``).
     abscissa : ndarray (N,)
         The largest real part of the closed-loop eigenvalues at each point (discrete time: of
         their continuous equivalents ln(z) / dt; -inf for a deadbeat loop, every z = 0).

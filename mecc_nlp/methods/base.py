@@ -89,6 +89,7 @@ class Method(ABC):
         """Minimise from ``start.gain`` (stabilizing every design point) and say how it ended."""
 
     def supports(self, spec: DesignSpec) -> bool:
+        """Whether this method can solve ``spec``: its objective, and its constraints if any are set."""
         return spec.objective.kind in self.objectives and (self.constraints or not spec.constraints.any)
 
 

@@ -61,6 +61,7 @@ class GainMap:
 
     @classmethod
     def from_mask(cls, mask: np.ndarray) -> GainMap:
+        """The map whose free entries are the True entries of ``mask``, each its own variable, the rest zero."""
         mask = np.asarray(mask, dtype=bool)
         idx = np.argwhere(mask)
         E = np.zeros((len(idx),) + mask.shape)

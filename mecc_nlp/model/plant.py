@@ -212,6 +212,7 @@ class Affine(Stacked):
 
     @property
     def n_params(self) -> int:
+        """The number of parameters k (the matrices beside the constant one)."""
         return self.Mk.shape[0]
 
     def __call__(self, w: Any) -> np.ndarray:

@@ -502,6 +502,7 @@ class Envelope:
         return uniform_grid(self.bounds, per_axis)
 
     def contains(self, coords: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
+        """Whether each row of ``coords`` lies in the box (to ``rtol`` of the bounds' size): a boolean array."""
         coords = np.atleast_2d(coords)
         ok = np.ones(coords.shape[0], dtype=bool)
         for j, (lo, hi) in enumerate(self.bounds):
@@ -510,7 +511,9 @@ class Envelope:
         return ok
 
     def label(self, point: Sequence[float]) -> str:
+        """One envelope point as text with its units (e.g. ``290 kt, 36,000 ft``)."""
         return format_point(point, self.units)
 
     def as_dict(self, point: Sequence[float]) -> dict:
+        """``{coordinate name: value}`` of one envelope point."""
         return {n: float(v) for n, v in zip(self.names, point)}

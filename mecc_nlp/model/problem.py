@@ -493,7 +493,7 @@ class Problem:
 
     def weight_ratio(self) -> float:
         """How much Q outweighs R against the plant, a dimensionless number: ``lambda_max(Q) |B|^2 /
-        (lambda_min(R) rate^2)`` (rate: the plants' fastest open-loop rate, |B| the largest input
+        (lambda_min(R) rate^2)`` (rate: the plants' fastest open-loop rate, ``|B|`` the largest input
         matrix norm). About 1 for balanced weights; the optimal gain grows like its square root.
         Beyond about 1e12 (or below 1e-12) the weights are extreme for double precision."""
         keep = [i for i in range(self.n_inputs) if i not in self.unweighted_inputs]
@@ -527,22 +527,27 @@ class Problem:
     # ------------------------------------------------------------------ sizes
     @property
     def n_states(self) -> int:
+        """The number of plant states n."""
         return self.A.shape[1]
 
     @property
     def n_inputs(self) -> int:
+        """The number of plant inputs m."""
         return self.B.shape[2]
 
     @property
     def n_outputs(self) -> int:
+        """The number of measured outputs (rows of H)."""
         return self.H.shape[1]
 
     @property
     def n_points(self) -> int:
+        """The number of design points N."""
         return self.A.shape[0]
 
     @property
     def weights(self) -> np.ndarray:
+        """The design points' weights (summing to 1)."""
         return self.points.weights
 
     @property
@@ -615,11 +620,12 @@ class Problem:
 
     @property
     def discrete(self) -> bool:
+        """Whether the problem is in discrete time (``dt`` is set)."""
         return self.dt is not None
 
     def s_plane(self, ev: Any) -> np.ndarray:
         """Continuous-equivalent eigenvalues: ``ev`` itself in continuous time, ``ln(z) / dt`` in
-        discrete time (so Re < 0 means |z| < 1, and decay rates and damping read as usual)."""
+        discrete time (so Re < 0 means ``|z| < 1``, and decay rates and damping read as usual)."""
         ev = np.asarray(ev)
         if self.dt is None:
             return ev

@@ -194,7 +194,7 @@ def stability_maps(panels: Sequence[tuple[str, Result]], path: PathLike) -> Path
     """The spectral abscissa over the envelope, one panel per result, side by side.
 
     Each panel shows the largest real part of the closed-loop eigenvalues on
-    the result's post-check grid (:attr:`Result.postcheck`) over the first
+    the result's post-check grid (``Result.postcheck``) over the first
     envelope coordinate (x; airspeed for the RPV) and the second (y;
     altitude), on a diverging colour scale centred at zero and shared by the
     panels (blue stable, red unstable), the stability boundary Re = 0 as a
@@ -300,9 +300,9 @@ def margin_maps(result: Result, path: PathLike, title: str | None = None) -> Pat
     """The stability margins at the plant input over a two-dimensional envelope, one panel each:
     lower and upper gain margins (dB), phase margin (deg) and the peak input sensitivity.
 
-    The margins are the post-check's (:attr:`PostCheck.margins`, from a spec with margin
+    The margins are the post-check's (``PostCheck.margins``, from a spec with margin
     requirements) or, if it has none, computed on the post-check's grid
-    (:func:`mecc_nlp.analysis.margins.envelope_margins`). Grey: no crossing there (an infinite
+    (:func:`mecc_nlp.envelope_margins`). Grey: no crossing there (an infinite
     margin); hatched white: the loop is unstable there (no margin). A requirement of the spec is
     drawn as a black contour at its level; the worst point of each panel is a star.
     """

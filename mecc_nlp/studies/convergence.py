@@ -64,6 +64,7 @@ def study(module, rules, Ns, *, method: str | None = None, progress: bool = Fals
 
 
 def text_rows(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
+    """The table's header and rows (strings) of the study's records."""
     head = ["rule", "N", "status", "design cost", "envelope cost", "+-", "vs best %", "s", "gain"]
     out = []
     for r in rows:
@@ -80,10 +81,12 @@ def text_rows(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
 
 
 def terminal(rows: list[dict]) -> str:
+    """The study's records as a text table for the terminal."""
     return table(*text_rows(rows))
 
 
 def write(rows: list[dict], out_dir, *, figures: bool = True) -> list[Path]:
+    """Write ``convergence.md``, ``.json`` and (``figures``) ``.png`` to ``out_dir``; return the paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     head, body = text_rows(rows)

@@ -729,6 +729,7 @@ def _order(rec: dict):
 
 
 def table_rows(records: list[dict]) -> tuple[list[str], list[list[str]]]:
+    """The table's header and rows (strings) of the sweep's records, in structure order."""
     head = ["structure", "status", "cost", "envelope cost", "max Re(eig)", "gain", "s"]
     rows = []
     for r in sorted(records, key=_order):
@@ -749,6 +750,7 @@ def table_rows(records: list[dict]) -> tuple[list[str], list[list[str]]]:
 
 
 def write_table(records: list[dict], out: Path) -> None:
+    """Write the sweep's records to ``table.md`` and ``table.csv`` in the folder ``out``."""
     head, rows = table_rows(records)
     atomic_write(out / "table.md", markdown_table(head, rows) + "\n")
     buf = io.StringIO()
@@ -772,6 +774,7 @@ def write_table(records: list[dict], out: Path) -> None:
 
 
 def terminal(records: list[dict]) -> str:
+    """The sweep's records as a text table for the terminal."""
     return table(*table_rows(records))
 
 
