@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN     = $(VENV)/bin
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint docs bench clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,6 +23,17 @@ lint: $(BIN)/.installed
 	$(BIN)/ruff check mecc_nlp scenarios tests benchmarks
 	$(BIN)/ruff format --check mecc_nlp scenarios tests benchmarks
 
+## the documentation site, docs/_build/html/index.html: the pages (docs/*.md), the API reference from the
+## docstrings, every CLI option from the parser, the RPV figures (drawn afresh: about 20 s); any warning
+## (a broken link or cross-reference, a docstring's markup, a public name without a docstring) fails it
+$(BIN)/.docs-installed: $(BIN)/.installed pyproject.toml
+	$(BIN)/python -m pip install --quiet -e '.[docs]'
+	touch $@
+
+docs: $(BIN)/.docs-installed
+	rm -rf docs/_generated/reproduction
+	$(BIN)/sphinx-build -W --keep-going -n -q -b html docs docs/_build/html
+
 ## performance (not part of the tests): the paper's rows by the three methods, then the
 ## scaling benchmarks, which write benchmarks/RESULTS.md, then the NLP's memory against its
 ## estimate, COMPleib by the three methods, the compensators of Table 3 and the post-check of
@@ -38,4 +49,4 @@ bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/nlp.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache
+	rm -rf $(VENV) build *.egg-info .pytest_cache docs/_build docs/_generated
