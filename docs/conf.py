@@ -25,6 +25,9 @@ source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
 root_doc = "index"
 exclude_patterns = ["_build", "_ext", "_generated/reproduction/*.md", ".venv"]
 
+# no smart quotes or dashes: a CLI option written --tie outside code stays --tie
+smartquotes = False
+
 # MyST: [text](page.md#section) links between the pages resolve by heading slugs
 myst_heading_anchors = 3
 myst_enable_extensions = ["dollarmath", "colon_fence"]

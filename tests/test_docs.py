@@ -76,7 +76,7 @@ def test_generated_cli_page_lists_every_argument_under_its_command():
                 continue
             for opt in action.option_strings or [action.metavar or action.dest]:
                 assert f"`{opt}" in text, f"generated page: {opt} missing under mecc-nlp {name}"
-        assert ap.format_usage().strip() in text
+        assert ext.usage(ap) in text and ext.usage(ap).startswith(f"usage: mecc-nlp {name}".rstrip())
 
 
 def test_generated_cli_page_escapes_markdown_in_help():
@@ -87,6 +87,13 @@ def test_generated_cli_page_escapes_markdown_in_help():
     row = next(line for line in ext.cli_markdown(ap).splitlines() if line.startswith("| `--tie"))
     assert row.count(" | ") == 1 and row.endswith(" |")  # two cells: the help's | does not split them
     assert r"\*tie\*" in row and r"\[A\]" in row and r"\<here\>" in row
+
+
+def test_generated_cli_page_does_not_depend_on_the_terminal(monkeypatch):
+    monkeypatch.setenv("COLUMNS", "40")
+    narrow = ext.cli_markdown()
+    monkeypatch.setenv("COLUMNS", "250")
+    assert ext.cli_markdown() == narrow
 
 
 # ------------------------------------------------------------------------------------------ docstrings

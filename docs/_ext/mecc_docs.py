@@ -94,7 +94,7 @@ def _row(action: argparse.Action) -> str:
     extra = []
     if action.required and action.option_strings:
         extra.append("required")
-    if isinstance(action, argparse._AppendAction):
+    if isinstance(action, argparse._AppendAction) and "repeatable" not in help_text:
         extra.append("repeatable")
     if action.default not in (None, False, argparse.SUPPRESS, [], "") and action.nargs != 0:
         extra.append(f"default: {action.default}")
@@ -104,6 +104,17 @@ def _row(action: argparse.Action) -> str:
     if extra:
         cell += (" " if cell else "") + "(" + _md("; ".join(extra)) + ")"
     return f"| {_names(action)} | {cell} |"
+
+
+#: The width the usage lines are wrapped to (argparse would take the terminal's: the page would change).
+USAGE_WIDTH = 100
+
+
+def usage(ap: argparse.ArgumentParser) -> str:
+    """The parser's usage line(s), wrapped to :data:`USAGE_WIDTH` whatever the terminal."""
+    formatter = ap.formatter_class(prog=ap.prog, width=USAGE_WIDTH)
+    formatter.add_usage(ap.usage, ap._actions, ap._mutually_exclusive_groups)
+    return formatter.format_help().strip()
 
 
 def cli_markdown(ap: argparse.ArgumentParser | None = None) -> str:
@@ -121,7 +132,7 @@ def cli_markdown(ap: argparse.ArgumentParser | None = None) -> str:
         _md(ap.description or ""),
         "",
         "```text",
-        ap.format_usage().strip(),
+        usage(ap),
         "```",
         "",
         "| argument | meaning |",
@@ -130,7 +141,7 @@ def cli_markdown(ap: argparse.ArgumentParser | None = None) -> str:
     lines += [_row(a) for a in options(ap) if not isinstance(a, argparse._SubParsersAction)]
     for name, sub in subcommands(ap).items():
         lines += ["", f"## `mecc-nlp {name}`", "", _md(sub.description or ""), "", "```text"]
-        lines += [sub.format_usage().strip(), "```", "", "| argument | meaning |", "|---|---|"]
+        lines += [usage(sub), "```", "", "| argument | meaning |", "|---|---|"]
         lines += [_row(a) for a in options(sub)]
         if sub.epilog:
             lines += ["", "```text", sub.epilog.strip(), "```"]
