@@ -42,10 +42,10 @@ numpydoc_xref_param_type = False
 nitpicky = True
 # names in signatures and docstrings that no page documents (third-party and standard-library types)
 nitpick_ignore_regex = [
-    # Markdown links out of docs/ (the README, benchmarks/*.md, source folders) are not pages of the site:
-    # shown as text; tests/test_docs.py checks that each points at a file that exists
-    ("myst", rf"(?!{DOCS}/).*"),
-    ("myst", r"\.\./.*"),
+    # a Markdown link to a folder of the repository (../mecc_nlp/methods/nlp/) is no page of the site: shown as
+    # text (links to its files become downloads: docs/_ext/mecc_docs.py); tests/test_docs.py checks that each
+    # points at something that exists
+    ("myst", r"\.\./.*/"),
     (r"py:.*", r"(np|numpy|scipy|casadi|ca|matplotlib|pathlib|os|typing|collections|concurrent|argparse)\..*"),
     (r"py:.*", r"(ndarray|ArrayLike|Path|PathLike|Callable|Iterable|Iterator|Mapping|Sequence|Any|Figure)"),
 ]

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import inspect
+import os
 import re
 from pathlib import Path
 
@@ -107,7 +108,7 @@ def _row(action: argparse.Action) -> str:
 
 
 #: The width the usage lines are wrapped to (argparse would take the terminal's: the page would change).
-USAGE_WIDTH = 100
+USAGE_WIDTH = 80
 
 
 def usage(ap: argparse.ArgumentParser) -> str:
@@ -349,7 +350,33 @@ def _on_missing_reference(app, env, node, contnode):
     return None
 
 
+def _on_doctree_read(app, doctree) -> None:
+    """A Markdown link to a file of the repository outside docs/ (``../README.md``,
+    ``../benchmarks/RESULTS.md``) is no page of the site: make it a download link, so that the site
+    carries the file, instead of text (MyST drops such links, with a warning)."""
+    from sphinx import addnodes
+
+    srcdir = Path(app.srcdir).resolve()
+    root = srcdir.parent
+    for node in list(doctree.findall(addnodes.pending_xref)):
+        if node.get("refdomain") != "doc" or node.get("reftype") != "myst":
+            continue
+        target = Path(node["reftarget"])
+        if not target.is_absolute() or target.is_relative_to(srcdir):
+            continue
+        path = next((target.with_suffix(s) for s in (".md", ".rst") if target.with_suffix(s).is_file()), None)
+        if path is None or not path.resolve().is_relative_to(root):
+            continue  # MyST then warns: the link names nothing there
+        here = (srcdir / node["refdoc"]).parent
+        link = addnodes.download_reference(
+            "", "", reftarget=os.path.relpath(path.resolve(), here), refdoc=node["refdoc"]
+        )
+        link += node.children
+        node.replace_self(link)
+
+
 def setup(app):
+    app.connect("doctree-read", _on_doctree_read, priority=400)  # before Sphinx collects the downloads
     app.connect("missing-reference", _on_missing_reference)
     app.connect("builder-inited", _on_builder_inited)
     app.connect("autodoc-skip-member", _on_skip_member)
