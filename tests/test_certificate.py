@@ -17,9 +17,12 @@ import mecc_nlp
 from mecc_nlp import Envelope, Plant, PointSet, Problem
 from mecc_nlp.analysis.certificate import (
     AffineFamily,
+    _affine_terms,
     affine_delta,
     balancing,
     certify,
+    lyapunov_bound,
+    lyapunov_solve,
     radius_exceeds,
     stability_radius,
 )
@@ -108,14 +111,19 @@ def test_the_rpv_n25_design_is_certified_on_the_whole_envelope(rpv25):
     assert "certified stable on the whole envelope (rigorous: affine family, monotone envelope map;" in cert.describe()
     assert not cert.uncertified_cells and not cert.unstable_cells
     assert cert.cells >= len(cert.certified_cells) > 4
-    assert 0 < cert.worst_ratio < 1
+    assert cert.worst_ratio is None or 0 < cert.worst_ratio < 1  # None: the vertex test proved every cell
+    assert cert.n_lyapunov > 0 and -1 < cert.worst_lyapunov.lyapunov < 0
     # the certified cells cover the box, without overlap (their areas sum to the box's)
     env = problem.envelope
     area = math.prod(hi - lo for lo, hi in env.bounds)
     cells = sum(math.prod(h - lo for lo, h in zip(c.lo, c.hi)) for c in cert.certified_cells)
     assert cells == pytest.approx(area, rel=1e-12)
-    # every cell's ratio is below 1, and at random points of the envelope the closed loop is stable
-    assert all(c.ratio < 1 for c in cert.certified_cells)
+    # every cell the radius test proved has delta/r below 1, every other one a Lyapunov bound below 0;
+    # and at random points of the envelope the closed loop is stable
+    assert all(c.ratio < 1 for c in cert.certified_cells if c.test == "radius")
+    assert all(c.lyapunov < 0 for c in cert.certified_cells if c.test == "lyapunov")
+    assert {c.test for c in cert.certified_cells} <= {"radius", "lyapunov"}
+    assert cert.n_radius + cert.n_lyapunov == len(cert.certified_cells)
     rng = np.random.default_rng(3)
     lo, hi = np.array(env.bounds).T
     X = lo + rng.random((2000, 2)) * (hi - lo)
@@ -295,6 +303,148 @@ def test_the_radius_matches_a_frequency_sweep_on_random_stable_matrices():
     assert not radius_exceeds(np.array([[0.1]]), 0.0)
     # a decay rate shifts the axis: A + alpha I
     assert stability_radius(np.diag([-0.3, -2.0]), decay=0.1) == pytest.approx(0.2, rel=2e-4)
+
+
+# ------------------------------------------------------------------ the structured (Lyapunov) test
+def _rotation_problem(half=5.0):
+    """A(w) = [[-1, w], [-w, -1]], w in [-half, half]: eigenvalues -1 +- j w, radius 1 everywhere, while
+    ||A(w) - A(w_c)|| = |w - w_c|; but A' + A = -2 I for every w (P = I / 2 is common to all)."""
+    plant = Plant.affine([[-1.0, 0.0], [0.0, -1.0]], [[[0.0, 1.0], [-1.0, 0.0]]], [[0.0], [1.0]])
+    env = Envelope(("x",), ("",), ((-half, half),), lambda c: np.atleast_2d(c)[:, :1], monotone=True)
+    pts = PointSet([[-half], [0.0], [half]], None, [[-half], [0.0], [half]], ("x",), ("",))
+    return Problem(plant, np.eye(2), [[1.0]], np.eye(2), pts, envelope=env)
+
+
+def test_the_vertex_test_proves_cells_the_radius_test_cannot(monkeypatch):
+    import mecc_nlp.analysis.certificate as cm
+
+    fam = AffineFamily(
+        -np.eye(2), np.array([[[0.0, 1.0], [-1.0, 0.0]]]), np.zeros((2, 1)), np.zeros((1, 2, 1)), np.eye(2),
+        np.zeros((1, 2, 2)),
+    )  # fmt: skip
+    C = np.zeros((1, 2))
+    Wc, dlo, dhi = np.array([[0.0]]), np.array([[-2.5]]), np.array([[2.5]])
+    Ac = fam.closed_loops(Wc, C)
+    delta = affine_delta(fam, C, Wc, dlo, dhi)
+    assert delta[0] > 2.5 * stability_radius(Ac[0])  # ||dA|| = 2.5 > r = 1: the radius test cannot
+    assert not radius_exceeds(Ac[0], delta[0])
+    P = lyapunov_solve(Ac)
+    assert np.allclose(P[0], 0.5 * np.eye(2))
+    lb = lyapunov_bound(Ac, _affine_terms(fam, C, Wc, dlo, dhi, None), P)
+    assert lb[0] == pytest.approx(-1.0, abs=1e-6)  # A(w)' P + P A(w) = -I on the whole cell
+    problem = _rotation_problem()
+    cert = certify(problem, C)
+    assert cert.certified and cert.rigorous and cert.cells == 2 and cert.n_lyapunov == 2 and cert.n_radius == 0
+    assert all(c.ratio > 2 for c in cert.certified_cells)  # delta/r well above 1: only the vertex test proves
+    text = cert.describe()
+    assert "0 cells proved by the stability radius, 2 by a common Lyapunov function" in text
+    assert "least Lyapunov room -1 on" in text and "worst delta/r" not in text
+    assert "common quadratic Lyapunov function" in cert.assumption
+    d = cert.to_dict()
+    assert d["n_lyapunov"] == 2 and d["worst_ratio"] is None and d["worst_lyapunov_cell"]["test"] == "lyapunov"
+    json.dumps(d, allow_nan=False)
+    # the radius test alone needs cells of half-width below 1: many more
+    monkeypatch.setattr(cm, "LYAP_SCALES", ())
+    alone = certify(problem, C)
+    assert alone.certified and alone.n_lyapunov == 0 and alone.cells > 10
+    assert all(c.test == "radius" and c.ratio < 1 for c in alone.certified_cells)
+    # a decay rate: -1 + alpha still Hurwitz up to alpha = 1, and not beyond
+    assert certify(problem, C, decay=0.9).certified
+    assert not certify(problem, C, decay=1.1).certified
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_vertex_test_bounds_the_lyapunov_matrix_and_never_proves_an_unstable_cell(seed):
+    """Random affine families (B and H depend on w: a product term) and random cells near the edge of
+    stability: at dense samples of each cell's parameter box lambda_max(A(w)' P + P A(w)) is below the
+    bound (for every cell), so a cell proved (bound < 0) has every sample Hurwitz; some cells are proved
+    and some hold unstable loops (the test is not vacuous)."""
+    rng = np.random.default_rng(seed)
+    proved = holds_unstable = beyond = 0
+    tight = 0.0
+    for trial in range(40):
+        k = 1 + trial % 3
+        fam = _random_family(rng, k)
+        C = rng.standard_normal((2, 2)) * 0.5
+        M = 6
+        Wc = rng.standard_normal((M, k)) * 0.3
+        Ac = fam.closed_loops(Wc, C)
+        alpha = 0.2 * rng.random() if trial % 4 == 3 else 0.0  # the decay option: A + alpha I
+        shift = np.linalg.eigvals(Ac).real.max(axis=1) + alpha + 0.05 + 0.5 * rng.random(M)
+        fam = AffineFamily(fam.A0, fam.Ak, fam.B0, fam.Bk, fam.H0, fam.Hk)
+        half = rng.random((M, k)) * 0.3 * rng.random()
+        dlo, dhi = -half * rng.random((M, k)), half * rng.random((M, k))
+        for i in range(M):  # each cell its own shift of A0: its centre Hurwitz with a random margin
+            A0 = fam.A0 - shift[i] * np.eye(3)
+            f = AffineFamily(A0, fam.Ak, fam.B0, fam.Bk, fam.H0, fam.Hk)
+            As = f.closed_loops(Wc[i : i + 1], C) + alpha * np.eye(3)
+            scale = balancing(As)
+            Ash = As * (scale[:, None, :] / scale[:, :, None])
+            terms = _affine_terms(f, C, Wc[i : i + 1], dlo[i : i + 1], dhi[i : i + 1], scale)
+            P = lyapunov_solve(Ash)
+            lb = float(lyapunov_bound(Ash, terms, P)[0])
+            t = rng.random((300, k))
+            t[:40] = np.round(t[:40])  # the vertices too
+            W = Wc[i] + dlo[i] + t * (dhi[i] - dlo[i])
+            A = (f.closed_loops(W, C) + alpha * np.eye(3)) * (scale[0][None, None, :] / scale[0][None, :, None])
+            G = P[0] @ A
+            top = np.linalg.eigvalsh(G + np.swapaxes(G, 1, 2))[:, -1].max()
+            assert top <= lb
+            unstable = np.linalg.eigvals(A).real.max() >= 0
+            holds_unstable += bool(unstable)
+            if lb < 0:
+                proved += 1
+                assert not unstable
+                tight = max(tight, lb / top)  # both < 0: lb / top near 1 is tight
+                beyond += not radius_exceeds(
+                    Ash[0], affine_delta(f, C, Wc[i : i + 1], dlo[i : i + 1], dhi[i : i + 1], scale)[0]
+                )
+    assert proved > 20 and holds_unstable > 5 and beyond > 5  # beyond: cells the radius test could not prove
+    assert tight > 0.5
+
+
+def test_lyapunov_solve_matches_scipy_and_refuses_an_indefinite_p():
+    from scipy.linalg import solve_continuous_lyapunov
+
+    rng = np.random.default_rng(4)
+    for n in (2, 5, 11):  # 11: beyond the batched Kronecker solve
+        A = rng.standard_normal((3, n, n))
+        A -= (np.linalg.eigvals(A).real.max(axis=1) + 0.3)[:, None, None] * np.eye(n)
+        P = lyapunov_solve(A)
+        for a, p in zip(A, P):
+            assert np.allclose(p, solve_continuous_lyapunov(a.T, -np.eye(n)), rtol=1e-8, atol=1e-10)
+            assert (p == p.T).all()
+    # an unstable centre: P is not positive definite, the bound is +inf (never a proof)
+    fam = AffineFamily(np.diag([0.5, -1.0]), np.zeros((1, 2, 2)), np.zeros((2, 1)), np.zeros((1, 2, 1)),
+                       np.eye(2), np.zeros((1, 2, 2)))  # fmt: skip
+    C, Wc = np.zeros((1, 2)), np.zeros((1, 1))
+    Ac = fam.closed_loops(Wc, C)
+    assert lyapunov_bound(Ac, _affine_terms(fam, C, Wc, -np.ones((1, 1)), np.ones((1, 1)), None))[0] == np.inf
+
+
+def test_the_rpv_partial_feedback_design_p_r_is_certified_within_the_default_budget():
+    """Table 3's p,r design: the radius test alone needed 53,468 cells; with the vertex test it takes
+    a few dozen (a common Lyapunov function over cells of 30 kt by 4,000 ft)."""
+    from mecc_nlp.scenarios import rpv_lateral
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        problem = rpv_lateral.problem(points=25, feedback="p,r")
+    res = mecc_nlp.design(problem)
+    assert res.success
+    cert = certify(res)
+    assert cert.certified and cert.rigorous and cert.n_lyapunov > 0
+    assert cert.cells < 1_000
+    env = problem.envelope
+    area = math.prod(hi - lo for lo, hi in env.bounds)
+    assert sum(math.prod(h - lo for lo, h in zip(c.lo, c.hi)) for c in cert.certified_cells) == pytest.approx(
+        area, rel=1e-12
+    )
+    rng = np.random.default_rng(8)
+    lo, hi = np.array(env.bounds).T
+    X = lo + rng.random((2000, 2)) * (hi - lo)
+    assert np.linalg.eigvals(problem.plant.closed_loops(env.parameters(X), res.gain)).real.max() < 0
+    print(f"RPV N=25 p,r: {cert.describe()}")
 
 
 # ------------------------------------------------------------------ other families
@@ -500,7 +650,8 @@ def test_the_command_line_certificate(between):
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
     assert data["certificate"]["certified"] and data["certificate"]["rigorous"]
-    assert data["certificate"]["n_certified"] > 4 and 0 < data["certificate"]["worst_ratio"] < 1
+    assert data["certificate"]["n_certified"] > 4 and data["certificate"]["n_lyapunov"] > 0
+    assert data["certificate"]["worst_lyapunov_cell"]["lyapunov"] < 0
     out = _cli("check", str(between), "--gain", "1")
     assert out.returncode == 0, out.stderr  # the post-check's grid passes it
     out = _cli("check", str(between), "--gain", "1", "--certify")

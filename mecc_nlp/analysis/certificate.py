@@ -62,6 +62,15 @@ RANGE_ROUNDING = 1e-13
 #: Up to this many parameters the linear part of the affine bound is the exact maximum over the
 #: parameter box's 2^k vertices; beyond, the triangle inequality over the parameters.
 MAX_VERTEX_PARAMS = 10
+#: The structured test's rounding allowance: ``lambda_max(A(w)' P + P A(w))`` at a vertex is counted
+#: LYAP_TOL (||S|| + 2 ||P|| ||A||) higher (S the symmetric matrix, A the vertex's loop), and P must
+#: have ``lambda_min(P) > LYAP_TOL ||P||``.
+LYAP_TOL = 1e-9
+#: Up to this many states the Lyapunov equations are one batched Kronecker solve, beyond one by one.
+KRONECKER_MAX_N = 10
+#: The similarities (True: the balancing, False: the identity) under which the structured test is tried
+#: (on the RPV's Table 3 designs the identity proved no cell the balancing left).
+LYAP_SCALES = (True,)
 #: Relative precision of the stability radius reported (bisection on Byers' test).
 RADIUS_RTOL = 1e-4
 #: A non-affine family without a Lipschitz bound: delta is the largest sampled deviation times this.
@@ -370,11 +379,30 @@ def affine_delta(
     ``sum_kl h_k h_l ||B_k C H_l||`` and ``max_vertex ||dB C|| max_vertex ||dH||``. Every norm is a
     spectral norm; the sum is inflated by BOUND_ROUNDING for their rounding.
     """
+    t = _affine_terms(family, C, Wc, dlo, dhi, scale)
+    return (t.lin + t.quad) * (1 + BOUND_ROUNDING) + t.rounding
+
+
+@dataclass(frozen=True)
+class _Terms:
+    """The pieces of the affine bound over a stack of cells (scaled coordinates)."""
+
+    L: np.ndarray  # M x k x n x n: the linear part's coefficient matrices L_k
+    V: np.ndarray | None  # M x 2^k x k: the parameter box's vertices (None beyond MAX_VERTEX_PARAMS)
+    h: np.ndarray  # M x k: max(|dlo|, |dhi|)
+    lin: np.ndarray  # M: the bound on ||sum d_k L_k||
+    quad: np.ndarray  # M: the bound on ||dB C dH|| (the product term)
+    rounding: np.ndarray  # M: the centre's closed loop's rounding, as a perturbation
+    rounding_L: np.ndarray  # M: sum_k h_k times the rounding of L_k
+
+
+def _affine_terms(family, C, Wc, dlo, dhi, scale) -> _Terms:
     k = family.k
     M = Wc.shape[0]
-    if k == 0:
-        return np.zeros(M)
     n = family.A0.shape[0]
+    if k == 0:
+        z = np.zeros(M)
+        return _Terms(np.zeros((M, 0, n, n)), np.zeros((M, 1, 0)), np.zeros((M, 0)), z, z, z, z)
     s = np.ones((M, n)) if scale is None else np.asarray(scale, dtype=float)
     _, Bc, Hc = family.at(Wc)
     Ak = family.Ak[None] * (s[:, None, None, :] / s[:, None, :, None])  # M x k x n x n
@@ -384,6 +412,7 @@ def affine_delta(
     BkC = Bk @ C  # M x k x n x m'
     L = Ak - BkC @ Hc[:, None] - (Bc @ C)[:, None] @ Hk
     h = np.maximum(np.abs(dlo), np.abs(dhi))
+    V = None
     if k <= MAX_VERTEX_PARAMS:
         V = _vertices(dlo, dhi)  # M x 2^k x k
         lin = _norm2(np.einsum("mvk,mkab->mvab", V, L)).max(axis=1)
@@ -397,9 +426,91 @@ def affine_delta(
     quad = np.minimum(np.einsum("mk,mkl,ml->m", h, N, h), dBC * dH)
     # the centre's closed loop is itself computed in floating point: its rounding, as a perturbation
     A0 = family.A0[None] * (s[:, None, :] / s[:, :, None])
-    terms = _norm2(A0) + np.einsum("mk,mk->m", np.abs(Wc), _norm2(Ak)) + _norm2(Bc) * _norm2(C) * _norm2(Hc)
-    rounding = ROUNDING_ABS * (n + C.shape[0] + C.shape[1]) * np.finfo(float).eps * terms
-    return (lin + quad) * (1 + BOUND_ROUNDING) + rounding
+    nC = _norm2(C)
+    terms = _norm2(A0) + np.einsum("mk,mk->m", np.abs(Wc), _norm2(Ak)) + _norm2(Bc) * nC * _norm2(Hc)
+    eps = ROUNDING_ABS * (n + C.shape[0] + C.shape[1]) * np.finfo(float).eps
+    sizes = _norm2(Ak) + _norm2(Bk) * nC * _norm2(Hc)[:, None] + (_norm2(Bc) * nC)[:, None] * _norm2(Hk)
+    return _Terms(L, V, h, lin, quad, eps * terms, eps * np.einsum("mk,mk->m", h, sizes))
+
+
+# ------------------------------------------------------------------ the structured test (a common Lyapunov function)
+def _take(t: _Terms, mask: np.ndarray) -> _Terms:
+    return _Terms(*(None if v is None else v[mask] for v in (t.L, t.V, t.h, t.lin, t.quad, t.rounding, t.rounding_L)))
+
+
+def lyapunov_solve(A: np.ndarray) -> np.ndarray:
+    """Per matrix of a stack (M x n x n, Hurwitz), the symmetric P with ``A' P + P A = -I``: a batched
+    Kronecker solve ``(I (x) A' + A' (x) I) vec P = -vec I`` up to KRONECKER_MAX_N states, scipy's
+    Bartels-Stewart per matrix beyond. Its accuracy matters for how many cells are proved, not for the
+    proof: :func:`lyapunov_bound` uses the computed P as it is."""
+    M, n, _ = A.shape
+    if n <= KRONECKER_MAX_N:
+        eye = np.eye(n)
+        At = np.swapaxes(A, 1, 2)
+        K = np.einsum("ij,mkl->mikjl", eye, At).reshape(M, n * n, n * n)
+        K += np.einsum("mij,kl->mikjl", At, eye).reshape(M, n * n, n * n)
+        rhs = np.broadcast_to(-eye.reshape(1, n * n, 1), (M, n * n, 1))
+        try:
+            P = np.linalg.solve(K, rhs).reshape(M, n, n)
+        except np.linalg.LinAlgError:
+            P = np.stack([_lyap1(a) for a in A])
+    else:
+        P = np.stack([_lyap1(a) for a in A])
+    return 0.5 * (P + np.swapaxes(P, 1, 2))  # exactly symmetric
+
+
+def _lyap1(A: np.ndarray) -> np.ndarray:
+    from scipy.linalg import solve_continuous_lyapunov
+
+    try:
+        return solve_continuous_lyapunov(A.T, -np.eye(A.shape[0]))
+    except (ValueError, np.linalg.LinAlgError):
+        return np.full(A.shape, np.nan)
+
+
+def lyapunov_bound(Ash: np.ndarray, terms: _Terms, P: np.ndarray | None = None) -> np.ndarray:
+    """Per cell, an upper bound of ``lambda_max(A(w)' P + P A(w))`` over the cell's parameter box, P
+    from :func:`lyapunov_solve` at the (scaled, shifted) centre ``Ash``, less the rounding allowance;
+    +inf where P is not positive definite. A value < 0 proves every ``A(w)`` of the cell Hurwitz (a
+    common quadratic Lyapunov function ``x' P x``).
+
+    ``A(w) = Ash + sum_k d_k L_k + R(d)``, ``||R|| <= q`` (the product term, ``terms.quad``), so
+    ``A(w)' P + P A(w) = S(d) + R' P + P R`` with ``S(d) = A_L(d)' P + P A_L(d)`` affine in d:
+    ``lambda_max(S(d))`` is convex, its maximum over the box at a vertex, and ``||R' P + P R|| <=
+    2 ||P|| q``. The bound is ``max_v lambda_max(S(d_v)) + 2 ||P|| (q + e)`` (e: the rounding of the
+    centre's loop and of the L_k) ``+ LYAP_TOL (||S(d_v)|| + 2 ||P|| ||A_L(d_v)||)`` for the rounding
+    of the products and the eigenvalues. Beyond MAX_VERTEX_PARAMS parameters
+    ``lambda_max(S(0)) + sum_k h_k ||L_k' P + P L_k||`` stands for the vertex maximum.
+    """
+    M, n, _ = Ash.shape
+    if P is None:
+        P = lyapunov_solve(Ash)
+    out = np.full(M, np.inf)
+    finite = np.isfinite(P).reshape(M, -1).all(axis=1)
+    if not finite.any():
+        return out
+    idx = np.flatnonzero(finite)
+    P = P[idx]
+    evP = np.linalg.eigvalsh(P)
+    nP = np.abs(evP).max(axis=1) * (1 + LYAP_TOL)
+    pd = evP.min(axis=1) > LYAP_TOL * nP
+    L, V = terms.L[idx], None if terms.V is None else terms.V[idx]
+    if V is not None:
+        Av = Ash[idx, None] + np.einsum("mvk,mkab->mvab", V, L)  # M x 2^k x n x n
+    else:
+        Av = Ash[idx, None]
+    G = P[:, None] @ Av
+    S = G + np.swapaxes(G, 2, 3)  # exactly symmetric
+    ev = np.linalg.eigvalsh(S)
+    top = ev[..., -1] + LYAP_TOL * (np.abs(ev).max(axis=-1) + 2 * nP[:, None] * _norm2(Av))
+    top = top.max(axis=1)
+    if V is None and L.shape[1]:
+        GL = P[:, None] @ L
+        top = top + np.einsum("mk,mk->m", terms.h[idx], _norm2(GL + np.swapaxes(GL, 2, 3)))
+    e = terms.quad[idx] + terms.rounding[idx] + terms.rounding_L[idx] + BOUND_ROUNDING * terms.lin[idx]
+    top = top + 2 * nP * e * (1 + BOUND_ROUNDING)
+    out[idx] = np.where(pd, top, np.inf)
+    return out
 
 
 def balancing(A: np.ndarray) -> np.ndarray:
@@ -441,10 +552,12 @@ class Cell:
     delta: float | None = None  # the bound on ||A_cl(w) - A_cl(w_c)|| over the cell
     radius: float | None = None  # the stability radius at the centre
     abscissa: float | None = None  # max Re eig at the centre (of A_cl + decay I)
+    test: str | None = None  # a certified cell: "radius" (delta < r) or "lyapunov" (the vertex test)
+    lyapunov: float | None = None  # the vertex test's bound on lambda_max(A(w)' P + P A(w)) (< 0)
 
     @property
     def ratio(self) -> float | None:
-        """delta / r (< 1 on a certified cell)."""
+        """delta / r (< 1 on a cell the radius test proved; a cell the Lyapunov test proved may exceed 1)."""
         if self.delta is None or self.radius is None:
             return None
         return math.inf if self.radius <= 0 else self.delta / self.radius
@@ -469,6 +582,8 @@ class Cell:
             "radius": num(self.radius),
             "ratio": num(self.ratio),
             "max_real_eig_centre": num(self.abscissa),
+            "test": self.test,
+            "lyapunov": num(self.lyapunov),
         }
 
 
@@ -497,10 +612,30 @@ class Certificate:
 
     @property
     def worst(self) -> Cell | None:
-        """The certified cell with the largest delta / r (the least room)."""
-        if not self.certified_cells:
+        """The cell proved by the radius test with the largest delta / r (the least room)."""
+        cells = [c for c in self.certified_cells if c.test != "lyapunov"]
+        if not cells:
             return None
-        return max(self.certified_cells, key=lambda c: c.ratio)
+        return max(cells, key=lambda c: c.ratio)
+
+    @property
+    def worst_lyapunov(self) -> Cell | None:
+        """The cell proved by the structured (vertex) test with the least room: the largest bound on
+        ``lambda_max(A(w)' P + P A(w))`` (< 0; ``A_c' P + P A_c = -I`` at its centre)."""
+        cells = [c for c in self.certified_cells if c.test == "lyapunov"]
+        if not cells:
+            return None
+        return max(cells, key=lambda c: c.lyapunov)
+
+    @property
+    def n_lyapunov(self) -> int:
+        """Cells proved by the structured test (a common Lyapunov function) the radius test could not."""
+        return sum(1 for c in self.certified_cells if c.test == "lyapunov")
+
+    @property
+    def n_radius(self) -> int:
+        """Cells proved by the radius test (delta < r)."""
+        return len(self.certified_cells) - self.n_lyapunov
 
     @property
     def worst_ratio(self) -> float | None:
@@ -512,13 +647,21 @@ class Certificate:
 
     def _label(self) -> str:
         kind = "rigorous" if self.rigorous else "an estimate, not a proof"
-        return f"{kind}: {self.basis}; {self.cells:,} cell{'s' if self.cells != 1 else ''}, {self.seconds:.2g} s"
+        text = f"{kind}: {self.basis}; {self.cells:,} cell{'s' if self.cells != 1 else ''}, {self.seconds:.2g} s"
+        if self.n_lyapunov:
+            text += (
+                f"; {self.n_radius:,} cell{'s' if self.n_radius != 1 else ''} proved by the stability radius, "
+                f"{self.n_lyapunov:,} by a common Lyapunov function"
+            )
+        return text
 
     def describe(self, limit: int = 8) -> str:
         """One paragraph: the verdict, its basis, the cells it could not certify."""
         if self.certified:
-            w = self.worst
+            w, v = self.worst, self.worst_lyapunov
             tail = f"; worst delta/r {w.ratio:.4f} on {w.box(self.units)}" if w is not None else ""
+            if v is not None:
+                tail += f"; least Lyapunov room {v.lyapunov:.4g} on {v.box(self.units)}"
             return f"certified {self._what()} on the whole envelope ({self._label()}){tail}"
         lines = []
         if self.unstable_cells:
@@ -566,6 +709,9 @@ class Certificate:
             "units": list(self.units),
             "worst_ratio": None if w is None else float(w.ratio),
             "worst_cell": None if w is None else w.to_dict(),
+            "n_radius": self.n_radius,
+            "n_lyapunov": self.n_lyapunov,
+            "worst_lyapunov_cell": None if self.worst_lyapunov is None else self.worst_lyapunov.to_dict(),
             "n_certified": len(self.certified_cells),
             "n_uncertified": len(self.uncertified_cells),
             "n_unstable": len(self.unstable_cells),
@@ -757,7 +903,17 @@ class _Bounder:
             + "; ".join(x for x in (fam_long, range_long) if x)
             + "; and every matrix within the complex stability radius of a Hurwitz matrix is Hurwitz (Byers' "
             f"Hamiltonian test, eigenvalues with |Re| <= {IMAG_TOL:g} (||A||_2 + delta) counted imaginary, run at "
-            f"delta (1 + {DELTA_MARGIN:g}))."
+            f"delta (1 + {DELTA_MARGIN:g}))"
+            + (
+                "; or, for a cell the radius test leaves, the common quadratic Lyapunov function x' P x "
+                "(A_c' P + P A_c = -I at the balanced centre, P > 0): lambda_max(A(w)' P + P A(w)) is at most its "
+                "convex affine part's maximum over the parameter box's vertices plus 2 ||P|| times the product "
+                f"term's bound, with a rounding allowance of {LYAP_TOL:g} (||S|| + 2 ||P|| ||A||), and < 0 proves "
+                "every loop of the cell Hurwitz"
+                if self.family is not None
+                else ""
+            )
+            + "."
         )
 
     def closed(self, W: np.ndarray) -> np.ndarray:
@@ -827,6 +983,10 @@ class _Bounder:
 
     def delta(self, lo, hi, Xc, Wc, Ac, seed, scale) -> np.ndarray:
         """The bound on ``||D^-1 (A_cl(w) - A_cl(w_c)) D||_2`` over each cell, ``D = diag(scale)``."""
+        return self.bounds(lo, hi, Xc, Wc, Ac, seed, scale)[0]
+
+    def bounds(self, lo, hi, Xc, Wc, Ac, seed, scale) -> tuple[np.ndarray, _Terms | None]:
+        """delta per cell, and for an affine family the terms of its bound (for the structured test)."""
         if self.schedule is not None:  # p = (w, phi): w's range from the envelope, phi's by intervals
             kw = self.problem.plant.model.k
             We = self.env.parameters(Xc)
@@ -835,10 +995,12 @@ class _Bounder:
             plo, phi = np.minimum(plo, Wc[:, kw:]), np.maximum(phi, Wc[:, kw:])
             wlo = np.concatenate([wlo[:, :kw], plo], axis=1)
             whi = np.concatenate([whi[:, :kw], phi], axis=1)
-            return affine_delta(self.family, self.C, Wc, wlo - Wc, whi - Wc, scale)
+            t = _affine_terms(self.family, self.C, Wc, wlo - Wc, whi - Wc, scale)
+            return (t.lin + t.quad) * (1 + BOUND_ROUNDING) + t.rounding, t
         if self.family is not None:
             wlo, whi = self.w_range(lo, hi, Wc, seed)
-            return affine_delta(self.family, self.C, Wc, wlo - Wc, whi - Wc, scale)
+            t = _affine_terms(self.family, self.C, Wc, wlo - Wc, whi - Wc, scale)
+            return (t.lin + t.quad) * (1 + BOUND_ROUNDING) + t.rounding, t
         if self.lipschitz is not None:  # the constants are for the unscaled norm: times cond(D)
             wlo, whi = self.w_range(lo, hi, Wc, seed)
             h = np.maximum(Wc - wlo, whi - Wc)
@@ -850,14 +1012,14 @@ class _Bounder:
                 d = eA + nC * (eB * (_norm2(Hc) + eH) + _norm2(Bc) * eH)
             else:
                 d = _spread(L, h)
-            return d * (scale.max(axis=1) / scale.min(axis=1)) * (1 + BOUND_ROUNDING) + _rounding(Ac, scale)
+            return d * (scale.max(axis=1) / scale.min(axis=1)) * (1 + BOUND_ROUNDING) + _rounding(Ac, scale), None
         P = _lattice(lo, hi, seed)
         M, S, dd = P.shape
         Wp = self.parameters(P.reshape(-1, dd))
         Ap = self.closed(Wp).reshape(M, S, *Ac.shape[1:])
         _finite(Ap.reshape(M * S, *Ac.shape[1:]), P.reshape(-1, dd), self.env)
         E = (Ap - Ac[:, None]) * (scale[:, None, None, :] / scale[:, None, :, None])
-        return ESTIMATE_SAFETY * _norm2(E).max(axis=1) + _rounding(Ac, scale)
+        return ESTIMATE_SAFETY * _norm2(E).max(axis=1) + _rounding(Ac, scale), None
 
 
 def _rounding(Ac: np.ndarray, scale: np.ndarray) -> np.ndarray:
@@ -1006,12 +1168,14 @@ def certify(
         delta = np.full(take, np.nan)
         radius = np.zeros(take)
         ok = np.zeros(take, dtype=bool)
+        test = np.zeros(take, dtype=int)  # 1: the radius test proved it, 2: the structured (Lyapunov) test
+        lyap = np.full(take, np.nan)
         if stable.any():
             s = np.flatnonzero(stable)
             # two similarities: the balancing D (usually far better) and, where it fails, the identity
             for balance in (True, False):
                 scale = balancing(Ac[s]) if balance else np.ones((s.size, Ac.shape[1]))
-                dl = bounder.delta(lo[s], hi[s], Xc[s], Wc[s], Ac[s], batch_no, scale)
+                dl, terms = bounder.bounds(lo[s], hi[s], Xc[s], Wc[s], Ac[s], batch_no, scale)
                 if not np.isfinite(dl).all():
                     raise ProblemError("the perturbation bound is not finite over a cell; check the plant's model")
                 Ash = As[s] * (scale[:, None, :] / scale[:, :, None])
@@ -1021,6 +1185,17 @@ def certify(
                 delta[s[take_it]] = dl[take_it]
                 radius[s[take_it]] = _radius(Ash[take_it], np.where(good, dl, 0.0)[take_it])
                 ok[s[good]] = True
+                test[s[good]] = 1
+                if terms is not None and balance in LYAP_SCALES and not good.all():
+                    rest = ~good
+                    lb = lyapunov_bound(Ash[rest], _take(terms, rest))
+                    proved = lb < 0
+                    j = np.flatnonzero(rest)[proved]
+                    ok[s[j]] = True
+                    test[s[j]] = 2
+                    lyap[s[j]] = lb[proved]
+                    good = good.copy()
+                    good[j] = True
                 s = s[~good]
                 if not s.size:
                     break
@@ -1033,7 +1208,9 @@ def certify(
                 continue
             rec.update(delta=float(delta[i]), radius=float(radius[i]))
             if ok[i]:
-                certified.append(Cell(status="certified", **rec))
+                how = {1: "radius", 2: "lyapunov"}[int(test[i])]
+                lv = float(lyap[i]) if test[i] == 2 else None
+                certified.append(Cell(status="certified", test=how, lyapunov=lv, **rec))
                 continue
             scaled = (hi[i] - lo[i]) * inv
             j = int(np.argmax(scaled))
