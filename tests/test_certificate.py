@@ -232,7 +232,8 @@ def test_the_bound_over_envelope_cells_holds_at_their_points(schedule):
         if schedule is not None:
             problem = scheduled_problem(problem, Schedule(schedule[0], degree=schedule[1]))
     rng = np.random.default_rng(5)
-    C = rng.standard_normal(problem.mask.shape) * 0.3
+    C = rng.standard_normal(problem.mask.shape) * 0.01
+    C[:, :5] += rpv_lateral.PAPER_TABLE1[25][0]  # near the paper's gain (the schedule's constant term): stable
     bounder = _Bounder(problem, C, None)
     assert bounder.rigorous and bounder.family is not None
     env = problem.envelope
@@ -246,17 +247,24 @@ def test_the_bound_over_envelope_cells_holds_at_their_points(schedule):
     Ac = bounder.closed(Wc)
     assert np.allclose(Ac, problem.plant.closed_loops(env.parameters(Xc), C), rtol=1e-12, atol=1e-12)
     scale = balancing(Ac)
-    delta = bounder.delta(lo, hi, Xc, Wc, Ac, 0, scale)
+    delta, terms = bounder.bounds(lo, hi, Xc, Wc, Ac, 0, scale)
+    Ash = Ac * (scale[:, None, :] / scale[:, :, None])
+    P = lyapunov_solve(Ash)
+    lb = lyapunov_bound(Ash, terms, P)  # the vertex test's bound on lambda_max(A' P + P A) over each cell
     worst = 0.0
     for _ in range(30):
         t = rng.random((M, 2))
         t[:, 0] = np.round(t[:, 0]) if _ % 2 else t[:, 0]  # edges too
         X = lo + t * (hi - lo)
-        E = (problem.plant.closed_loops(env.parameters(X), C) - Ac) * (scale[:, None, :] / scale[:, :, None])
-        dev = np.linalg.norm(E, 2, axis=(1, 2))
+        Acl = problem.plant.closed_loops(env.parameters(X), C) * (scale[:, None, :] / scale[:, :, None])
+        dev = np.linalg.norm(Acl - Ash, 2, axis=(1, 2))
         assert (dev <= delta).all()
         worst = max(worst, float((dev / delta).max()))
+        G = P @ Acl
+        top = np.linalg.eigvalsh(G + np.swapaxes(G, 1, 2))[:, -1]
+        assert (top[np.isfinite(lb)] <= lb[np.isfinite(lb)]).all()
     assert worst > 0.2
+    assert np.isfinite(lb).all() and (lb < 0).any()
 
 
 def test_balancing_is_a_power_of_two_similarity():
@@ -335,7 +343,11 @@ def test_the_vertex_test_proves_cells_the_radius_test_cannot(monkeypatch):
     problem = _rotation_problem()
     cert = certify(problem, C)
     assert cert.certified and cert.rigorous and cert.cells == 2 and cert.n_lyapunov == 2 and cert.n_radius == 0
-    assert all(c.ratio > 2 for c in cert.certified_cells)  # delta/r well above 1: only the vertex test proves
+    for c in cert.certified_cells:  # delta/r well above 1: only the vertex test proves them
+        assert c.test == "lyapunov" and c.radius is None and c.ratio is None and -1.01 < c.lyapunov < -0.99
+        w = np.array([[c.lo[0]], [c.hi[0]]])
+        Ac = problem.plant.closed_loops(np.array([c.centre]), C)[0]
+        assert np.linalg.norm(problem.plant.closed_loops(w, C) - Ac, 2, axis=(1, 2)).max() > 2 * stability_radius(Ac)
     text = cert.describe()
     assert "0 cells proved by the stability radius, 2 by a common Lyapunov function" in text
     assert "least Lyapunov room -1 on" in text and "worst delta/r" not in text
@@ -363,7 +375,7 @@ def test_the_vertex_test_bounds_the_lyapunov_matrix_and_never_proves_an_unstable
     proved = holds_unstable = beyond = 0
     tight = 0.0
     for trial in range(40):
-        k = 1 + trial % 3
+        k = (1, 2, 3, 11)[trial % 4]  # 11: beyond the vertex enumeration
         fam = _random_family(rng, k)
         C = rng.standard_normal((2, 2)) * 0.5
         M = 6

@@ -550,14 +550,15 @@ class Cell:
     centre: tuple
     status: str  # "certified", "uncertified", "unstable", "unexamined"
     delta: float | None = None  # the bound on ||A_cl(w) - A_cl(w_c)|| over the cell
-    radius: float | None = None  # the stability radius at the centre
+    radius: float | None = None  # the stability radius at the centre (not computed where the Lyapunov test proved)
     abscissa: float | None = None  # max Re eig at the centre (of A_cl + decay I)
     test: str | None = None  # a certified cell: "radius" (delta < r) or "lyapunov" (the vertex test)
     lyapunov: float | None = None  # the vertex test's bound on lambda_max(A(w)' P + P A(w)) (< 0)
 
     @property
     def ratio(self) -> float | None:
-        """delta / r (< 1 on a cell the radius test proved; a cell the Lyapunov test proved may exceed 1)."""
+        """delta / r (< 1 on a cell the radius test proved; None on one the Lyapunov test proved, where the
+        radius is not computed: it is below delta there)."""
         if self.delta is None or self.radius is None:
             return None
         return math.inf if self.radius <= 0 else self.delta / self.radius
@@ -1166,7 +1167,8 @@ def certify(
         absc = _abscissa(As)
         stable = absc < 0
         delta = np.full(take, np.nan)
-        radius = np.zeros(take)
+        n = Ac.shape[1]
+        shown_A, cleared = np.zeros((take, n, n)), np.zeros(take)  # the matrix whose radius is reported
         ok = np.zeros(take, dtype=bool)
         test = np.zeros(take, dtype=int)  # 1: the radius test proved it, 2: the structured (Lyapunov) test
         lyap = np.full(take, np.nan)
@@ -1183,7 +1185,8 @@ def certify(
                 first = np.isnan(delta[s])
                 take_it = first | good
                 delta[s[take_it]] = dl[take_it]
-                radius[s[take_it]] = _radius(Ash[take_it], np.where(good, dl, 0.0)[take_it])
+                shown_A[s[take_it]] = Ash[take_it]
+                cleared[s[take_it]] = np.where(good, dl, 0.0)[take_it]
                 ok[s[good]] = True
                 test[s[good]] = 1
                 if terms is not None and balance in LYAP_SCALES and not good.all():
@@ -1201,23 +1204,24 @@ def certify(
                     break
         examined += take
         batch_no += 1
+        kept = []  # the cells recorded (certified, or left uncertified): their radius is computed below
         for i in range(take):
             rec = dict(lo=_floats(lo[i]), hi=_floats(hi[i]), centre=_floats(Xc[i]), abscissa=float(absc[i]))
             if not stable[i]:
                 unstable.append(Cell(status="unstable", radius=0.0, **rec))
                 continue
-            rec.update(delta=float(delta[i]), radius=float(radius[i]))
+            rec.update(delta=float(delta[i]))
             if ok[i]:
                 how = {1: "radius", 2: "lyapunov"}[int(test[i])]
                 lv = float(lyap[i]) if test[i] == 2 else None
-                certified.append(Cell(status="certified", test=how, lyapunov=lv, **rec))
+                kept.append((certified, i, dict(status="certified", test=how, lyapunov=lv, **rec)))
                 continue
             scaled = (hi[i] - lo[i]) * inv
             j = int(np.argmax(scaled))
             mid = 0.5 * (lo[i, j] + hi[i, j])
             splits = scaled[j] > 0 and lo[i, j] < mid < hi[i, j]  # (not once the side is a few ulps)
             if unstable or not splits or examined + len(queue) + 2 > budget:
-                uncertified.append(Cell(status="uncertified", **rec))
+                kept.append((uncertified, i, dict(status="uncertified", **rec)))
                 if not unstable and splits:
                     stopped = stopped or "budget"
                 continue
@@ -1225,6 +1229,11 @@ def certify(
             a_hi[j], b_lo[j] = mid, mid
             queue.append((lo[i].copy(), a_hi))
             queue.append((b_lo, hi[i].copy()))
+        if kept:  # the radius of a cell the Lyapunov test proved is not computed (it is below delta)
+            idx = np.array([i for _, i, rec in kept if rec.get("test") != "lyapunov"], dtype=int)
+            radius = dict(zip(idx.tolist(), _radius(shown_A[idx], cleared[idx]).tolist())) if idx.size else {}
+            for where, i, rec in kept:
+                where.append(Cell(radius=radius.get(i), **rec))
         if unstable:
             stopped = "unstable"
             break
