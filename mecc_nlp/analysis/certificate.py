@@ -501,6 +501,9 @@ def lyapunov_bound(Ash: np.ndarray, terms: _Terms, P: np.ndarray | None = None) 
         Av = Ash[idx, None]
     G = P[:, None] @ Av
     S = G + np.swapaxes(G, 2, 3)  # exactly symmetric
+    sane = np.isfinite(S).all(axis=(1, 2, 3))  # (an overflow: no proof)
+    pd &= sane
+    S[~sane] = 0.0
     ev = np.linalg.eigvalsh(S)
     top = ev[..., -1] + LYAP_TOL * (np.abs(ev).max(axis=-1) + 2 * nP[:, None] * _norm2(Av))
     top = top.max(axis=1)
