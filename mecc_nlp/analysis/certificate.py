@@ -15,7 +15,13 @@ over each cell Hurwitz (optionally ``A_cl + alpha I`` Hurwitz: a decay rate alph
    The comparison is Byers' test, not a frequency grid: ``sigma_min(A - j omega I) =
    delta`` for some real omega iff the Hamiltonian ``[[A, -delta I], [delta I, -A']]``
    has an eigenvalue j omega (:func:`radius_exceeds`).
-4. A cell not proved is bisected along its longest side (scaled by the envelope's
+4. For a family affine in w, a cell the radius test leaves is tried by a structured test
+   (:func:`lyapunov_bound`): P with ``A_c' P + P A_c = -I`` at the balanced centre is a common
+   Lyapunov function of the cell if ``lambda_max(A(w)' P + P A(w))`` stays below 0, which its
+   convex affine part's maximum over the parameter box's vertices plus ``2 ||P||`` times the
+   product term's bound (and a rounding allowance, :data:`LYAP_TOL`) shows. A cell is proved by
+   either test; each certified cell records which (``Cell.test``).
+5. A cell not proved is bisected along its longest side (scaled by the envelope's
    widths), up to a budget of cells.
 
 Numerical rules (the tolerance the test states): a Hamiltonian eigenvalue counts as
