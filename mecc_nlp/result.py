@@ -21,6 +21,7 @@ import numpy as np
 
 from mecc_nlp.analysis.postcheck import EnvelopeCost, PostCheck
 from mecc_nlp.model.problem import Problem
+from mecc_nlp.report.schema import SCHEMA_VERSION
 
 #: The project's status words and what each means.
 STATUSES = {
@@ -210,6 +211,12 @@ class Result:
         return self.fun
 
     @property
+    def schema_version(self) -> str:
+        """The version of the JSON schema :meth:`to_dict` follows (:data:`mecc_nlp.report.schema.SCHEMA_VERSION`;
+        the schema: :func:`mecc_nlp.report.schema.schema`)."""
+        return SCHEMA_VERSION
+
+    @property
     def iterations(self) -> int:
         """The method's iterations (every solve's, summed); ``nit`` is its scipy name."""
         return self.nit
@@ -278,7 +285,9 @@ class Result:
         """A strict-JSON dictionary (``json.dumps(..., allow_nan=False)`` accepts it); timings are
         kept in their own field.
 
-        The keys are the attributes' names (``cost``, ``iterations``, ``gain``, ``best_gain``, ...).
+        It follows the JSON Schema of :func:`mecc_nlp.report.schema.schema` (``"result"``), whose version
+        is its ``schema_version``. The keys are the attributes' names (``cost``, ``iterations``, ``gain``,
+        ``best_gain``, ...).
         No value is NaN or infinite: an infinite cost is ``null`` with ``cost_note`` saying why, an
         infinite per-point cost ``null`` (the closed loop is unstable there, ``per_point_cost_note``),
         and any other non-finite number deeper down is ``null`` with its path and value listed in
@@ -290,6 +299,7 @@ class Result:
         cost = float(self.fun)
         per = [float(v) for v in self.per_point_cost]
         out = {
+            "schema_version": SCHEMA_VERSION,  # mecc_nlp/schemas/result.schema.json
             "success": bool(self.success),
             "status": self.status,
             "message": self.message,

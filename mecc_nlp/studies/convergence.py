@@ -19,6 +19,7 @@ import numpy as np
 from mecc_nlp.driver import design
 from mecc_nlp.errors import MeccWarning, ProblemError
 from mecc_nlp.model.scenario import build
+from mecc_nlp.report.schema import SCHEMA_VERSION
 from mecc_nlp.report.text import atomic_write, markdown_table, progress_bar, strict_json, table
 
 
@@ -35,12 +36,13 @@ def study(module, rules, Ns, *, method: str | None = None, progress: bool = Fals
                     warnings.simplefilter("ignore", MeccWarning)
                     problem = build(module, points=N, rule=rule, **scenario_options)
             except ProblemError as exc:  # e.g. a tensor rule and an N that is no square
-                rows.append({"rule": rule, "N": N, "skipped": str(exc)})
+                rows.append({"schema_version": SCHEMA_VERSION, "rule": rule, "N": N, "skipped": str(exc)})
                 continue
             res = design(problem, method=method)
             ec = res.envelope_cost
             rows.append(
                 {
+                    "schema_version": SCHEMA_VERSION,  # mecc_nlp/schemas/convergence.schema.json
                     "rule": rule,
                     "N": N,
                     "status": res.status,

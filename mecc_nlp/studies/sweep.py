@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from mecc_nlp.errors import MeccError, MeccWarning, OptionError, ProblemError
+from mecc_nlp.report.schema import SCHEMA_VERSION
 from mecc_nlp.report.text import atomic_write, markdown_table, progress_bar, table
 from mecc_nlp.result import strict_json
 
@@ -149,7 +150,8 @@ def scenario_identity(scenario: str) -> list:
 
     import mecc_nlp
 
-    versions = f"{mecc_nlp.__version__} casadi {casadi.__version__}"  # the solver too
+    # the solver too, and the records' schema: a record of another schema version is designed anew
+    versions = f"{mecc_nlp.__version__} casadi {casadi.__version__} schema {SCHEMA_VERSION}"
     if scenario.endswith(".py") or "/" in scenario or "\\" in scenario:
         return ["file", hashlib.sha256(Path(scenario).read_bytes()).hexdigest(), versions]
     import importlib
@@ -176,7 +178,7 @@ def run_one(scenario: str, feedback: str, scenario_options: dict, design_options
     from mecc_nlp.model.scenario import build, load
 
     t = time.perf_counter()
-    rec = {"key": key, "structure": feedback}
+    rec = {"schema_version": SCHEMA_VERSION, "key": key, "structure": feedback}
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", MeccWarning)
@@ -210,7 +212,8 @@ def run_one(scenario: str, feedback: str, scenario_options: dict, design_options
 
 
 def _error_record(key: str, feedback: str, message: str, seconds: float = 0.0) -> dict:
-    rec = {"key": key, "structure": feedback, "status": "error", "success": False, "message": message}
+    rec = {"schema_version": SCHEMA_VERSION, "key": key, "structure": feedback, "status": "error", "success": False}
+    rec["message"] = message
     return {**rec, "time_s": seconds}
 
 
