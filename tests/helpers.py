@@ -8,6 +8,7 @@ objects: tests read them and never modify them.
 
 from __future__ import annotations
 
+import collections
 import functools
 import warnings
 
@@ -53,11 +54,37 @@ def _cached_design(points: int, feedback: str | None, method: str):
     return design(rpv_problem(points, feedback), method=method)
 
 
-def strict_json_loads(text: str):
-    """json.loads that refuses NaN, Infinity and -Infinity (which strict JSON parsers reject)."""
+#: How many JSON objects the tests checked against the package's JSON Schemas, by kind (the
+#: session's summary reports it: tests/conftest.py).
+SCHEMA_CHECKED: collections.Counter = collections.Counter()
+
+
+def strict_json_loads(text: str, kind: str | None = None):
+    """json.loads that refuses NaN, Infinity and -Infinity (which strict JSON parsers reject); with
+    ``kind`` ("result", "sweep", "convergence") the object is also checked against its JSON Schema."""
     import json
 
     def refuse(name):
         raise ValueError(f"not strict JSON: {name}")
 
-    return json.loads(text, parse_constant=refuse)
+    obj = json.loads(text, parse_constant=refuse)
+    return obj if kind is None else valid(obj, kind)
+
+
+def valid(obj, kind: str = "result"):
+    """``obj`` (parsed JSON, or a Result: its to_dict() through strict JSON), checked against the package's
+    JSON Schema of ``kind`` (:func:`mecc_nlp.report.schema.validate`; a list element by element) and counted."""
+    import json
+
+    from mecc_nlp.report.schema import validate
+
+    if hasattr(obj, "to_dict"):
+        obj = strict_json_loads(json.dumps(obj.to_dict(), allow_nan=False))
+    validate(obj, kind)
+    SCHEMA_CHECKED[kind] += len(obj) if isinstance(obj, list) else 1
+    return obj
+
+
+def cli_json(text: str, kind: str = "result"):
+    """What a command printed with --json: strict JSON, checked against its schema (a design or check: "result")."""
+    return strict_json_loads(text, kind)

@@ -24,7 +24,7 @@ from mecc_nlp.methods.limits import BASE_MB, GRAPH_MB, check_nlp_memory, nlp_mem
 from mecc_nlp.model.scenario import build, load
 from mecc_nlp.scenarios import rpv_lateral
 
-from .helpers import rpv_design, rpv_problem
+from .helpers import cli_json, rpv_design, rpv_problem
 
 #: (what is wrong, the tests that check the message: "module::test" or a parametrized id here)
 CATALOGUE = [
@@ -175,6 +175,7 @@ FAULT_MODULES = (
     "test_faults_h2",
     "test_certificate",
     "test_sensitivity_constraint",
+    "test_schema",
 )
 for _name in FAULT_MODULES:
     CATALOGUE += importlib.import_module(f"tests.{_name}").KINDS
@@ -299,7 +300,7 @@ def test_bad_command_line_input_exits_2_and_says_what_is_wrong(case, tmp_path, c
 def test_relative_weights_in_a_points_file_are_normalised(tmp_path, capsys):
     f = _csv(tmp_path, "p.csv", "# airspeed, altitude, weight\n300,25000,3\n400,30000,1\n")
     code = main(["design", "rpv_lateral", "--rule", "file", "--points-file", f, "--json", "-q"])
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert code == 0 and obj["weights"] == [0.75, 0.25]
 
 
@@ -347,7 +348,7 @@ def test_a_forced_solver_failure_is_a_labelled_result(status):
 def test_a_forced_solver_failure_exits_4_on_the_command_line(capsys):
     ipopt = ["--ipopt", "obj_scaling_factor=1e200"]
     code = main(["design", "rpv_lateral", "--points", "4", "--json", "-q", *ipopt])
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert code == EXIT_SOLVER
     assert obj["success"] is False and obj["method"] == "nlp"
     # every Ipopt call fails, the last of the fallbacks (factored rounds) says how
@@ -357,7 +358,7 @@ def test_a_forced_solver_failure_exits_4_on_the_command_line(capsys):
 
 def test_ipopt_options_on_the_command_line_are_typed(capsys):
     code = main(["design", "rpv_lateral", "--points", "4", "--json", "-q", "--ipopt", "max_iter=1"])
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert code == EXIT_SOLVER and obj["status"] == "iteration_limit"  # 1 parsed as an int, not '1'
 
 

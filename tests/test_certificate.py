@@ -27,6 +27,8 @@ from mecc_nlp.analysis.postcheck import postcheck
 from mecc_nlp.errors import DimensionError, OptionError, ProblemError
 from mecc_nlp.model.scenario import load
 
+from .helpers import cli_json
+
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Kinds of bad input this module covers (tests/test_bad_inputs.py's catalogue).
@@ -498,7 +500,7 @@ def test_a_wrong_monotone_declaration_is_refused():
 def test_the_command_line_certificate(between):
     out = _cli("design", "rpv_lateral", "--certify", "--json")
     assert out.returncode == 0, out.stderr
-    data = json.loads(out.stdout)
+    data = cli_json(out.stdout)
     assert data["certificate"]["certified"] and data["certificate"]["rigorous"]
     assert data["certificate"]["n_certified"] > 4 and 0 < data["certificate"]["worst_ratio"] < 1
     out = _cli("check", str(between), "--gain", "1")
@@ -508,7 +510,7 @@ def test_the_command_line_certificate(between):
     assert "Envelope certificate: not certified: unstable at 0.50" in out.stdout
     out = _cli("check", str(between), "--gain", "1", "--certify", "--certify-budget", "20", "--json")
     assert out.returncode == 1
-    cert = json.loads(out.stdout)["certificate"]
+    cert = cli_json(out.stdout)["certificate"]
     assert not cert["certified"] and cert["cells"] <= 20
 
 

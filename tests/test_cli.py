@@ -9,7 +9,7 @@ import pytest
 
 from mecc_nlp.cli import EXAMPLES, EXIT_FAILED, EXIT_INPUT, EXIT_NOT_STABILIZING, EXIT_OK, EXIT_SOLVER, exit_code, main
 
-from .helpers import METHODS, strict_json_loads
+from .helpers import METHODS, cli_json, strict_json_loads
 
 # Table 3 of the paper, row "p, r": printed cost 13,320; our converged optimum 13,312.25
 # (both methods agree; tests/test_agreement.py).
@@ -19,7 +19,7 @@ P_R_COST = 13312.25
 def run_json(capsys, *argv):
     code = main(list(argv))
     out = capsys.readouterr()
-    return code, json.loads(out.out), out.err
+    return code, cli_json(out.out), out.err
 
 
 def test_design_json_has_the_documented_fields(capsys):
@@ -116,7 +116,7 @@ def test_scenario_file_that_fails_shows_its_own_traceback(tmp_path, capsys):
 def test_no_stabilizing_gain_exits_3(capsys):
     # feedback on r alone cannot stabilize the 25 design points (docs/rpv.md: best abscissa about +0.08)
     code = main(["design", "rpv_lateral", "--feedback", "r", "--json"])
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert code == EXIT_NOT_STABILIZING
     assert obj["success"] is False and obj["status"] == "not_stabilizing"
     assert "was found that stabilizes the 25 design points" in obj["message"]

@@ -17,7 +17,7 @@ from mecc_nlp.forms.compensator import (
     static_start,
 )
 
-from .helpers import METHODS, rpv_design, rpv_problem
+from .helpers import METHODS, cli_json, rpv_design, rpv_problem
 
 # The static optimum on p, r at N = 25 (Table 3's row, converged): tests/test_cli.py's P_R_COST.
 P_R_STATIC = 13312.25
@@ -113,12 +113,10 @@ def test_compensator_input_errors():
 
 
 def test_a_compensator_from_the_command_line(capsys):
-    import json
-
     from mecc_nlp.cli import main
 
     assert main(["design", "rpv_lateral", "--points", "4", "--feedback", "p,r", "--order", "1", "--json", "-q"]) == 0
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert set(obj["compensator"]) == {"Ac", "Bc", "Cc", "Dc"}
     assert obj["problem"]["compensator_order"] == 1 and obj["cost"] < rpv_design(4, "p,r").fun
     assert obj["start"]["how"].startswith("the static design on the same structure")

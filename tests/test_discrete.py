@@ -16,7 +16,7 @@ from mecc_nlp.lq.cost import evaluate, spectral_abscissa
 from mecc_nlp.lq.lyapunov import EigLyapunov
 from mecc_nlp.scenarios import compleib, rpv_lateral
 
-from .helpers import METHODS, rpv_design, rpv_problem
+from .helpers import METHODS, cli_json, rpv_design, rpv_problem
 
 
 def sampled_rpv(points=9, feedback=None, dt=0.05):
@@ -148,12 +148,10 @@ def test_discrete_input_errors():
 
 
 def test_a_digital_autopilot_from_the_command_line(capsys):
-    import json
-
     from mecc_nlp.cli import main
 
     assert main(["design", "rpv_lateral", "--points", "9", "--set", "dt=0.05", "--json", "-q"]) == 0
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert obj["problem"]["dt"] == 0.05 and obj["cost"] == pytest.approx(12128.205, rel=1e-6)
     assert obj["postcheck"]["ok"] if "ok" in obj["postcheck"] else obj["success"]
     assert rpv_problem(4).dt is None

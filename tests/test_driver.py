@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,7 +30,7 @@ from mecc_nlp.lq.cost import evaluate
 from mecc_nlp.methods.nlp import NLPSettings
 from mecc_nlp.methods.reduced import ReducedSettings
 
-from .helpers import rpv_design, rpv_problem
+from .helpers import cli_json, rpv_design, rpv_problem, valid
 
 
 @dataclass(frozen=True)
@@ -93,7 +92,7 @@ def test_a_method_registered_in_a_test_designs_through_design_and_the_command_li
     # not an automatic candidate unless registered with a rank
     assert choose_method() == "nlp"
     code = main(["design", "rpv_lateral", "--points", "4", "--feedback", "p,r", "--method", "toy", "--json"])
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert code == EXIT_OK and obj["method"] == "toy" and obj["cost"] == pytest.approx(ref.fun, rel=1e-8)
 
 
@@ -164,7 +163,7 @@ def test_results_are_frozen_and_keep_termination_and_verdict_apart():
     # a converged method whose answer the checks reject: the termination stays the method's own
     off = dataclasses.replace(res)  # studies build new results
     assert off is not res and off.fun == res.fun
-    obj = json.loads(res.to_json())
+    obj = valid(res)
     assert obj["termination"]["status"] == "optimal" and obj["verdict"]["word"] == "passed"
 
 
@@ -181,7 +180,7 @@ def test_a_second_order_check_not_formed_is_not_claimed(monkeypatch):
     res = design(rpv_problem(4))
     assert res.success and "second_order" not in res.verdict.checked
     assert res.checks["second_order"]["skipped"].startswith("5 free gains > 2")
-    json.loads(res.to_json())
+    valid(res)
 
 
 def test_refinement_starts_from_a_result_as_design_does():

@@ -48,7 +48,7 @@ from mecc_nlp.model.points import normalise_weights
 from mecc_nlp.scenarios import compleib, rpv_lateral, rpv_lateral_direct
 from mecc_nlp.studies.baseline import nominal_lqr
 
-from .helpers import rpv_problem
+from .helpers import cli_json, rpv_problem, valid
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -359,7 +359,7 @@ def test_weights_that_overflow_are_said_so_and_normalise_safely(tmp_path, capsys
     f = tmp_path / "points.csv"
     f.write_text("290,36000,1e308\n425,20000,1e308\n")
     code = main(["design", "rpv_lateral", "--rule", "file", "--points-file", str(f), "--json", "-q"])
-    out = json.loads(capsys.readouterr().out)
+    out = cli_json(capsys.readouterr().out)
     assert code == EXIT_OK and out["weights"] == [0.5, 0.5]
 
 
@@ -458,7 +458,7 @@ def test_a_deadbeat_discrete_loop_is_stable_not_non_finite():
     res = design(p)
     assert res.success and res.status == "optimal" and np.allclose(res.gain, 0.0)
     assert res.postcheck.meets_spec and res.postcheck.max_real_eig == -np.inf
-    d = json.loads(json.dumps(res.to_dict(), allow_nan=False))
+    d = valid(res)
     assert d["postcheck"]["max_real_eig"] is None and "deadbeat" in d["postcheck"]["max_real_eig_note"]
     assert "deadbeat" in res.postcheck.verdict()
     # a given deadbeat gain of a double integrator: stable, checked
@@ -617,7 +617,7 @@ def _every_status():
 def test_every_json_key_of_every_status_is_an_attribute_with_the_same_value(status):
     res = _every_status()[status]()
     assert res.status == status
-    d = json.loads(json.dumps(res.to_dict(), allow_nan=False))
+    d = valid(res)
     pickle.loads(pickle.dumps(res))
     for key, value in d.items():
         if key.endswith("_note") or key in ("non_finite", "timings"):
@@ -631,7 +631,7 @@ def test_every_json_key_of_every_status_is_an_attribute_with_the_same_value(stat
 
 def test_not_stabilizing_has_no_gain_in_python_or_json():
     res = design(rpv_problem(points=4, feedback="r"))
-    d = json.loads(json.dumps(res.to_dict(), allow_nan=False))
+    d = valid(res)
     assert res.status == "not_stabilizing" and exit_code(res) == EXIT_NOT_STABILIZING
     assert res.gain is None and d["gain"] is None
     assert res.best_gain is not None and d["best_gain"] == res.best_gain.tolist()

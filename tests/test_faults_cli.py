@@ -24,7 +24,7 @@ import pytest
 from mecc_nlp import OptionError, cli, design
 from mecc_nlp.cli import EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, main
 
-from .helpers import rpv_problem, strict_json_loads
+from .helpers import cli_json, rpv_problem, strict_json_loads
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -271,14 +271,14 @@ def test_density_names_get_a_hint_and_every_rpv_scenario_records_its_density(sce
     for wrong in ("Cruise", "cruse"):
         refused(capsys, "design", scenario, "--points", "4", "--density", wrong, message="(did you mean 'cruise'?)")
     code, out, _ = run(capsys, "design", scenario, "--points", "4", "--density", "cruise", "--json", "-q")
-    assert json.loads(out)["problem"]["density"] == "cruise"  # as the weights are: not null
+    assert cli_json(out)["problem"]["density"] == "cruise"  # as the weights are: not null
 
 
 def test_set_values_are_typed_like_their_flag(capsys):
     p = _problem_of("check", "rpv_lateral", "--gain", "lqr", "--set", "points=9")
     assert p.n_points == 9
     code, out, err = run(capsys, "check", "rpv_lateral", "--gain", "lqr", "--set", "points=9", "--json", "-q")
-    assert json.loads(out)["problem"]["n_points"] == 9 and "got '9'" not in err
+    assert cli_json(out)["problem"]["n_points"] == 9 and "got '9'" not in err
     refused(
         capsys,
         "design",
@@ -361,7 +361,7 @@ def test_gain_file_for_another_problem_is_refused_or_warned(tmp_path, capsys):
     code, out, err = run(
         capsys, "check", "rpv_lateral", "--points", "4", "--set", "dt=0.05", "--gain", str(f), "--json"
     )
-    assert code in (0, 1) and json.loads(out)["problem"]["dt"] == 0.05
+    assert code in (0, 1) and cli_json(out)["problem"]["dt"] == 0.05
     f = _gain_file(tmp_path, p, C, scenario="compleib")
     refused(
         capsys, "check", "rpv_lateral", "--points", "4", "--gain", str(f), message="designed for scenario 'compleib'"
@@ -372,7 +372,7 @@ def test_gain_file_for_another_problem_is_refused_or_warned(tmp_path, capsys):
     f = _gain_file(tmp_path, p, C, mask=[[1, 1, 1, 0, 0]], feedback="v,p,r")
     code, out, err = run(capsys, "check", "rpv_lateral", "--points", "4", "--gain", str(f), "--json")
     assert code in (0, 1)
-    assert any("designed for the feedback 'v,p,r'" in w for w in json.loads(out)["warnings"])
+    assert any("designed for the feedback 'v,p,r'" in w for w in cli_json(out)["warnings"])
 
 
 def test_gain_text_too_long_or_ragged_is_an_input_error(tmp_path, capsys):
@@ -700,11 +700,11 @@ def test_strict_json_nulls_non_finite():
 def test_every_json_the_cli_writes_is_strict(tmp_path, capsys):
     # design --json and check --json (a gain that does not stabilize: infinite costs)
     code, out, _ = run(capsys, "design", "rpv_lateral", "--points", "4", "--json", "-q")
-    strict_json_loads(out)
+    cli_json(out)
     code, out, _ = run(capsys, "check", "rpv_lateral", "--gain", "lqr", "--json", "-q", "--points", "4")
-    strict_json_loads(out)
+    cli_json(out)
     code, out, _ = run(capsys, "check", "rpv_lateral", "--gain", "0,0,0,0,0.0001", "--json", "-q", "--points", "4")
-    strict_json_loads(out)
+    cli_json(out)
     # response files, an unstable loop among them (no equilibrium: null, said why)
     r = tmp_path / "resp"
     code, out, err = run(
@@ -745,8 +745,8 @@ def test_every_json_the_cli_writes_is_strict(tmp_path, capsys):
         "--no-figures",
         "-q",
     )
-    strict_json_loads(out)
-    strict_json_loads((c / "convergence.json").read_text())
+    strict_json_loads(out, "convergence")
+    strict_json_loads((c / "convergence.json").read_text(), "convergence")
     # refinement: a record of a design with no finite cost is null with its note
     from mecc_nlp.studies import refine as refine_module
 
@@ -775,7 +775,7 @@ def test_every_json_the_cli_writes_is_strict(tmp_path, capsys):
         "--max-rounds",
         "2",
     )
-    strict_json_loads(out)
+    cli_json(out)
 
 
 def test_docstring_lists_the_exit_codes():
@@ -814,7 +814,7 @@ def test_gain_files_of_other_kinds_are_refused_with_their_reason(tmp_path, capsy
 
     f = _gain_file(tmp_path, p, nominal_lqr(p).judged_gain, atmosphere="isa", q="psd")
     code, out, err = run(capsys, "check", "rpv_lateral", "--points", "4", "--gain", str(f), "--json")
-    said = strict_json_loads(out)["warnings"]
+    said = cli_json(out)["warnings"]
     assert code in (0, 1) and any("designed with atmosphere 'isa'; it is checked here with 'exponential'" in w
                                   for w in said) and any("designed with q 'psd'" in w for w in said)  # fmt: skip
 
@@ -831,14 +831,14 @@ def test_ipopt_values_this_ipopt_cannot_use_are_refused(capsys):
     # Ipopt's option check takes ma27; its solve stops with Invalid_Option (exit 4 before), or crashes
     refused(capsys, *base, "--ipopt", "linear_solver=ma27", message="this Ipopt cannot solve with it")
     code, out, err = run(capsys, *base, "--ipopt", "linear_solver=mumps", "--json", "-q")
-    assert code == EXIT_OK and strict_json_loads(out)["success"]
+    assert code == EXIT_OK and cli_json(out)["success"]
 
 
 def test_json_output_holds_only_the_json_while_ipopt_prints(capsys):
     code, out, err = run(capsys, "design", "rpv_lateral", "--points", "4", "--grid", "5", "--ipopt", "print_level=5",
                          "--json")  # fmt: skip
     assert code == EXIT_OK
-    assert strict_json_loads(out)["success"]  # not Ipopt's log before the JSON
+    assert cli_json(out)["success"]  # not Ipopt's log before the JSON
     assert "Ipopt" in err  # the log the user asked for, on standard error
 
 
@@ -899,10 +899,10 @@ def test_scenario_files_that_exit_or_do_not_parse(tmp_path, capsys):
 def test_lqr_baseline_of_a_family_in_physical_coordinates(capsys):
     """w = (airspeed, altitude): w = 0 is no flight condition (the Riccati equation failed there)."""
     code, out, err = run(capsys, "check", "rpv_lateral_direct", "--gain", "lqr", "--points", "4", "--json", "-q")
-    res = strict_json_loads(out)
+    res = cli_json(out)
     assert code in (0, 1) and "envelope's centre" in res["message"] and res["gain"] is not None
     code, out, err = run(capsys, "check", "rpv_lateral", "--gain", "lqr", "--points", "4", "--json", "-q")
-    assert strict_json_loads(out)["message"].startswith("LQR gain designed at w = [0.0, 0.0]")  # the paper's nominal
+    assert cli_json(out)["message"].startswith("LQR gain designed at w = [0.0, 0.0]")  # the paper's nominal
 
 
 def test_response_names_given_twice_or_all_zero_are_refused(capsys):
@@ -920,7 +920,7 @@ def test_convergence_options_are_checked_not_skipped(capsys):
     refused(capsys, "convergence", "rpv_lateral", "--rules", ",", message="--rules names no rule")
     refused(capsys, "convergence", "rpv_lateral", "--rules", "uniform", "--points", "5", message="no rule takes")
     code, out, err = run(capsys, "convergence", "rpv_lateral", "--rules", "gauss,gauss", "--points", "4,4", "--json")
-    assert code == EXIT_OK and len(strict_json_loads(out)) == 1  # a repeat designed once
+    assert code == EXIT_OK and len(strict_json_loads(out, "convergence")) == 1  # a repeat designed once
 
 
 def test_out_that_names_no_folder_is_refused(tmp_path, capsys, monkeypatch):
@@ -994,5 +994,5 @@ def test_convergence_of_a_structure_no_gain_stabilizes(tmp_path, capsys):
         "convergence.json",
         "convergence.md",
     ]
-    rows = strict_json_loads((out / "convergence.json").read_text())
+    rows = strict_json_loads((out / "convergence.json").read_text(), "convergence")
     assert rows[0]["gain"] is None and rows[0]["status"] == "not_stabilizing"

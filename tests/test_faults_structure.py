@@ -19,7 +19,7 @@ from mecc_nlp.cli import EXIT_INPUT, main
 from mecc_nlp.forms.schedule import Schedule, design_scheduled, scheduled_problem
 from mecc_nlp.scenarios import rpv_lateral
 
-from .helpers import random_plant_problem, rpv_problem
+from .helpers import cli_json, random_plant_problem, rpv_problem
 
 METHODS = ("nlp", "reduced", "gradient")
 
@@ -184,11 +184,11 @@ def test_a_schedule_file_is_checked_on_other_points_as_the_gain_it_was_designed_
     # the check rescaled a computed variable over ITS points' range, so the coefficients meant another
     # C(sigma): a designed schedule unstable at 425 kt, 20,000 ft was checked 'stabilizing' at J = 13,428
     path = _schedule_file(tmp_path, capsys)
-    sch = json.loads(path.read_text())["schedule"]
+    sch = cli_json(path.read_text())["schedule"]
     (lo, hi), coef = sch["ranges"][0], np.array(sch["coefficients"])
     main(["check", "rpv_lateral", "--points", "16", "--gain", str(path), "--schedule", "dynamic_pressure", "--json",
           "-q"])  # fmt: skip
-    out = json.loads(capsys.readouterr().out)
+    out = cli_json(capsys.readouterr().out)
     # by hand: C(q) = C_0 + x C_1, x = q scaled to [-1, 1] over the design's range, at each of the 16 points
     p = rpv_problem(16)
     q = rpv_lateral.schedule_functions("exponential")["dynamic_pressure"](p.points.coords)
@@ -205,7 +205,7 @@ def test_a_schedule_file_is_checked_on_other_points_as_the_gain_it_was_designed_
 
 def test_gain_files_of_one_schedule_over_other_ranges_are_refused_together(tmp_path, capsys):
     path = _schedule_file(tmp_path, capsys)
-    data = json.loads(path.read_text())
+    data = cli_json(path.read_text())
     data["schedule"]["ranges"] = [[0.3, 1.4]]
     other = tmp_path / "other.json"
     other.write_text(json.dumps(data))
@@ -290,10 +290,10 @@ def test_a_checked_schedule_is_reported_as_the_schedule(tmp_path, capsys):
                  "--json", "-q"]) in (0, 1)  # fmt: skip
     path = tmp_path / "s.json"
     path.write_text(capsys.readouterr().out)
-    designed = json.loads(path.read_text())["schedule"]
+    designed = cli_json(path.read_text())["schedule"]
     argv = ["check", "rpv_lateral", "--points", "9", "--gain", str(path), "--schedule", "airspeed", "-q"]
     assert main([*argv, "--json"]) == 0
-    got = json.loads(capsys.readouterr().out)["schedule"]
+    got = cli_json(capsys.readouterr().out)["schedule"]
     assert got["ranges"] == designed["ranges"] and got["basis"] == ["1", "airspeed"]
     np.testing.assert_allclose(got["coefficients"], designed["coefficients"], rtol=1e-15)
     assert main(argv) == 0
@@ -318,7 +318,7 @@ def test_the_lqr_gain_with_schedule_is_refused_as_a_constant_gain(capsys, argv):
 @pytest.mark.parametrize("ranges", [[[0.7, 0.5]], [[0.5]], "wide", [[0.5, None]]])
 def test_a_schedule_file_with_bad_ranges_is_refused_naming_the_file(tmp_path, capsys, ranges):
     path = _schedule_file(tmp_path, capsys)
-    data = json.loads(path.read_text())
+    data = cli_json(path.read_text())
     data["schedule"]["ranges"] = ranges
     path.write_text(json.dumps(data))
     code = main(["check", "rpv_lateral", "--points", "4", "--gain", str(path), "--schedule", "dynamic_pressure", "-q"])
@@ -337,5 +337,5 @@ def test_a_signed_tie_without_a_ratio_says_to_write_the_ratio(capsys, tie):
 
 def test_a_tie_of_ratio_minus_one_written_out_is_designed_as_such(capsys):
     assert main(["design", "rpv_lateral", "--points", "4", "--tie", "p=-1*r", "--json", "-q"]) == 0
-    g = json.loads(capsys.readouterr().out)["gain"][0]
+    g = cli_json(capsys.readouterr().out)["gain"][0]
     assert g[1] == pytest.approx(-g[2], rel=1e-12) and g[1] != 0

@@ -126,7 +126,7 @@ KINDS: list[tuple[str, list[str]]] = [
 
 def _lines(out: Path) -> list[dict]:
     """Every line of results.jsonl, parsed strictly (a bad line fails the test)."""
-    return [strict_json_loads(x) for x in (out / "results.jsonl").read_text().splitlines()]
+    return [strict_json_loads(x, "sweep") for x in (out / "results.jsonl").read_text().splitlines()]
 
 
 def _one_each(out: Path, n: int) -> list[dict]:
@@ -388,7 +388,7 @@ def test_malformed_records_are_skipped_with_their_line_numbers(small, tmp_path, 
     assert main(_argv(small, out, "x1")) == EXIT_OK
     log = out / "results.jsonl"
     good = log.read_text().strip()
-    rec = json.loads(good)
+    rec = strict_json_loads(good, "sweep")
     nan = json.dumps({**rec, "structure": "x2", "key": "nan-record", "max_real_eig": float("nan")})  # an old file's
     lines = [
         "garbage here",
@@ -422,10 +422,10 @@ def test_malformed_records_are_skipped_with_their_line_numbers(small, tmp_path, 
 def test_resume_keys_cover_the_scenario_content(small, tmp_path, capsys):
     out = tmp_path / "edit"
     assert main(_argv(small, out, "x1,x2", "--json")) == EXIT_OK
-    old = {r["structure"]: r for r in strict_json_loads(capsys.readouterr().out)}
+    old = {r["structure"]: r for r in strict_json_loads(capsys.readouterr().out, "sweep")}
     Path(small).write_text(SMALL.replace("np.eye(3), np.eye(1), np.eye(3)", "np.eye(3), 4 * np.eye(1), np.eye(3)"))
     assert main(_argv(small, out, "x1,x2", "--json")) == EXIT_OK
-    new = {r["structure"]: r for r in strict_json_loads(capsys.readouterr().out)}
+    new = {r["structure"]: r for r in strict_json_loads(capsys.readouterr().out, "sweep")}
     for fb in ("x1", "x1,x2"):
         ref = design(build(load(small), feedback=fb))
         assert new[fb]["cost"] == pytest.approx(ref.fun, rel=1e-10)
@@ -488,7 +488,7 @@ def test_a_structure_is_a_set_of_states(small, tmp_path, capsys):
     before = {r["key"]: r["time_s"] for r in _lines(out)}
     capsys.readouterr()
     assert main(["sweep", small, "--structures", "x2,x1", "--jobs", "1", "--out", str(out), "--json"]) == EXIT_OK
-    assert strict_json_loads(capsys.readouterr().out)[0]["structure"] == "x1,x2"  # the record of the same set
+    assert strict_json_loads(capsys.readouterr().out, "sweep")[0]["structure"] == "x1,x2"  # the record of the same set
     assert {r["key"]: r["time_s"] for r in _one_each(out, 3)} == before
 
 
@@ -611,7 +611,7 @@ def test_a_scenario_that_raises_or_exits_for_a_structure_is_that_row_s_error(tmp
         assert main(argv) == EXIT_FAILED
         cap = capsys.readouterr()
         assert "Traceback" not in cap.out + cap.err
-        rows = {r["structure"]: r for r in strict_json_loads(cap.out)}
+        rows = {r["structure"]: r for r in strict_json_loads(cap.out, "sweep")}
         assert rows["x3"]["status"] == "error"
         assert rows["x3"]["message"].startswith("scenario 'raising.py' failed to build its problem")
         assert rows["x3"]["message"].endswith("RuntimeError: no x3 here")
@@ -632,7 +632,7 @@ def test_every_json_the_sweep_writes_is_strict(small, tmp_path, capsys, monkeypa
     monkeypatch.setattr(sw, "run_one", non_finite)
     out = tmp_path / "strict"
     assert main(_argv(small, out, "x1,x2", "--json")) == EXIT_OK
-    printed = strict_json_loads(capsys.readouterr().out)
+    printed = strict_json_loads(capsys.readouterr().out, "sweep")
     assert len(printed) == 3 and all(r["min_damping"] is None and r["envelope_cost"] is None for r in printed)
     assert all(r["min_damping"] is None for r in _one_each(out, 3))
     rows = list(csv.DictReader(io.StringIO((out / "table.csv").read_text())))

@@ -14,7 +14,7 @@ from scipy.optimize import minimize
 from mecc_nlp import Plant, PointSet, Problem, ProblemError, design, evaluate
 from mecc_nlp.model.gains import GainMap
 
-from .helpers import rpv_problem
+from .helpers import cli_json, rpv_problem
 
 METHODS = ("nlp", "reduced", "gradient")
 
@@ -181,12 +181,10 @@ def test_a_gain_off_the_structure_is_refused_by_evaluate_with_the_entry_named():
 
 
 def test_the_command_line_ties_and_fixes_entries_and_reports_the_structure(capsys):
-    import json
-
     from mecc_nlp.cli import EXIT_OK, main
 
     code = main(["design", "rpv_lateral", "--points", "4", "--tie", "p=0.5*r", "--fix", "phi=0.3", "--json", "-q"])
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert code == EXIT_OK and obj["success"]
     row = obj["gain"][0]
     assert row[1] == pytest.approx(0.5 * row[2], rel=1e-12) and row[3] == 0.3

@@ -14,7 +14,7 @@ from mecc_nlp.forms.h2 import h2_norm_squared, h2_problem
 from mecc_nlp.lq.cost import evaluate
 from mecc_nlp.scenarios import compleib
 
-from .helpers import METHODS
+from .helpers import METHODS, cli_json
 
 
 def cl_problem(model, **kw):
@@ -178,12 +178,10 @@ def test_partial_output_feedback_on_a_compleib_model():
 
 
 def test_compleib_from_the_command_line(capsys):
-    import json
-
     from mecc_nlp.cli import EXIT_INPUT, main
 
     assert main(["design", "compleib", "--set", "model=NN2", "--json", "-q"]) == 0
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert obj["cost"] == pytest.approx(np.sqrt(6.0), rel=1e-10) and obj["problem"]["model"] == "NN2"
     assert main(["design", "compleib", "--set", "model=AC4", "-q"]) == EXIT_INPUT
     assert "COMPleib model AC4: D11 != 0" in capsys.readouterr().err
@@ -354,12 +352,10 @@ def test_the_compleib_models_with_discrete_measurement_noise_are_designed():
 
 
 def test_the_command_line_reports_a_forced_gain_as_the_design_or_as_no_stabilizing_gain(capsys):
-    import json
-
     from mecc_nlp.cli import EXIT_NOT_STABILIZING, EXIT_OK, main
 
     assert main(["design", "compleib", "--set", "model=EB1", "--json", "-q"]) == EXIT_OK
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     E = compleib.model("EB1")
     ol = h2_norm_squared(E["A"], E["B1"], E["B"], E["C1"], E["C"], E["D12"], np.zeros((1, 1)), D21=E["D21"])
     assert obj["success"] and obj["method"] == "forced" and obj["gain"] == [[0.0]]

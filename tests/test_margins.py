@@ -19,7 +19,7 @@ from mecc_nlp.analysis.margins import (
 from mecc_nlp.analysis.sensitivity import guaranteed_margins
 from mecc_nlp.cli import EXIT_FAILED, EXIT_INPUT, EXIT_OK, main, parse_margins
 
-from .helpers import random_plant_problem, rpv_design, rpv_problem
+from .helpers import cli_json, random_plant_problem, rpv_design, rpv_problem
 
 
 @pytest.mark.parametrize("K, a", [(3.0, 1.0), (10.0, 2.0), (0.5, 1.0)])
@@ -358,8 +358,6 @@ def test_a_bad_check_margins_exits_2_naming_the_item(capsys, text, message):
 
 
 def test_check_margins_on_the_command_line_reports_the_worst_margins_in_text_and_json(capsys):
-    import json
-
     res = rpv_design(25, method="reduced")
     gain = ",".join(repr(float(x)) for x in res.gain[0])
     argv = ["check", "rpv_lateral", f"--gain={gain}", "--grid", "11", "--check-margins", "6dB,45deg"]
@@ -368,10 +366,10 @@ def test_check_margins_on_the_command_line_reports_the_worst_margins_in_text_and
     assert "stability margins at the plant input, worst over the 11x11 grid:" in out
     assert "lower gain margin:" in out and "required >= 6 dB: met" in out and "phase margin:" in out
     assert main([*argv, "--json"]) == EXIT_OK
-    m = json.loads(capsys.readouterr().out)["postcheck"]["margins"]
+    m = cli_json(capsys.readouterr().out)["postcheck"]["margins"]
     assert m["gain_lower_db"] > 6 and m["phase_deg"] > 45 and set(m["phase_deg_at"]) == {"airspeed", "altitude"}
     assert main([*argv[:-1], "60deg,12dB", "--json"]) == EXIT_FAILED  # more than the gain has: fails its check
-    out = json.loads(capsys.readouterr().out)
+    out = cli_json(capsys.readouterr().out)
     assert not out["postcheck"]["meets_spec"] and "lower gain margin" in out["postcheck"]["verdict"]
 
 
@@ -443,15 +441,13 @@ def test_refinement_adds_the_point_of_the_worst_margin_first():
 
 
 def test_several_inputs_report_loop_at_a_time_and_all_loops_at_once(capsys):
-    import json
-
     argv = ["design", "compleib", "--set", "model=HE1", "--check-margins", "disk=0.5"]
     assert main(argv) == EXIT_OK
     out = capsys.readouterr().out
     assert "stability margins at the 2 plant inputs (loop at a time), worst over the 1 design point:" in out
     assert "disk margin, all loops at once (guaranteed):" in out and "at the design point" in out
     assert main([*argv, "--json"]) == EXIT_OK
-    m = json.loads(capsys.readouterr().out)["postcheck"]["margins"]
+    m = cli_json(capsys.readouterr().out)["postcheck"]["margins"]
     assert m["inputs"] == 2 and m["disk_multi"] <= m["disk_loop"]
 
 

@@ -3,8 +3,6 @@ and a plant given directly in physical coordinates."""
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
@@ -15,7 +13,7 @@ from mecc_nlp.cli import EXIT_OK, main
 from mecc_nlp.model.points import box_rule, gauss_legendre
 from mecc_nlp.scenarios import rpv_lateral, rpv_lateral_direct
 
-from .helpers import rpv_design, rpv_problem
+from .helpers import cli_json, rpv_design, rpv_problem, strict_json_loads
 
 pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 
@@ -107,7 +105,7 @@ def test_convergence_command(tmp_path, capsys):
     code = main(["convergence", "rpv_lateral", "--rules", "uniform,gauss", "--points", "4,10", "--out", str(tmp_path)])
     out = capsys.readouterr().out
     assert code == EXIT_OK and "envelope cost" in out
-    rows = json.loads((tmp_path / "convergence.json").read_text())
+    rows = strict_json_loads((tmp_path / "convergence.json").read_text(), "convergence")
     assert {(r["rule"], r["N"]) for r in rows} == {("uniform", 4), ("uniform", 10), ("gauss", 4), ("gauss", 10)}
     assert all("skipped" in r for r in rows if r["N"] == 10)  # not a square: recorded, not a crash
     done = [r for r in rows if "skipped" not in r]
@@ -118,11 +116,11 @@ def test_convergence_command(tmp_path, capsys):
 
 def test_design_with_rule_density_and_points_file(tmp_path, capsys):
     code = main(["design", "rpv_lateral", "--rule", "gauss", "--points", "9", "--density", "cruise", "--json"])
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert code == EXIT_OK and obj["problem"]["rule"] == "gauss" and obj["problem"]["density"] == "cruise"
     f = tmp_path / "points.csv"
     f.write_text("# airspeed, altitude, weight\n290,36000,1\n425,20000,3\n400,25000,6\n")
     code = main(["design", "rpv_lateral", "--rule", "file", "--points-file", str(f), "--json"])
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert code == EXIT_OK and obj["weights"] == [0.1, 0.3, 0.6]
     assert obj["points"][0] == {"airspeed": 290.0, "altitude": 36000.0}

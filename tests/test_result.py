@@ -20,7 +20,7 @@ from mecc_nlp.methods.start import MAX_FAILED_STAGES, NoStabilizingStart, candid
 from mecc_nlp.result import STATUSES
 from mecc_nlp.studies.baseline import nominal_lqr
 
-from .helpers import random_plant_problem, rpv_design, rpv_problem
+from .helpers import random_plant_problem, rpv_design, rpv_problem, valid
 
 pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 
@@ -32,7 +32,7 @@ def _json_roundtrip(res: Result) -> dict:
     d = res.to_dict()
     text = json.dumps(d, allow_nan=False)  # strict JSON: no NaN or Infinity tokens
     assert json.loads(res.to_json()) == json.loads(text)
-    return json.loads(text)
+    return valid(json.loads(text))
 
 
 # ------------------------------------------------------------ to_dict / JSON

@@ -3,7 +3,6 @@ constraints, refinement, worst-case and blended objectives, several starts."""
 
 from __future__ import annotations
 
-import json
 import re
 
 import numpy as np
@@ -14,7 +13,7 @@ from mecc_nlp.cli import EXIT_NOT_STABILIZING, EXIT_OK, main
 from mecc_nlp.scenarios import rpv_lateral
 from mecc_nlp.studies.refine import refine
 
-from .helpers import METHODS, rpv_design, rpv_problem
+from .helpers import METHODS, cli_json, rpv_design, rpv_problem
 
 pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 
@@ -31,7 +30,7 @@ def test_v_p_is_designed_from_the_automatic_start():
 @pytest.mark.parametrize("state", ["r", "delta_a"])  # phi alone stabilizes (tests/test_start.py)
 def test_single_state_structures_get_the_no_stabilizing_gain_verdict(state, capsys):
     code = main(["design", "rpv_lateral", "--feedback", state, "--grid", "21", "--json"])
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert code == EXIT_NOT_STABILIZING
     assert obj["status"] == "not_stabilizing" and obj["success"] is False
     assert obj["gain"] is None  # no gain is offered as a design
@@ -52,7 +51,7 @@ def test_damping_constraint_with_refinement(capsys):
     free = rpv_design(9)
     assert free.postcheck.min_damping < 0.09
     code = main(["design", "rpv_lateral", "--points", "9", "--min-damping", "0.1", "--refine", "--json"])
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert code == EXIT_OK and obj["success"] is True
     pc = obj["postcheck"]
     assert pc["meets_spec"] and pc["min_damping"] >= 0.1 and pc["spec"]["min_damping"] == 0.1

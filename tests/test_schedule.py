@@ -12,7 +12,7 @@ from mecc_nlp.forms.schedule import Schedule, design_scheduled, scheduled_proble
 from mecc_nlp.lq.cost import lqr_gain
 from mecc_nlp.scenarios import rpv_lateral
 
-from .helpers import rpv_problem
+from .helpers import cli_json, rpv_problem
 
 METHODS = ("nlp", "reduced", "gradient")
 
@@ -105,12 +105,10 @@ def test_a_schedule_on_a_variable_that_does_not_vary_or_with_fixed_values_is_ref
 
 
 def test_the_command_line_designs_a_schedule_and_reports_its_coefficients(capsys):
-    import json
-
     from mecc_nlp.cli import EXIT_INPUT, EXIT_OK, main
 
     code = main(["design", "rpv_lateral", "--points", "9", "--schedule", "airspeed,altitude", "--json", "-q"])
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert code == EXIT_OK and obj["success"]
     sch = obj["schedule"]
     assert sch["basis"] == ["1", "airspeed", "altitude"] and sch["ranges"] == [[290.0, 425.0], [20000.0, 36000.0]]
@@ -133,10 +131,10 @@ def test_check_and_response_take_a_scheduled_gain_file(tmp_path, capsys):
 
     path = tmp_path / "sch.json"
     assert main(["design", "rpv_lateral", "--points", "9", "--schedule", "airspeed", "--json", "-q"]) == EXIT_OK
-    designed = json.loads(capsys.readouterr().out)
+    designed = cli_json(capsys.readouterr().out)
     path.write_text(json.dumps(designed))
     assert main(["check", "rpv_lateral", "--points", "9", "--gain", str(path), "--schedule", "airspeed", "--json"]) == 0
-    checked = json.loads(capsys.readouterr().out)
+    checked = cli_json(capsys.readouterr().out)
     assert checked["cost"] == pytest.approx(designed["cost"], rel=1e-12)
     assert checked["envelope_cost"] == pytest.approx(designed["envelope_cost"], rel=1e-12)
     argv = ["response", "rpv_lateral", "--gain", str(path), "--schedule", "airspeed", "--at", "300,25000"]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import warnings
 
 import numpy as np
@@ -22,7 +21,7 @@ from mecc_nlp.lq.cost import evaluate, spectral_abscissa
 from mecc_nlp.methods.reduced import ReducedCost
 from mecc_nlp.result import STATUSES
 
-from .helpers import METHODS, rpv_design, rpv_problem
+from .helpers import METHODS, cli_json, rpv_design, rpv_problem, valid
 
 # Order-1 compensator optima on p, r (reduced and gradient methods agree to 1e-9): N = 4 and 25.
 ORDER1_P_R = {4: 12802.7249, 25: 11303.1776}
@@ -151,7 +150,7 @@ def test_a_compensator_optimum_is_semidefinite_with_n_c_squared_zero_eigenvalues
     J, _, H = cost(cost.x_of(res.gain), 2)
     lam = np.linalg.eigvalsh(H / J)
     assert np.sum(np.abs(lam) < 1e-10 * lam.max()) == 4  # xc -> T xc, T 2 x 2
-    assert json.loads(json.dumps(res.to_dict()))["checks"]["second_order"]["ok"] is True
+    assert valid(res)["checks"]["second_order"]["ok"] is True
 
 
 # ------------------------------------------- (c) the order-5 and order-6 cases
@@ -177,7 +176,7 @@ def test_the_order_6_compensator_from_the_command_line_goes_below_order_1(capsys
     # before: exit 0, SUCCESS [optimal] at 12,802.7, the order-1 optimum at N = 4
     code = main(["design", "rpv_lateral", "--points", "4", "--feedback", "p,r", "--order", "6", "--grid", "11",
                  "--json", "-q"])  # fmt: skip
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert obj["cost"] < ORDER1_P_R[4] - 200  # measured 12,516.4 (iteration_limit, exit 4)
     assert code == (0 if obj["success"] else (1 if obj["status"] == "saddle" else 4))
 

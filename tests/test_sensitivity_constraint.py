@@ -4,8 +4,6 @@ certificate, mecc_nlp.methods.nlp.graph), verified independently after the solve
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
@@ -26,7 +24,7 @@ from mecc_nlp.errors import ProblemError
 from mecc_nlp.report.text import text_report
 from mecc_nlp.result import Termination
 
-from .helpers import rpv_design, rpv_problem
+from .helpers import cli_json, rpv_design, rpv_problem, valid
 
 pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 
@@ -203,7 +201,7 @@ def test_rpv_output_feedback_with_gamma_2():
     report = text_report(res)
     assert "input sensitivity ||(I + L)^-1||_inf <= 2 (max_sensitivity): met" in report
     assert "gain x0.667 to x2 (-3.5 dB, +6.0 dB), phase +-29.0 deg" in report
-    obj = json.loads(res.to_json())
+    obj = valid(res)
     assert obj["checks"]["sensitivity"]["guaranteed_margins"]["phase_deg"] == pytest.approx(28.955, abs=1e-3)
 
 
@@ -263,7 +261,7 @@ def test_two_inputs_of_different_scales():
 def test_auto_chooses_the_nlp_and_the_command_line_takes_the_bound(capsys):
     assert choose_method(DesignSpec(constraints=Constraints(max_sensitivity=2.0))) == "nlp"
     code = main(["design", "rpv_lateral", "--points", "4", "--max-sensitivity", "1.015", "--grid", "5", "--json"])
-    obj = json.loads(capsys.readouterr().out)
+    obj = cli_json(capsys.readouterr().out)
     assert code == 0 and obj["success"] and obj["method"] == "nlp"
     assert obj["checks"]["sensitivity"]["worst_peak"] <= 1.015 * (1 + 1e-6)
     assert "sensitivity" in obj["choice"]
@@ -390,7 +388,7 @@ def test_a_peak_at_infinite_frequency_is_reported_in_strict_json():
     res = design(p, options={"max_sensitivity": 1.5})
     s = res.checks["sensitivity"]
     assert res.success and s["peaks"] == [1.0, 1.0] and s["frequencies"] == [np.inf, np.inf]
-    obj = json.loads(json.dumps(res.to_dict(), allow_nan=False))
+    obj = valid(res)
     assert obj["checks"]["sensitivity"]["frequencies"] == [None, None]
     assert obj["non_finite"]["checks.sensitivity.worst_frequency"] == "inf"
     assert "worst design-point peak 1 at point 0 (-1), infinite frequency" in text_report(res)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -15,6 +14,8 @@ from mecc_nlp import Envelope, design
 from mecc_nlp.cli import EXIT_OK, main
 from mecc_nlp.model.scenario import build, load
 from mecc_nlp.studies.sweep import read_records, structures
+
+from .helpers import strict_json_loads
 
 pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 
@@ -77,7 +78,7 @@ def test_rpv_table3_structures_match_single_designs(tmp_path, capsys):
     out = tmp_path / "rpv"
     table3 = "p;p,r;p,phi;v,p;v,p,r;v,p,phi;p,r,phi;v,p,r,phi;r"
     assert main(["sweep", "rpv_lateral", "--structures", table3, "--jobs", "2", "--out", str(out), "--json"]) == EXIT_OK
-    records = {r["structure"]: r for r in json.loads(capsys.readouterr().out)}
+    records = {r["structure"]: r for r in strict_json_loads(capsys.readouterr().out, "sweep")}
     from .test_agreement import MEASURED_TABLE3, PAPER_TABLE3
 
     for fb, cost in MEASURED_TABLE3.items():
@@ -113,7 +114,7 @@ def test_interrupted_sweep_resumes_complete_and_without_duplicates(small, tmp_pa
     partial = read_records(log)
     assert 2 <= len(partial) < 7  # what finished before the signal is intact and readable
     assert main(["sweep", small, "--states", "x1,x2,x3", "--jobs", "1", "--out", str(out), "--json"]) == EXIT_OK
-    lines = [json.loads(x) for x in log.read_text().splitlines()]
+    lines = [strict_json_loads(x, "sweep") for x in log.read_text().splitlines()]
     keys = [r["key"] for r in lines]
     assert len(keys) == len(set(keys)) == 7  # complete, no structure designed twice
 

@@ -90,11 +90,11 @@ def _methods() -> set[str]:
 
 def validate(obj: Any, kind: str = "result") -> None:
     """Check ``obj`` (parsed JSON) against the schema of ``kind``; raise :class:`SchemaError` naming
-    the path of the first violation (e.g. ``at postcheck.margins.delay: 'x' is not of type 'number',
-    'null'``). A list is checked element by element (``sweep --json`` and ``convergence --json``
-    print lists of records; the path then starts with the index, ``[3].cost``). For a result,
-    ``method`` must also name a registered method or a baseline (lqr, given, forced). Returns None
-    when it matches."""
+    the path of the first violation (of several, jsonschema's most relevant), e.g. ``at
+    postcheck.margins.delay: 'x' is not of type 'number', 'null'``. A list is checked element by
+    element (``sweep --json`` and ``convergence --json`` print lists of records; the path then
+    starts with the index, ``[3].cost``). For a result, ``method`` must also name a registered
+    method or a baseline (lqr, given, forced). Returns None when it matches."""
     _kind(kind)
     if isinstance(obj, list) and kind in ("sweep", "convergence"):
         for i, item in enumerate(obj):
@@ -104,9 +104,10 @@ def validate(obj: Any, kind: str = "result") -> None:
 
 
 def _check(obj: Any, kind: str, prefix: str) -> None:
+    validator = _validator(kind)  # first: without jsonschema, its own message
     from jsonschema.exceptions import best_match
 
-    error = best_match(_validator(kind).iter_errors(obj))
+    error = best_match(validator.iter_errors(obj))  # of several violations, the most telling
     head = f"{kind} JSON (schema_version {SCHEMA_VERSION}) does not match its schema at"
     if error is not None:
         raise SchemaError(f"{head} {_path(error.absolute_path, prefix)}: {_short(error)}")
