@@ -19,6 +19,7 @@ extensions = [
     "sphinx.ext.mathjax",
     "numpydoc",
     "mecc_docs",  # docs/_ext/mecc_docs.py: the generated CLI page, the RPV figures, the docstring check
+    "mecc_gallery",  # docs/_ext/mecc_gallery.py: the example gallery, examples/*.py run at build time
 ]
 
 source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
