@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -197,3 +198,31 @@ def test_a_hung_example_times_out(tmp_path):
     path = _example(tmp_path, "01_slow", '"""Slow.\n\nIt sleeps.\n"""\n\nimport time\n\ntime.sleep(30)\n')
     with pytest.raises(gallery.ExampleError, match="did not finish in 1 s"):
         gallery.run(path, tmp_path, timeout=1)
+
+
+# ------------------------------------------------------------------------------------------ what the examples exposed
+
+
+def test_map_ticks_and_labels_of_a_small_coordinate_are_not_rounded_to_whole_numbers(tmp_path, monkeypatch):
+    """03_own_plant's damping c in [0.05, 0.5] was labelled 0, 0, 0 on the stability map's y axis, and its
+    worst point "0 N s/m": the formatter assumed altitudes. Large values keep their thousands separators."""
+    pytest.importorskip("matplotlib")
+    from mecc_nlp import Envelope, Plant, PointSet, Problem, design
+    from mecc_nlp.report import plots
+
+    drawn = []
+    save = plots.save_png
+    monkeypatch.setattr(plots, "save_png", lambda fig, path: (drawn.append(fig), save(fig, path))[1])
+    A0 = np.array([[0.0, 1.0], [-2.5, -0.275]])
+    plant = Plant.affine(A0, (np.array([[0.0, 0.0], [-1.0, 0.0]]), np.array([[0.0, 0.0], [0.0, -1.0]])), [[0], [1]])
+    env = Envelope(("k", "c"), ("N/m", "N s/m"), ((1.0, 4.0), (0.05, 0.5)), to_w=lambda c: np.asarray(c) - [2.5, 0.275])
+    points = PointSet(w=np.zeros((1, 2)), coords=np.array([[2.5, 0.275]]))
+    res = design(Problem(plant, np.eye(2), np.eye(1), np.eye(2), points, envelope=env), options={"grid": 11})
+    for draw in (plots.stability_maps, plots.margin_maps):
+        drawn.clear()
+        draw([("c small", res)] if draw is plots.stability_maps else res, tmp_path / "map.png")
+        ax = drawn[0].axes[0]
+        labels = [t.get_text() for t in ax.get_yticklabels() if 0.05 <= t.get_position()[1] <= 0.5]
+        assert len(set(labels)) == len(labels) > 2 and "0.1" in labels, f"{draw.__name__}: y ticks {labels}"
+    assert "0.05 N s/m" in plots._worst_text(plots._map_data("c small", res))
+    assert plots._tick(36_000.0) == "36,000" and plots._tick(290.0) == "290" and plots._tick(-0.25) == "-0.25"

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mecc_nlp.errors import DimensionError, MeccError, ProblemError
+from mecc_nlp.model.points import format_point
 
 if TYPE_CHECKING:  # pragma: no cover
     from mecc_nlp.result import Result
@@ -101,9 +102,15 @@ def _map_data(label: str, result: Result) -> dict:
     }
 
 
+def _tick(value: float, pos: Any = None) -> str:
+    """An axis tick as :func:`~mecc_nlp.model.points.format_point` writes a coordinate: ``36,000`` for large
+    values, ``0.15`` for small ones (a whole-number format would label a small range 0, 0, 0)."""
+    return f"{value:,.0f}" if abs(value) >= 100 else f"{value:.4g}"
+
+
 def _worst_text(d: dict) -> str:
     wx, wy = d["worst"]
-    return f"max Re(λ) = {d['worst_value']:+.3g} 1/s at {wx:g} {d['units'][0]}, {wy:,.0f} {d['units'][1]}"
+    return f"max Re(λ) = {d['worst_value']:+.3g} 1/s at {format_point((wx, wy), d['units'])}"
 
 
 def _mark_worst(ax: Any, d: dict, size: float) -> None:
@@ -178,7 +185,7 @@ def _unstable_inset(ax: Any, d: dict, norm: Any, cmap: Any) -> None:
     ins.xaxis.set_major_locator(MaxNLocator(4, steps=[1, 2, 5, 10]))
     ins.yaxis.set_major_locator(MaxNLocator(4, steps=[1, 2, 5, 10]))
     ins.xaxis.set_major_formatter("{x:g}")
-    ins.yaxis.set_major_formatter("{x:,.0f}")
+    ins.yaxis.set_major_formatter(_tick)
     ins.set_title(
         f"zoom: unstable on {bad.sum()} of {bad.size:,} grid points\n{_worst_text(d)}",
         fontsize=7.5,
@@ -273,7 +280,7 @@ def stability_maps(panels: Sequence[tuple[str, Result]], path: PathLike) -> Path
         (x0, x1), (y0, y1) = d["bounds"]
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)
-        ax.yaxis.set_major_formatter("{x:,.0f}")
+        ax.yaxis.set_major_formatter(_tick)
         ax.legend(loc="lower left", fontsize=8, framealpha=0.9)
     cbar = fig.colorbar(mesh, ax=list(axes), shrink=0.95, pad=0.02)
     cbar.set_label("max Re(λ) [1/s]")
@@ -373,7 +380,7 @@ def margin_maps(result: Result, path: PathLike, title: str | None = None) -> Pat
         (x0, x1), (y0, y1) = env.bounds
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)
-        ax.yaxis.set_major_formatter("{x:,.0f}")
+        ax.yaxis.set_major_formatter(_tick)
     fig.suptitle(
         (title or f"Stability margins at the plant input ({pc.describe_grid()}, {result.method})")
         + "; grey: no crossing (infinite margin), hatched: unstable (no margin), star: worst point",
