@@ -20,8 +20,8 @@ test: $(BIN)/.installed
 	$(BIN)/python -m pytest
 
 lint: $(BIN)/.installed
-	$(BIN)/ruff check mecc_nlp scenarios tests benchmarks
-	$(BIN)/ruff format --check mecc_nlp scenarios tests benchmarks
+	$(BIN)/ruff check mecc_nlp scenarios tests benchmarks examples
+	$(BIN)/ruff format --check mecc_nlp scenarios tests benchmarks examples
 
 ## the documentation site, docs/_build/html/index.html: the pages (docs/*.md), the API reference from the
 ## docstrings, every CLI option from the parser, the RPV figures (drawn afresh: about 20 s); any warning
