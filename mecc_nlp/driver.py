@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -87,7 +88,7 @@ def auto_choice(spec: DesignSpec | dict | None = None, problem: Problem | None =
     """
     if spec is None or isinstance(spec, dict):
         spec = spec_from_options(spec)[0]
-    able = [n for n in sorted(AUTO_RANK, key=AUTO_RANK.get) if REGISTRY[n].supports(spec)]
+    able = [n for n in sorted(AUTO_RANK, key=AUTO_RANK.__getitem__) if REGISTRY[n].supports(spec)]
     if not able:
         raise OptionError("no registered method can treat this specification")
     name = able[0]
@@ -346,7 +347,7 @@ BREAKDOWN_HINT = (
 
 
 @contextlib.contextmanager
-def _numerical_breakdown(where: str):
+def _numerical_breakdown(where: str) -> Iterator[None]:
     """Turn a numerical breakdown inside ``where`` into a :class:`ProblemError` saying so."""
     try:
         yield
@@ -383,7 +384,7 @@ def _assessed(problem: Problem, m: Method, out: Outcome, spec: DesignSpec, info:
     )
 
 
-def _escape_saddles(problem: Problem, m: Method, res: Result, spec: DesignSpec, settings) -> Result:
+def _escape_saddles(problem: Problem, m: Method, res: Result, spec: DesignSpec, settings: Any) -> Result:
     """From a saddle, a step along its most negative curvature and the method again, up to
     ``spec.escapes`` times (:func:`mecc_nlp.analysis.curvature.escape_saddle`).
 
@@ -463,8 +464,14 @@ def _objective_value(problem: Problem, C: np.ndarray, spec: DesignSpec) -> float
 
 
 def _multistart(
-    problem: Problem, m: Method, first_start: StartPoint, spec: DesignSpec, settings, first: Outcome, info: dict
-):
+    problem: Problem,
+    m: Method,
+    first_start: StartPoint,
+    spec: DesignSpec,
+    settings: Any,
+    first: Outcome,
+    info: dict,
+) -> tuple[Outcome, dict]:
     """Solve from ``spec.starts`` gains: the start and seeded perturbations of it that still stabilize.
 
     Perturbations are Gaussian in the scaled gains, of half the start's size

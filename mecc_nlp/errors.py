@@ -6,9 +6,15 @@ user code keeps working.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
+from typing import Any
+
 
 class MeccError(Exception):
     """Base class of every error raised by mecc_nlp."""
+
+    #: the row of W at which evaluating a plant raised it (set by mecc_nlp.model.plant), else None
+    point: int | None = None
 
 
 class DimensionError(MeccError, ValueError):
@@ -48,7 +54,7 @@ def compact(k: int, separators: bool = True) -> str:
     return f"{'-' if k < 0 else ''}{digits[0]}.{digits[1]}e+{len(digits) - 1}"
 
 
-def shown(value, limit: int = 60) -> str:
+def shown(value: object, limit: int = 60) -> str:
     """A value as a message echoes it: its repr, a whole number of more than 15 digits as its
     size (``10**400`` is "a 401-digit number (about 1.0e+400)"), anything longer than ``limit``
     characters cut short."""
@@ -58,7 +64,7 @@ def shown(value, limit: int = 60) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def did_you_mean(names, valid) -> str:
+def did_you_mean(names: Iterable[Any], valid: Iterable[Any]) -> str:
     """`` (did you mean 'feedback'?)`` for a misspelt name, or ``""``."""
     import difflib
 
@@ -71,7 +77,7 @@ def did_you_mean(names, valid) -> str:
     return f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
 
 
-def check_options(given: dict, valid, where: str) -> None:
+def check_options(given: Mapping[str, Any], valid: Iterable[str], where: str) -> None:
     """Raise :class:`OptionError` if ``given`` holds a name not in ``valid``."""
     unknown = sorted(set(given) - set(valid))
     if unknown:

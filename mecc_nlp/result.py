@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from mecc_nlp.analysis.postcheck import EnvelopeCost, PostCheck
 from mecc_nlp.model.problem import Problem
@@ -133,7 +134,7 @@ def strict_json(v: Any, path: str = "", non_finite: dict | None = None) -> Any:
     return str(v)
 
 
-def _readonly(a):
+def _readonly(a: Any) -> np.ndarray | None:
     if a is None:
         return None
     a = np.array(a, copy=True)
@@ -267,7 +268,7 @@ class Result:
             f"message={self.message!r}, method={self.method!r}, iterations={self.nit})"
         )
 
-    def closed_loops(self, *, w=None, at=None) -> list:
+    def closed_loops(self, *, w: ArrayLike | None = None, at: Any = None) -> list:
         """This gain's closed loops as ``control.StateSpace`` (python-control extra).
 
         At parameter vectors ``w``, envelope points ``at`` (physical
@@ -301,7 +302,7 @@ class Result:
         best = None if self.best_gain is None else [[float(v) for v in row] for row in self.best_gain]
         cost = float(self.fun)
         per = [float(v) for v in self.per_point_cost]
-        out = {
+        out: dict[str, Any] = {
             "schema_version": SCHEMA_VERSION,  # mecc_nlp/schemas/result.schema.json
             "success": bool(self.success),
             "status": self.status,
@@ -357,7 +358,7 @@ class Result:
             out["non_finite"] = non_finite
         return out
 
-    def to_json(self, **kw) -> str:
+    def to_json(self, **kw: Any) -> str:
         """The result as a JSON string (:meth:`to_dict`; keyword arguments go to ``json.dumps``)."""
         return json.dumps(self.to_dict(), **kw)
 

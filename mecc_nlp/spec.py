@@ -242,7 +242,7 @@ class DesignSpec:
         return self.checks.spec
 
 
-def _real(x) -> bool:
+def _real(x: object) -> bool:
     return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
 
 

@@ -177,6 +177,7 @@ FAULT_MODULES = (
     "test_sensitivity_constraint",
     "test_interop",
     "test_schema",
+    "test_typing",
 )
 for _name in FAULT_MODULES:
     CATALOGUE += importlib.import_module(f"tests.{_name}").KINDS

@@ -16,6 +16,7 @@ its gradient (on top of eq. 13 with L_i from X0_i(C)) ``-2 sum_i p_i B_i' S_i W_
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -34,7 +35,7 @@ class Disturbance:
     D12: np.ndarray | None = None
 
     @classmethod
-    def checked(cls, value, n: int, m: int, mp: int) -> Disturbance:
+    def checked(cls, value: Any, n: int, m: int, mp: int) -> Disturbance:
         if not isinstance(value, Disturbance):
             raise ProblemError(
                 f"disturbance must be a mecc_nlp.model.disturbance.Disturbance(B1, D21, D11, D12); got "
@@ -85,7 +86,7 @@ class Disturbance:
         (``W``: :meth:`input` at B and C, when the caller has it)."""
         W = self.input(B, C) if W is None else W
         G = -2.0 * np.einsum("i,iam,ian,bn->mb", w, B, S @ W, self.D21)
-        if self.D11 is not None and feed:
+        if self.D11 is not None and self.D12 is not None and feed:  # (D11 and D12 go together)
             E = self.D11 - self.D12 @ C @ self.D21
             G = G - 2.0 * feed * self.D12.T @ E @ self.D21.T
         return G

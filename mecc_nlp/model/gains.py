@@ -137,7 +137,7 @@ def _entry(e: Any, what: str, inputs: Sequence[str], outputs: Sequence[str]) -> 
     if not isinstance(e, (tuple, list)) or len(e) != 2:
         raise ProblemError(f"{what}: an entry is (input, output), each an index or a name; got {e!r}")
 
-    def one(v, names, kind):
+    def one(v: Any, names: list[str], kind: str) -> int:
         if isinstance(v, str):
             if v not in names:
                 raise ProblemError(f"{what}: there is no {kind} named {v!r}; the {kind}s are {', '.join(names)}")
@@ -172,10 +172,10 @@ def constraint_rows(
     to be free in the mask."""
     rows: list[tuple[str, dict[tuple[int, int], float], float]] = []
 
-    def label(e):
+    def label(e: tuple[int, int]) -> str:
         return f"({inputs[e[0]]}, {outputs[e[1]]})"
 
-    def free(e, what):
+    def free(e: tuple[int, int], what: str) -> tuple[int, int]:
         if not mask[e]:
             raise ProblemError(
                 f"{what}: entry {label(e)} is a structural zero (mask False); free it in the mask to use it here"

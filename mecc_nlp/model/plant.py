@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from mecc_nlp.errors import DimensionError, MeccError, ProblemError
 
@@ -100,7 +101,7 @@ def check_scale(name: str, a: np.ndarray, where: str = "") -> None:
 
 
 @contextmanager
-def _at_point(i: int):
+def _at_point(i: int) -> Iterator[None]:
     """Mark an error raised while evaluating the plant at row ``i`` of W with ``err.point = i``, so
     that a caller evaluating other points than the design points (the post-check's grid) can name
     the point in its own terms (:func:`relocate`)."""
@@ -317,7 +318,7 @@ def _stack_spec(name: str, spec: MatrixSpec, W: np.ndarray) -> np.ndarray:
             )
         return M
     if callable(spec):
-        out = []
+        out: list[np.ndarray] = []
         for i in range(N):
             with _at_point(i):
                 try:
@@ -373,11 +374,11 @@ class PlantTransform(PlantModel):
     plant: Plant
 
     @property
-    def thread_safe(self) -> bool:
+    def thread_safe(self) -> bool:  # type: ignore[override]  # read-only here: it follows self.plant
         return self.plant.thread_safe
 
     @property
-    def expensive(self) -> bool:
+    def expensive(self) -> bool:  # type: ignore[override]  # read-only here: it follows self.plant
         return self.plant.expensive
 
 
@@ -387,7 +388,7 @@ class _Joint(PlantModel):
     def __init__(self, function: Callable[[np.ndarray], Any]):
         self.function = function
 
-    def stack(self, W: np.ndarray) -> list[np.ndarray]:
+    def stack(self, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         parts: list[list[np.ndarray]] = [[], [], []]
         for i in range(W.shape[0]):
             with _at_point(i):
@@ -413,7 +414,9 @@ class _Joint(PlantModel):
                     parts[k].append(M)
         if parts[2] and len(parts[2]) != W.shape[0]:
             raise ProblemError("the plant function returned H at some points but not at others")
-        return [np.stack(p) if p else None for p in parts]
+        A, B, H = (np.stack(p) if p else None for p in parts)
+        assert A is not None and B is not None  # every point gave A and B
+        return A, B, H
 
 
 class _Part(Stacked):
@@ -423,11 +426,11 @@ class _Part(Stacked):
         self.joint, self.k = joint, k
 
     @property
-    def thread_safe(self) -> bool:
+    def thread_safe(self) -> bool:  # type: ignore[override]  # read-only here: it follows self.joint
         return self.joint.thread_safe
 
     @property
-    def expensive(self) -> bool:
+    def expensive(self) -> bool:  # type: ignore[override]  # read-only here: it follows self.joint
         return self.joint.expensive
 
     def stack(self, W: np.ndarray) -> np.ndarray:
@@ -479,7 +482,15 @@ class Plant:
     dt: float | None = None
 
     @classmethod
-    def affine(cls, A0, A_k=(), B0=None, B_k=(), H0=None, H_k=()) -> Plant:
+    def affine(
+        cls,
+        A0: ArrayLike,
+        A_k: Sequence[ArrayLike] = (),
+        B0: ArrayLike | None = None,
+        B_k: Sequence[ArrayLike] = (),
+        H0: ArrayLike | None = None,
+        H_k: Sequence[ArrayLike] = (),
+    ) -> Plant:
         """The paper's form: ``A(w) = A0 + sum_k w_k A_k`` and likewise B and H."""
         if B0 is None:
             raise ProblemError("Plant.affine needs B0, the input matrix at w = 0")
@@ -561,7 +572,9 @@ class Plant:
         return self._checked(A, B, H, W.shape[0])
 
     @staticmethod
-    def _checked(A: np.ndarray, B: np.ndarray, H: np.ndarray | None, N: int):
+    def _checked(
+        A: np.ndarray, B: np.ndarray, H: np.ndarray | None, N: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         A, B = real_array("A", A, what="a real array"), real_array("B", B, what="a real array")
         H = None if H is None else real_array("H", H, what="a real array")
         _, n, n2 = A.shape
@@ -631,7 +644,7 @@ def by_model(matrices: Sequence[Any], name: str = "M") -> ByModel:
 # ------------------------------------------------------------ python-control models (the control extra)
 
 
-def _python_control():
+def _python_control() -> Any:
     """The python-control package (the optional ``control`` extra), or an ImportError saying how to install it."""
     try:
         import control
@@ -688,7 +701,7 @@ def _statespace_matrices(sys: Any, where: str) -> tuple[np.ndarray, np.ndarray, 
     return A, B, C
 
 
-def _signal_labels(sys: Any) -> dict[str, list[str]]:
+def _signal_labels(sys: Any) -> dict[str, Any]:  # (Any: the lists go to Plant as keywords)
     return {
         "state_names": list(sys.state_labels),
         "input_names": list(sys.input_labels),
@@ -751,7 +764,7 @@ class StateSpaceFamily(PlantModel):
                     )
             for k in range(3):
                 parts[k].append(mats[k])
-        return tuple(np.stack(p) for p in parts)
+        return np.stack(parts[0]), np.stack(parts[1]), np.stack(parts[2])
 
 
 def _dt_text(dt: float | None) -> str:

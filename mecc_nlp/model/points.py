@@ -64,8 +64,9 @@ class PointSet:
     w: Any
     weights: Any = None
     coords: Any = None
-    coord_names: Sequence[str] | None = None
-    coord_units: Sequence[str] | None = None
+    # typed without None: __post_init__ always fills them in (the constructor takes None for them)
+    coord_names: Sequence[str] = None  # type: ignore[assignment]  # filled in by __post_init__
+    coord_units: Sequence[str] = None  # type: ignore[assignment]  # filled in by __post_init__
     rule: str = "explicit"
 
     def __post_init__(self) -> None:
@@ -187,7 +188,7 @@ def check_points_memory(N: int, d: int, what: str = "the point set") -> None:
         )
 
 
-def check_problem_memory(plant, points) -> None:
+def check_problem_memory(plant: Any, points: Any) -> None:
     """Refuse (:class:`ResourceError`) a problem whose stacked plant at the design points would not
     fit in the memory available, before stacking it: the plant is evaluated at the first point for
     its sizes, and ``N (n^2 + n m + m' n)`` entries are needed several times over."""
@@ -261,7 +262,7 @@ def uniform_grid(bounds: Sequence[tuple[float, float]], per_axis: int | Sequence
         if lo > hi:
             raise ProblemError(f"bound {j} is reversed: low {lo:g} > high {hi:g}; give (low, high)")
     if np.isscalar(per_axis):
-        per_axis = [per_axis] * len(bounds)
+        per_axis = [per_axis] * len(bounds)  # type: ignore[list-item]  # any scalar: checked below
     if not isinstance(per_axis, (list, tuple, np.ndarray)):
         raise ProblemError(f"per_axis must be a whole number of points or a list of them; got {shown(per_axis)}")
     if len(per_axis) != len(bounds):
@@ -296,18 +297,20 @@ def per_axis_count(N: int, d: int, rule: str) -> int:
     )
 
 
-def gauss_legendre(bounds: Sequence[tuple[float, float]], per_axis: int | Sequence[int]):
+def gauss_legendre(
+    bounds: Sequence[tuple[float, float]], per_axis: int | Sequence[int]
+) -> tuple[np.ndarray, np.ndarray]:
     """Tensor Gauss-Legendre nodes over a box and their weights (summing to one).
 
     With k nodes per axis the rule integrates every polynomial of degree up to
     2k - 1 in each coordinate exactly (the mean over the box, for a uniform density).
     """
-    bounds = [tuple(map(float, b)) for b in bounds]
+    box = [tuple(map(float, b)) for b in bounds]
     if isinstance(per_axis, (int, np.integer)):
-        per_axis = [int(per_axis)] * len(bounds)
-    check_points_memory(math.prod(int(k) for k in per_axis), len(bounds), "a Gauss-Legendre rule")
+        per_axis = [int(per_axis)] * len(box)
+    check_points_memory(math.prod(int(k) for k in per_axis), len(box), "a Gauss-Legendre rule")
     nodes, weights = [], []
-    for (lo, hi), k in zip(bounds, per_axis):
+    for (lo, hi), k in zip(box, per_axis):
         if k < 1:
             raise ProblemError(f"each axis needs at least one Gauss-Legendre node; got {k}")
         if lo > hi:
@@ -340,7 +343,13 @@ def sobol(bounds: Sequence[tuple[float, float]], N: int, seed: int = 0) -> np.nd
     return qmc.scale(u, lo, hi) if (hi > lo).all() else lo + u * (hi - lo)
 
 
-def box_rule(bounds, N: int, rule: str = "uniform", density=None, seed: int = 0):
+def box_rule(
+    bounds: Sequence[tuple[float, float]],
+    N: int,
+    rule: str = "uniform",
+    density: Callable[[np.ndarray], np.ndarray] | None = None,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Points and weights of a rule over a box, optionally weighted by a density.
 
     Parameters
@@ -489,6 +498,8 @@ class Envelope:
 
     def densities(self, coords: np.ndarray) -> np.ndarray:
         """``density(coords)`` checked: M real numbers (an error of the user's function is named)."""
+        if self.density is None:
+            raise ProblemError("the envelope has no density to evaluate")
         try:
             value = self.density(coords)
         except MeccError:

@@ -71,7 +71,7 @@ SYMMETRY_TOL = 1e-9
 Q_REPAIRS = ("keep", "nearest")
 
 
-def loop_weight(Q, R, N, CH) -> np.ndarray:
+def loop_weight(Q: np.ndarray, R: np.ndarray, N: np.ndarray | None, CH: np.ndarray) -> np.ndarray:
     """``Q + (CH)'R CH - N CH - (N CH)'`` for CH of shape (..., m, n); N (n x m) may be None."""
     CHt = np.swapaxes(CH, -1, -2)
     M = Q + CHt @ R @ CH
@@ -81,7 +81,7 @@ def loop_weight(Q, R, N, CH) -> np.ndarray:
     return M
 
 
-def gain_weight(R, N, CH) -> np.ndarray:
+def gain_weight(R: np.ndarray, N: np.ndarray | None, CH: np.ndarray) -> np.ndarray:
     """``R C H - N'`` (..., m x n): the factor of the closed-loop weight's derivative in C (eq. 13's R C H)."""
     E = R @ CH
     return E if N is None else E - N.T
@@ -135,7 +135,7 @@ def _single_model(plant: Plant) -> PointSet:
     """The point set of a problem given without one: its plant's one model, weight 1 (a plant
     of constant matrices; a plant that depends on parameters needs its design points)."""
 
-    def constant(M) -> bool:
+    def constant(M: Any) -> bool:
         return (isinstance(M, Affine) and M.n_params == 0) or not (callable(M) or isinstance(M, Stacked))
 
     if plant.model is not None or not all(constant(M) for M in (plant.A, plant.B, plant.H)):
@@ -230,20 +230,22 @@ class Problem:
     Q: Any
     R: Any
     X0: Any
-    points: PointSet | None = None
+    # A field typed without None but defaulting to None is one that __post_init__ always fills in (from the plant,
+    # else a default): the type is the attribute's, what every user reads; the constructor takes None for it.
+    points: PointSet = None  # type: ignore[assignment]  # filled in by __post_init__
     mask: Any = None
-    state_names: Sequence[str] | None = None
-    input_names: Sequence[str] | None = None
-    output_names: Sequence[str] | None = None
-    state_units: Sequence[str] | None = None
-    input_units: Sequence[str] | None = None
-    output_units: Sequence[str] | None = None
-    q_repair: str | None = None
+    state_names: Sequence[str] = None  # type: ignore[assignment]  # filled in by __post_init__
+    input_names: Sequence[str] = None  # type: ignore[assignment]  # filled in by __post_init__
+    output_names: Sequence[str] = None  # type: ignore[assignment]  # filled in by __post_init__
+    state_units: Sequence[str] = None  # type: ignore[assignment]  # filled in by __post_init__
+    input_units: Sequence[str] = None  # type: ignore[assignment]  # filled in by __post_init__
+    output_units: Sequence[str] = None  # type: ignore[assignment]  # filled in by __post_init__
+    q_repair: str = None  # type: ignore[assignment]  # filled in by __post_init__ ("keep" by default)
     name: str = "problem"
     info: dict = field(default_factory=dict)
     envelope: Envelope | None = None
     cross: Any = None
-    unweighted_inputs: Sequence[int] | None = None
+    unweighted_inputs: Sequence[int] = None  # type: ignore[assignment]  # filled in by __post_init__
     dt: float | None = None
     ties: Any = None
     fixed: Any = None
@@ -258,13 +260,13 @@ class Problem:
     q_min_eig: float = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        def put(name, value):
+        def put(name: str, value: Any) -> None:
             object.__setattr__(self, name, value)
 
         if not isinstance(self.plant, Plant):
             raise ProblemError(f"plant must be a mecc_nlp.Plant; got {type(self.plant).__name__}")
 
-        def given(name):  # the problem's own argument, else the plant's
+        def given(name: str) -> Any:  # the problem's own argument, else the plant's
             value = getattr(self, name)
             return getattr(self.plant, name) if value is None else value
 
@@ -536,7 +538,7 @@ class Problem:
             stacked = np.concatenate(list(self.H[:, free, :]), axis=1)  # |F_a| x (N n)
             sv = np.linalg.svd(stacked, compute_uv=False)
             if int(np.sum(sv > 1e-10 * max(sv[0], 1e-300))) < free.size:
-                names = ", ".join(self.output_names[j] for j in free)
+                names = ", ".join(self.output_names[int(j)] for j in free)
                 warnings.warn(
                     f"the gain is not unique: the outputs {names} fed back to input {self.input_names[a]} are "
                     f"linearly dependent at every design point (the cost sees C only through C H); many gains "
@@ -674,7 +676,7 @@ class Problem:
                 i, j = np.unravel_index(int(np.argmax(np.abs(r))), r.shape)
                 raise ProblemError(
                     f"{name} does not satisfy the gain structure's ties, fixed values or equations: entry "
-                    f"({self.input_names[i]}, {self.output_names[j]}) is off by {r[i, j]:.3g} "
+                    f"({self.input_names[int(i)]}, {self.output_names[int(j)]}) is off by {r[i, j]:.3g} "
                     f"(Problem.gains.project(C) gives the nearest gain that does)"
                 )
         return C
@@ -719,7 +721,7 @@ class Problem:
         C = np.asarray(C, dtype=float)
         return self.A - self.B @ C @ self.H
 
-    def _replace(self, **changes) -> Problem:
+    def _replace(self, **changes: Any) -> Problem:
         # the user has been warned about Q once, when this problem was built
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", MeccWarning)
@@ -850,7 +852,8 @@ def _problem_from_models(
                 )
     _weights_needed(Q, R, dims[0], dims[1])
     n = dims[0]
-    plant = Plant(*(by_model([M[k] for M in mats], "ABH"[k]) for k in range(3)), **labels, dt=dts[0])
+    A, B, H = (by_model([M[k] for M in mats], "ABH"[k]) for k in range(3))
+    plant = Plant(A, B, H, **labels, dt=dts[0])
     points = PointSet(np.arange(len(systems), dtype=float), weights, coord_names=("model",), rule="statespace")
     return Problem(plant, Q, R, np.eye(n) if X0 is None else X0, points, name=name, **kwargs)
 

@@ -13,12 +13,17 @@ import importlib.util
 import inspect
 import pkgutil
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mecc_nlp.errors import MeccError, OptionError, ProblemError, ScenarioError, did_you_mean
+
+if TYPE_CHECKING:
+    from mecc_nlp.model.problem import Problem
 
 
 class ScenarioImportError(ScenarioError):
@@ -76,6 +81,11 @@ def load(name: str) -> ModuleType:
             raise ScenarioError(f"scenario file {name!r} does not exist{hint}")
         mod_name = f"mecc_nlp_user_scenario_{abs(hash(str(path.resolve())))}"
         spec = importlib.util.spec_from_file_location(mod_name, path)
+        if spec is None or spec.loader is None:  # a file Python cannot import (not .py): not a scenario
+            raise ScenarioError(
+                f"scenario file {name!r} is not a Python module; give a scenario's .py file (a module with a "
+                "function problem(**options) returning a mecc_nlp.Problem)"
+            )
         module = importlib.util.module_from_spec(spec)
         sys.modules[mod_name] = module
         try:
@@ -113,7 +123,7 @@ def _is_file_scenario(module: ModuleType) -> bool:
     return module.__name__.startswith("mecc_nlp_user_scenario_")
 
 
-def build(module: ModuleType, **options):
+def build(module: ModuleType, **options: Any) -> Problem:
     """Call the scenario's ``problem`` with the options it accepts; unknown ones are an error."""
     sig = inspect.signature(module.problem)
     takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values())
@@ -147,7 +157,7 @@ def build(module: ModuleType, **options):
     return check_built(problem, name)
 
 
-def check_built(problem, name: str):
+def check_built(problem: Any, name: str) -> Problem:
     """What a scenario's ``problem()`` returned must be a usable Problem: its states, and an envelope whose
     ``to_w`` gives finite parameter vectors of the plant's size (tried on a 3-per-axis grid)."""
     from mecc_nlp.model.problem import Problem
@@ -182,7 +192,7 @@ def check_built(problem, name: str):
     return problem
 
 
-def feedback_mask(feedback, names, n_inputs: int, kind: str = "state") -> np.ndarray:
+def feedback_mask(feedback: Any, names: Sequence[str], n_inputs: int, kind: str = "state") -> np.ndarray:
     """The n_inputs x len(names) gain mask of the signals named in ``feedback`` ("v,p,r" or a
     sequence); None: every one. Unknown or no names are errors that list the valid ones."""
     if feedback is None:

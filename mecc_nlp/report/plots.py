@@ -435,7 +435,7 @@ def responses(
     units: Sequence[str],
     path: PathLike,
     groups: Sequence[tuple[int, int]] | None = None,
-):
+) -> PathLike:
     """Closed-loop state histories, one panel per state, one line per (gain, flight condition).
 
     Parameters

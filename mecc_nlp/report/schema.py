@@ -18,6 +18,7 @@ from __future__ import annotations
 import copy
 import functools
 import json
+from collections.abc import Iterable
 from importlib import resources
 from typing import Any
 
@@ -51,7 +52,7 @@ def _kind(kind: str) -> str:
 
 @functools.cache
 def _stored(kind: str) -> dict:
-    text = resources.files("mecc_nlp").joinpath("schemas", f"{kind}.schema.json").read_text(encoding="utf-8")
+    text = (resources.files("mecc_nlp") / "schemas" / f"{kind}.schema.json").read_text(encoding="utf-8")
     return json.loads(text)
 
 
@@ -62,7 +63,7 @@ def schema(kind: str = "result") -> dict:
 
 
 @functools.cache
-def _validator(kind: str):
+def _validator(kind: str) -> Any:
     try:
         import jsonschema
     except ImportError:
@@ -73,7 +74,7 @@ def _validator(kind: str):
     return cls(_stored(kind), format_checker=cls.FORMAT_CHECKER)
 
 
-def _path(parts, prefix: str = "") -> str:
+def _path(parts: Iterable[str | int], prefix: str = "") -> str:
     """``postcheck.margins.delay`` / ``points[2].airspeed`` (after ``prefix``, e.g. ``[3]``); ``(top level)``
     for the object itself."""
     out = prefix
@@ -118,7 +119,7 @@ def _check(obj: Any, kind: str, prefix: str) -> None:
         )
 
 
-def _short(error, limit: int = 160) -> str:
+def _short(error: Any, limit: int = 160) -> str:
     """jsonschema's message with the offending value (a whole gain or result, say) and any schema it
     quotes cut short."""
     message, value = error.message, repr(error.instance)

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Sequence
+from typing import Any
+
 import numpy as np
 
 from mecc_nlp.result import Result
@@ -48,7 +52,7 @@ def markdown_table(headers: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def atomic_write(path, text: str) -> None:
+def atomic_write(path: str | os.PathLike, text: str) -> None:
     """Write a text file so that readers see the old file or the whole new one, never a part."""
     import os
     import tempfile
@@ -68,7 +72,7 @@ def atomic_write(path, text: str) -> None:
         raise
 
 
-def strict_json(obj, **kw) -> str:
+def strict_json(obj: Any, **kw: Any) -> str:
     """JSON that any strict parser reads: a non-finite float (NaN, inf) becomes null (the files that can
     hold one say why in a field of their own, e.g. ``cost_note``); see :func:`mecc_nlp.result.strict_json`."""
     import json
@@ -80,7 +84,7 @@ def table(headers: list[str], rows: list[list[str]]) -> str:
     """A left/right aligned text table (numbers right-aligned)."""
     widths = [max(len(h), *(len(r[j]) for r in rows)) if rows else len(h) for j, h in enumerate(headers)]
 
-    def line(cells):
+    def line(cells: Sequence[str]) -> str:
         parts = []
         for j, c in enumerate(cells):
             numeric = c[:1].isdigit() or c[:1] in "+-." and c[1:2].isdigit()
