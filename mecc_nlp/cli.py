@@ -1223,7 +1223,7 @@ def _response(args) -> int:
         labels += [f"{name} at {env.label(a)}" for a in at]
     for n in notes:
         _note(f"warning: {n}")
-    stacked = {k: np.concatenate([c[k] for c in cases]) for k in ("x", "y", "u", "x_steady", "y_steady")}
+    stacked: dict = {k: np.concatenate([c[k] for c in cases]) for k in ("x", "y", "u", "x_steady", "y_steady")}
     stacked |= {"t": cases[0]["t"], "command": step, "output_names": problem.output_names}
     print(table(*summary(problem, stacked, labels)))
     if out is not None:

@@ -445,7 +445,8 @@ def _affine_terms(family, C, Wc, dlo, dhi, scale) -> _Terms:
 
 # ------------------------------------------------------------------ the structured test (a common Lyapunov function)
 def _take(t: _Terms, mask: np.ndarray) -> _Terms:
-    return _Terms(*(None if v is None else v[mask] for v in (t.L, t.V, t.h, t.lin, t.quad, t.rounding, t.rounding_L)))
+    V = None if t.V is None else t.V[mask]
+    return _Terms(t.L[mask], V, t.h[mask], t.lin[mask], t.quad[mask], t.rounding[mask], t.rounding_L[mask])
 
 
 def lyapunov_solve(A: np.ndarray) -> np.ndarray:
@@ -726,7 +727,7 @@ class Certificate:
             "seconds": float(self.seconds),
             "coordinates": list(self.names),
             "units": list(self.units),
-            "worst_ratio": None if w is None else float(w.ratio),
+            "worst_ratio": None if w is None or w.ratio is None else float(w.ratio),
             "worst_cell": None if w is None else w.to_dict(),
             "n_radius": self.n_radius,
             "n_lyapunov": self.n_lyapunov,
@@ -1167,7 +1168,9 @@ def certify(
         hi = np.array([edges[j][i + 1] for j, i in enumerate(row)])
         queue.append((lo, hi))
 
-    certified, uncertified, unstable = [], [], []
+    certified: list[Cell] = []
+    uncertified: list[Cell] = []
+    unstable: list[Cell] = []
     examined, stopped, batch_no = 0, "", 0
     while queue:
         if time_limit is not None and time.perf_counter() - started > time_limit:
@@ -1222,9 +1225,10 @@ def certify(
                     break
         examined += take
         batch_no += 1
-        kept = []  # the cells recorded (certified, or left uncertified): their radius is computed below
+        # the cells recorded (certified, or left uncertified): their radius is computed below
+        kept: list[tuple[list[Cell], int, dict]] = []
         for i in range(take):
-            rec = dict(lo=_floats(lo[i]), hi=_floats(hi[i]), centre=_floats(Xc[i]), abscissa=float(absc[i]))
+            rec: dict = dict(lo=_floats(lo[i]), hi=_floats(hi[i]), centre=_floats(Xc[i]), abscissa=float(absc[i]))
             if not stable[i]:
                 unstable.append(Cell(status="unstable", radius=0.0, **rec))
                 continue
@@ -1235,16 +1239,16 @@ def certify(
                 kept.append((certified, i, dict(status="certified", test=how, lyapunov=lv, **rec)))
                 continue
             scaled = (hi[i] - lo[i]) * inv
-            j = int(np.argmax(scaled))
-            mid = 0.5 * (lo[i, j] + hi[i, j])
-            splits = scaled[j] > 0 and lo[i, j] < mid < hi[i, j]  # (not once the side is a few ulps)
+            ax = int(np.argmax(scaled))
+            mid = 0.5 * (lo[i, ax] + hi[i, ax])
+            splits = scaled[ax] > 0 and lo[i, ax] < mid < hi[i, ax]  # (not once the side is a few ulps)
             if unstable or not splits or examined + len(queue) + 2 > budget:
                 kept.append((uncertified, i, dict(status="uncertified", **rec)))
                 if not unstable and splits:
                     stopped = stopped or "budget"
                 continue
             a_hi, b_lo = hi[i].copy(), lo[i].copy()
-            a_hi[j], b_lo[j] = mid, mid
+            a_hi[ax], b_lo[ax] = mid, mid
             queue.append((lo[i].copy(), a_hi))
             queue.append((b_lo, hi[i].copy()))
         if kept:  # the radius of a cell the Lyapunov test proved is not computed (it is below delta)

@@ -170,7 +170,7 @@ class SecondOrder:
     def to_dict(self) -> dict:
         """JSON-ready, without the time (reproducible from run to run)."""
 
-        def num(v):
+        def num(v: float) -> float | None:
             return None if not np.isfinite(v) else float(v)
 
         return {

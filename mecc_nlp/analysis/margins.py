@@ -23,12 +23,17 @@ with the unit circle (not implemented yet: refused).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mecc_nlp.analysis.sensitivity import hinf_peaks
 from mecc_nlp.errors import ProblemError
+
+if TYPE_CHECKING:
+    from mecc_nlp.model.problem import Problem
 
 #: An eigenvalue counts as on the imaginary axis within this (relative to the plant's scale).
 AXIS_TOL = 1e-7
@@ -83,7 +88,9 @@ def siso_margins(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> Margins:
     return Margins(*vals)
 
 
-def _gather_min(index: np.ndarray, values: np.ndarray, extra: np.ndarray, M: int, largest: bool = False):
+def _gather_min(
+    index: np.ndarray, values: np.ndarray, extra: np.ndarray, M: int, largest: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """Per point (0..M-1): the smallest (largest) of ``values`` with that ``index``, and its ``extra``
     (NaN where the point has none)."""
     best = np.full(M, np.nan)
@@ -130,7 +137,7 @@ def siso_margins_batch(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> dict:
     scale = np.maximum(1.0, np.maximum(np.abs(A).max(axis=(1, 2)), np.abs(bc).max(axis=(1, 2))))
     E = _antisymmetric_basis(n)  # n^2 x n(n-1)/2, orthonormal
 
-    def restricted(X):  # V -> X V + V X' on the antisymmetric V, in the basis E
+    def restricted(X: np.ndarray) -> np.ndarray:  # V -> X V + V X' on the antisymmetric V, in the basis E
         XV = np.einsum("mij,jkq->mikq", X, E.reshape(n, n, -1))  # X V for every basis V
         LV = XV - np.transpose(XV, (0, 2, 1, 3))  # V X' = -(X V)' for an antisymmetric V
         return np.einsum("ikp,mikq->mpq", E.reshape(n, n, -1), LV)
@@ -153,7 +160,7 @@ def siso_margins_batch(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> dict:
     on_axis = np.abs(near.real) <= AXIS_TOL * scale[pt] * np.maximum(1.0, np.abs(ks))
     d = CROSS_STEP * np.maximum(1.0, np.abs(ks))
 
-    def absc(kk):
+    def absc(kk: np.ndarray) -> np.ndarray:
         if not kk.size:
             return np.zeros(0)
         return np.linalg.eigvals(A[pt] - kk[:, None, None] * bc[pt]).real.max(axis=1)
@@ -196,14 +203,14 @@ def siso_margins_batch(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> dict:
     }
 
 
-def plant_inputs(problem) -> list[int]:
+def plant_inputs(problem: Problem) -> list[int]:
     """The inputs at which the loop is broken: every input, or a compensator design's plant inputs
     (its extra inputs, the compensator's state derivatives, are internal to the controller)."""
     extra = int(getattr(problem.plant.model, "internal_inputs", 0) or 0)  # a compensator's (Augmented)
     return list(range(problem.n_inputs - extra))
 
 
-def _check_kind(problem) -> None:
+def _check_kind(problem: Problem) -> None:
     if problem.discrete:
         raise ProblemError(
             "loop margins are computed in continuous time here (the unit circle is not implemented yet); "
@@ -211,7 +218,7 @@ def _check_kind(problem) -> None:
         )
 
 
-def loop_margins(problem, C, W: np.ndarray | None = None, *, channel: int = 0) -> list[Margins]:
+def loop_margins(problem: Problem, C: Any, W: np.ndarray | None = None, *, channel: int = 0) -> list[Margins]:
     """:func:`siso_margins` of the loop broken at plant input ``channel`` (the other inputs' loops
     closed: loop at a time) at every row of W (default: the design points) for the gain C."""
     _check_kind(problem)
@@ -251,7 +258,7 @@ class _Resolvent:
     complex frequencies s (M x F): M x F x p x q. Diagonalised once where the eigenvectors are
     well conditioned, by linear solves elsewhere."""
 
-    def __init__(self, A, P, Q):
+    def __init__(self, A: np.ndarray, P: np.ndarray, Q: np.ndarray) -> None:
         self.A, self.P, self.Q = A, P, Q
         lam, V = np.linalg.eig(A)
         with np.errstate(all="ignore"):
@@ -339,7 +346,9 @@ class DiskField:
     disk_multi_upper: np.ndarray
 
 
-def _peaks(fun, resolvent: _Resolvent, freqs: np.ndarray):
+def _peaks(
+    fun: Callable[[np.ndarray], np.ndarray], resolvent: _Resolvent, freqs: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """The peak over frequency of ``fun(G(j w))`` (per point, M x F -> values) on each point's
     grid, refined by golden section between the grid neighbours of the largest grid value."""
     vals = fun(resolvent(1j * freqs))
@@ -354,7 +363,7 @@ def _peaks(fun, resolvent: _Resolvent, freqs: np.ndarray):
     best_v, best_w = vals[rows, k], wk
     g = (np.sqrt(5.0) - 1.0) / 2.0
 
-    def at(x):
+    def at(x: np.ndarray) -> np.ndarray:
         return fun(resolvent(1j * x[:, None]))[:, 0]
 
     x1, x2 = b - g * (b - a), a + g * (b - a)
@@ -398,11 +407,11 @@ def disk_field(Acl: np.ndarray, B: np.ndarray, CH: np.ndarray, channels: list[in
     freqs = _frequencies(res.lam)
     eye = np.eye(len(chans))
 
-    def loop(G):
+    def loop(G: np.ndarray) -> np.ndarray:
         d = np.diagonal(G, axis1=-2, axis2=-1)
         return np.abs(0.5 - d).max(axis=-1)  # |S_kk - 1/2|, S_kk = 1 - G_kk
 
-    def multi(G):
+    def multi(G: np.ndarray) -> np.ndarray:
         return _osborne(0.5 * eye - G)
 
     s_pk, s_w = hinf_peaks(Acl, Bk, -Ck)  # certified by the bounded-real Hamiltonian (relative 1e-6)
@@ -414,7 +423,7 @@ def disk_field(Acl: np.ndarray, B: np.ndarray, CH: np.ndarray, channels: list[in
         Mx = 0.5 * eye - res(1j * freqs)
         lower = np.abs(np.linalg.eigvals(Mx)).max(axis=-1).max(axis=1)  # rho <= mu at every frequency
 
-    def alpha(peak):
+    def alpha(peak: np.ndarray) -> np.ndarray:
         with np.errstate(divide="ignore"):
             return np.where(peak > 0, 1.0 / peak, np.inf)
 
@@ -470,7 +479,7 @@ class MarginField:
 MARGIN_CHUNK = 2_048
 
 
-def margins_at(problem, C, W: np.ndarray) -> MarginField:
+def margins_at(problem: Problem, C: Any, W: np.ndarray) -> MarginField:
     """:class:`MarginField` of the gain C at the rows of W (plant parameters), in batches of
     :data:`MARGIN_CHUNK` points, a thread per core (numpy's LAPACK calls release the GIL)."""
     _check_kind(problem)
@@ -487,7 +496,7 @@ def margins_at(problem, C, W: np.ndarray) -> MarginField:
     bounds = list(range(0, M, chunk)) + [M]
     safe = problem.plant.thread_safe  # a user's Python plant is evaluated in this thread
 
-    def one(lo, hi, stacks=None):
+    def one(lo: int, hi: int, stacks: Any = None) -> MarginField:
         return _margins_batch(stacks if stacks is not None else problem.plant.stack(W[lo:hi]), C, chans)
 
     workers = max(1, min(os.cpu_count() or 1, 8))
@@ -502,7 +511,7 @@ def margins_at(problem, C, W: np.ndarray) -> MarginField:
     return MarginField(disk=disk, **cat)
 
 
-def _margins_batch(stacks, C: np.ndarray, chans: list[int]) -> MarginField:
+def _margins_batch(stacks: Sequence[np.ndarray], C: np.ndarray, chans: list[int]) -> MarginField:
     A, B, H = stacks
     CH = C @ H
     Acl = A - B @ CH
@@ -602,7 +611,7 @@ class EnvelopeMargins:
         return None if v is None or not np.isfinite(v) else float(10 ** (v / 20))
 
     @property
-    def gain_upper_at(self):
+    def gain_upper_at(self) -> tuple[float, ...] | None:
         """Where the smallest upward gain margin is (envelope coordinates), or None."""
         return self.worst["gain_upper_db"][1] if self.gain_upper is not None else None
 
@@ -613,7 +622,7 @@ class EnvelopeMargins:
         return None if v is None or not np.isfinite(v) else float(10 ** (-v / 20))
 
     @property
-    def gain_lower_at(self):
+    def gain_lower_at(self) -> tuple[float, ...] | None:
         """Where the smallest downward gain margin is (envelope coordinates), or None."""
         return self.worst["gain_lower_db"][1] if self.gain_lower is not None else None
 
@@ -624,7 +633,7 @@ class EnvelopeMargins:
         return None if v is None or not np.isfinite(v) else float(np.deg2rad(v))
 
     @property
-    def phase_at(self):
+    def phase_at(self) -> tuple[float, ...] | None:
         """Where the smallest phase margin is (envelope coordinates), or None."""
         return self.worst["phase_deg"][1] if self.phase is not None else None
 
@@ -635,7 +644,7 @@ class EnvelopeMargins:
         return None if v is None or not np.isfinite(v) else float(v)
 
     @property
-    def delay_at(self):
+    def delay_at(self) -> tuple[float, ...] | None:
         """Where the smallest delay margin is (envelope coordinates), or None."""
         return self.worst["delay"][1] if self.delay is not None else None
 
@@ -650,7 +659,7 @@ class EnvelopeMargins:
 
     def to_dict(self) -> dict:
         """The worst margins, where and at what frequency, as JSON types (infinite: None, with a note)."""
-        out = {"n_points": int(self.n_points), "inputs": int(self.inputs)}
+        out: dict[str, Any] = {"n_points": int(self.n_points), "inputs": int(self.inputs)}
         for kind in MARGIN_KINDS:
             v, at = self.worst[kind]
             finite = v is not None and np.isfinite(v)
@@ -662,7 +671,7 @@ class EnvelopeMargins:
                 out[kind + "_frequency"] = (self.frequency or {}).get(kind)
         return out
 
-    def report_lines(self, spec=None) -> list[str]:
+    def report_lines(self, spec: Any = None) -> list[str]:
         """The worst of each margin, where and at what frequency, and whether a requirement is met."""
         needs = {}
         if spec is not None:
@@ -701,11 +710,18 @@ class EnvelopeMargins:
 
 
 def summarize(
-    field: MarginField, coords: np.ndarray, names=(), units=(), inputs: int = 1, label=None
+    field: MarginField,
+    coords: np.ndarray,
+    names: Sequence[str] = (),
+    units: Sequence[str] = (),
+    inputs: int = 1,
+    label: Callable[[int], str] | None = None,
 ) -> EnvelopeMargins:
     """The worst of each margin of a :class:`MarginField` over its points (coordinates ``coords``;
     ``label(i)`` names point i in the report, default its coordinates with their units)."""
-    worst, freq, labels = {}, {}, {}
+    worst: dict[str, Any] = {}
+    freq: dict[str, Any] = {}
+    labels: dict[str, Any] = {}
     for kind in MARGIN_KINDS:
         vals = getattr(field.disk, kind) if hasattr(field.disk, kind) else getattr(field, kind)
         ok = field.stable & ~np.isnan(vals)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -33,6 +33,9 @@ from mecc_nlp.analysis.margins import (
 from mecc_nlp.errors import DimensionError, MeccError, OptionError, ProblemError, ResourceError, compact, shown
 from mecc_nlp.model.plant import relocate
 from mecc_nlp.model.points import DEFAULT_GRID, format_point, normalise_weights
+
+if TYPE_CHECKING:
+    from mecc_nlp.model.problem import Problem
 
 #: A mode counts as oscillatory when ``|Im(lambda)|`` exceeds this fraction of ``|lambda|``.
 OSCILLATORY_TOL = 1e-9
@@ -62,7 +65,7 @@ class Spec:
     max_sensitivity: float | None = None
 
     def __post_init__(self) -> None:
-        def real(x) -> bool:
+        def real(x: object) -> bool:
             return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
 
         if self.min_decay is not None and not (
@@ -91,7 +94,7 @@ class Spec:
         """Whether stability margins are asked for."""
         return any(getattr(self, k) is not None for k in MARGIN_REQUIREMENTS)
 
-    def margin_failures(self, em) -> list[str]:
+    def margin_failures(self, em: EnvelopeMargins) -> list[str]:
         """What of the margin requirements the envelope's margins (an EnvelopeMargins) miss, and where."""
         out = []
         for name, (kinds, unit, larger) in MARGIN_REQUIREMENTS.items():
@@ -261,7 +264,7 @@ def default_per_axis(d: int) -> int:
     return k
 
 
-def _sobol_and_corners(bounds) -> tuple[np.ndarray, int]:
+def _sobol_and_corners(bounds: Sequence[tuple[float, float]]) -> tuple[np.ndarray, int]:
     """The default post-check set of an envelope of many coordinates: its corners, then a seeded
     scrambled Sobol set of DEFAULT_GRID_POINTS points; returns the points and the Sobol count."""
     from mecc_nlp.model.points import sobol
@@ -277,10 +280,12 @@ def _sobol_and_corners(bounds) -> tuple[np.ndarray, int]:
     return np.vstack([corners, pts]), DEFAULT_GRID_POINTS
 
 
-def _stack_cached(problem, w: np.ndarray, key, locate=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _stack_cached(
+    problem: Problem, w: np.ndarray, key: Any, locate: Callable[[int], str] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``problem.plant.stack(w)``, kept on the problem for a grid it is asked for again."""
 
-    def stack():
+    def stack() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         try:
             return problem.plant.stack(w)
         except MeccError as err:
@@ -297,13 +302,20 @@ def _stack_cached(problem, w: np.ndarray, key, locate=None) -> tuple[np.ndarray,
     return cache[key]
 
 
-def _pure_numpy(plant) -> bool:
+def _pure_numpy(plant: Any) -> bool:
     """Whether evaluating the plant is numpy only (constant, affine, or batched by numpy like a
     sampled or compensator-augmented plant of those: safe on worker threads)."""
     return plant.thread_safe
 
 
-def _batched(problem, C: np.ndarray, w: np.ndarray, fn: Callable, cache_key=None, locate=None) -> list:
+def _batched(
+    problem: Problem,
+    C: np.ndarray,
+    w: np.ndarray,
+    fn: Callable,
+    cache_key: Any = None,
+    locate: Callable[[int], str] | None = None,
+) -> list:
     """``fn(A_cl)`` over batches of the points ``w``, a thread per core, results in order.
 
     ``A_cl`` are the closed loops of the gain C (:meth:`Plant.closed_loops`).
@@ -353,7 +365,7 @@ def _batched(problem, C: np.ndarray, w: np.ndarray, fn: Callable, cache_key=None
         futures = []
         for lo, hi in zip(bounds[:-1], bounds[1:]):
             if in_worker:
-                futures.append(pool.submit(lambda lo=lo, hi=hi: fn(closed(lo, hi))))
+                futures.append(pool.submit(lambda lo, hi: fn(closed(lo, hi)), lo, hi))
             else:
                 futures.append(pool.submit(fn, closed(lo, hi)))
             if len(futures) > 2 * workers:  # bound the matrices alive at once
@@ -362,19 +374,25 @@ def _batched(problem, C: np.ndarray, w: np.ndarray, fn: Callable, cache_key=None
     return results
 
 
-def closed_loop_eigenvalues_at(problem, C: np.ndarray, w: np.ndarray, *, cache_key=None) -> np.ndarray:
+def closed_loop_eigenvalues_at(problem: Problem, C: np.ndarray, w: np.ndarray, *, cache_key: Any = None) -> np.ndarray:
     """Closed-loop eigenvalues at parameter vectors w (M x k): an M x n array (batched, threaded)."""
     C = np.asarray(C, dtype=float)
     w = np.atleast_2d(np.asarray(w, dtype=float))
     return np.concatenate(_batched(problem, C, w, np.linalg.eigvals, cache_key))
 
 
-def _abscissa_damping_at(problem, C: np.ndarray, w: np.ndarray, cache_key=None, locate=None):
+def _abscissa_damping_at(
+    problem: Problem,
+    C: np.ndarray,
+    w: np.ndarray,
+    cache_key: Any = None,
+    locate: Callable[[int], str] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """Per point: spectral abscissa, smallest damping ratio, has an oscillatory mode; and all finite
     (an eigenvalue z = 0 of a discrete loop, Re = -inf in the s-plane, counts as finite: deadbeat)."""
     C = np.asarray(C, dtype=float)
 
-    def fn(Acl):
+    def fn(Acl: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
         ev = problem.loop_eigvals(Acl)  # discrete time: ln(z) / dt
         absc = ev.real.max(axis=1)
         zeta, has = damping_ratios(ev)
@@ -402,7 +420,9 @@ def damping_ratios(ev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.where(has, z, 1.0), has
 
 
-def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec: Spec | None = None) -> PostCheck:
+def postcheck(
+    problem: Problem, C: Any, *, grid: int | Sequence[int] | None = None, spec: Spec | None = None
+) -> PostCheck:
     """Check the closed loop of gain C over a dense grid of the problem's envelope.
 
     Parameters
@@ -467,7 +487,7 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
     i_max = int(np.argmax(absc))
     at = {n: float(v) for n, v in zip(names, coords[i_max])}
 
-    def label(i):
+    def label(i: int) -> str:
         return format_point(coords[i], units) or "the one model"
 
     labels = {"max": label(i_max)}
@@ -515,7 +535,7 @@ def postcheck(problem, C: Any, *, grid: int | Sequence[int] | None = None, spec:
     return pc
 
 
-def check_margin_spec(problem, spec: Spec | None) -> None:
+def check_margin_spec(problem: Problem, spec: Spec | None) -> None:
     """Refuse, before any work, stability margins asked of a problem they are not computed for."""
     if spec is None or not spec.margins:
         return
@@ -526,7 +546,7 @@ def check_margin_spec(problem, spec: Spec | None) -> None:
         )
 
 
-def check_grid(problem, grid) -> None:
+def check_grid(problem: Problem, grid: Any) -> None:  # (Any: the user's grid, checked here)
     """Validate a post-check grid for ``problem`` before any work (:func:`_grid_counts`): a grid
     too large is refused up front (:class:`~mecc_nlp.ResourceError`), not after a solve."""
     if grid is not None:  # without an envelope (no post-check) the counts are still checked
@@ -534,12 +554,12 @@ def check_grid(problem, grid) -> None:
         _grid_counts(grid, d)
 
 
-def _grid_counts(grid, d: int) -> list[int]:
+def _grid_counts(grid: Any, d: int) -> list[int]:  # (Any: the user's grid, checked here)
     """Points per coordinate of a post-check grid: the default (:func:`default_per_axis`) or the
     one given, checked (whole numbers >= 2, one per coordinate, at most MAX_GRID_POINTS in all)."""
     if grid is None:
         return [default_per_axis(d)] * d
-    given = [grid] * d if np.isscalar(grid) else list(grid)
+    given: list[Any] = [grid] * d if np.isscalar(grid) else list(grid)
     if len(given) != d:
         raise DimensionError(f"the post-check grid needs one count per envelope coordinate ({d}); got {len(given)}")
     for k in given:
@@ -577,7 +597,7 @@ class EnvelopeCost:
     def to_dict(self) -> dict:
         """The envelope cost, its error estimate, the orders and the note as plain JSON types (infinite as None)."""
 
-        def num(x):  # strict JSON: an infinite cost is null, the note says why
+        def num(x: float) -> float | None:  # strict JSON: an infinite cost is null, the note says why
             return float(x) if np.isfinite(x) else None
 
         return {"value": num(self.value), "error": num(self.error), "orders": list(self.orders), "note": self.note}
@@ -589,7 +609,7 @@ class EnvelopeCost:
 ENVELOPE_COST_NODES = 2**15
 
 
-def _cost_rules(d: int, orders) -> tuple[str, tuple[int, int]]:
+def _cost_rules(d: int, orders: Sequence[int] | None) -> tuple[str, tuple[int, int]]:
     """``("gauss", (low, high))`` nodes per axis or ``("sobol", (n_low, n_high))`` points."""
     if orders is not None:
         return "gauss", (int(orders[0]), int(orders[1]))
@@ -602,7 +622,9 @@ def _cost_rules(d: int, orders) -> tuple[str, tuple[int, int]]:
     return "sobol", (ENVELOPE_COST_NODES // 2, ENVELOPE_COST_NODES)
 
 
-def _cost_nodes(problem, orders):
+def _cost_nodes(
+    problem: Problem, orders: Sequence[int] | None
+) -> tuple[str, tuple[int, int], list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]]:
     """The envelope cost's two quadrature rules: ``(rule, orders, [(weights, A, B, H) per rule])``."""
     from mecc_nlp.model.points import gauss_legendre, sobol
 
@@ -624,9 +646,11 @@ def _cost_nodes(problem, orders):
         try:
             A, B, H = problem.plant.stack(W)
         except MeccError as err:  # "A at point i": a quadrature node, named by its coordinates
-            raise relocate(
-                err, 0, lambda i, xs=coords: f"at the envelope-cost quadrature node {format_point(xs[i], env.units)}"
-            ) from None
+
+            def node(i: int, xs: np.ndarray = coords) -> str:
+                return f"at the envelope-cost quadrature node {format_point(xs[i], env.units)}"
+
+            raise relocate(err, 0, node) from None
         bad = ~(np.isfinite(A).all(axis=(1, 2)) & np.isfinite(B).all(axis=(1, 2)) & np.isfinite(H).all(axis=(1, 2)))
         if bad.any():
             i = int(np.argmax(bad))
@@ -638,13 +662,15 @@ def _cost_nodes(problem, orders):
     return rule, (lo_k, hi_k), out
 
 
-def _rule_note(rule, lo_k, hi_k) -> str:
+def _rule_note(rule: str, lo_k: int, hi_k: int) -> str:
     if rule == "gauss":
         return "Gauss-Legendre, two orders compared"
     return f"quasi-Monte Carlo: two scrambled Sobol sets ({lo_k:,} and {hi_k:,} points) compared"
 
 
-def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: PostCheck | None = None) -> EnvelopeCost:
+def envelope_cost(
+    problem: Problem, C: Any, *, orders: Sequence[int] | None = None, pc: PostCheck | None = None
+) -> EnvelopeCost:
     """Expected cost of C over the problem's envelope (eq. 9 with its density), with an error estimate.
 
     Two tensor Gauss-Legendre rules (default 16 and 24 nodes per axis; fewer per axis when 24^d
@@ -677,7 +703,7 @@ def envelope_cost(problem, C: Any, *, orders: Sequence[int] | None = None, pc: P
     return EnvelopeCost(vals[1], abs(vals[1] - vals[0]), (lo_k, hi_k), n_nodes, _rule_note(rule, lo_k, hi_k))
 
 
-def pointwise_lqr_bound(problem, *, orders: Sequence[int] | None = None) -> EnvelopeCost:
+def pointwise_lqr_bound(problem: Problem, *, orders: Sequence[int] | None = None) -> EnvelopeCost:
     """The envelope cost of the LQR designed at every point: a lower bound on any gain's.
 
     At each node of :func:`envelope_cost`'s rules the full-state LQR of that plant (the
@@ -721,7 +747,7 @@ def pointwise_lqr_bound(problem, *, orders: Sequence[int] | None = None) -> Enve
     return EnvelopeCost(vals[1], abs(vals[1] - vals[0]), (lo_k, hi_k), n_nodes, note)
 
 
-def envelope_margins(problem, C, *, grid=None) -> EnvelopeMargins:
+def envelope_margins(problem: Problem, C: Any, *, grid: int | Sequence[int] | None = None) -> EnvelopeMargins:
     """The margins at every point of the post-check's grid of the envelope (``grid`` as
     :func:`mecc_nlp.analysis.postcheck.postcheck`'s), and the worst of each. The gain must stabilize
     every grid point (the margins of an unstable loop are not defined)."""

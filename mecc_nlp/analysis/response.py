@@ -35,8 +35,10 @@ largest eigenvalue magnitude), within a budget of :data:`MAX_STEPS` steps and
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.linalg import expm
 
 from mecc_nlp.errors import DimensionError, ProblemError
@@ -85,7 +87,7 @@ def _finite_sized(v: np.ndarray, names: Sequence[str], what: str) -> np.ndarray:
     return v
 
 
-def _named_vector(spec, names: Sequence[str], what: str, kind: str) -> np.ndarray:
+def _named_vector(spec: Any, names: Sequence[str], what: str, kind: str) -> np.ndarray:
     if isinstance(spec, str):
         spec = _pairs(spec, what)
     if isinstance(spec, dict):
@@ -111,7 +113,7 @@ def command(problem: Problem, spec: str | Sequence[float] | dict) -> np.ndarray:
     return _named_vector(spec, problem.output_names, "step command", "output")
 
 
-def trim(problem: Problem, w, commanded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def trim(problem: Problem, w: ArrayLike, commanded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The plant's equilibria with the commanded outputs at their values, at each row of ``w``.
 
     Solves ``A x + B u = 0`` (discrete time: ``A x + B u = x``), ``(H x)_j = r_j``
@@ -124,7 +126,7 @@ def trim(problem: Problem, w, commanded: np.ndarray) -> tuple[np.ndarray, np.nda
     if sel.size != m:
         raise ProblemError(
             f"a trimmed step needs as many commanded outputs as inputs ({m}); got {sel.size} "
-            f"({', '.join(problem.output_names[j] for j in sel) or 'none'}); use feedforward 'none' otherwise"
+            f"({', '.join(problem.output_names[int(j)] for j in sel) or 'none'}); use feedforward 'none' otherwise"
         )
     A, B, H = problem.plant.stack(np.atleast_2d(np.asarray(w, dtype=float)))
     xs, us = np.empty((A.shape[0], n)), np.empty((A.shape[0], m))
@@ -134,7 +136,7 @@ def trim(problem: Problem, w, commanded: np.ndarray) -> tuple[np.ndarray, np.nda
         K = np.block([[Ai, B[i]], [H[i][sel], np.zeros((m, m))]])
         if np.linalg.cond(K) > 1e12:
             raise ProblemError(
-                f"the plant has no unique equilibrium with {', '.join(problem.output_names[j] for j in sel)} "
+                f"the plant has no unique equilibrium with {', '.join(problem.output_names[int(j)] for j in sel)} "
                 f"commanded at point {i} (w = {np.atleast_2d(w)[i].tolist()}): the trim matrix is singular; "
                 f"use feedforward 'none'"
             )
@@ -143,7 +145,7 @@ def trim(problem: Problem, w, commanded: np.ndarray) -> tuple[np.ndarray, np.nda
     return xs, us
 
 
-def _horizon(t_final) -> float:
+def _horizon(t_final: Any) -> float:
     try:
         t = float(t_final)
     except (TypeError, ValueError):
@@ -153,14 +155,14 @@ def _horizon(t_final) -> float:
     return t
 
 
-def plan_steps(problem: Problem, gains, w, t_final: float) -> int:
+def plan_steps(problem: Problem, gains: Sequence[np.ndarray], w: ArrayLike, t_final: float) -> int:
     """The number of steps that resolves both the horizon and the fastest closed-loop mode of every gain at
     every point (the samples themselves in discrete time); a ProblemError above the budget."""
     t_final = _horizon(t_final)
     W = np.atleast_2d(np.asarray(w, dtype=float))
     A, B, H = problem.plant.stack(W)
     M = A.shape[0] * max(1, len(gains))
-    if problem.discrete:
+    if problem.dt is not None:  # (discrete)
         steps = np.ceil(t_final / problem.dt - 1e-9)
         why = f"the samples of dt = {problem.dt:g} s over {t_final:g} s"
     else:
@@ -183,11 +185,11 @@ def plan_steps(problem: Problem, gains, w, t_final: float) -> int:
 
 def simulate(
     problem: Problem,
-    C,
-    w,
-    x0=None,
+    C: ArrayLike,
+    w: ArrayLike,
+    x0: Any = None,
     *,
-    step=None,
+    step: Any = None,
     feedforward: str = "none",
     t_final: float = 10.0,
     steps: int | None = None,
@@ -242,7 +244,7 @@ def simulate(
             xs, uff = trim(problem, W, r)
             yc = np.einsum("ion,in->io", H, xs)
         else:
-            dead = [problem.output_names[j] for j in np.flatnonzero(r) if not C[:, j].any()]
+            dead = [problem.output_names[int(j)] for j in np.flatnonzero(r) if not C[:, j].any()]
             if dead:
                 raise ProblemError(
                     f"the gain does not feed back {', '.join(dead)}, so a command on it cannot enter the loop "
@@ -251,7 +253,7 @@ def simulate(
             yc = np.broadcast_to(r, yc.shape).copy()
     Acl = A - B @ C @ H
     f = np.einsum("inm,im->in", B, np.einsum("mo,io->im", C, yc) + uff)
-    if problem.discrete:  # the samples themselves: x[k+1] = Acl x[k] + f
+    if problem.dt is not None:  # (discrete) the samples themselves: x[k+1] = Acl x[k] + f
         t_final = steps * problem.dt
     dt = t_final / steps
     t = np.linspace(0.0, t_final, steps + 1)
@@ -292,8 +294,8 @@ def summary(problem: Problem, sim: dict, labels: Sequence[str]) -> tuple[list[st
     which every state stays within 2 % of its largest excursion from it.
     """
     head = ["case"] + [f"peak |{s}|" for s in problem.state_names] + [f"peak |{u}|" for u in problem.input_names]
-    r = sim.get("command")
-    commanded = [] if r is None else list(np.flatnonzero(r))
+    r: Any = sim.get("command")
+    commanded = [] if r is None else [int(j) for j in np.flatnonzero(r)]
     for j in commanded:
         name = problem.output_names[j]
         head += [f"steady {name}/cmd", f"{name} overshoot %"]

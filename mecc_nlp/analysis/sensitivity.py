@@ -41,10 +41,17 @@ system ``[S_u; sqrt(eps) (sI - Acl)^{-1} B]`` (:func:`hinf_peaks` with ``eps``),
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.linalg import solve_continuous_are
 
 from mecc_nlp.errors import ProblemError, shown
+
+if TYPE_CHECKING:
+    from mecc_nlp.model.problem import Problem
 
 #: Relative accuracy of the peaks (see the module's docstring).
 RTOL = 1e-6
@@ -60,7 +67,9 @@ MAX_ROUNDS = 30
 MAX_EIGVEC_COND = 1e8
 
 
-def loop_matrices(problem, C, W=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def loop_matrices(
+    problem: Problem, C: ArrayLike, W: ArrayLike | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``Acl = A - B C H``, ``B`` and ``Cc = -C H`` at every row of W (default: the design points)."""
     if problem.discrete:
         raise ProblemError(
@@ -91,7 +100,7 @@ def loop_matrices(problem, C, W=None) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return A - B @ CH, B, -CH
 
 
-def sensitivity_peaks(problem, C, W=None) -> tuple[np.ndarray, np.ndarray]:
+def sensitivity_peaks(problem: Problem, C: ArrayLike, W: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The peak of the input sensitivity ``||S_u||_inf`` and its frequency at every row of W.
 
     Parameters
@@ -121,7 +130,9 @@ def sensitivity_peaks(problem, C, W=None) -> tuple[np.ndarray, np.ndarray]:
     return hinf_peaks(Acl, B, Cc, labels=problem.points.label if W is None else None)
 
 
-def hinf_peaks(A, B, Cc, eps: float = 0.0, labels=None) -> tuple[np.ndarray, np.ndarray]:
+def hinf_peaks(
+    A: ArrayLike, B: ArrayLike, Cc: ArrayLike, eps: float = 0.0, labels: Callable[[int], str] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The H-infinity norms and peak frequencies of ``G_i = [I + Cc_i (sI - A_i)^{-1} B_i;
     sqrt(eps) (sI - A_i)^{-1} B_i]`` (``eps = 0``: the sensitivity ``(A, B, Cc, I)`` alone), batched.
 
@@ -171,7 +182,9 @@ def hinf_peaks(A, B, Cc, eps: float = 0.0, labels=None) -> tuple[np.ndarray, np.
 class _Response:
     """sigma_max of the (augmented) sensitivity at frequencies, for chosen points."""
 
-    def __init__(self, A, B, Cc, eps, lam, V):
+    def __init__(
+        self, A: np.ndarray, B: np.ndarray, Cc: np.ndarray, eps: float, lam: np.ndarray, V: np.ndarray
+    ) -> None:
         self.A, self.B, self.Cc, self.eps = A, B, Cc, float(eps)
         self.lam = lam
         cond = np.linalg.cond(V)
@@ -205,11 +218,11 @@ class _Response:
             S = CX + np.eye(m)
             if m == 1:
                 g = np.abs(S[..., 0, 0]) ** 2
-                if self.eps:
+                if self.eps and X is not None:  # (X is None only without eps)
                     g = g + self.eps * (np.abs(X[..., 0]) ** 2).sum(axis=-1)
             else:
                 G = np.swapaxes(S.conj(), -1, -2) @ S
-                if self.eps:
+                if self.eps and X is not None:
                     G = G + self.eps * (np.swapaxes(X.conj(), -1, -2) @ X)
                 g = np.linalg.eigvalsh(G)[..., -1]
             out[sel] = np.sqrt(np.maximum(g, 0.0))
@@ -235,7 +248,7 @@ class _Response:
         return out
 
 
-def _golden(resp: _Response, idx, a, b):
+def _golden(resp: _Response, idx: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Maximise sigma over log w in [a, b] per point (golden section); returns (value, frequency)."""
     phi = (np.sqrt(5.0) - 1.0) / 2.0
     x1 = b - phi * (b - a)
@@ -280,7 +293,7 @@ def _certify(resp: _Response, peak: np.ndarray, freq: np.ndarray) -> None:
         todo = np.array(nxt, dtype=int)
 
 
-def brl_certificate(A, B, Cc, gamma: float, eps: float) -> np.ndarray | None:
+def brl_certificate(A: np.ndarray, B: np.ndarray, Cc: np.ndarray, gamma: float, eps: float) -> np.ndarray | None:
     """The stabilizing solution P of the strict bounded-real Riccati equation of ``(A, B, Cc, I)``,
 
         A' P + P A + Cc' Cc + eps I + (P B + Cc')(B' P + Cc) / (gamma^2 - 1) = 0,

@@ -12,7 +12,8 @@ over the envelope and its envelope cost computed.
 from __future__ import annotations
 
 import time
-from typing import Any
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,6 +23,9 @@ from mecc_nlp.lq.cost import closed_loop_eigenvalues, evaluate, lyapunov_residua
 from mecc_nlp.lq.scaling import Scaling
 from mecc_nlp.model.problem import Problem
 from mecc_nlp.result import Result, Termination, Verdict, derive_status
+
+if TYPE_CHECKING:
+    from mecc_nlp.spec import DesignSpec
 
 #: Verification thresholds (see :func:`verify`).
 RESIDUAL_TOL = 1e-6
@@ -91,14 +95,14 @@ def assess(
     termination: Termination,
     *,
     method: str,
-    spec=None,
+    spec: DesignSpec | None = None,
     S_solver: np.ndarray | None = None,
     multipliers: np.ndarray | None = None,
     solver_stats: dict | None = None,
     start: dict | None = None,
     timings: dict | None = None,
     check_optimality: bool | None = None,
-    grid=None,
+    grid: int | Sequence[int] | None = None,
     post_spec: Spec | None = None,
 ) -> Result:
     """Judge a gain independently and wrap it, with the method's termination, in a :class:`Result`.
@@ -213,7 +217,7 @@ def assess(
         t = time.perf_counter()
         ec = envelope_cost(problem, C, pc=pc)
         timings["envelope_cost"] = time.perf_counter() - t
-    objective = {"kind": "mean"}
+    objective: dict[str, Any] = {"kind": "mean"}
     if spec is not None and not spec.plain:
         per = ev.per_point
         worst = float(per.max()) if per.size else float("nan")
@@ -262,7 +266,7 @@ def build_result(
     start: dict | None = None,
     multipliers: np.ndarray | None = None,
     check_optimality: bool = True,
-    grid=None,
+    grid: int | Sequence[int] | None = None,
     spec: Spec | None = None,
 ) -> Result:
     """:func:`assess` with the termination given as ``status`` and ``message`` (a gain from

@@ -36,8 +36,9 @@ unique; compare those).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.linalg import block_diag
@@ -48,6 +49,9 @@ from mecc_nlp.lq.cost import spectral_abscissa
 from mecc_nlp.model.disturbance import Disturbance
 from mecc_nlp.model.plant import Plant, PlantTransform, _matrix, real_array
 from mecc_nlp.model.problem import Problem
+
+if TYPE_CHECKING:
+    from mecc_nlp.result import Result
 
 
 @dataclass(frozen=True)
@@ -155,7 +159,7 @@ def augmented_plant(plant: Plant, order: int) -> Plant:
     nc = int(order)
     xc = [f"xc{i + 1}" for i in range(nc)]
 
-    def more(names, extra):
+    def more(names: Sequence[str] | None, extra: Sequence[str]) -> list[str] | None:
         return None if names is None else [*names, *extra]
 
     return Plant.from_model(
@@ -223,7 +227,7 @@ class CompensatorForm(Transform):
         m, mp = problem.n_inputs, problem.n_outputs
         fed = problem.mask.any(axis=0)
 
-        def mask(name, shape, default):
+        def mask(name: str, shape: tuple[int, int], default: np.ndarray) -> np.ndarray:
             given = self.masks[name]
             if given is None:
                 M = default
@@ -360,7 +364,7 @@ def static_start(problem: Problem, static_gain: Any, pole: float = -1.0, couplin
     # a linear spread: a geometric one (pole * 2^k) reached the same optima on the RPV at orders 2-6
     # where both converged (neither converged everywhere), with its fastest pole at -32 for n_c = 6
     poles = pole * (1.0 + k)
-    ac = np.exp(poles * problem.dt) if problem.discrete else poles  # the poles' z-plane images in discrete time
+    ac = np.exp(poles * problem.dt) if problem.dt is not None else poles  # the poles' z-plane images in discrete time
     # each state's contribution of its own sign (choosing each state's sign so that its coupling lowers
     # the cost to second order did no better on the same RPV cases: which optimum a start reaches varies)
     Cc = coupling * scale * np.broadcast_to((-1.0) ** k, (m, nc))
@@ -368,7 +372,9 @@ def static_start(problem: Problem, static_gain: Any, pole: float = -1.0, couplin
     return np.where(problem.mask, augmented_gain(comp), 0.0)
 
 
-def design_compensator(problem: Problem, order: int, *, method: str | None = None, options=None, **masks):
+def design_compensator(
+    problem: Problem, order: int, *, method: str | None = None, options: dict | None = None, **masks: Any
+) -> Result:
     """Design an order-``order`` compensator for ``problem`` (see :func:`compensator_problem`).
 
     Starts from the static design on the problem's structure (the reduced

@@ -40,6 +40,7 @@ which every method differentiates.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -101,7 +102,9 @@ class ForcedGain(ProblemError):
         self.gain, self.stable, self.h2, self.problem = gain, stable, h2, problem
 
 
-def feedthrough_constraint(D11: Any, D12: Any, D21: Any, mask: np.ndarray, inputs, outputs):
+def feedthrough_constraint(
+    D11: Any, D12: Any, D21: Any, mask: np.ndarray, inputs: Sequence[int], outputs: Sequence[int]
+) -> tuple[list[tuple[dict[tuple[int, int], float], float]], np.ndarray]:
     """The gains with a finite continuous-time H2 norm: ``D12 K D21 = D11`` as ``K D21 = F``.
 
     Returns ``(equations, F)``: equations on the free entries of K for :class:`Problem`
@@ -255,7 +258,7 @@ def h2_problem(
     """
     parts = {"A": A, "B": B, "C": C}
 
-    def per_model(v) -> bool:  # a sequence of matrices (not one matrix typed as nested lists)
+    def per_model(v: Any) -> bool:  # a sequence of matrices (not one matrix typed as nested lists)
         if isinstance(v, np.ndarray):
             return v.ndim == 3
         return isinstance(v, (list, tuple)) and len(v) > 0 and all(np.ndim(M) == 2 for M in v)
@@ -292,7 +295,7 @@ def h2_problem(
         wts = h2_weights(B1, C1, D12)
         B1m, D12m = _mat("B1", B1), _mat("D12", D12)
         nz, nw = D12m.shape[0], B1m.shape[1]
-        D11m = np.zeros((nz, nw)) if D11 is None or np.size(D11) == 0 else _mat("D11", D11)
+        D11m: np.ndarray | None = np.zeros((nz, nw)) if D11 is None or np.size(D11) == 0 else _mat("D11", D11)
         dist = Disturbance(B1m, _mat("D21", D21), D11m, D12m)
         info["disturbance"] = "through the measurement (D21 != 0): X0(K) = (B1 - B K D21)(B1 - B K D21)'"
         return Problem(plant, wts["Q"], wts["R"], wts["X0"], points, mask=mask, cross=wts["cross"], name=name,
@@ -358,23 +361,23 @@ def h2_problem(
         for e, a in coeffs.items():
             Mx[r, col[e]] = a
         rhs[r] = b
-    K = np.zeros((m, ny))
-    K[full] = np.linalg.lstsq(Mx, rhs, rcond=None)[0]
-    K[np.abs(K) <= 1e-14 * max(1.0, np.abs(K).max())] = 0.0
+    Kf = np.zeros((m, ny))
+    Kf[full] = np.linalg.lstsq(Mx, rhs, rcond=None)[0]
+    Kf[np.abs(Kf) <= 1e-14 * max(1.0, np.abs(Kf).max())] = 0.0
     loop = Problem(plant, wts["Q"], wts["R"], X0, points, **base)
-    h2 = h2_norm_squared(loop, K)
+    h2 = h2_norm_squared(loop, Kf)
     stable = bool(np.isfinite(h2))
-    what = "K = 0" if not K.any() else f"K = {np.array2string(K, precision=4)}"
+    what = "K = 0" if not Kf.any() else f"K = {np.array2string(Kf, precision=4)}"
     message = (
         f"a finite H2 norm needs D12 K D21 = D11 ({', '.join(nonzero)} != 0), which forces every entry of the gain "
         f"({what}): nothing is left to design; "
         + (
             f"that loop is stable, its squared H2 norm {h2:.8g} is the design"
             if stable
-            else ("the open loop" if not K.any() else "that loop") + " is unstable, so no gain gives a finite H2 norm"
+            else ("the open loop" if not Kf.any() else "that loop") + " is unstable, so no gain gives a finite H2 norm"
         )
     )
-    raise ForcedGain(message, K, stable, h2, loop)
+    raise ForcedGain(message, Kf, stable, h2, loop)
 
 
 def h2_norms_squared(problem: Problem, K: Any) -> np.ndarray:
@@ -410,7 +413,7 @@ def h2_norms_squared(problem: Problem, K: Any) -> np.ndarray:
     return out
 
 
-def h2_norm_squared(*args, discrete: bool = False, D11: Any = None, D21: Any = None) -> float:
+def h2_norm_squared(*args: Any, discrete: bool = False, D11: Any = None, D21: Any = None) -> float:
     """``||T_zw||_2^2`` of the loop closed by ``u = -K y`` (D11 = D21 = 0), by scipy, independently of
     the design code.
 

@@ -31,14 +31,18 @@ import itertools
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from mecc_nlp.errors import MeccWarning, OptionError, ProblemError
 from mecc_nlp.model.plant import Plant, PlantTransform
 from mecc_nlp.model.points import Envelope, PointSet
 from mecc_nlp.model.problem import Problem
+
+if TYPE_CHECKING:
+    from mecc_nlp.result import Result
 
 #: The most basis functions (each multiplies the free gains).
 MAX_BASIS = 64
@@ -152,7 +156,7 @@ class BoundSchedule:
                 cols.append(c[:, j])
                 continue
             try:
-                v = np.asarray(self.schedule.functions[name](c), dtype=float).reshape(-1)
+                v = np.asarray((self.schedule.functions or {})[name](c), dtype=float).reshape(-1)
             except Exception as exc:  # the user's function: say which
                 raise ProblemError(f"the scheduling variable {name!r} raised {type(exc).__name__}: {exc}") from exc
             if v.shape[0] != c.shape[0] or not np.isfinite(v).all():
@@ -200,7 +204,7 @@ def bind(schedule: Schedule, problem: Problem) -> BoundSchedule:
     pts = problem.points
     names = tuple(pts.coord_names)
     funcs = schedule.functions or {}
-    cols = []
+    cols: list[int | None] = []
     for v in schedule.variables:
         if v in funcs:
             if not callable(funcs[v]):
@@ -240,7 +244,7 @@ class Scheduled(PlantTransform):
     def __init__(self, plant: Plant, bound: BoundSchedule, k: int):
         self.plant, self.bound, self.k = plant, bound, int(k)
 
-    def stack(self, W: np.ndarray):
+    def stack(self, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         W = np.atleast_2d(W)
         A, B, H = self.plant.stack(W[:, : self.k])
         if H is None:
@@ -250,7 +254,7 @@ class Scheduled(PlantTransform):
         return A, B, Ht
 
 
-def _extended_w(coords, to_w=None):
+def _extended_w(coords: ArrayLike, to_w: Callable[[np.ndarray], ArrayLike]) -> np.ndarray:
     """``[to_w(coords), coords]``: the scheduled plant's parameters (a module function, so it pickles)."""
     c = np.atleast_2d(np.asarray(coords, dtype=float))
     return np.concatenate([np.atleast_2d(to_w(c)), c], axis=1)
@@ -407,7 +411,14 @@ def scheduled_gain(
     return ScheduledGain(np.stack([C[:, j * mp : (j + 1) * mp] for j in range(J)]), bound)
 
 
-def design_scheduled(problem: Problem, schedule: Schedule, *, method: str | None = None, options=None, start=None):
+def design_scheduled(
+    problem: Problem,
+    schedule: Schedule,
+    *,
+    method: str | None = None,
+    options: dict | None = None,
+    start: Any = None,
+) -> Result:
     """Design a scheduled gain: the constant design first (its gain the start, the constant
     coefficient), then the scheduled problem. Returns the scheduled problem's
     :class:`~mecc_nlp.Result` with ``schedule`` set (:class:`ScheduledGain`)."""

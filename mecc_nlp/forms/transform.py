@@ -72,7 +72,7 @@ class Chain(Transform):
             if not isinstance(t, Transform):
                 raise TypeError(f"a Chain takes Transform objects; got {type(t).__name__}")
             flat.extend(t.steps if isinstance(t, Chain) else (t,))
-        self.steps = tuple(flat)
+        self.steps: tuple[Transform, ...] = tuple(flat)
 
     def apply(self, problem: Any) -> Any:
         for t in self.steps:

@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov, solve_discrete_are, solve_discrete_lyapunov
 
 from mecc_nlp.errors import ProblemError
@@ -45,7 +46,9 @@ def spectral_abscissa(problem: Problem, C: np.ndarray) -> np.ndarray:
     return problem.loop_eigvals(problem.closed_loop(C)).real.max(axis=1)
 
 
-def gradient_factor(E: np.ndarray, B: np.ndarray, S: np.ndarray, Ac: np.ndarray, dt=None, shift: float = 0.0):
+def gradient_factor(
+    E: np.ndarray, B: np.ndarray, S: np.ndarray, Ac: np.ndarray, dt: float | None = None, shift: float = 0.0
+) -> np.ndarray:
     """Eq. (13)'s left factor, ``dJ/dC = 2 sum_i p_i F_i L_i H_i^T``: ``F = E - B^T S`` in continuous
     time, ``F = E - exp(-shift dt) B^T S Ac`` in discrete time (``Ac`` the shifted one-step map,
     ``d Ac / dC = -exp(-shift dt) B (.) H``). Stacked or single, like its arguments."""
@@ -101,7 +104,17 @@ class CostEvaluation:
     gradient: np.ndarray | None  # (m, m'), full matrix (free and fixed entries)
 
 
-def lq_costs(A, B, H, C, Q, R, X0, N=None, dt=None) -> np.ndarray:
+def lq_costs(
+    A: np.ndarray,
+    B: np.ndarray,
+    H: np.ndarray,
+    C: ArrayLike,
+    Q: np.ndarray,
+    R: np.ndarray,
+    X0: ArrayLike,
+    N: np.ndarray | None = None,
+    dt: float | None = None,
+) -> np.ndarray:
     """Tr(S_i X0) at stacked plants (M x n x n, ...), inf where the closed loop is unstable; X0
     one n x n matrix or one per plant (M x n x n).
 
@@ -155,7 +168,7 @@ def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: 
     for i in np.flatnonzero(stable):
         S[i] = solve_S(Ac[i], Mw[i], disc)
         per[i] = float(np.sum(S[i] * X0[i])) + const
-        if gradient:
+        if L is not None:  # (gradient)
             L[i] = solve_L(Ac[i], X0[i], disc)
     w = problem.weights
     if stable.all():
@@ -164,18 +177,18 @@ def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: 
         # a zero-weight point that is unstable still makes the design unusable
         cost = np.inf
     G = None
-    if gradient and stable.all():
+    if L is not None and stable.all():  # (gradient)
         G = np.zeros_like(C)
         F = gradient_factor(gain_weight(problem.R, problem.cross, C @ problem.H), problem.B, S, Ac, problem.dt, shift)
-        for i in range(N):
-            G += w[i] * (F[i] @ L[i] @ problem.H[i].T)
+        for j in range(N):
+            G += w[j] * (F[j] @ L[j] @ problem.H[j].T)
         G *= 2.0
         if problem.disturbance is not None:  # X0_i(C) and the feedthrough depend on the gain
             G += problem.disturbance.gradient(problem.B, S, C, w)
     return CostEvaluation(cost, per, stable, absc, S, L, G)
 
 
-def evaluate_gain(problem: Problem, gain, *, gradient: bool = False) -> CostEvaluation:
+def evaluate_gain(problem: Problem, gain: ArrayLike, *, gradient: bool = False) -> CostEvaluation:
     """The expected cost of a given gain on a problem: ``mecc_nlp.evaluate(problem, gain)``.
 
     Parameters
@@ -235,7 +248,9 @@ def _frobenius(X: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("ijk,ijk->i", X, X))
 
 
-def lqr_gain(A, B, Q, R, N=None, discrete: bool = False) -> np.ndarray:
+def lqr_gain(
+    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, N: ArrayLike | None = None, discrete: bool = False
+) -> np.ndarray:
     """The LQR gain (u = -K x) by scipy's Riccati solvers (N: cross weight):
     ``K = R^-1 (B^T P + N^T)``, or in discrete time ``K = (R + B^T P B)^-1 (B^T P A + N^T)``."""
     A, B, Q, R = (np.asarray(M, dtype=float) for M in (A, B, Q, R))

@@ -33,7 +33,7 @@ class _Objective:
         self.p, self.sc, self.shift, self.J_ref = problem, scaling, shift, J_ref
         self.map = scaling.gain_map(problem)  # the parameters: scaled independent entries
         self.nfev = 0
-        self._key = None
+        self._key: bytes | None = None
 
     def gain(self, cs: np.ndarray) -> np.ndarray:
         return self.sc.gain_from_scaled(self.map.gain(cs))
@@ -44,6 +44,7 @@ class _Objective:
             self.nfev += 1
             ev = evaluate(self.p, self.gain(cs), gradient=True, shift=self.shift)
             if np.isfinite(ev.cost):
+                assert ev.gradient is not None  # (gradient=True: set at a finite cost)
                 g = self.map.pull(self.sc.gradient_to_scaled(ev.gradient)) / self.J_ref
                 self._val = (ev.cost / self.J_ref, g)
             else:

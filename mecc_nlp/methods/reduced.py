@@ -176,7 +176,7 @@ class ReducedCost:
         if order == 1:
             return J, g, None
         # (discrete time: dA times the shift's factor f = exp(-shift dt), as Ac = f (A - B C H))
-        f = np.exp(-self.shift * self.problem.dt) if disc else 1.0
+        f = np.exp(-self.shift * self.problem.dt) if self.problem.dt is not None else 1.0  # (disc)
         if self.plain:
             # directions D_k = e_a e_b^T for each free entry k: dA = -B[:, a] H[b, :]
             Bk = np.moveaxis(B[:, :, a], 2, 0)  # (p, M, n)
@@ -345,6 +345,7 @@ def _minimise(
     if cost is None:
         cost = ReducedCost(problem, shift, chunk=(opts or {}).get("chunk", DEFAULT_CHUNK))
     x0 = cost.x_of(C0)
+    opts = {} if opts is None else opts  # (only a loose solve may go without them)
     if mode == "exact":
         tol, it = (1e-8, 30) if loose else (opts["tol"], opts["max_iter"])
         return cost, newton(cost, x0, tol=tol, max_iter=it)

@@ -31,6 +31,7 @@ Everything is deterministic: the random starts come from a fixed seed.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -211,11 +212,11 @@ def _probes(fun, x0: np.ndarray, f0: float, gscale: float) -> list[tuple[float, 
                 x[j] += sign * size * gscale
                 xs.append(x)
                 fs.append(fun(x, with_gradient=False)[0])
-            fs = np.where(np.isfinite(fs), fs, np.inf)
-            for k in range(2, len(fs)):
-                ridge = fs[:k].max() > fs[k]
-                if ridge and (k == len(fs) - 1 or fs[k] <= fs[k + 1]):
-                    out.append((float(fs[k]), f"probe {sign * PROBE_SIZES[k - 1]:+g} of gain entry {j + 1}", xs[k]))
+            fa = np.where(np.isfinite(fs), fs, np.inf)
+            for k in range(2, len(fa)):
+                ridge = fa[:k].max() > fa[k]
+                if ridge and (k == len(fa) - 1 or fa[k] <= fa[k + 1]):
+                    out.append((float(fa[k]), f"probe {sign * PROBE_SIZES[k - 1]:+g} of gain entry {j + 1}", xs[k]))
     return sorted(out, key=lambda t: t[0])
 
 
@@ -250,7 +251,7 @@ def minimise_abscissa(
     # the scaled gain that moves eigenvalues by about the plant's rate: the length of first steps
     # and the unit of probes and random starts
     gscale = rate / max(float(np.linalg.norm(Bs[0], 2) * np.linalg.norm(Hs[0], 2)), 1e-300)
-    given = []
+    given: list[Any] = []
     for f0, name, x0 in sorted(((fun(fun.x_of(C), with_gradient=False)[0], name, fun.x_of(C)) for name, C in starts),
                                key=lambda t: t[0]):  # fmt: skip
         # one start per value of f: gains of equal abscissa (the zero gain and a tiny collocated
@@ -282,5 +283,6 @@ def minimise_abscissa(
             best = (x, f, name)
         if best[1] < target or fun.nfev > budget:
             break
+    assert best is not None  # the queue yields at least the given starts
     C = fun.gain(best[0])
     return AbscissaSearch(C, fun.per_point(C), len(runs), iterations, fun.nfev, best[2], runs)

@@ -243,7 +243,7 @@ def find_start(problem: Problem, stage: StageSolver) -> tuple[np.ndarray, dict]:
 
     cands = _distinct(cands)
     scored = sorted(((float(spectral_abscissa(problem, C).max()), name, C) for name, C in cands), key=lambda t: t[0])
-    tried = {"candidates": [n for _, n, _ in scored], "stages": 0, "abscissa_starts": 0, "abscissa_iterations": 0}
+    tried: dict = {"candidates": [n for _, n, _ in scored], "stages": 0, "abscissa_starts": 0, "abscissa_iterations": 0}
     blocked = _blocked_point(problem)
     if blocked is not None:  # proven: no gain on this structure can move that mode
         C = scored[0][2]

@@ -8,9 +8,12 @@ stabilizing solution of ``A^T P + P A - P B R^-1 B^T P + Q = 0``, by scipy.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from mecc_nlp.analysis.postcheck import Spec
 from mecc_nlp.analysis.verify import build_result
 from mecc_nlp.errors import ProblemError
 from mecc_nlp.lq.cost import lqr_gain  # noqa: F401  (re-exported: the LQR gain lives with the LQ costs)
@@ -18,7 +21,9 @@ from mecc_nlp.model.problem import Problem
 from mecc_nlp.result import Result
 
 
-def nominal_lqr(problem: Problem, at=None, *, grid=None, spec=None) -> Result:
+def nominal_lqr(
+    problem: Problem, at: ArrayLike | None = None, *, grid: int | Sequence[int] | None = None, spec: Spec | None = None
+) -> Result:
     """The LQR gain designed at one parameter value, evaluated at the design points.
 
     Parameters
@@ -66,7 +71,7 @@ def nominal_lqr(problem: Problem, at=None, *, grid=None, spec=None) -> Result:
     return res
 
 
-def _default_at(problem: Problem):
+def _default_at(problem: Problem) -> tuple[np.ndarray, str | None]:
     """w = 0, the nominal point of a family written about its nominal values; but when w = 0 lies outside the
     range of the envelope's parameters (a family in physical coordinates, w = (airspeed, altitude)), the
     envelope's centre. Returns ``(w, words)``, the words saying why when it is not w = 0 (else None)."""

@@ -10,9 +10,13 @@ the time.
 
 from __future__ import annotations
 
+import os
 import time
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
+from types import ModuleType
+from typing import Any
 
 import numpy as np
 
@@ -23,9 +27,17 @@ from mecc_nlp.report.schema import SCHEMA_VERSION
 from mecc_nlp.report.text import atomic_write, markdown_table, progress_bar, strict_json, table
 
 
-def study(module, rules, Ns, *, method: str | None = None, progress: bool = False, **scenario_options) -> list[dict]:
+def study(
+    module: ModuleType,
+    rules: Sequence[str],
+    Ns: Sequence[int],
+    *,
+    method: str | None = None,
+    progress: bool = False,
+    **scenario_options: Any,
+) -> list[dict]:
     """Design for every rule and N; one record each (rules whose N does not fit are recorded as skipped)."""
-    rows = []
+    rows: list[dict] = []
     started, total = time.perf_counter(), len(rules) * len(Ns)
     for rule in rules:
         for N in Ns:
@@ -87,7 +99,7 @@ def terminal(rows: list[dict]) -> str:
     return table(*text_rows(rows))
 
 
-def write(rows: list[dict], out_dir, *, figures: bool = True) -> list[Path]:
+def write(rows: list[dict], out_dir: str | os.PathLike, *, figures: bool = True) -> list[Path]:
     """Write ``convergence.md``, ``.json`` and (``figures``) ``.png`` to ``out_dir``; return the paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

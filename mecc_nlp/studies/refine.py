@@ -15,10 +15,12 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-from mecc_nlp.analysis.postcheck import Spec
+from mecc_nlp.analysis.postcheck import PostCheck, Spec
 from mecc_nlp.driver import design
 from mecc_nlp.errors import OptionError, ProblemError
 from mecc_nlp.lq.cost import spectral_abscissa
@@ -32,7 +34,7 @@ from mecc_nlp.result import Result
 MIN_SEPARATION = 0.1
 
 
-def _violation(pc, spec: Spec) -> np.ndarray:
+def _violation(pc: PostCheck, spec: Spec) -> np.ndarray:
     """How far each grid point is from meeting the spec (positive: violated): the decay and damping
     shortfalls, and each margin requirement's relative shortfall (``1 - margin / required``)."""
     v = pc.abscissa + (spec.min_decay or 0.0)
@@ -54,7 +56,7 @@ def _violation(pc, spec: Spec) -> np.ndarray:
     return v
 
 
-def _worst_points(pc, spec: Spec, bounds, count: int) -> np.ndarray:
+def _worst_points(pc: PostCheck, spec: Spec, bounds: Sequence[tuple[float, float]], count: int) -> np.ndarray:
     v = _violation(pc, spec)
     span = np.array([hi - lo if hi > lo else 1.0 for lo, hi in bounds])
     chosen: list[int] = []
@@ -71,7 +73,7 @@ def refine(
     *,
     method: str | None = None,
     options: dict | None = None,
-    start=None,
+    start: Any = None,
     max_rounds: int | None = None,
     add: int | None = None,
     progress: bool = False,
@@ -120,6 +122,7 @@ def refine(
             use_start = None  # the new points are not stabilized by the last gain: search again
         res = design(p, method=method, start=use_start, options=options)
         pc = res.postcheck
+        assert pc is not None  # the problem has an envelope: design post-checks on it
         record = {
             "round": k + 1,
             "n_points": p.n_points,
@@ -147,6 +150,7 @@ def refine(
         C_prev = res.gain
     if progress:
         progress_bar(max_rounds, max_rounds, started, True, "refinement rounds ")
+    assert res is not None  # max_rounds >= 1: one design at least
     message = res.message
     if not res.success and res.status == "postcheck_failed":
         message += f"; refinement stopped after {len(history)} round(s) without meeting the specification"

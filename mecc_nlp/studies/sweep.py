@@ -41,9 +41,10 @@ import time
 import traceback
 import warnings
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, wait
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import numpy as np
 
@@ -51,6 +52,9 @@ from mecc_nlp.errors import MeccError, MeccWarning, OptionError, ProblemError
 from mecc_nlp.report.schema import SCHEMA_VERSION
 from mecc_nlp.report.text import atomic_write, markdown_table, progress_bar, table
 from mecc_nlp.result import strict_json
+
+if TYPE_CHECKING:
+    from mecc_nlp.model.problem import Problem
 
 LOCK_NAME = ".sweep.lock"
 REJECTED_NAME = "results.rejected.txt"
@@ -113,7 +117,7 @@ def check_states(scenario: str, feedbacks: Sequence[str], scenario_options: dict
 
     module = load(scenario)
 
-    def probe(**feedback):
+    def probe(**feedback: Any) -> Problem:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", MeccWarning)
             return build(module, **feedback, **scenario_options)
@@ -151,13 +155,15 @@ def scenario_identity(scenario: str) -> list:
     import mecc_nlp
 
     # the solver too, and the records' schema: a record of another schema version is designed anew
-    versions = f"{mecc_nlp.__version__} casadi {casadi.__version__} schema {SCHEMA_VERSION}"
+    casadi_version = casadi.__version__  # type: ignore[attr-defined]  # (casadi's stubs do not declare it)
+    versions = f"{mecc_nlp.__version__} casadi {casadi_version} schema {SCHEMA_VERSION}"
     if scenario.endswith(".py") or "/" in scenario or "\\" in scenario:
         return ["file", hashlib.sha256(Path(scenario).read_bytes()).hexdigest(), versions]
     import importlib
 
     module = importlib.import_module(f"mecc_nlp.scenarios.{scenario}")
-    source = Path(module.__file__).read_bytes() if getattr(module, "__file__", None) else b""
+    file = getattr(module, "__file__", None)
+    source = Path(file).read_bytes() if file else b""
     return ["bundled", scenario, hashlib.sha256(source).hexdigest(), versions]
 
 
@@ -167,7 +173,7 @@ def _key(identity: list, feedback: str, scenario_options: dict, design_options: 
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def dumps(obj, **kw) -> str:
+def dumps(obj: Any, **kw: Any) -> str:
     """JSON that a strict parser reads (no NaN or Infinity)."""
     return json.dumps(strict_json(obj), allow_nan=False, **kw)
 
@@ -178,7 +184,7 @@ def run_one(scenario: str, feedback: str, scenario_options: dict, design_options
     from mecc_nlp.model.scenario import build, load
 
     t = time.perf_counter()
-    rec = {"schema_version": SCHEMA_VERSION, "key": key, "structure": feedback}
+    rec: dict[str, Any] = {"schema_version": SCHEMA_VERSION, "key": key, "structure": feedback}
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", MeccWarning)
@@ -220,7 +226,7 @@ def _error_record(key: str, feedback: str, message: str, seconds: float = 0.0) -
 # ------------------------------------------------------------------ the records file
 
 
-def _invalid(rec) -> str | None:
+def _invalid(rec: Any) -> str | None:
     """Why a parsed line is not a record, or None."""
     if not isinstance(rec, dict):
         return f"a JSON {type(rec).__name__}, not a record"
@@ -237,11 +243,11 @@ def _invalid(rec) -> str | None:
     return None
 
 
-def _no_constants(name: str):
+def _no_constants(name: str) -> NoReturn:
     raise ValueError(f"{name} is not JSON")
 
 
-def _parse(raw: bytes):
+def _parse(raw: bytes) -> tuple[dict | None, str | None, bool]:
     """(record or None, why not, strict): a line read strictly if it can be, else leniently."""
     try:
         text = raw.decode("utf-8")
@@ -302,7 +308,7 @@ def read_records(path: Path, note: Callable[[str], None] | None = None) -> dict[
     return scan(Path(path), note)[0]
 
 
-def _write(fd: int, data: bytes) -> int:
+def _write(fd: int, data: bytes | memoryview) -> int:
     return os.write(fd, data)
 
 
@@ -396,7 +402,7 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def _worker(conn, parent: int, lock_fd: int | None) -> None:
+def _worker(conn: Any, parent: int, lock_fd: int | None) -> None:
     _die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the main process, which stops us
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the command line's handler (forked with us): SIGTERM kills
@@ -432,7 +438,7 @@ def _killed_message(exitcode: int | None) -> str:
     return f"worker exited (exit code {exitcode}) while designing this structure; rerun the same command to retry it"
 
 
-def _pool(tasks: list[tuple], jobs: int, lock_fd: int | None) -> Iterator[dict]:
+def _pool(tasks: list[tuple], jobs: int, lock_fd: int | None) -> Generator[dict, None, None]:
     """Run ``tasks`` (run_one's arguments) on ``jobs`` worker processes; yield each record.
 
     A worker that dies yields an error record for its structure and is replaced.
@@ -444,7 +450,7 @@ def _pool(tasks: list[tuple], jobs: int, lock_fd: int | None) -> Iterator[dict]:
     queue = deque(tasks)
     workers: list = []
 
-    def spawn():
+    def spawn() -> tuple[Any, Any]:
         here, there = ctx.Pipe()
         inherited = lock_fd if ctx.get_start_method() == "fork" else None  # only a forked worker has the fd
         proc = ctx.Process(target=_worker, args=(there, os.getpid(), inherited), daemon=True)
@@ -594,18 +600,18 @@ def sweep(
 
 
 def _run(
-    scenario,
-    feedbacks,
-    out,
-    identity,
-    scenario_options,
-    design_options,
-    jobs,
-    progress,
-    executor,
-    scheduler,
-    note,
-    lock_fd,
+    scenario: str,
+    feedbacks: Sequence[str],
+    out: Path,
+    identity: list,
+    scenario_options: dict,
+    design_options: dict,
+    jobs: int,
+    progress: bool | None,
+    executor: str,
+    scheduler: str | None,
+    note: Callable[[str], None],
+    lock_fd: int | None,
 ) -> list[dict]:
     log = out / "results.jsonl"
     try:
@@ -691,7 +697,7 @@ def _run_dask(todo: list[tuple], jobs: int, scheduler: str | None, record: Calla
                 close()
 
 
-def _dask_executor(jobs: int, scheduler: str | None):
+def _dask_executor(jobs: int, scheduler: str | None) -> tuple[Any, list[Callable[[], Any]]]:
     """A concurrent.futures executor on a Dask cluster and what to close after it."""
     try:
         from distributed import Client, LocalCluster
@@ -726,7 +732,7 @@ def _rank(rec: dict) -> int:
     return 2 if rec["status"] == "not_stabilizing" else 1
 
 
-def _order(rec: dict):
+def _order(rec: dict) -> tuple[int, bool, float, str]:
     cost = rec.get("cost")
     return (_rank(rec), cost is None, cost if cost is not None else 0.0, rec["structure"])
 

@@ -78,6 +78,7 @@ from __future__ import annotations
 import functools
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -639,7 +640,7 @@ class NLPGraph:
         """Ipopt on this NLP with the given options (cached: the graph is shared)."""
         key = tuple(sorted((k, repr(v)) for k, v in ipopt.items()))
         if key not in self._solvers:
-            opts = {
+            opts: dict[str, Any] = {
                 "ipopt": ipopt,
                 "print_time": False,
                 "error_on_fail": False,

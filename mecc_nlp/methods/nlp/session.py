@@ -250,7 +250,8 @@ class Session:
 
     @property
     def region(self) -> tuple[bool, bool, bool]:
-        return tuple(v is not None for v in self.levels)
+        decay, damping, sensitivity = (v is not None for v in self.levels)
+        return decay, damping, sensitivity
 
     def subset(self) -> Points:
         P = self.all
@@ -343,16 +344,16 @@ class Session:
         lev = tuple(self.levels if levels is None else levels)
         alpha, zeta, gamma = lev + (None,) * (3 - len(lev))
         n = self.problem.n_states
-        disc = self.problem.discrete
+        dt = self.problem.dt  # None: continuous time
         Ac = self.loop(Cs, pts, sigma)
         out = []
         if alpha is not None:
             F = np.empty_like(Ac)
             for i in range(Ac.shape[0]):
-                if disc:  # the Stein certificate; a T outside the circle is pulled just inside
-                    T = Ac[i] * np.exp(alpha * self.problem.dt)
+                if dt is not None:  # the Stein certificate; a T outside the circle is pulled just inside
+                    T = Ac[i] * np.exp(alpha * dt)
                     r = np.abs(np.linalg.eigvals(T)).max()
-                    T = T * (np.exp(-0.01 * self.problem.dt) / r) if r >= 1 else T
+                    T = T * (np.exp(-0.01 * dt) / r) if r >= 1 else T
                     P = solve_discrete_lyapunov(T.T, np.eye(n))
                 else:
                     P = _hurwitz_certificate(Ac[i] + alpha * np.eye(n))
@@ -368,7 +369,9 @@ class Session:
             out.append(self._sensitivity_start(Cs, pts, sigma, gamma))
         return out
 
-    def sensitivity_matrices(self, Cs: np.ndarray, pts: Points, sigma: float = 0.0):
+    def sensitivity_matrices(
+        self, Cs: np.ndarray, pts: Points, sigma: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The sensitivity certificate's realisation ``(Ac, Bc, Cc)`` of S_u at the scaled gain (graph.py)."""
         Ac = self.loop(Cs, pts, sigma)
         r = self.input_ratio
