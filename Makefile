@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN     = $(VENV)/bin
 
-.PHONY: demo test lint docs bench clean
+.PHONY: demo test lint typecheck docs bench clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,6 +22,10 @@ test: $(BIN)/.installed
 lint: $(BIN)/.installed
 	$(BIN)/ruff check mecc_nlp scenarios tests benchmarks
 	$(BIN)/ruff format --check mecc_nlp scenarios tests benchmarks
+
+## the static type check of the package (mypy, configured in pyproject.toml's [tool.mypy])
+typecheck: $(BIN)/.installed
+	$(BIN)/mypy
 
 ## the documentation site, docs/_build/html/index.html: the pages (docs/*.md), the API reference from the
 ## docstrings, every CLI option from the parser, the RPV figures (drawn afresh: about 20 s); any warning

@@ -59,7 +59,7 @@ def test_the_schemas_are_draft_2020_12_package_data_and_carry_the_version():
         }
     # installed with the package (pyproject's package data) and checked by the dev extra
     text = (ROOT / "pyproject.toml").read_text()
-    assert '"mecc_nlp" = ["schemas/*.schema.json"]' in text
+    assert '"mecc_nlp" = ["schemas/*.schema.json"' in text  # (py.typed follows: tests/test_typing.py)
     dev = next(line for line in text.splitlines() if line.startswith("dev = "))
     assert "jsonschema" in dev
     assert sorted(p.name for p in (ROOT / "mecc_nlp" / "schemas").iterdir()) == sorted(

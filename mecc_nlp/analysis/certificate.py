@@ -41,13 +41,17 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mecc_nlp.errors import DimensionError, MeccError, OptionError, ProblemError, shown
 from mecc_nlp.model.plant import Affine, Stacked, _matrix
 from mecc_nlp.model.points import format_point
+
+if TYPE_CHECKING:
+    from mecc_nlp.model.problem import Problem
+    from mecc_nlp.result import Result
 
 #: Cells examined at most unless told otherwise.
 DEFAULT_BUDGET = 20_000
@@ -1065,7 +1069,7 @@ def _finite(Acl: np.ndarray, X: np.ndarray, env) -> None:
 
 
 # ------------------------------------------------------------------ the cover
-def certifiable(problem) -> None:
+def certifiable(problem: object) -> None:
     """Refuse (:class:`ProblemError`) a problem the certificate cannot take: not a Problem, without an
     envelope, or in discrete time (continuous time only for now)."""
     from mecc_nlp.model.problem import Problem
@@ -1086,7 +1090,7 @@ def certifiable(problem) -> None:
 
 
 def certify(
-    problem,
+    problem: Problem | Result,
     C: Any = None,
     *,
     decay: float | None = None,
@@ -1136,6 +1140,7 @@ def certify(
     if hasattr(C, "judged_gain"):
         C = C.judged_gain
     env = problem.envelope
+    assert env is not None  # (certifiable refused a problem without one)
     C = problem.gain_matrix(C)
     decay = _rate("decay", decay)
     budget = _whole("the certificate's budget (cells)", budget)
