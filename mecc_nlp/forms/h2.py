@@ -273,7 +273,7 @@ def h2_problem(
         K = sizes.pop()
         if K == 0:
             raise ProblemError("the per-model sequences are empty: give at least one model")
-        specs = {
+        specs: dict[str, Any] = {
             k: by_model([_mat(f"{k} of model {i}", M) for i, M in enumerate(v)], k) if k in counts else _mat(k, v)
             for k, v in parts.items()
         }

@@ -196,7 +196,7 @@ class ReducedCost:
         dM = out + np.swapaxes(out, -1, -2)
         dAt = np.swapaxes(dA, -1, -2)
         Bt = np.swapaxes(B, 1, 2)
-        dX0 = 0.0
+        dX0: float | np.ndarray = 0.0
         if dist is not None:  # dW_k = -B E_k D21, dX0_k = dW W' + W dW'
             DD = self.map.basis @ dist.D21  # (p, m, nw)
             dW = -np.einsum("iam,kmw->kiaw", B, DD)  # (p, M, n, nw)

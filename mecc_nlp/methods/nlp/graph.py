@@ -251,7 +251,7 @@ class PointFunctions:
         if Ncross is not None:  # - N C H - H^T C^T N^T
             NCH = ca.mtimes(Ncross, CH)
             Res = Res - NCH - NCH.T
-        g = [_upper(Res)]
+        g: Any = [_upper(Res)]  # (the constraints: a list, then their casadi column)
         traces = []
         k0 = nt
         if st.decay:
