@@ -44,7 +44,7 @@ def label(module: ModuleType) -> str:
 
 def available() -> list[str]:
     """Short names of the bundled scenarios."""
-    from mecc_nlp import scenarios
+    import mecc_nlp.scenarios as scenarios  # (mypy resolves it in a checkout, where scenarios/ is not under mecc_nlp/)
 
     return sorted(
         m.name
