@@ -78,6 +78,7 @@ from __future__ import annotations
 import functools
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -250,7 +251,7 @@ class PointFunctions:
         if Ncross is not None:  # - N C H - H^T C^T N^T
             NCH = ca.mtimes(Ncross, CH)
             Res = Res - NCH - NCH.T
-        g = [_upper(Res)]
+        g: Any = [_upper(Res)]  # (the constraints: a list, then their casadi column)
         traces = []
         k0 = nt
         if st.decay:
@@ -639,7 +640,7 @@ class NLPGraph:
         """Ipopt on this NLP with the given options (cached: the graph is shared)."""
         key = tuple(sorted((k, repr(v)) for k, v in ipopt.items()))
         if key not in self._solvers:
-            opts = {
+            opts: dict[str, Any] = {
                 "ipopt": ipopt,
                 "print_time": False,
                 "error_on_fail": False,
