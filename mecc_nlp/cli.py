@@ -1231,7 +1231,10 @@ def _response(args) -> int:
 
         groups = [(g, a) for g in range(len(gains)) for a in range(len(at))]
         png = plots.responses(stacked, labels, problem.state_names, problem.state_units, out / "response.png", groups)
-        data = {"t": stacked["t"].tolist(), "cases": labels, "states": list(problem.state_names)}
+        from mecc_nlp.report.schema import SCHEMA_VERSION
+
+        data = {"schema_version": SCHEMA_VERSION, "t": stacked["t"].tolist(), "cases": labels}
+        data["states"] = list(problem.state_names)
         data |= {k: stacked[k].tolist() for k in ("x", "y", "u")}
         data["x_steady"] = [[None if np.isnan(v) else v for v in row] for row in stacked["x_steady"].tolist()]
         data["x_steady_note"] = "null: the closed loop is not asymptotically stable at that case (no equilibrium)"

@@ -289,7 +289,9 @@ def write(data: dict, out_dir: str | os.PathLike, *, figures: bool = True) -> li
     """Write tables.md, tables.json and (with matplotlib) the figures to out_dir; return the paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    clean = {k: v for k, v in data.items() if not k.startswith("_")}
+    from mecc_nlp.report.schema import SCHEMA_VERSION
+
+    clean = {"schema_version": SCHEMA_VERSION} | {k: v for k, v in data.items() if not k.startswith("_")}
     written = [out / "tables.md", out / "tables.json"]
     atomic_write(written[0], markdown(data))
     atomic_write(written[1], strict_json(clean, indent=2))  # NaN and inf as null

@@ -164,7 +164,7 @@ def test_reproduce_end_to_end(tmp_path, capsys):
     text = capsys.readouterr().out
     assert code == EXIT_OK
     assert "Table 1" in text and "Table 2" in text and "Table 3" in text
-    data = strict_json_loads((out / "tables.json").read_text())
+    data = strict_json_loads((out / "tables.json").read_text(), "reproduction")
     assert [r["N"] for r in data["table1"]] == [4, 9, 16, 25, 36, 49, 64, 81, 100]
     assert all(r["success"] and r["postcheck"]["meets_spec"] for r in data["table1"] + data["table3"])
     table3 = ["p", "p,r", "p,phi", "v,p", "v,p,r", "v,p,phi", "p,r,phi", "v,p,r,phi"]

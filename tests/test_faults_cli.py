@@ -727,7 +727,7 @@ def test_every_json_the_cli_writes_is_strict(tmp_path, capsys):
         str(r),
     )
     assert code == EXIT_OK, err
-    data = strict_json_loads((r / "response.json").read_text())
+    data = strict_json_loads((r / "response.json").read_text(), "response")
     assert data["x_steady"][1] == [None] * 5 and "not asymptotically stable" in data["x_steady_note"]
     # convergence: the records printed and written
     c = tmp_path / "conv"

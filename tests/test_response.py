@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
@@ -14,7 +12,7 @@ from mecc_nlp.analysis.response import command, initial_state, simulate, summary
 from mecc_nlp.cli import EXIT_INPUT, EXIT_OK, main
 from mecc_nlp.scenarios import rpv_lateral
 
-from .helpers import rpv_design
+from .helpers import rpv_design, strict_json_loads
 
 pytestmark = pytest.mark.filterwarnings("ignore::mecc_nlp.MeccWarning")
 
@@ -38,7 +36,7 @@ def test_response_command_shows_the_lqr_instability(tmp_path, capsys):
     assert main(argv) == EXIT_OK
     out = capsys.readouterr().out
     assert "LQR at 290 kt, 36,000 ft" in out and "given at 290 kt, 36,000 ft" in out
-    data = json.loads((tmp_path / "response.json").read_text())
+    data = strict_json_loads((tmp_path / "response.json").read_text(), "response")
     x = np.array(data["x"])
     # the LQR's oscillation grows at the unstable corner; the paper's N = 25 gain (Table 1) decays
     assert np.abs(x[0, -200:, 3]).max() > np.abs(x[0, 200:400, 3]).max()
@@ -100,7 +98,7 @@ def test_response_command_steps_the_roll_angle(tmp_path, capsys):
     assert main(argv) == EXIT_OK
     captured = capsys.readouterr()
     assert "steady phi/cmd" in captured.out and captured.err == ""  # --quiet: no 'wrote' line
-    data = json.loads((tmp_path / "response.json").read_text())
+    data = strict_json_loads((tmp_path / "response.json").read_text(), "response")
     assert data["command"]["phi"] == 0.1 and data["feedforward"] == "trim"
     assert abs(data["x_steady"][0][3] - 0.1) < 1e-12
     bad = ["response", "rpv_lateral", "--gain", "lqr", "--at", "400,25000"]

@@ -1,12 +1,15 @@
 """The JSON the package writes, as data: its JSON Schemas (draft 2020-12) and their version.
 
-Three kinds, each a file of ``mecc_nlp/schemas/`` (installed with the package):
+Five kinds, each a file of ``mecc_nlp/schemas/`` (installed with the package):
 
 - ``"result"``: one design or checked gain (``mecc-nlp design --json``, ``check --json``,
   :meth:`mecc_nlp.Result.to_dict`);
 - ``"sweep"``: one record of a sweep (a line of ``DIR/results.jsonl``, an element of
   ``mecc-nlp sweep --json``);
-- ``"convergence"``: one row of the convergence study (``convergence --json``, ``convergence.json``).
+- ``"convergence"``: one row of the convergence study (``convergence --json``, ``convergence.json``);
+- ``"response"``: the time responses of ``mecc-nlp response --out`` (``response.json``);
+- ``"reproduction"``: the paper's tables, ``mecc-nlp reproduce``'s ``tables.json`` (its rows are open:
+  the listed keys are typed and required, others may follow).
 
 Every such object carries ``schema_version`` (:data:`SCHEMA_VERSION`; docs/cli.md says when it
 changes). :func:`validate` checks an object against its kind's schema (it needs the ``jsonschema``
@@ -32,6 +35,8 @@ KINDS = {
     "result": "one design or checked gain (design --json, check --json, Result.to_dict())",
     "sweep": "one sweep record (a line of results.jsonl; sweep --json prints a list of them)",
     "convergence": "one convergence-study row (convergence --json and convergence.json hold a list of them)",
+    "response": "the time responses of mecc-nlp response --out (response.json)",
+    "reproduction": "the paper's tables as mecc-nlp reproduce writes them (tables.json)",
 }
 
 #: The method names the package itself writes besides its registered methods: the baselines.
@@ -57,7 +62,7 @@ def _stored(kind: str) -> dict:
 
 
 def schema(kind: str = "result") -> dict:
-    """The JSON Schema (draft 2020-12) of ``kind`` ("result", "sweep" or "convergence"), as stored
+    """The JSON Schema (draft 2020-12) of ``kind`` (one of :data:`KINDS`), as stored
     in the package (a fresh copy: change it freely)."""
     return copy.deepcopy(_stored(_kind(kind)))
 
