@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mecc_nlp.analysis.sensitivity import hinf_peaks
+from mecc_nlp.analysis.sensitivity import Resolvent, golden_max, hinf_peaks
 from mecc_nlp.errors import ProblemError
 
 if TYPE_CHECKING:
@@ -248,43 +248,6 @@ FREQ_DECADES = 2.0
 #: 0.618^REFINE_STEPS (about 4e-9 of a grid step); the peak value, where the function is smooth,
 #: is then exact to rounding.
 REFINE_STEPS = 40
-#: Eigenvector matrices worse conditioned than this are not used to diagonalise the resolvent:
-#: those points are evaluated by linear solves instead.
-COND_MAX = 1e8
-
-
-class _Resolvent:
-    """``G(s) = P (s I - A)^{-1} Q`` for stacks of A (M x n x n), P (M x p x n), Q (M x n x q) at
-    complex frequencies s (M x F): M x F x p x q. Diagonalised once where the eigenvectors are
-    well conditioned, by linear solves elsewhere."""
-
-    def __init__(self, A: np.ndarray, P: np.ndarray, Q: np.ndarray) -> None:
-        self.A, self.P, self.Q = A, P, Q
-        lam, V = np.linalg.eig(A)
-        with np.errstate(all="ignore"):
-            cond = np.linalg.cond(V)
-        self.ok = np.isfinite(cond) & (cond < COND_MAX)
-        self.lam = lam
-        if self.ok.any():
-            Vo = V[self.ok]
-            self.PV = P[self.ok] @ Vo
-            self.VQ = np.linalg.solve(Vo, Q[self.ok].astype(complex))
-
-    def __call__(self, s: np.ndarray) -> np.ndarray:
-        M, F = s.shape
-        p, q = self.P.shape[1], self.Q.shape[2]
-        out = np.empty((M, F, p, q), dtype=complex)
-        ok = self.ok
-        if ok.any():
-            r = 1.0 / (s[ok][:, :, None] - self.lam[ok][:, None, :])  # Mk x F x n
-            out[ok] = np.einsum("kpn,kfn,knq->kfpq", self.PV, r, self.VQ)
-        if (~ok).any():
-            bad = ~ok
-            n = self.A.shape[1]
-            Z = s[bad][:, :, None, None] * np.eye(n) - self.A[bad][:, None]
-            X = np.linalg.solve(Z, np.broadcast_to(self.Q[bad][:, None], Z.shape[:2] + self.Q.shape[1:]))
-            out[bad] = self.P[bad][:, None] @ X
-        return out
 
 
 def _frequencies(lam: np.ndarray) -> np.ndarray:
@@ -347,7 +310,7 @@ class DiskField:
 
 
 def _peaks(
-    fun: Callable[[np.ndarray], np.ndarray], resolvent: _Resolvent, freqs: np.ndarray
+    fun: Callable[[np.ndarray], np.ndarray], resolvent: Resolvent, freqs: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """The peak over frequency of ``fun(G(j w))`` (per point, M x F -> values) on each point's
     grid, refined by golden section between the grid neighbours of the largest grid value."""
@@ -361,26 +324,13 @@ def _peaks(
     b = np.where(freqs > wk[:, None], freqs, np.inf).min(axis=1)
     a, b = np.where(np.isfinite(a), a, wk), np.where(np.isfinite(b), b, wk)
     best_v, best_w = vals[rows, k], wk
-    g = (np.sqrt(5.0) - 1.0) / 2.0
 
     def at(x: np.ndarray) -> np.ndarray:
         return fun(resolvent(1j * x[:, None]))[:, 0]
 
-    x1, x2 = b - g * (b - a), a + g * (b - a)
-    f1, f2 = at(x1), at(x2)
-    for _ in range(REFINE_STEPS):
-        left = f1 > f2  # the peak lies in [a, x2]
-        b = np.where(left, x2, b)
-        a = np.where(left, a, x1)
-        x2n = np.where(left, x1, a + g * (b - a))
-        x1n = np.where(left, b - g * (b - a), x2)
-        fn = at(np.where(left, x1n, x2n))
-        f2, f1 = np.where(left, f1, fn), np.where(left, fn, f2)
-        x1, x2 = x1n, x2n
-    for x, f in ((x1, f1), (x2, f2)):
-        better = f > best_v
-        best_v = np.where(better, f, best_v)
-        best_w = np.where(better, x, best_w)
+    v, x = golden_max(at, a, b, REFINE_STEPS)
+    better = v > best_v
+    best_v, best_w = np.where(better, v, best_v), np.where(better, x, best_w)
     # the supremum may be the limit at infinite frequency (G strictly proper: G(j inf) = 0)
     p, q = resolvent.P.shape[1], resolvent.Q.shape[2]
     at_inf = fun(np.zeros((M, 1, p, q), dtype=complex))[:, 0]
@@ -403,7 +353,7 @@ def disk_field(Acl: np.ndarray, B: np.ndarray, CH: np.ndarray, channels: list[in
     """
     chans = list(range(B.shape[2])) if channels is None else list(channels)
     Bk, Ck = B[:, :, chans], CH[:, chans, :]
-    res = _Resolvent(Acl, Ck, Bk)
+    res = Resolvent(Acl, Ck, Bk)
     freqs = _frequencies(res.lam)
     eye = np.eye(len(chans))
 
@@ -461,6 +411,10 @@ class MarginField:
     w_gain_lower: np.ndarray | None = None
     w_phase: np.ndarray | None = None
 
+    def values(self, kind: str) -> np.ndarray:
+        """The per-point values of a margin of :data:`MARGIN_KINDS`."""
+        return getattr(self.disk, kind) if hasattr(self.disk, kind) else getattr(self, kind)
+
     def frequency(self, kind: str) -> np.ndarray | None:
         """The per-point frequency of a margin of :data:`MARGIN_KINDS` (None for the delay margin)."""
         return {
@@ -479,30 +433,36 @@ class MarginField:
 MARGIN_CHUNK = 2_048
 
 
-def margins_at(problem: Problem, C: Any, W: np.ndarray) -> MarginField:
+def margins_at(problem: Problem, C: Any, W: np.ndarray, stacks: Sequence[np.ndarray] | None = None) -> MarginField:
     """:class:`MarginField` of the gain C at the rows of W (plant parameters), in batches of
-    :data:`MARGIN_CHUNK` points, a thread per core (numpy's LAPACK calls release the GIL)."""
+    :data:`MARGIN_CHUNK` points, a thread per core (numpy's LAPACK calls release the GIL).
+    ``stacks``: the plant's (A, B, H) at those rows when the caller has them already (the
+    post-check keeps an expensive plant's), so that the plant is not evaluated again."""
     _check_kind(problem)
     C = problem.gain_matrix(C)
     W = np.atleast_2d(np.asarray(W, dtype=float))
     chans = plant_inputs(problem)
     M = W.shape[0]
+
+    def at(lo: int, hi: int) -> Sequence[np.ndarray]:
+        return problem.plant.stack(W[lo:hi]) if stacks is None else [S[lo:hi] for S in stacks]
+
     chunk = max(64, MARGIN_CHUNK * 25 // max(25, problem.n_states**2))
     if M <= chunk:
-        return _margins_batch(problem.plant.stack(W), C, chans)
+        return _margins_batch(at(0, M), C, chans)
     import os
     from concurrent.futures import ThreadPoolExecutor
 
     bounds = list(range(0, M, chunk)) + [M]
-    safe = problem.plant.thread_safe  # a user's Python plant is evaluated in this thread
+    safe = stacks is not None or problem.plant.thread_safe  # a user's Python plant is evaluated in this thread
 
-    def one(lo: int, hi: int, stacks: Any = None) -> MarginField:
-        return _margins_batch(stacks if stacks is not None else problem.plant.stack(W[lo:hi]), C, chans)
+    def one(lo: int, hi: int, given: Any = None) -> MarginField:
+        return _margins_batch(given if given is not None else at(lo, hi), C, chans)
 
     workers = max(1, min(os.cpu_count() or 1, 8))
     with ThreadPoolExecutor(workers) as pool:
         futures = [
-            pool.submit(one, lo, hi) if safe else pool.submit(one, lo, hi, problem.plant.stack(W[lo:hi]))
+            pool.submit(one, lo, hi) if safe else pool.submit(one, lo, hi, at(lo, hi))
             for lo, hi in zip(bounds[:-1], bounds[1:])
         ]
         parts = [f.result() for f in futures]
@@ -568,6 +528,24 @@ MARGIN_REQUIREMENTS = {
     "disk_margin": (("disk_multi",), "", True),
     "max_sensitivity": (("sensitivity_peak",), "", False),
 }
+
+
+def requirements(spec: Any) -> dict[str, tuple[float, str, bool]]:
+    """The margin requirements a spec (a :class:`mecc_nlp.Spec`) sets: margin kind of
+    :data:`MARGIN_KINDS` -> (the value required, its unit, whether larger is better)."""
+    out: dict[str, tuple[float, str, bool]] = {}
+    if spec is None:
+        return out
+    for name, (kinds, unit, larger) in MARGIN_REQUIREMENTS.items():
+        need = getattr(spec, name)
+        if need is not None:
+            out.update({kind: (float(need), unit, larger) for kind in kinds})
+    return out
+
+
+def meets(value: float, need: float, larger: bool) -> bool:
+    """Whether a margin meets its requirement, within :data:`MARGIN_RTOL`."""
+    return value >= need * (1 - MARGIN_RTOL) if larger else value <= need * (1 + MARGIN_RTOL)
 
 
 #: What each margin is called in reports and JSON, and its unit.
@@ -673,12 +651,7 @@ class EnvelopeMargins:
 
     def report_lines(self, spec: Any = None) -> list[str]:
         """The worst of each margin, where and at what frequency, and whether a requirement is met."""
-        needs = {}
-        if spec is not None:
-            for name, (kinds, unit, larger) in MARGIN_REQUIREMENTS.items():
-                if getattr(spec, name) is not None:
-                    for kind in kinds:
-                        needs[kind] = (getattr(spec, name), unit, larger)
+        needs = requirements(spec)
         lines = []
         for kind, (label, unit) in MARGIN_KINDS.items():
             v, at = self.worst[kind]
@@ -703,7 +676,7 @@ class EnvelopeMargins:
                     text += f", {w:.4g} rad/s"
             if kind in needs:
                 need, u, larger = needs[kind]
-                met = v >= need * (1 - MARGIN_RTOL) if larger else v <= need * (1 + MARGIN_RTOL)
+                met = meets(v, need, larger)
                 text += f"; required {'>=' if larger else '<='} {need:g}{u}: {'met' if met else 'NOT MET'}"
             lines.append(f"{label}: {text}")
         return lines
@@ -723,7 +696,7 @@ def summarize(
     freq: dict[str, Any] = {}
     labels: dict[str, Any] = {}
     for kind in MARGIN_KINDS:
-        vals = getattr(field.disk, kind) if hasattr(field.disk, kind) else getattr(field, kind)
+        vals = field.values(kind)
         ok = field.stable & ~np.isnan(vals)
         if not ok.any():
             worst[kind], freq[kind] = (None, None), None

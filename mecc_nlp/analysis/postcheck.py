@@ -24,10 +24,11 @@ import numpy as np
 from mecc_nlp.analysis.margins import (
     MARGIN_KINDS,
     MARGIN_REQUIREMENTS,
-    MARGIN_RTOL,
     EnvelopeMargins,
     margins_at,
+    meets,
     plant_inputs,
+    requirements,
     summarize,
 )
 from mecc_nlp.errors import DimensionError, MeccError, OptionError, ProblemError, ResourceError, compact, shown
@@ -97,18 +98,11 @@ class Spec:
     def margin_failures(self, em: EnvelopeMargins) -> list[str]:
         """What of the margin requirements the envelope's margins (an EnvelopeMargins) miss, and where."""
         out = []
-        for name, (kinds, unit, larger) in MARGIN_REQUIREMENTS.items():
-            need = getattr(self, name)
-            if need is None:
-                continue
-            for kind in kinds:
-                v = em.worst[kind][0]
-                if v is None:
-                    continue
-                bad = v < need * (1 - MARGIN_RTOL) if larger else v > need * (1 + MARGIN_RTOL)
-                if bad:
-                    word = MARGIN_KINDS[kind][0]
-                    out.append(f"{word} {v:.4g}{unit} {'<' if larger else '>'} {need:g}{unit} at {em.where(kind)}")
+        for kind, (need, unit, larger) in requirements(self).items():
+            v = em.worst[kind][0]
+            if v is not None and not meets(v, need, larger):
+                word = MARGIN_KINDS[kind][0]
+                out.append(f"{word} {v:.4g}{unit} {'<' if larger else '>'} {need:g}{unit} at {em.where(kind)}")
         return out
 
     def describe(self) -> str:
@@ -512,7 +506,9 @@ def postcheck(
                 return label(i)
             return "the design point" if M == 1 else f"design point {i} ({problem.points.label(i)})"
 
-        em = summarize(margins_at(problem, C, w), coords, names, units, len(plant_inputs(problem)), point)
+        # an expensive plant's stacks on this grid are kept by the eigenvalue pass above: not evaluated again
+        kept = _stack_cached(problem, w, key, locate) if problem.plant.expensive and M <= GRID_CACHE_POINTS else None
+        em = summarize(margins_at(problem, C, w, kept), coords, names, units, len(plant_inputs(problem)), point)
         meets &= not spec.margin_failures(em)
     pc = PostCheck(
         max_real_eig=float(absc[i_max]),

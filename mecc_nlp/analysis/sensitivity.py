@@ -179,6 +179,70 @@ def hinf_peaks(
     return peak, freq
 
 
+class Resolvent:
+    """``G(s) = P (sI - A)^{-1} Q`` for stacks of A (M x n x n), P (M x p x n) and Q (M x n x q) at
+    complex frequencies s (k x F, for the points ``idx``, default all): k x F x p x q. Diagonalised
+    once (``A = V diag(lambda) V^{-1}``: O(n p q) per frequency) where the eigenvectors are better
+    conditioned than :data:`MAX_EIGVEC_COND`, by linear solves elsewhere."""
+
+    def __init__(
+        self, A: np.ndarray, P: np.ndarray, Q: np.ndarray, lam: np.ndarray | None = None, V: np.ndarray | None = None
+    ) -> None:
+        self.A, self.P, self.Q = A, P, Q
+        if lam is None or V is None:
+            lam, V = np.linalg.eig(A)
+        self.lam = lam
+        with np.errstate(all="ignore"):
+            cond = np.linalg.cond(V)
+        self.direct = ~(np.isfinite(cond) & (cond < MAX_EIGVEC_COND))
+        good = ~self.direct
+        self.PV = np.zeros(P.shape[:2] + (A.shape[1],), dtype=complex)
+        self.VQ = np.zeros(V.shape[:2] + (Q.shape[2],), dtype=complex)
+        if good.any():
+            self.PV[good] = P[good] @ V[good]
+            self.VQ[good] = np.linalg.solve(V[good], Q[good].astype(complex))
+
+    def __call__(self, s: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
+        idx = np.arange(self.A.shape[0]) if idx is None else idx
+        out = np.empty(s.shape + (self.P.shape[1], self.Q.shape[2]), dtype=complex)
+        direct = self.direct[idx]
+        for sel, by_eig in ((~direct, True), (direct, False)):
+            if not sel.any():
+                continue
+            ii = idx[sel]
+            if by_eig:
+                D = 1.0 / (s[sel][:, :, None] - self.lam[ii][:, None, :])  # k x F x n
+                out[sel] = np.einsum("kpn,kfn,knq->kfpq", self.PV[ii], D, self.VQ[ii])
+            else:
+                n = self.A.shape[1]
+                Ms = s[sel][:, :, None, None] * np.eye(n) - self.A[ii][:, None]
+                X = np.linalg.solve(Ms, np.broadcast_to(self.Q[ii][:, None], Ms.shape[:2] + self.Q.shape[1:]))
+                out[sel] = self.P[ii][:, None] @ X
+        return out
+
+
+def golden_max(
+    f: Callable[[np.ndarray], np.ndarray], a: np.ndarray, b: np.ndarray, steps: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Maximise ``f`` (arrays of x -> values, elementwise) over ``[a, b]`` by golden section, every
+    element in lockstep: the bracket shrinks by 0.618 per step. Returns the best value and its x."""
+    phi = (np.sqrt(5.0) - 1.0) / 2.0
+    x1 = b - phi * (b - a)
+    x2 = a + phi * (b - a)
+    f1, f2 = f(x1), f(x2)
+    for _ in range(steps):
+        left = f1 > f2  # the maximum is in [a, x2]
+        a = np.where(left, a, x1)
+        b = np.where(left, x2, b)
+        nx1 = np.where(left, b - phi * (b - a), x2)
+        nx2 = np.where(left, x1, a + phi * (b - a))
+        fn = f(np.where(left, nx1, nx2))
+        f1, f2 = np.where(left, fn, f2), np.where(left, f1, fn)
+        x1, x2 = nx1, nx2
+    take1 = f1 >= f2
+    return np.where(take1, f1, f2), np.where(take1, x1, x2)
+
+
 class _Response:
     """sigma_max of the (augmented) sensitivity at frequencies, for chosen points."""
 
@@ -186,47 +250,27 @@ class _Response:
         self, A: np.ndarray, B: np.ndarray, Cc: np.ndarray, eps: float, lam: np.ndarray, V: np.ndarray
     ) -> None:
         self.A, self.B, self.Cc, self.eps = A, B, Cc, float(eps)
-        self.lam = lam
-        cond = np.linalg.cond(V)
-        self.direct = ~(np.isfinite(cond) & (cond < MAX_EIGVEC_COND))
-        good = ~self.direct
-        self.V = V
-        self.Bt = np.zeros(V.shape[:2] + (B.shape[2],), dtype=complex)
-        self.Bt[good] = np.linalg.solve(V[good], B[good].astype(complex))
-        self.Ct = Cc @ V
+        M, n, m = B.shape
+        # G = [Cc; I] (sI - A)^{-1} B: Cc X and, for the margin eps, X = (sI - A)^{-1} B itself
+        P = np.concatenate([Cc, np.broadcast_to(np.eye(n), (M, n, n))], axis=1) if self.eps else Cc
+        self.resolvent = Resolvent(A, P, B, lam, V)
 
     def sigma(self, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
         """sigma_max at the points idx (k,) and frequencies w (k x K)."""
-        w = np.asarray(w, dtype=float)
-        out = np.empty(w.shape)
         m = self.B.shape[2]
-        direct = self.direct[idx]
-        for sel, by_eig in ((~direct, True), (direct, False)):
-            if not sel.any():
-                continue
-            ii = idx[sel]
-            s = 1j * w[sel]
-            if by_eig:
-                D = 1.0 / (s[:, :, None] - self.lam[ii][:, None, :])  # k x K x n
-                CX = np.einsum("imn,ikn,inq->ikmq", self.Ct[ii], D, self.Bt[ii])
-                X = np.einsum("ipn,ikn,inq->ikpq", self.V[ii], D, self.Bt[ii]) if self.eps else None
-            else:
-                n = self.A.shape[1]
-                Ms = s[:, :, None, None] * np.eye(n) - self.A[ii][:, None]
-                X = np.linalg.solve(Ms, np.broadcast_to(self.B[ii][:, None], Ms.shape[:2] + self.B.shape[1:]))
-                CX = self.Cc[ii][:, None] @ X
-            S = CX + np.eye(m)
-            if m == 1:
-                g = np.abs(S[..., 0, 0]) ** 2
-                if self.eps and X is not None:  # (X is None only without eps)
-                    g = g + self.eps * (np.abs(X[..., 0]) ** 2).sum(axis=-1)
-            else:
-                G = np.swapaxes(S.conj(), -1, -2) @ S
-                if self.eps and X is not None:
-                    G = G + self.eps * (np.swapaxes(X.conj(), -1, -2) @ X)
-                g = np.linalg.eigvalsh(G)[..., -1]
-            out[sel] = np.sqrt(np.maximum(g, 0.0))
-        return out
+        G = self.resolvent(1j * np.asarray(w, dtype=float), idx)
+        S = G[..., :m, :] + np.eye(m)
+        X = G[..., m:, :] if self.eps else None
+        if m == 1:
+            g = np.abs(S[..., 0, 0]) ** 2
+            if X is not None:
+                g = g + self.eps * (np.abs(X[..., 0]) ** 2).sum(axis=-1)
+        else:
+            Gs = np.swapaxes(S.conj(), -1, -2) @ S
+            if X is not None:
+                Gs = Gs + self.eps * (np.swapaxes(X.conj(), -1, -2) @ X)
+            g = np.linalg.eigvalsh(Gs)[..., -1]
+        return np.sqrt(np.maximum(g, 0.0))
 
     def hamiltonian_axis(self, idx: np.ndarray, level: np.ndarray) -> list[np.ndarray]:
         """The frequencies where ``sigma_max = level`` (imaginary eigenvalues of the bounded-real
@@ -250,23 +294,8 @@ class _Response:
 
 def _golden(resp: _Response, idx: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Maximise sigma over log w in [a, b] per point (golden section); returns (value, frequency)."""
-    phi = (np.sqrt(5.0) - 1.0) / 2.0
-    x1 = b - phi * (b - a)
-    x2 = a + phi * (b - a)
-    f1 = resp.sigma(idx, np.exp(x1)[:, None])[:, 0]
-    f2 = resp.sigma(idx, np.exp(x2)[:, None])[:, 0]
-    for _ in range(GOLDEN_STEPS):
-        left = f1 > f2  # the maximum is in [a, x2]
-        a = np.where(left, a, x1)
-        b = np.where(left, x2, b)
-        nx1 = np.where(left, b - phi * (b - a), x2)
-        nx2 = np.where(left, x1, a + phi * (b - a))
-        new = np.where(left, nx1, nx2)
-        fn = resp.sigma(idx, np.exp(new)[:, None])[:, 0]
-        f1, f2 = np.where(left, fn, f2), np.where(left, f1, fn)
-        x1, x2 = nx1, nx2
-    take1 = f1 >= f2
-    return np.where(take1, f1, f2), np.exp(np.where(take1, x1, x2))
+    value, x = golden_max(lambda x: resp.sigma(idx, np.exp(x)[:, None])[:, 0], a, b, GOLDEN_STEPS)
+    return value, np.exp(x)
 
 
 def _certify(resp: _Response, peak: np.ndarray, freq: np.ndarray) -> None:

@@ -327,13 +327,9 @@ def margin_maps(result: Result, path: PathLike, title: str | None = None) -> Pat
     if em is None:
         em = summarize(margins_at(result.problem, result.judged_gain, env.parameters(pc.coords)), pc.coords,
                        env.names, env.units)  # fmt: skip
-    needs = {}
-    from mecc_nlp.analysis.margins import MARGIN_REQUIREMENTS
+    from mecc_nlp.analysis.margins import requirements
 
-    for name, (kinds, _, _) in MARGIN_REQUIREMENTS.items():
-        if getattr(pc.spec, name) is not None:
-            for kind in kinds:
-                needs[kind] = getattr(pc.spec, name)
+    needs = {kind: need for kind, (need, _, _) in requirements(pc.spec).items()}
     n1, n2 = (int(k) for k in pc.grid)
     coords = np.asarray(pc.coords, dtype=float)
     x = coords[:, 0].reshape(n1, n2)[:, 0]
@@ -343,8 +339,7 @@ def margin_maps(result: Result, path: PathLike, title: str | None = None) -> Pat
     from matplotlib import colormaps
 
     for k, (ax, (kind, label, larger)) in enumerate(zip(axes, MARGIN_PANELS)):
-        field = getattr(em.field.disk, kind) if hasattr(em.field.disk, kind) else getattr(em.field, kind)
-        z = np.asarray(field, dtype=float).reshape(n1, n2).T
+        z = np.asarray(em.field.values(kind), dtype=float).reshape(n1, n2).T
         unstable = np.isnan(z)
         none = np.isinf(z)
         ax.set_facecolor("0.82")  # masked cells show the face: grey where there is no crossing

@@ -42,17 +42,13 @@ def _violation(pc: PostCheck, spec: Spec) -> np.ndarray:
         v = np.maximum(v, spec.min_damping - pc.damping)
     em = pc.margins
     if em is not None:
-        from mecc_nlp.analysis.margins import MARGIN_REQUIREMENTS
+        from mecc_nlp.analysis.margins import requirements
 
-        for name, (kinds, _, larger) in MARGIN_REQUIREMENTS.items():
-            need = getattr(spec, name)
-            if need is None:
-                continue
-            for kind in kinds:
-                field = getattr(em.field.disk, kind) if hasattr(em.field.disk, kind) else getattr(em.field, kind)
-                with np.errstate(invalid="ignore"):
-                    short = 1.0 - field / need if larger else field / need - 1.0
-                v = np.maximum(v, np.nan_to_num(short, nan=-np.inf, neginf=-np.inf))  # unstable: counted above
+        for kind, (need, _, larger) in requirements(spec).items():
+            field = em.field.values(kind)
+            with np.errstate(invalid="ignore"):
+                short = 1.0 - field / need if larger else field / need - 1.0
+            v = np.maximum(v, np.nan_to_num(short, nan=-np.inf, neginf=-np.inf))  # unstable: counted above
     return v
 
 
