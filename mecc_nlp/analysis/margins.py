@@ -218,6 +218,14 @@ def _check_kind(problem: Problem) -> None:
         )
 
 
+def _channel_margins(A: np.ndarray, B: np.ndarray, CH: np.ndarray, k: int) -> dict:
+    """:func:`siso_margins_batch` of the loop broken at input k with the other inputs' loops closed
+    (``A - B_rest (C H)_rest``): loop at a time."""
+    rest = [j for j in range(B.shape[2]) if j != k]
+    Ak = A - B[:, :, rest] @ CH[:, rest, :] if rest else A
+    return siso_margins_batch(Ak, B[:, :, k], CH[:, k, :])
+
+
 def loop_margins(problem: Problem, C: Any, W: np.ndarray | None = None, *, channel: int = 0) -> list[Margins]:
     """:func:`siso_margins` of the loop broken at plant input ``channel`` (the other inputs' loops
     closed: loop at a time) at every row of W (default: the design points) for the gain C."""
@@ -228,9 +236,7 @@ def loop_margins(problem: Problem, C: Any, W: np.ndarray | None = None, *, chann
     C = problem.gain_matrix(C)
     A, B, H = problem.plant.stack(problem.points.w if W is None else np.atleast_2d(W))
     CH = C @ H  # N x m x n
-    rest = [k for k in range(B.shape[2]) if k != channel]
-    Ak = A - B[:, :, rest] @ CH[:, rest, :] if rest else A
-    out = siso_margins_batch(Ak, B[:, :, channel], CH[:, channel, :])
+    out = _channel_margins(A, B, CH, channel)
     names = list(Margins.__dataclass_fields__)
     return [Margins(*(None if np.isnan(out[k][i]) else float(out[k][i]) for k in names)) for i in range(A.shape[0])]
 
@@ -482,9 +488,7 @@ def _margins_batch(stacks: Sequence[np.ndarray], C: np.ndarray, chans: list[int]
     wu, wl, wp = (np.full(M, np.nan) for _ in range(3))
     idx = np.flatnonzero(stable)
     for k in chans:  # loop at a time: input k's loop broken, the other inputs' loops closed
-        rest = [j for j in range(B.shape[2]) if j != k]
-        Ak = A[idx] - B[idx][:, :, rest] @ CH[idx][:, rest, :] if rest else A[idx]
-        m = siso_margins_batch(Ak, B[idx][:, :, k], CH[idx][:, k, :])
+        m = _channel_margins(A[idx], B[idx], CH[idx], k)
         with np.errstate(divide="ignore", invalid="ignore"):
             u = np.where(np.isnan(m["gain_upper"]), np.inf, 20 * np.log10(m["gain_upper"]))
             lw = np.where(np.isnan(m["gain_lower"]) | (m["gain_lower"] <= 0), np.inf, -20 * np.log10(m["gain_lower"]))
