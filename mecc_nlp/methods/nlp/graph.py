@@ -489,47 +489,23 @@ def _slices(M, sp) -> list:
     return [M[colind[k] : colind[k + 1], :] for k in range(sp.size2())]
 
 
-#: The divergence check (below) runs every this many iterations: it costs a copy of Ipopt's
-#: iterate into Python (about 10 % of an iteration at N = 400 when run at every one).
-DIVERGENCE_CHECK_EVERY = 3
-
-
-class _Divergence(ca.Callback):
+def _divergence(nx: int, ng: int, np_: int) -> ca.Function:
     """Ipopt's iteration callback: stop once the objective is negative.
 
     Every point cost ``Tr(S_i X0)`` is non-negative when S_i is positive semidefinite, and so is
     the objective (the proximal term too); a negative objective means the iterate has run to
     indefinite S_i of unstable loops, from where the direct form goes on to minus infinity.
-    Stopping there ("User_Requested_Stop") hands over to the fallbacks at once instead of
-    after the iteration cap.
+    Stopping there ("User_Requested_Stop", which nothing else asks for) hands over to the
+    fallbacks at once instead of after the iteration cap.
+
+    A CasADi function, not a Python callback: it is evaluated inside CasADi at every iteration
+    at no measurable cost, where a Python callback copied Ipopt's whole iterate, multipliers
+    and parameters into Python objects (at N = 10,000 about 0.15 s a call, a fifth of the full
+    set's Ipopt time, which is why it used to run only every third iteration).
     """
-
-    def __init__(self, nx: int, ng: int, np_: int):
-        ca.Callback.__init__(self)
-        self.shapes = {"x": (nx, 1), "f": (1, 1), "g": (ng, 1), "lam_x": (nx, 1), "lam_g": (ng, 1), "lam_p": (np_, 1)}
-        self.fired = False
-        self.construct("divergence", {})
-
-    def get_n_in(self):
-        return ca.nlpsol_n_out()
-
-    def get_n_out(self):
-        return 1
-
-    def get_name_in(self, i):
-        return ca.nlpsol_out(i)
-
-    def get_name_out(self, i):
-        return "ret"
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(*self.shapes[ca.nlpsol_out(i)])
-
-    def eval(self, arg):
-        if float(arg[1]) < 0.0:
-            self.fired = True
-            return [1]
-        return [0]
+    sizes = {"x": nx, "f": 1, "g": ng, "lam_x": nx, "lam_g": ng, "lam_p": np_}
+    args = {name: ca.MX.sym(name, sizes[name]) for name in ca.nlpsol_out()}
+    return ca.Function("divergence", list(args.values()), [args["f"] < 0], list(args), ["ret"])
 
 
 class NLPGraph:
@@ -617,7 +593,7 @@ class NLPGraph:
         hess = ca.MX(hess_sp, ca.vertcat(*parts)) if hess_sp.nnz() else ca.MX(self.nx, self.nx)
         hess_lag = ca.Function("hess_lag", [x, p, lam_f, lam_g], [hess])
         self.derivatives = {"grad_f": grad_f, "jac_g": jac_g, "hess_lag": hess_lag}
-        self.divergence = _Divergence(self.nx, self.ng, nd * N + pf.ns)
+        self.divergence = _divergence(self.nx, self.ng, nd * N + pf.ns)
 
         self.lbx = np.concatenate([np.tile(pf.lbz, N), np.full(nu, -np.inf)])
         self.lbg = np.tile(pf.lbg, N)
@@ -646,7 +622,6 @@ class NLPGraph:
                 "error_on_fail": False,
                 "calc_lam_p": False,
                 "iteration_callback": self.divergence,
-                "iteration_callback_step": DIVERGENCE_CHECK_EVERY,
                 **self.derivatives,
             }
             self._solvers[key] = ca.nlpsol("mecc", "ipopt", self.oracle, opts)

@@ -419,13 +419,12 @@ class Session:
         kw = {"x0": it.x, "lam_g0": it.lam_g, "p": params, "lbx": g.lbx, "lbg": g.lbg, "ubg": g.ubg}
         if it.lam_x is not None:
             kw["lam_x0"] = it.lam_x
-        g.divergence.fired = False
         t = time.perf_counter()
         with _interruptible():
             sol = solver(**kw)
         stats = dict(solver.stats())
         stats["seconds"] = time.perf_counter() - t
-        if g.divergence.fired and stats.get("return_status") == "User_Requested_Stop":
+        if stats.get("return_status") == "User_Requested_Stop":
             stats["return_status"] = "Diverging_Iterates"  # the objective went negative: indefinite S_i
         x = sol["x"].full().reshape(-1)
         Cs = self.map.gain(g.free_gains(x))
