@@ -44,7 +44,7 @@ def verify(problem: Problem, C: np.ndarray, S_solver: np.ndarray | None = None) 
       gain coordinates of :mod:`mecc_nlp.lq.scaling` (scale-free: a relative
       change of the cost per unit scaled gain).
     """
-    ev = evaluate(problem, C, gradient=True)
+    ev = evaluate(problem, C, gradient=True, batched=True)
     out: dict[str, Any] = {"evaluation": ev}
     out["max_real_eig"] = float(ev.abscissa.max())
     out["stable"] = bool(ev.stable.all())

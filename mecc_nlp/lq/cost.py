@@ -15,9 +15,14 @@ eq. (7) is the Stein equation ``Ac_i^T S_i Ac_i - S_i + M_i = 0``, eq. (14)
 ``Ac_i L_i Ac_i^T - L_i + X0 = 0``, and the gradient's ``B_i^T S_i`` becomes
 ``B_i^T S_i Ac_i``.
 
-The Lyapunov equations are solved by scipy's Bartels-Stewart solver. Nothing
-here uses CasADi: these functions are the gradient method's engine and the
-independent verification of every method's result.
+The Lyapunov equations are solved by scipy's Bartels-Stewart solver point by
+point (the gradient method, the paper's algorithm) or, with ``batched=True`` and
+up to :data:`~mecc_nlp.lq.lyapunov.KRON_MAX_STATES` states, all points at once in
+the vectorised form (:class:`~mecc_nlp.lq.lyapunov.KronLyapunov`; the
+verification and ``mecc_nlp.evaluate``). Neither uses the eigendecomposition of
+the reduced method and the NLP's start, and nothing here uses CasADi: these
+functions are the gradient method's engine and the independent verification of
+every method's result.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from numpy.typing import ArrayLike
 from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov, solve_discrete_are, solve_discrete_lyapunov
 
 from mecc_nlp.errors import ProblemError
+from mecc_nlp.lq.lyapunov import KRON_MAX_STATES, KronLyapunov
 from mecc_nlp.model.problem import Problem, gain_weight, loop_weight
 
 
@@ -139,7 +145,9 @@ def lq_costs(
     return out
 
 
-def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: float = 0.0) -> CostEvaluation:
+def evaluate(
+    problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: float = 0.0, batched: bool = False
+) -> CostEvaluation:
     """Expected cost (and optionally the gradient, eq. 13) of the gain C.
 
     Parameters
@@ -152,6 +160,13 @@ def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: 
     shift : float
         Evaluate the shifted plants ``A_i - shift * I`` instead (used by the
         start-up homotopy); 0 is the problem as stated.
+    batched : bool
+        Solve the equations of all points at once in the vectorised form
+        (:class:`~mecc_nlp.lq.lyapunov.KronLyapunov`, LU of the operator on symmetric
+        matrices) when there are at most :data:`~mecc_nlp.lq.lyapunov.KRON_MAX_STATES`
+        states: 2-9 times faster than scipy point by point, and like it independent of the
+        eigendecomposition the reduced method and the NLP's start use. False (the gradient
+        method, the paper's algorithm): scipy's Bartels-Stewart solver point by point.
     """
     C = np.asarray(C, dtype=float)
     N, n = problem.n_points, problem.n_states
@@ -165,11 +180,19 @@ def evaluate(problem: Problem, C: np.ndarray, *, gradient: bool = False, shift: 
     Mw = problem.closed_loop_weight(C)
     X0 = problem.covariances(C)  # X0, or X0_i(C) with a disturbance through the measurement
     const = problem.feedthrough_cost(C)
-    for i in np.flatnonzero(stable):
-        S[i] = solve_S(Ac[i], Mw[i], disc)
-        per[i] = float(np.sum(S[i] * X0[i])) + const
+    idx = np.flatnonzero(stable)
+    if batched and n <= KRON_MAX_STATES and idx.size:
+        kron = KronLyapunov(Ac[idx], discrete=disc)
+        S[idx] = kron.solve_transposed(Mw[idx])
+        per[idx] = np.einsum("ijk,ijk->i", S[idx], X0[idx]) + const
         if L is not None:  # (gradient)
-            L[i] = solve_L(Ac[i], X0[i], disc)
+            L[idx] = kron.solve(X0[idx])
+    else:
+        for i in idx:
+            S[i] = solve_S(Ac[i], Mw[i], disc)
+            per[i] = float(np.sum(S[i] * X0[i])) + const
+            if L is not None:  # (gradient)
+                L[i] = solve_L(Ac[i], X0[i], disc)
     w = problem.weights
     if stable.all():
         cost = float(w @ per)
@@ -217,7 +240,7 @@ def evaluate_gain(problem: Problem, gain: ArrayLike, *, gradient: bool = False) 
         raise ProblemError(f"evaluate needs a mecc_nlp.Problem first; got {type(problem).__name__}")
     if hasattr(gain, "judged_gain"):  # a Result
         gain = gain.judged_gain
-    return evaluate(problem, problem.check_gain(gain, "gain"), gradient=bool(gradient))
+    return evaluate(problem, problem.check_gain(gain, "gain"), gradient=bool(gradient), batched=True)
 
 
 def lyapunov_residuals(problem: Problem, C: np.ndarray, S: np.ndarray) -> np.ndarray:

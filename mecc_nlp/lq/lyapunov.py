@@ -26,6 +26,8 @@ always accurate; :attr:`EigLyapunov.fallback` counts them.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 
@@ -101,3 +103,117 @@ class EigLyapunov:
         if symmetric:
             X = 0.5 * (X + np.swapaxes(X, -1, -2))
         return self._fix(X, M, True) if self.bad.size else X
+
+
+#: Largest state dimension solved in the vectorised form by :class:`KronLyapunov`: its LU costs about
+#: ``(n (n + 1) / 2)^3 / 1.5`` per point against Bartels-Stewart's ``25 n^3`` plus a Python call (at
+#: n = 5 a point costs about 3 us against scipy's 65 us; at n = 12 about 0.3 ms, near scipy).
+KRON_MAX_STATES = 12
+#: Points per batch of :class:`KronLyapunov` (a batch's operators take about 8 such numbers each).
+KRON_CHUNK_ENTRIES = 4_000_000
+
+
+@functools.cache
+def _symmetric_operator_maps(n: int) -> tuple[tuple[tuple[np.ndarray, np.ndarray], ...], tuple[np.ndarray, ...]]:
+    """Index arrays of the Lyapunov operators on symmetric matrices, as gathers from ``vec(A^T)``.
+
+    With vec column-major, ``A^T X + X A`` has ``K[(a,b),(c,d)] = AT[a,c] [b=d] + [a=c] AT[b,d]``
+    and ``A^T X A`` has ``AT[a,c] AT[b,d]`` (AT = A^T). The equations are the upper triangle
+    (a <= b), the unknowns ``s_(c,d)`` (c <= d) stand for both ``X_cd`` and ``X_dc``: an
+    unknown off the diagonal also collects the column (d,c).
+
+    Returns ``(continuous, discrete)``: for the continuous operator, which is sparse (about 2n
+    entries per row), four (positions in the flattened nt x nt operator, sources in the
+    flattened AT) pairs, each position once per pair; for the discrete one, which is dense,
+    the four source arrays over every position: ``AT[a,c] AT[b,d] + [c<d] AT[a,d] AT[b,c]``.
+    """
+    iu, ju = np.triu_indices(n)
+    grid = np.meshgrid(np.arange(iu.size), np.arange(iu.size), indexing="ij")
+    q, r = grid[0].reshape(-1), grid[1].reshape(-1)
+    a, b, c, d = iu[q], ju[q], iu[r], ju[r]
+    off = c != d
+
+    def flat(i: np.ndarray, j: np.ndarray) -> np.ndarray:  # AT[i, j] in AT flattened row-major
+        return i * n + j
+
+    terms = (
+        (b == d, flat(a, c)),
+        (a == c, flat(b, d)),
+        (off & (b == c), flat(a, d)),
+        (off & (a == d), flat(b, c)),
+    )
+    continuous = tuple((np.flatnonzero(mask), src[mask]) for mask, src in terms)
+    offd = np.flatnonzero(off)
+    discrete = (flat(a, c), flat(b, d), offd, flat(a, d)[offd], flat(b, c)[offd])
+    return continuous, discrete
+
+
+class KronLyapunov:
+    """Solves for a stack of stable matrices ``A`` (N x n x n) in the vectorised form: the operator
+    ``X -> A^T X + X A`` (discrete: ``A^T X A - X``) restricted to symmetric X as an
+    ``n(n+1)/2``-square matrix per point, factored by LU with partial pivoting.
+
+    A different algorithm from :class:`EigLyapunov` (no eigenvectors, so no ill-conditioned basis)
+    and from scipy's Bartels-Stewart (no Schur form): the batched independent check of the other
+    solvers. Every matrix of the stack is solved, stable or not; a singular operator (a loop on its
+    stability boundary) gives inf or NaN.
+    """
+
+    def __init__(self, A: np.ndarray, discrete: bool = False):
+        A = np.asarray(A, dtype=float)
+        if A.ndim != 3 or A.shape[1] != A.shape[2]:
+            raise ValueError(f"KronLyapunov takes a stack of square matrices (N x n x n); got shape {A.shape}")
+        self.A, self.discrete = A, bool(discrete)
+        self.N, self.n = A.shape[0], A.shape[1]
+
+    def _operators(self, A: np.ndarray) -> np.ndarray:
+        """The symmetric operators of ``X -> A^T X + X A`` (or ``A^T X A - X``) for a batch, (b, nt, nt)."""
+        n = self.n
+        nt = n * (n + 1) // 2
+        continuous, discrete = _symmetric_operator_maps(n)
+        ATf = np.ascontiguousarray(np.swapaxes(A, 1, 2)).reshape(A.shape[0], n * n)
+        if self.discrete:
+            ac, bd, offd, ad, bc = discrete
+            K = np.take(ATf, ac, axis=1) * np.take(ATf, bd, axis=1)
+            K[:, offd] += np.take(ATf, ad, axis=1) * np.take(ATf, bc, axis=1)
+            K = K.reshape(-1, nt, nt)
+            K -= np.eye(nt)
+        else:
+            K = np.zeros((A.shape[0], nt * nt))
+            for pos, src in continuous:
+                K[:, pos] += np.take(ATf, src, axis=1)
+            K = K.reshape(-1, nt, nt)
+        return K
+
+    def solve_transposed(self, M: np.ndarray) -> np.ndarray:
+        """X with ``A^T X + X A + M = 0`` (discrete: ``A^T X A - X + M = 0``) for symmetric ``M``
+        ((N, n, n), or (n, n) for every point); X symmetric."""
+        return self._solve(self.A, M)
+
+    def solve(self, M: np.ndarray) -> np.ndarray:
+        """X with ``A X + X A^T + M = 0`` (discrete: ``A X A^T - X + M = 0``) for symmetric ``M``."""
+        return self._solve(np.swapaxes(self.A, 1, 2), M)
+
+    def _solve(self, A: np.ndarray, M: np.ndarray) -> np.ndarray:
+        n, N = self.n, self.N
+        iu, ju = np.triu_indices(n)
+        M = np.broadcast_to(np.asarray(M, dtype=float), (N, n, n))
+        X = np.empty((N, n, n))
+        step = max(1, KRON_CHUNK_ENTRIES // (n * (n + 1) // 2) ** 2)
+        for a in range(0, N, step):
+            b = min(N, a + step)
+            K = self._operators(A[a:b])
+            rhs = -M[a:b, iu, ju]
+            with np.errstate(all="ignore"):
+                try:
+                    s = np.linalg.solve(K, rhs[..., None])[..., 0]
+                except np.linalg.LinAlgError:  # a singular operator somewhere in the batch: one by one
+                    s = np.full_like(rhs, np.nan)
+                    for k in range(b - a):
+                        try:
+                            s[k] = np.linalg.solve(K[k], rhs[k])
+                        except np.linalg.LinAlgError:
+                            s[k] = np.inf
+            X[a:b, iu, ju] = s
+            X[a:b, ju, iu] = s
+        return X
