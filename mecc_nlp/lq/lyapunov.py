@@ -105,11 +105,12 @@ class EigLyapunov:
         return self._fix(X, M, True) if self.bad.size else X
 
 
-#: Largest state dimension solved in the vectorised form by :class:`KronLyapunov`: its LU costs about
-#: ``(n (n + 1) / 2)^3 / 1.5`` per point against Bartels-Stewart's ``25 n^3`` plus a Python call (at
-#: n = 5 a point costs about 3 us against scipy's 65 us; at n = 12 about 0.3 ms, near scipy).
-KRON_MAX_STATES = 12
-#: Points per batch of :class:`KronLyapunov` (a batch's operators take about 8 such numbers each).
+#: Largest state dimension solved in the vectorised form by :class:`KronLyapunov`: its operator and
+#: LU grow like ``(n (n + 1) / 2)^2`` and ``^3`` per point against Bartels-Stewart's ``25 n^3`` plus a
+#: Python call. Measured per point and equation (continuous time): n = 5, 4.8 us against scipy's 46;
+#: n = 8, 24 against 56; n = 12, 159 against 67 (the discrete operator, dense, costs more).
+KRON_MAX_STATES = 8
+#: Operator entries per batch of :class:`KronLyapunov` (32 MB of them, with as much again in temporaries).
 KRON_CHUNK_ENTRIES = 4_000_000
 
 
