@@ -8,8 +8,13 @@ design at N = 4 of the same structure, then repeated designs, medians; "first" i
 design's time in that process, which includes building the NLP's graph for that N).
 
 1. RPV full state, N = 25, 100, 400, 2,500, 10,000: the three methods, the design call's total
-   time (the NLP and the reduced method in alternating processes, five rounds up to N = 400 and
-   three above, the median round reported, every round's total in the JSON), the ratios NLP / reduced and
+   time (the NLP and the reduced method in alternating processes, seven rounds up to N = 400 and
+   three above, the median round reported, every round's total in the JSON), the ratios NLP / reduced
+   (of the median rounds; the range of the ratios of the rounds, each NLP process against the
+   reduced one run just after it; of the medians of the first designs of the processes, which
+   include the NLP's graph building; of the methods' own parts, the NLP's build and solve
+   against the reduced method's coarse and full solves, where the rest of the call, start search,
+   verification, post-check and envelope cost, is the same code for both) and
    gradient / NLP, and for the NLP its last Ipopt call on the
    full point set: iterations and time per iteration, beside the floor of one iteration: a
    batched dense factorisation of the N per-point KKT blocks (order 2 n(n+1)/2, with the border
@@ -91,7 +96,7 @@ def section_n(args):
         results[N] = {}
         # the NLP and the reduced method in alternation, ROUNDS processes each: a shared machine's
         # load drifts between processes, and the ratio is taken of the medians over the rounds
-        rounds = 1 if args.quick else (ROUNDS + 2 if N <= 400 else ROUNDS)
+        rounds = 1 if args.quick else (ROUNDS + 4 if N <= 400 else ROUNDS)
         repeat = 1 if args.quick or N >= 2_500 else 5
         for method in ("nlp", "reduced", "gradient"):
             results[N][method] = None
@@ -106,7 +111,13 @@ def section_n(args):
                 results[N][method] = rs[-1]
                 continue
             best = sorted(ok, key=lambda r: r["total"])[len(ok) // 2]  # the median round
-            results[N][method] = dict(best, round_totals=[r["total"] for r in ok])
+            firsts = sorted(r["first"] for r in ok)
+            results[N][method] = dict(
+                best, round_totals=[r["total"] for r in ok], round_firsts=[r["first"] for r in ok],
+                median_first=firsts[len(firsts) // 2],
+            )  # fmt: skip
+        pairs = [a["total"] / b["total"] for a, b in zip(runs["nlp"], runs["reduced"]) if "total" in a and "total" in b]
+        results[N]["round_ratios"] = pairs
         if N > 2_500:
             results[N]["gradient"] = {"stopped": "not run (over a minute)"}
         else:
@@ -118,6 +129,9 @@ def section_n(args):
         floor = kkt_floor(5, 5, N)
         per_it = last["seconds"] / last["iter"] if last else None
         results[N]["floor"] = floor
+        own_nlp = nlp.get("build", 0.0) + nlp.get("solve", 0.0) if "total" in nlp else None
+        own_red = red.get("coarse", 0.0) + red.get("solve", 0.0) if "total" in red else None
+        first = (nlp.get("median_first"), red.get("median_first"))
         rows.append(
             [
                 str(N),
@@ -126,6 +140,9 @@ def section_n(args):
                 _fmt(red.get("total")),
                 _fmt(grad.get("total")) if "total" in grad else grad.get("stopped", ""),
                 _fmt(nlp["total"] / red["total"]) if "total" in nlp and "total" in red else "",
+                (f"{min(pairs):.2f}-{max(pairs):.2f}" if (pairs := results[N]["round_ratios"]) else ""),
+                _fmt(first[0] / first[1]) if all(first) else "",
+                _fmt(own_nlp / own_red) if own_nlp and own_red else "",
                 _fmt(grad["total"] / nlp["total"]) if "total" in nlp and "total" in grad else "",
                 f"{nlp.get('nit', '')} / {red.get('nit', '')}",
                 f"{last['iter']}" if last else "",
@@ -137,7 +154,8 @@ def section_n(args):
                 f"{nlp.get('status', nlp.get('stopped', ''))} / {red.get('status', red.get('stopped', ''))}",
             ]
         )
-    head = ["N", "NLP s", "NLP first s", "reduced s", "gradient s", "NLP / reduced", "gradient / NLP",
+    head = ["N", "NLP s", "NLP first s", "reduced s", "gradient s", "NLP / reduced", "per round", "first design",
+            "own part", "gradient / NLP",
             "iterations NLP / reduced", "NLP its on all N", "NLP ms / it", "floor ms / it", "NLP it / floor",
             "NLP cost", "|NLP - reduced| / cost", "status NLP / reduced"]  # fmt: skip
     return _table(head, rows), results
