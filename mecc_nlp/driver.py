@@ -127,7 +127,7 @@ def _refusal(m: Method, spec: DesignSpec) -> str:
 
 
 def _setting_names(m: Method) -> set[str]:
-    return {f.name for f in dataclasses.fields(m.Settings)}
+    return {f.name for f in dataclasses.fields(m.Settings) if not f.metadata.get("internal")}
 
 
 def _valid_option_names(m: Method) -> list[str]:
@@ -271,7 +271,7 @@ def design(
     choice = auto_choice(spec, problem)[1] if auto else ""
     handover = auto and m.name == "nlp" and spec.plain and "reduced" in REGISTRY
     if handover and settings == m.Settings():  # the reduced method, not the rounds, after a failed direct solve
-        settings = dataclasses.replace(settings, rounds=False)
+        settings = dataclasses.replace(settings, rounds=False, handover=True)
         spec = dataclasses.replace(spec, settings=settings)
     else:
         handover = False

@@ -159,6 +159,57 @@ def test_a_direct_solve_that_runs_to_indefinite_s_is_stopped_and_the_rounds_take
     assert not only.success and only.status == "diverged"
 
 
+def test_the_strict_divergence_test_reads_the_objective_and_every_point_s_diagonal():
+    p = rpv_problem(4)
+    s = Session(p, {"verbose": False, "ipopt": None})
+    g = s.graph(p.n_points)
+    n, nz, N = g.n, g.nz, g.N
+    iu, ju = np.triu_indices(n)
+    x = np.zeros(g.nx)
+    for i in range(N):  # S_i = I + small off-diagonal entries: positive definite
+        x[i * nz : i * nz + iu.size] = np.where(iu == ju, 1.0, 0.01)
+    fn = g.strict_divergence()
+
+    def stop(x, f=1.0):
+        args = {name: np.zeros(fn.size1_in(k)) for k, name in enumerate(fn.name_in())}
+        args.update(x=x, f=f)
+        return bool(fn(**args)["ret"])
+
+    from mecc_nlp.methods.nlp.graph import INDEFINITE_DIAGONAL
+
+    assert not stop(x)
+    assert stop(x, f=-1e-3)  # the objective's test as before
+    y = x.copy()
+    d2 = 2 * nz + int(np.flatnonzero(iu == ju)[3])  # point 2's fourth diagonal entry
+    y[d2] = -0.5 * INDEFINITE_DIAGONAL  # negative, but under the fraction of the point's largest: a dip
+    assert not stop(y)
+    y[d2] = -1.01  # the point's largest diagonal entry in magnitude, and negative
+    assert stop(y)
+    assert not g.divergence(x=y, f=1.0, g=0, lam_x=0, lam_g=0, lam_p=0)["ret"]  # the plain test ignores S
+    assert s.graph(p.n_points, direct=False).strict_divergence() is s.graph(p.n_points, direct=False).divergence
+
+
+@pytest.mark.parametrize("feedback", ["v,p", "v,p,phi"])
+def test_a_direct_solve_from_the_start_stops_at_the_first_grossly_indefinite_s_where_rounds_follow(feedback):
+    # from the start search's gain these RPV rows (N = 25) run to unstable loops: S_i turns indefinite
+    # at iteration 9-12, the objective only at 21 or more (the exact problem only, as asked, shows it)
+    p = rpv_problem(25, feedback)
+    res, ref = design(p, method="nlp"), design(p, method="reduced")
+    first = res.solver_stats["rounds"][0]
+    assert first["stage"] == "direct" and first["status"] == "Diverging_Iterates" and first["iter"] <= 14
+    assert res.success and res.fun == pytest.approx(ref.fun, rel=1e-9)
+    only = design(p, method="nlp", options={"prox": 0})  # nothing follows: the objective's test alone
+    assert not only.success and only.solver_stats["rounds"][0]["iter"] > first["iter"] + 5
+
+
+def test_under_auto_the_nlp_hands_over_at_the_first_grossly_indefinite_s():
+    p = rpv_problem(25, "v,p")
+    res = design(p)  # method="auto": the reduced method continues from the same start
+    first = res.solver_stats["nlp_first"]
+    assert res.method == "reduced" and first["termination"] == "diverged" and first["iterations"] <= 14
+    assert res.success and res.fun == pytest.approx(design(p, method="reduced").fun, rel=1e-12)
+
+
 def test_a_session_solve_returns_the_lyapunov_solutions_and_the_eq14_multipliers():
     p = rpv_problem(25)
     ref = design(p, method="reduced")

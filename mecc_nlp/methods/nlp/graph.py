@@ -489,14 +489,28 @@ def _slices(M, sp) -> list:
     return [M[colind[k] : colind[k + 1], :] for k in range(sp.size2())]
 
 
-def _divergence(nx: int, ng: int, np_: int) -> ca.Function:
-    """Ipopt's iteration callback: stop once the objective is negative.
+#: The stronger divergence test (``strict``) stops when some point's S_i has a diagonal entry below
+#: minus this fraction of its largest diagonal entry in magnitude: far from positive semidefinite, not
+#: a rounding of a nearly feasible iterate (healthy solves dip to about -0.04 on their first step).
+INDEFINITE_DIAGONAL = 0.9
+
+
+def _divergence(nx: int, ng: int, np_: int, diagonal: list[int] | None = None, n: int = 0) -> ca.Function:
+    """Ipopt's iteration callback: stop once the objective is negative, and with ``diagonal`` (the
+    positions in x of every point's S_i diagonal, point by point) also once some S_i is grossly
+    indefinite (:data:`INDEFINITE_DIAGONAL`).
 
     Every point cost ``Tr(S_i X0)`` is non-negative when S_i is positive semidefinite, and so is
     the objective (the proximal term too); a negative objective means the iterate has run to
     indefinite S_i of unstable loops, from where the direct form goes on to minus infinity.
     Stopping there ("User_Requested_Stop", which nothing else asks for) hands over to the
-    fallbacks at once instead of after the iteration cap.
+    fallbacks at once instead of after the iteration cap. An S_i of an unstable loop turns
+    indefinite long before the objective does: from the start search's gain, on the random
+    families and RPV rows where the direct solve fails, the diagonal test fires at iteration 2-9
+    where the objective's fires at 21-24. Since the weights may be indefinite (the RPV's Q as
+    printed is), a stable optimum's S_i need not be positive semidefinite: the diagonal test is
+    only used where a stop costs time, not the answer (solves from the start gain, which the
+    rounds follow), never on the exact problem after the rounds.
 
     A CasADi function, not a Python callback: it is evaluated inside CasADi at every iteration
     at no measurable cost, where a Python callback copied Ipopt's whole iterate, multipliers
@@ -505,7 +519,14 @@ def _divergence(nx: int, ng: int, np_: int) -> ca.Function:
     """
     sizes = {"x": nx, "f": 1, "g": ng, "lam_x": nx, "lam_g": ng, "lam_p": np_}
     args = {name: ca.MX.sym(name, sizes[name]) for name in ca.nlpsol_out()}
-    return ca.Function("divergence", list(args.values()), [args["f"] < 0], list(args), ["ret"])
+    stop = args["f"] < 0
+    if diagonal:
+        D = ca.reshape(args["x"][diagonal], n, len(diagonal) // n)  # column i: S_i's diagonal
+        low, big = D[0, :], ca.fabs(D[0, :])
+        for a in range(1, n):
+            low, big = ca.fmin(low, D[a, :]), ca.fmax(big, ca.fabs(D[a, :]))
+        stop = ca.logic_or(stop, ca.mmin(low + INDEFINITE_DIAGONAL * big) < 0)
+    return ca.Function("divergence", list(args.values()), [stop], list(args), ["ret"])
 
 
 class NLPGraph:
@@ -594,6 +615,7 @@ class NLPGraph:
         hess_lag = ca.Function("hess_lag", [x, p, lam_f, lam_g], [hess])
         self.derivatives = {"grad_f": grad_f, "jac_g": jac_g, "hess_lag": hess_lag}
         self.divergence = _divergence(self.nx, self.ng, nd * N + pf.ns)
+        self._strict: ca.Function | None = None  # the divergence test with the S_i diagonal (strict_divergence)
 
         self.lbx = np.concatenate([np.tile(pf.lbz, N), np.full(nu, -np.inf)])
         self.lbg = np.tile(pf.lbg, N)
@@ -612,16 +634,30 @@ class NLPGraph:
             return ca.horzcat(diag, stack)
         return ca.horzcat(ca.vertcat(diag, ca.Sparsity(self.nu, diag.size2())), ca.vertcat(stack, shared_block))
 
-    def solver_for(self, ipopt: dict):
-        """Ipopt on this NLP with the given options (cached: the graph is shared)."""
-        key = tuple(sorted((k, repr(v)) for k, v in ipopt.items()))
+    def strict_divergence(self) -> ca.Function:
+        """The divergence test with the S_i diagonal (:func:`_divergence`); the objective's alone when the
+        S_i are not variables (factored form: F_i F_i^T is positive semidefinite by construction)."""
+        if not self.st.direct:
+            return self.divergence
+        if self._strict is None:
+            n, nz = self.n, self.nz
+            iu, ju = np.triu_indices(n)
+            own = np.flatnonzero(iu == ju)  # the diagonal's places in z_i (upper triangle, numpy's order)
+            idx = (np.arange(self.N)[:, None] * nz + own[None, :]).reshape(-1)
+            self._strict = _divergence(self.nx, self.ng, self.divergence.size1_in(5), idx.tolist(), n)
+        return self._strict
+
+    def solver_for(self, ipopt: dict, strict: bool = False):
+        """Ipopt on this NLP with the given options (cached: the graph is shared); ``strict``: with the
+        stronger divergence test (:meth:`strict_divergence`), for solves whose stop costs time only."""
+        key = (strict,) + tuple(sorted((k, repr(v)) for k, v in ipopt.items()))
         if key not in self._solvers:
             opts: dict[str, Any] = {
                 "ipopt": ipopt,
                 "print_time": False,
                 "error_on_fail": False,
                 "calc_lam_p": False,
-                "iteration_callback": self.divergence,
+                "iteration_callback": self.strict_divergence() if strict else self.divergence,
                 **self.derivatives,
             }
             self._solvers[key] = ca.nlpsol("mecc", "ipopt", self.oracle, opts)

@@ -3,7 +3,7 @@ and the plug-in the driver runs (:mod:`mecc_nlp.driver`)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from mecc_nlp.errors import OptionError
 from mecc_nlp.methods.base import Method, Outcome, StartPoint, register
@@ -54,7 +54,9 @@ class NLPSettings:
     ``max_memory_mb``: refuse up front above this estimate (default: the memory available,
     :mod:`mecc_nlp.methods.limits`); ``rounds``: when the direct solve fails, the proximal and
     factored rounds take over (``method="auto"`` turns them off and hands over to the reduced
-    method instead, :func:`mecc_nlp.driver.design`).
+    method instead, :func:`mecc_nlp.driver.design`); ``handover``: a failed direct solve is
+    followed by another method (set by ``method="auto"``), so that, as before the rounds, it may
+    stop at the first grossly indefinite S_i (:meth:`~mecc_nlp.methods.nlp.graph.NLPGraph.strict_divergence`).
     """
 
     ipopt: dict | None = None
@@ -62,6 +64,7 @@ class NLPSettings:
     prox: float = 1.0
     max_memory_mb: float | None = None
     rounds: bool = True
+    handover: bool = field(default=False, metadata={"internal": True})  # not an option: set by method="auto"
 
     def __post_init__(self) -> None:
         if self.ipopt is not None and not isinstance(self.ipopt, dict):
@@ -70,6 +73,7 @@ class NLPSettings:
             object.__setattr__(self, "ipopt", check_ipopt_options(self.ipopt))
         object.__setattr__(self, "verbose", flag_setting("verbose", self.verbose))
         object.__setattr__(self, "rounds", flag_setting("rounds", self.rounds))
+        object.__setattr__(self, "handover", flag_setting("handover", self.handover))
         object.__setattr__(self, "prox", real_setting("prox", self.prox, strict=False, what="a proximal weight"))
         if self.max_memory_mb is not None:
             mb = real_setting("max_memory_mb", self.max_memory_mb, what="a memory limit in MB")
@@ -110,7 +114,13 @@ class NLPMethod(Method):
         check_nlp_memory(n, problem.n_free, problem.n_points, settings.max_memory_mb, graphs, cert, plain=spec.plain)
 
     def solve(self, problem: Problem, start: StartPoint, spec: DesignSpec, settings: NLPSettings) -> Outcome:
-        opts = {"ipopt": settings.ipopt, "verbose": settings.verbose, "prox": settings.prox, "rounds": settings.rounds}
+        opts = {
+            "ipopt": settings.ipopt,
+            "verbose": settings.verbose,
+            "prox": settings.prox,
+            "rounds": settings.rounds,
+            "handover": settings.handover,
+        }
         levels = spec.constraints.levels
         blend = spec.objective.weight_of_max
         session = Session(problem, opts, levels, blend)

@@ -226,6 +226,7 @@ class Session:
         ip.update(opts["ipopt"] or {})
         self.ipopt = ip
         self.rounds = bool(opts.get("rounds", True))  # the fallbacks after a failed direct solve
+        self.handover = bool(opts.get("handover", False))  # another method follows a failed direct solve
         self._graphs: dict = {}
         self.t_build = 0.0
 
@@ -421,8 +422,8 @@ class Session:
         return out
 
     # ------------------------------------------------------------------ Ipopt calls
-    def _call(self, g: NLPGraph, opts: dict, it: Iterate, params: np.ndarray):
-        solver = g.solver_for(opts)
+    def _call(self, g: NLPGraph, opts: dict, it: Iterate, params: np.ndarray, strict: bool = False):
+        solver = g.solver_for(opts, strict)
         kw = {"x0": it.x, "lam_g0": it.lam_g, "p": params, "lbx": g.lbx, "lbg": g.lbg, "ubg": g.ubg}
         if it.lam_x is not None:
             kw["lam_x0"] = it.lam_x
@@ -481,10 +482,20 @@ class Session:
         return (new if self._ok(stats, new, pts, sigma) else it), stats, accepted
 
     def solve_points(
-        self, pts: Points, Cs0: np.ndarray, sigma: float, opts: dict, prox: float, log: list, coarse: bool = False
+        self,
+        pts: Points,
+        Cs0: np.ndarray,
+        sigma: float,
+        opts: dict,
+        prox: float,
+        log: list,
+        coarse: bool = False,
+        far: bool = True,
     ):
         """Direct, then rounds, then factored rounds, on one point set. Returns (iterate, stats, path,
-        J_ref, graph); the stats' return status is that of the answer's solve."""
+        J_ref, graph); the stats' return status is that of the answer's solve. ``far``: Cs0 is the start
+        search's gain, not a converged subset's, and the direct solve stops at the first grossly
+        indefinite S_i (``NLPGraph.strict_divergence``) when the rounds follow it."""
         g = self.graph(pts.N, True)
         it0, J_ref = self.start(g, Cs0, pts, sigma)
         # capped when something follows (the rounds, or the reduced method under method="auto");
@@ -494,7 +505,9 @@ class Session:
         direct_opts = dict(opts, max_iter=min(int(opts["max_iter"]), cap)) if capped else opts
         if coarse:  # only a start for the full set, whose own solve is to the full tolerance
             direct_opts = dict(direct_opts, tol=max(float(opts["tol"]), COARSE_TOL))
-        it, stats = self._call(g, direct_opts, it0, self.params(g, pts, sigma, J_ref))
+        # a false stop costs the time of what follows (the rounds, or the method handed over to), never the answer
+        strict = far and ((bool(prox) and self.rounds) or self.handover)
+        it, stats = self._call(g, direct_opts, it0, self.params(g, pts, sigma, J_ref), strict)
         log.append(self.record("coarse" if coarse else "direct", stats, points=pts.N))
         if self._ok(stats, it, pts, sigma):
             return it, stats, "coarse" if coarse else "direct", J_ref, g
@@ -533,7 +546,7 @@ class Session:
             it, _, _, _, _ = self.solve_points(sub, Cs0, sigma, opts, prox_start, log, coarse=True)
             if it is not None and self.stable(it.Cs, self.all, sigma):
                 start = it.Cs
-        it, stats, path, J_ref, g = self.solve_points(self.all, start, sigma, opts, prox_start, log)
+        it, stats, path, J_ref, g = self.solve_points(self.all, start, sigma, opts, prox_start, log, far=start is Cs0)
         if start is not Cs0 and path not in CONVERGED_PATHS:  # from the subset's gain it failed: the start
             alt = self.solve_points(self.all, Cs0, sigma, opts, prox_start, log)
             if alt[2] in CONVERGED_PATHS:
