@@ -210,6 +210,16 @@ def test_under_auto_the_nlp_hands_over_at_the_first_grossly_indefinite_s():
     assert res.success and res.fun == pytest.approx(design(p, method="reduced").fun, rel=1e-12)
 
 
+def test_a_round_is_solved_as_tightly_as_the_gradient_the_last_round_left_needs():
+    from mecc_nlp.methods.nlp.session import PROX_ROUND_TOLS, PROX_STATIONARY, _round_tol
+
+    loose, mid = PROX_ROUND_TOLS
+    assert _round_tol(np.inf) == loose  # the first round: nothing known yet
+    assert _round_tol(100 * loose) == loose and _round_tol(0.99 * 100 * loose) == mid
+    assert _round_tol(100 * mid) == mid and _round_tol(0.99 * 100 * mid) == 0.0  # the full tolerance
+    assert _round_tol(10 * PROX_STATIONARY) == 0.0  # near the stop, steps measured to the full tolerance
+
+
 def test_a_session_solve_returns_the_lyapunov_solutions_and_the_eq14_multipliers():
     p = rpv_problem(25)
     ref = design(p, method="reduced")

@@ -13,7 +13,7 @@ multipliers (eq. (7) and (14) at the start gain, batched), and solves:
    (:data:`DIRECT_MAX_ITER`). Accepted when Ipopt converges and every loop is stable.
 3. **Proximal rounds** if it did not: ``rho/2 ||c - c_ref||^2`` added, rho cut by 10 after
    each accepted round, raised by 10 after a failed one, each round warm-started from the
-   previous one's primal and dual point and solved to :data:`PROX_ROUND_TOL` only, then the
+   previous one's primal and dual point and solved to :data:`PROX_ROUND_TOLS` only, then the
    exact problem to the full tolerance (see :data:`PROX_MAX_ROUNDS`).
 4. **Factored rounds** as the last resort: the same rounds with ``S_i = F_i F_i^T``, which
    keeps every iterate's loops stable.
@@ -97,11 +97,12 @@ COARSE_POINTS = 25
 PROX_MAX_ROUNDS = 30
 PROX_ROUND_MAX_ITER = 50
 #: A round's own tolerance (inexact proximal point): a round's answer is only the next round's
-#: centre, and the exact problem after the rounds is solved to the full tolerance. Solving each
-#: round to 1e-8 cost its last one or two Newton iterations for nothing: over nine problems that
-#: need the rounds (two RPV Table 3 rows at N = 25, seven random families) 1e-4
-#: took 276 iterations against 322 (every one fewer), with the same answers.
-PROX_ROUND_TOL = 1e-4
+#: centre, and the exact problem after the rounds is solved to the full tolerance. A round is solved
+#: to 1e-4 while the gradient the last round left (``rho ||c - c_ref||``) is at least 1e-2, to 1e-6
+#: while it is at least 1e-4, else to the full tolerance (:func:`_round_tol`): solving every round to
+#: 1e-8 cost its last Newton iterations for nothing, and 1e-4 throughout left steps of that size
+#: between rounds, which the stationarity test (:data:`PROX_STATIONARY`) then took more rounds to see.
+PROX_ROUND_TOLS = (1e-4, 1e-6)
 PROX_MAX = 1e4
 PROX_STATIONARY = 1e-6
 
@@ -455,14 +456,14 @@ class Session:
 
     def _rounds(self, g, pts, it, J_ref, sigma, opts, rho, log, stage):
         """Proximal rounds from the iterate, then the exact problem. Returns (iterate, stats, accepted)."""
-        prox_opts = dict(
-            opts, max_iter=min(int(opts["max_iter"]), PROX_ROUND_MAX_ITER), tol=max(float(opts["tol"]), PROX_ROUND_TOL)
-        )
+        base = dict(opts, max_iter=min(int(opts["max_iter"]), PROX_ROUND_MAX_ITER))
         accepted = 0
         n_rounds = 0
+        gradient = np.inf  # rho ||c - c_ref|| of the last accepted round: the gradient of J there
         while rho and n_rounds < PROX_MAX_ROUNDS:
             n_rounds += 1
             c_ref = self.map.theta(it.Cs)
+            prox_opts = dict(base, tol=max(float(opts["tol"]), _round_tol(gradient)))
             new, stats = self._call(g, prox_opts, it, self.params(g, pts, sigma, J_ref, rho, c_ref))
             ok = self._ok(stats, new, pts, sigma)
             step = float(np.linalg.norm(self.map.theta(new.Cs) - c_ref))
@@ -474,7 +475,8 @@ class Session:
                 continue
             it = new
             accepted += 1
-            if rho * step < PROX_STATIONARY:  # grad J = -rho (c - c_ref): near-stationary
+            gradient = rho * step
+            if gradient < PROX_STATIONARY:  # grad J = -rho (c - c_ref): near-stationary
                 break
             rho /= 10.0
         new, stats = self._call(g, opts, it, self.params(g, pts, sigma, J_ref))
@@ -583,6 +585,16 @@ class Session:
         with np.errstate(divide="ignore", invalid="ignore"):
             L_mult = L_mult / p.weights[:, None, None]
         return Solve(C, S, L_mult, stats, elapsed, J_ref)
+
+
+def _round_tol(gradient: float) -> float:
+    """A proximal round's tolerance from the gradient the last accepted round left (``rho ||c - c_ref||``):
+    loose while it is large, as tight as the stationarity test needs once it is small; three levels, so
+    that a problem's rounds use at most three Ipopt solvers."""
+    for level in PROX_ROUND_TOLS:
+        if gradient >= 100.0 * level:
+            return level
+    return 0.0
 
 
 def _factor(S: np.ndarray) -> np.ndarray:
