@@ -434,7 +434,7 @@ class Session:
         stats = dict(solver.stats())
         stats["seconds"] = time.perf_counter() - t
         if stats.get("return_status") == "User_Requested_Stop":
-            stats["return_status"] = "Diverging_Iterates"  # the objective went negative: indefinite S_i
+            stats["return_status"] = "Diverging_Iterates"  # the divergence test fired: indefinite S_i
         x = sol["x"].full().reshape(-1)
         Cs = self.map.gain(g.free_gains(x))
         return Iterate(x, sol["lam_g"].full().reshape(-1), sol["lam_x"].full().reshape(-1), Cs), stats
@@ -497,7 +497,7 @@ class Session:
         """Direct, then rounds, then factored rounds, on one point set. Returns (iterate, stats, path,
         J_ref, graph); the stats' return status is that of the answer's solve. ``far``: Cs0 is the start
         search's gain, not a converged subset's, and the direct solve stops at the first grossly
-        indefinite S_i (``NLPGraph.strict_divergence``) when the rounds follow it."""
+        indefinite S_i (``NLPGraph.strict_divergence``) when the rounds or another method follow it."""
         g = self.graph(pts.N, True)
         it0, J_ref = self.start(g, Cs0, pts, sigma)
         # capped when something follows (the rounds, or the reduced method under method="auto");
