@@ -130,3 +130,38 @@ def test_beyond_the_size_limit_scipy_solves(monkeypatch):
     ref = evaluate(p, C)
     assert not called and ev.stable.any()
     assert_allclose(ev.per_point[ev.stable], ref.per_point[ref.stable], rtol=1e-12)
+
+
+def _lq_costs_of(p, C):
+    from mecc_nlp.lq.cost import lq_costs
+
+    return lq_costs(p.A, p.B, p.H, C, p.Q, p.R, p.covariances(C), p.cross, p.dt) + p.feedthrough_cost(C)
+
+
+@pytest.mark.parametrize("case", ["rpv", "rpv partly unstable", "sampled", "cross and disturbance", "large"])
+def test_the_batched_point_costs_equal_scipy_point_by_point(case, monkeypatch):
+    from mecc_nlp import design
+    from mecc_nlp.lq import cost
+
+    if case.startswith("rpv"):
+        p = rpv_problem(100)
+        C = rpv_design(25).gain * (0.05 if case.endswith("unstable") else 1.0)
+    elif case == "sampled":
+        p = _sampled(9, "p,r")
+        C = design(p).gain
+    elif case == "cross and disturbance":
+        p = _h2_cross()
+        C = design(p).gain
+    else:  # beyond LQ_COSTS_KRON_STATES: the eigendecomposition
+        p = random_plant_problem(cost.LQ_COSTS_KRON_STATES + 2, points=6, seed=3)
+        C = design(p, method="reduced").gain
+        called = []
+        original = KronLyapunov.__init__
+        monkeypatch.setattr(KronLyapunov, "__init__", lambda self, *a, **k: called.append(1) or original(self, *a, **k))
+    ref = evaluate(p, C).per_point
+    got = _lq_costs_of(p, C)
+    assert np.array_equal(np.isinf(got), np.isinf(ref)) and np.isinf(ref).any() == case.endswith("unstable")
+    ok = np.isfinite(ref)
+    assert_allclose(got[ok], ref[ok], rtol=1e-10)
+    if case == "large":
+        assert not called

@@ -110,6 +110,12 @@ class CostEvaluation:
     gradient: np.ndarray | None  # (m, m'), full matrix (free and fixed entries)
 
 
+#: Largest state dimension for which :func:`lq_costs` (one right-hand side per point) solves in the
+#: vectorised form: per 832 points (the envelope cost's nodes) 2.4 ms against the eigendecomposition's
+#: 7.3 at n = 5, 0.6 against 4.2 at n = 3, but 21 against 16 at n = 8.
+LQ_COSTS_KRON_STATES = 6
+
+
 def lq_costs(
     A: np.ndarray,
     B: np.ndarray,
@@ -124,10 +130,11 @@ def lq_costs(
     """Tr(S_i X0) at stacked plants (M x n x n, ...), inf where the closed loop is unstable; X0
     one n x n matrix or one per plant (M x n x n).
 
-    Batched (one eigendecomposition per point, :mod:`mecc_nlp.lq.lyapunov`, which
-    hands ill-conditioned points to scipy): for the thousands of quadrature
-    nodes of the envelope cost. The design-point verification keeps scipy's
-    solver point by point (:func:`evaluate`).
+    Batched: for the thousands of quadrature nodes of the envelope cost and the
+    start search's candidates at every design point. Up to :data:`LQ_COSTS_KRON_STATES`
+    states in the vectorised form (:class:`~mecc_nlp.lq.lyapunov.KronLyapunov`), beyond
+    by one eigendecomposition per point (:class:`~mecc_nlp.lq.lyapunov.EigLyapunov`,
+    which hands ill-conditioned points to scipy).
     """
     from mecc_nlp.lq.lyapunov import EigLyapunov
 
@@ -139,7 +146,10 @@ def lq_costs(
     idx = np.flatnonzero(stable)
     if idx.size:
         M = loop_weight(Q, R, N, C @ H[idx])
-        S = EigLyapunov(Ac[idx], discrete=dt is not None).solve_transposed(M, symmetric=True)
+        if Ac.shape[1] <= LQ_COSTS_KRON_STATES:
+            S = KronLyapunov(Ac[idx], discrete=dt is not None).solve_transposed(M)
+        else:
+            S = EigLyapunov(Ac[idx], discrete=dt is not None).solve_transposed(M, symmetric=True)
         X0 = np.asarray(X0, dtype=float)
         out[idx] = np.einsum("ijk,jk->i", S, X0) if X0.ndim == 2 else np.einsum("ijk,ijk->i", S, X0[idx])
     return out
