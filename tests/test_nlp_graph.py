@@ -104,6 +104,10 @@ def test_the_coarse_subset_spreads_over_the_points_and_keeps_their_weight():
     assert wk.sum() == pytest.approx(w.sum()) and (wk > 0).all()
     corner = np.argmax(X.sum(axis=1))  # a far corner is close to a chosen point
     assert np.linalg.norm(X[idx] - X[corner], axis=1).min() < 0.25
+    # each point's weight went to its nearest chosen point (in the standardised features)
+    Z = (X - X.mean(axis=0)) / X.std(axis=0)
+    near = np.argmin(((Z[:, None, :] - Z[None, idx, :]) ** 2).sum(axis=2), axis=1)
+    assert_allclose(wk, np.bincount(near, weights=w, minlength=25), rtol=1e-12)
 
 
 def test_from_100_points_the_nlp_solves_a_spread_subset_first():

@@ -164,12 +164,15 @@ def spread_subset(features: np.ndarray, weights: np.ndarray, k: int):
     centre = weights @ X / weights.sum()
     chosen = [int(np.argmin(((X - centre) ** 2).sum(axis=1)))]
     dist = ((X - X[chosen[0]]) ** 2).sum(axis=1)
+    near = np.zeros(X.shape[0], dtype=int)  # each point's nearest chosen point so far (the first on a tie)
     while len(chosen) < k:
         j = int(np.argmax(dist))
         chosen.append(j)
-        dist = np.minimum(dist, ((X - X[j]) ** 2).sum(axis=1))
+        d = ((X - X[j]) ** 2).sum(axis=1)
+        closer = d < dist
+        near[closer] = len(chosen) - 1
+        dist = np.where(closer, d, dist)
     idx = np.array(chosen)
-    near = np.argmin(((X[:, None, :] - X[None, idx, :]) ** 2).sum(axis=2), axis=1)
     w = np.bincount(near, weights=weights, minlength=k)
     return idx, w
 
