@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike
 from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov, solve_discrete_are, solve_discrete_lyapunov
 
 from mecc_nlp.errors import ProblemError
-from mecc_nlp.lq.lyapunov import KRON_MAX_STATES, KronLyapunov
+from mecc_nlp.lq.lyapunov import KRON_MAX_STATES, EigLyapunov, KronLyapunov
 from mecc_nlp.model.problem import Problem, gain_weight, loop_weight
 
 
@@ -136,8 +136,6 @@ def lq_costs(
     by one eigendecomposition per point (:class:`~mecc_nlp.lq.lyapunov.EigLyapunov`,
     which hands ill-conditioned points to scipy).
     """
-    from mecc_nlp.lq.lyapunov import EigLyapunov
-
     C = np.asarray(C, dtype=float)
     Ac = A - B @ C @ H
     ev = np.linalg.eigvals(Ac)

@@ -550,7 +550,8 @@ class NLPGraph:
         self.nx = N * nz + nu
         self.ng = N * ng
         x = ca.MX.sym("x", self.nx)
-        p = ca.MX.sym("p", nd * N + pf.ns)
+        self.n_params = nd * N + pf.ns
+        p = ca.MX.sym("p", self.n_params)
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", self.ng)
         u = x[N * nz :]
@@ -614,7 +615,7 @@ class NLPGraph:
         hess = ca.MX(hess_sp, ca.vertcat(*parts)) if hess_sp.nnz() else ca.MX(self.nx, self.nx)
         hess_lag = ca.Function("hess_lag", [x, p, lam_f, lam_g], [hess])
         self.derivatives = {"grad_f": grad_f, "jac_g": jac_g, "hess_lag": hess_lag}
-        self.divergence = _divergence(self.nx, self.ng, nd * N + pf.ns)
+        self.divergence = _divergence(self.nx, self.ng, self.n_params)
         self._strict: ca.Function | None = None  # the divergence test with the S_i diagonal (strict_divergence)
 
         self.lbx = np.concatenate([np.tile(pf.lbz, N), np.full(nu, -np.inf)])
@@ -644,7 +645,7 @@ class NLPGraph:
             iu, ju = np.triu_indices(n)
             own = np.flatnonzero(iu == ju)  # the diagonal's places in z_i (upper triangle, numpy's order)
             idx = (np.arange(self.N)[:, None] * nz + own[None, :]).reshape(-1)
-            self._strict = _divergence(self.nx, self.ng, self.divergence.size1_in(5), idx.tolist(), n)
+            self._strict = _divergence(self.nx, self.ng, self.n_params, idx.tolist(), n)
         return self._strict
 
     def solver_for(self, ipopt: dict, strict: bool = False):
