@@ -5,7 +5,7 @@ BIN     = $(VENV)/bin
 
 .PHONY: demo test lint typecheck docs bench clean
 
-$(BIN)/.installed: pyproject.toml
+$(BIN)/.installed: pyproject.toml setup.py mecc_nlp/methods/nlp/blockkkt.c
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'

@@ -15,7 +15,9 @@ design's time in that process, which includes building the NLP's graph for that 
    include the NLP's graph building; of the methods' own parts, the NLP's build and solve
    against the reduced method's coarse and full solves, where the rest of the call, start search,
    verification, post-check and envelope cost, is the same code for both) and
-   gradient / NLP, and for the NLP its last Ipopt call on the
+   gradient / NLP; the NLP with Ipopt's MUMPS in place of the block KKT solver (a third process in each
+   round; its own part against the block solver's, and its time per iteration), and for the NLP its last
+   Ipopt call on the
    full point set: iterations and time per iteration, beside the floor of one iteration: a
    batched dense factorisation of the N per-point KKT blocks (order 2 n(n+1)/2, with the border
    of the free gains as right-hand sides), timed here with numpy.
@@ -100,11 +102,14 @@ def section_n(args):
         repeat = 1 if args.quick or N >= 2_500 else 5
         for method in ("nlp", "reduced", "gradient"):
             results[N][method] = None
-        runs: dict = {"nlp": [], "reduced": []}
+        runs: dict = {"nlp": [], "reduced": [], "nlp_mumps": []}
         for k in range(rounds):
-            for method in ("nlp", "reduced"):
+            for method in ("nlp", "reduced", "nlp_mumps"):
                 print(f"  RPV N = {N}, {method} (round {k + 1} of {rounds}) ...", file=sys.stderr, flush=True)
-                runs[method].append(measure({"kind": "rpv", "N": N, "method": method, "repeat": repeat}, args.timeout))
+                spec = {"kind": "rpv", "N": N, "method": method, "repeat": repeat}
+                if method == "nlp_mumps":  # the NLP with Ipopt's MUMPS in place of the block KKT solver
+                    spec.update(method="nlp", options={"ipopt": {"linear_solver": "mumps"}})
+                runs[method].append(measure(spec, args.timeout))
         for method, rs in runs.items():
             ok = [r for r in rs if "total" in r]
             if not ok:
@@ -125,7 +130,10 @@ def section_n(args):
             spec = {"kind": "rpv", "N": N, "method": "gradient", "repeat": repeat}
             results[N]["gradient"] = measure(spec, args.timeout)
         nlp, red, grad = (results[N].get(m, {}) for m in ("nlp", "reduced", "gradient"))
+        mumps = results[N].get("nlp_mumps") or {}
         last = _last_full(nlp.get("rounds"), N)
+        last_m = _last_full(mumps.get("rounds"), N)
+        own_mumps = mumps.get("build", 0.0) + mumps.get("solve", 0.0) if "total" in mumps else None
         floor = kkt_floor(5, 5, N)
         per_it = last["seconds"] / last["iter"] if last else None
         results[N]["floor"] = floor
@@ -143,6 +151,9 @@ def section_n(args):
                 (f"{min(pairs):.2f}-{max(pairs):.2f}" if (pairs := results[N]["round_ratios"]) else ""),
                 _fmt(first[0] / first[1]) if all(first) else "",
                 _fmt(own_nlp / own_red) if own_nlp and own_red else "",
+                _fmt(mumps.get("total")),
+                _fmt(own_nlp / own_mumps) if own_nlp and own_mumps else "",
+                _fmt(1e3 * last_m["seconds"] / last_m["iter"]) if last_m else "",
                 _fmt(grad["total"] / nlp["total"]) if "total" in nlp and "total" in grad else "",
                 f"{nlp.get('nit', '')} / {red.get('nit', '')}",
                 f"{last['iter']}" if last else "",
@@ -155,7 +166,7 @@ def section_n(args):
             ]
         )
     head = ["N", "NLP s", "NLP first s", "reduced s", "gradient s", "NLP / reduced", "per round", "first design",
-            "own part", "gradient / NLP",
+            "own part", "NLP with MUMPS s", "own part, block KKT / MUMPS", "MUMPS ms / it", "gradient / NLP",
             "iterations NLP / reduced", "NLP its on all N", "NLP ms / it", "floor ms / it", "NLP it / floor",
             "NLP cost", "|NLP - reduced| / cost", "status NLP / reduced"]  # fmt: skip
     return _table(head, rows), results

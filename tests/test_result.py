@@ -70,7 +70,8 @@ def test_to_dict_of_failed_results_is_strict_json():
 
 def test_repr_leads_with_success_cost_and_message():
     text = repr(rpv_design(4))
-    assert text.startswith("Result(success=True, cost=12953.5, status='optimal', message='Ipopt: Solve_Succeeded'")
+    lead = "Result(success=True, cost=12953.5, status='optimal', message='Ipopt: Solve_Succeeded (linear solver: "
+    assert text.startswith(lead)
 
 
 def test_result_fields():

@@ -549,6 +549,9 @@ class NLPGraph:
         nu, nz, ng, nd = pf.nu, pf.nz, pf.ng, pf.nd
         self.nx = N * nz + nu
         self.ng = N * ng
+        #: the order of one point's block of Ipopt's KKT matrix: its variables, its constraints and a
+        #: slack for each inequality (what the block KKT solver factors densely, kkt.py)
+        self.block_order = nz + ng + int(np.sum(np.asarray(pf.lbg) != np.asarray(pf.ubg)))
         x = ca.MX.sym("x", self.nx)
         self.n_params = nd * N + pf.ns
         p = ca.MX.sym("p", self.n_params)

@@ -131,9 +131,11 @@ class NLPMethod(Method):
         stats = out.stats
         graph = session.graph(problem.n_points, True, session.region)
         ret = stats.get("return_status", "unknown")
+        linear = session.linear_solver(graph)
         message = f"Ipopt: {ret}"
         if "best_point" in stats:
             message += f"; the gain reported is {stats['best_point']}"
+        message += f" (linear solver: {linear})"
         return Outcome(
             gain=out.gain,
             termination=ipopt_status(ret),
@@ -151,6 +153,7 @@ class NLPMethod(Method):
                 "unconstrained_levels": stats.get("unconstrained_levels"),
                 "path": stats.get("path"),
                 **({"sensitivity_eps": SENSITIVITY_EPS} if levels[2] is not None else {}),
+                "linear_solver": linear,
                 "n_variables": graph.nx,
                 "n_constraints": graph.ng,
             },

@@ -37,9 +37,12 @@ from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 from mecc_nlp.lq.lyapunov import EigLyapunov
 from mecc_nlp.lq.scaling import Scaling
 from mecc_nlp.methods.nlp.graph import CERT_TRACE_MAX, SENSITIVITY_EPS, NLPGraph, Structure, graph_for
+from mecc_nlp.methods.nlp.kkt import linear_solver_options, solver_name
 from mecc_nlp.model.problem import Problem, loop_weight
 
-#: Ipopt options used unless the user overrides them (``options={"ipopt": {...}}``).
+#: Ipopt options used unless the user overrides them (``options={"ipopt": {...}}``). MUMPS is the linear
+#: solver named here; where the block KKT solver is built, it takes MUMPS's place unless the caller names a
+#: linear solver (:func:`mecc_nlp.methods.nlp.kkt.linear_solver_options`).
 IPOPT_DEFAULTS: dict[str, Any] = {
     "tol": 1e-10,
     "acceptable_tol": 1e-8,
@@ -229,6 +232,7 @@ class Session:
             ip["tol"] = PLAIN_TOL
         ip.update(opts["ipopt"] or {})
         self.ipopt = ip
+        self.user_ipopt = dict(opts["ipopt"] or {})
         self.rounds = bool(opts.get("rounds", True))  # the fallbacks after a failed direct solve
         self.handover = bool(opts.get("handover", False))  # another method follows a failed direct solve
         self._graphs: dict = {}
@@ -426,8 +430,18 @@ class Session:
         return out
 
     # ------------------------------------------------------------------ Ipopt calls
+    def ipopt_for(self, g: NLPGraph, opts: dict) -> dict:
+        """The options of an Ipopt call on the graph: the block KKT solver in MUMPS's place where it is
+        built, the caller named no linear solver and the graph's per-point blocks are small enough
+        (:func:`mecc_nlp.methods.nlp.kkt.linear_solver_options`)."""
+        return linear_solver_options(opts, self.user_ipopt, g.block_order)
+
+    def linear_solver(self, g: NLPGraph) -> str:
+        """The linear solver Ipopt uses on the graph, as a report names it."""
+        return solver_name(self.ipopt_for(g, self.ipopt))
+
     def _call(self, g: NLPGraph, opts: dict, it: Iterate, params: np.ndarray, strict: bool = False):
-        solver = g.solver_for(opts, strict)
+        solver = g.solver_for(self.ipopt_for(g, opts), strict)
         kw = {"x0": it.x, "lam_g0": it.lam_g, "p": params, "lbx": g.lbx, "lbg": g.lbg, "ubg": g.ubg}
         if it.lam_x is not None:
             kw["lam_x0"] = it.lam_x
