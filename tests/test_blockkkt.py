@@ -231,3 +231,25 @@ def test_the_constrained_and_max_forms_with_the_block_solver_equal_mumps():
         b = design(p, replace(spec, settings=NLPSettings(ipopt=MUMPS["ipopt"])), method="nlp")
         assert a.success and b.success, (a.message, b.message)
         assert abs(a.cost - b.cost) <= 1e-7 * b.cost
+
+
+@needs_lib
+def test_a_call_the_block_solver_fails_is_made_again_with_mumps(monkeypatch):
+    from mecc_nlp.methods.nlp.session import Session
+
+    real = Session._ipopt
+
+    def failing(self, g, opts, it, params, strict):  # the block solver's calls fail as a refused analysis does
+        new, stats = real(self, g, opts, it, params, strict)
+        if opts.get("hsllib") == LIB:
+            stats = dict(stats, return_status="Error_In_Step_Computation")
+        return new, stats
+
+    monkeypatch.setattr(Session, "_ipopt", failing)
+    p = rpv_lateral.problem(points=25)
+    res = design(p, method="nlp")
+    ref = design(p, method="nlp", options=MUMPS)
+    assert res.success and abs(res.cost - ref.cost) <= 1e-12 * ref.cost
+    calls = res.solver_stats["rounds"]
+    assert calls and all("MUMPS" in r["fallback"] for r in calls)
+    assert f"MUMPS in {len(calls)} of {len(calls)} Ipopt calls" in res.message

@@ -10,9 +10,12 @@ by default) as workspace. So the estimate is
     MB  =  BASE_MB + GRAPH_MB + graphs * N * 8 * MUMPS_WORKSPACE * k^2 / 2^20,
     k   =  2 (n(n+1)/2 + certificate unknowns) + p,
 
-an upper bound: measured (``benchmarks/memory.py``, n = 6 ... 40, p = 6 and 32, N = 4 ... 2,500)
-from 1.1 times (n = 30, N = 16: 1,117 MB, a direct solve that ran to indefinite S_i) to
-about 30 times the peak resident memory above the imports.
+an upper bound, also for the block KKT solver that stands in for MUMPS on small blocks
+(:mod:`mecc_nlp.methods.nlp.kkt`), which keeps a block's dense factor and its border, ``8 (m^2 + m p)``
+bytes for a block of order m < k, and no workspace beyond. Measured with MUMPS
+(``benchmarks/memory.py``, n = 6 ... 40, p = 6 and 32, N = 4 ... 2,500): from 1.1 times (n = 30,
+N = 16: 1,117 MB, a direct solve that ran to indefinite S_i) to about 30 times the peak resident
+memory above the imports.
 
 The reduced method needs no such check: its batches are cut to fit
 :data:`mecc_nlp.methods.reduced.HESSIAN_BATCH_BYTES`.

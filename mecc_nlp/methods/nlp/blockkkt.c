@@ -734,6 +734,26 @@ void ma27bd(const fint *N, const fint *NZ, const fint *IRN, const fint *ICN, dou
     layout_free(&L);
 }
 
+/* One block's factors in A (from its offset, advanced past them): the dense factor K (m x m), the border
+ * V = L^-1 P E (m x s), D's diagonal d and off-diagonal e, and its pivots. */
+typedef struct {
+    long m;
+    const double *K, *V, *d, *e;
+    const fint *piv;
+} View;
+
+static View view(const double *F, long *off, const fint *start, const fint *piv, long b, long s) {
+    View v;
+    v.m = start[b + 1] - start[b];
+    v.K = F + *off;
+    v.V = v.K + v.m * v.m;
+    v.d = v.V + s * v.m;
+    v.e = v.d + v.m;
+    v.piv = piv + start[b];
+    *off += block_doubles(v.m, s);
+    return v;
+}
+
 void ma27cd(const fint *N, const double *A, const fint *LA, const fint *IW, const fint *LIW, double *W,
             const fint *MAXFRT, double *RHS, fint *IW1, const fint *NSTEPS, const fint *ICNTL, const double *CNTL) {
     (void)LA, (void)LIW, (void)MAXFRT, (void)IW1, (void)NSTEPS, (void)ICNTL, (void)CNTL;
@@ -750,21 +770,15 @@ void ma27cd(const fint *N, const double *A, const fint *LA, const fint *IW, cons
     /* forward: y_b = L_b^-1 P_b r_b, kept in RHS; xs -= V_b^T D_b^-1 y_b (V_b = L_b^-1 P_b E_b, m x s) */
     long off = 0;
     for (long b = 0; b < nb; b++) {
-        long m = start[b + 1] - start[b];
-        const double *K = F + off, *V = K + m * m, *d = V + s * m, *e = d + m;
-        const fint *pv = piv + start[b];
-        off += block_doubles(m, s);
-        if (m == 0) continue;
-        for (long l = 0; l < m; l++) y[l] = RHS[perm[start[b] + l]];
-        bk_forward(K, (int)m, pv, y);
-        for (long l = 0; l < m; l++) RHS[perm[start[b] + l]] = y[l];
+        View v = view(F, &off, start, piv, b, s);
+        if (v.m == 0) continue;
+        for (long l = 0; l < v.m; l++) y[l] = RHS[perm[start[b] + l]];
+        bk_forward(v.K, (int)v.m, v.piv, y);
+        for (long l = 0; l < v.m; l++) RHS[perm[start[b] + l]] = y[l];
         if (s == 0) continue;
-        bk_diag(d, e, (int)m, pv, y);
-        for (long l = 0; l < m; l++) {
-            const double *vl = V + l * s;
-            double yl = y[l];
-            for (long r = 0; r < s; r++) xs[r] -= vl[r] * yl;
-        }
+        bk_diag(v.d, v.e, (int)v.m, v.piv, y);
+        for (long l = 0; l < v.m; l++)
+            for (long r = 0; r < s; r++) xs[r] -= v.V[l * s + r] * y[l];
     }
     if (s > 0) { /* the separator: Z x_s = r_s - sum_b E_b^T K_b^-1 r_b */
         const double *dz = Z + s * s, *ez = dz + s;
@@ -776,21 +790,16 @@ void ma27cd(const fint *N, const double *A, const fint *LA, const fint *IW, cons
     /* back: x_b = P_b^T L_b^-T D_b^-1 (y_b - V_b x_s) */
     off = 0;
     for (long b = 0; b < nb; b++) {
-        long m = start[b + 1] - start[b];
-        const double *K = F + off, *V = K + m * m, *d = V + s * m, *e = d + m;
-        const fint *pv = piv + start[b];
-        off += block_doubles(m, s);
-        if (m == 0) continue;
-        for (long l = 0; l < m; l++) y[l] = RHS[perm[start[b] + l]];
-        for (long l = 0; l < m; l++) {
-            const double *vl = V + l * s;
-            double acc = 0.0;
-            for (long r = 0; r < s; r++) acc += vl[r] * xs[r];
-            y[l] -= acc;
+        View v = view(F, &off, start, piv, b, s);
+        for (long l = 0; l < v.m; l++) {
+            double acc = RHS[perm[start[b] + l]];
+            for (long r = 0; r < s; r++) acc -= v.V[l * s + r] * xs[r];
+            y[l] = acc;
         }
-        bk_diag(d, e, (int)m, pv, y);
-        bk_backward(K, (int)m, pv, y);
-        for (long l = 0; l < m; l++) RHS[perm[start[b] + l]] = y[l];
+        if (v.m == 0) continue;
+        bk_diag(v.d, v.e, (int)v.m, v.piv, y);
+        bk_backward(v.K, (int)v.m, v.piv, y);
+        for (long l = 0; l < v.m; l++) RHS[perm[start[b] + l]] = y[l];
     }
     for (long r = 0; r < s; r++) RHS[perm[n - s + r]] = xs[r];
 }

@@ -132,6 +132,10 @@ class NLPMethod(Method):
         graph = session.graph(problem.n_points, True, session.region)
         ret = stats.get("return_status", "unknown")
         linear = session.linear_solver(graph)
+        log = stats.get("rounds") or []
+        fell = sum(1 for r in log if r.get("fallback"))
+        if fell:
+            linear += f"; MUMPS in {fell} of {len(log)} Ipopt calls, where the block solver failed"
         message = f"Ipopt: {ret}"
         if "best_point" in stats:
             message += f"; the gain reported is {stats['best_point']}"

@@ -34,7 +34,8 @@ from typing import Any
 import numpy as np
 from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 
-from mecc_nlp.lq.lyapunov import EigLyapunov
+from mecc_nlp.lq.cost import LQ_COSTS_KRON_STATES
+from mecc_nlp.lq.lyapunov import EigLyapunov, KronLyapunov
 from mecc_nlp.lq.scaling import Scaling
 from mecc_nlp.methods.nlp.graph import CERT_TRACE_MAX, SENSITIVITY_EPS, NLPGraph, Structure, graph_for
 from mecc_nlp.methods.nlp.kkt import linear_solver_options, solver_name
@@ -109,6 +110,12 @@ PROX_ROUND_TOLS = (1e-4, 1e-6)
 PROX_MAX = 1e4
 PROX_STATIONARY = 1e-6
 
+
+#: Ipopt's statuses for a failure in (or of) the linear solver: under the block KKT solver the call is
+#: made again with MUMPS (Session._call). A block solver's analysis refuses a block larger than it can
+#: factor densely; nothing else of it is expected to fail, but a user's answer never hangs on it.
+LINEAR_SOLVER_FAILURES = ("Error_In_Step_Computation", "Unrecoverable_Exception", "Internal_Error",
+                          "Insufficient_Memory", "Invalid_Option")  # fmt: skip
 
 #: The stages whose answer is a converged solve of the problem asked.
 CONVERGED_PATHS = ("direct", "rounds", "factored rounds", "continuation")
@@ -297,14 +304,17 @@ class Session:
         """Per-point Tr(S_i X0_i) (with a disturbance's feedthrough), S_i and L_i at the scaled gain
         (batched Lyapunov solves)."""
         Ac = self.loop(Cs, pts, sigma)
-        lyap = EigLyapunov(Ac, discrete=self.problem.discrete)
+        discrete = self.problem.discrete
+        # the vectorised form where it is the faster (n <= 6: about half the eigendecomposition's time at
+        # n = 5, N = 100-400); else one eigendecomposition per point, scipy for ill-conditioned ones
+        kron = Ac.shape[1] <= LQ_COSTS_KRON_STATES
+        lyap: KronLyapunov | EigLyapunov = KronLyapunov(Ac, discrete=discrete) if kron else EigLyapunov(Ac, discrete)
         M = loop_weight(self.Qs, self.Rs, self.Ns, Cs @ pts.H)
-        S = lyap.solve_transposed(M, symmetric=True)
+        S = lyap.solve_transposed(M) if kron else lyap.solve_transposed(M, symmetric=True)
+        X0 = self.X0s if self.dist is None else self.dist.covariance(pts.B, Cs)
+        L = lyap.solve(X0) if kron else lyap.solve(X0, symmetric=True)
         if self.dist is None:
-            L = lyap.solve(self.X0s, symmetric=True)
             return np.einsum("ijk,jk->i", S, self.X0s), S, L
-        X0 = self.dist.covariance(pts.B, Cs)
-        L = lyap.solve(X0, symmetric=True)
         return np.einsum("ijk,ijk->i", S, X0) + self.dist.feedthrough(Cs), S, L
 
     def params(self, g: NLPGraph, pts: Points, sigma, J_ref, rho=0.0, c_ref=None, levels=None):
@@ -441,7 +451,19 @@ class Session:
         return solver_name(self.ipopt_for(g, self.ipopt))
 
     def _call(self, g: NLPGraph, opts: dict, it: Iterate, params: np.ndarray, strict: bool = False):
-        solver = g.solver_for(self.ipopt_for(g, opts), strict)
+        """One Ipopt call. Should the linear solver itself fail under the block KKT solver (a status of
+        :data:`LINEAR_SOLVER_FAILURES`), the call is made again with MUMPS, and the stats say so."""
+        ip = self.ipopt_for(g, opts)
+        new, stats = self._ipopt(g, ip, it, params, strict)
+        if ip is not opts and stats.get("return_status") in LINEAR_SOLVER_FAILURES:
+            first = stats
+            new, stats = self._ipopt(g, opts, it, params, strict)
+            stats["seconds"] += first["seconds"]
+            stats["linear_solver_fallback"] = f"the block KKT solver's call ended {first.get('return_status')}: MUMPS"
+        return new, stats
+
+    def _ipopt(self, g: NLPGraph, opts: dict, it: Iterate, params: np.ndarray, strict: bool):
+        solver = g.solver_for(opts, strict)
         kw = {"x0": it.x, "lam_g0": it.lam_g, "p": params, "lbx": g.lbx, "lbg": g.lbg, "ubg": g.ubg}
         if it.lam_x is not None:
             kw["lam_x0"] = it.lam_x
@@ -465,6 +487,7 @@ class Session:
             "status": stats.get("return_status"),
             "iter": stats.get("iter_count"),
             **extra,
+            **({"fallback": stats["linear_solver_fallback"]} if "linear_solver_fallback" in stats else {}),
             "seconds": stats["seconds"],
         }
 
