@@ -8,7 +8,7 @@ design at N = 4 of the same structure, then repeated designs, medians; "first" i
 design's time in that process, which includes building the NLP's graph for that N).
 
 1. RPV full state, N = 25, 100, 400, 2,500, 10,000: the three methods, the design call's total
-   time (the NLP and the reduced method in alternating processes, seven rounds up to N = 400 and
+   time (the NLP and the reduced method in alternating processes, eleven rounds up to N = 400 and
    five above, the median round reported, every round's total in the JSON), the ratios NLP / reduced
    (of the median rounds; the range of the ratios of the rounds, each NLP process against the
    reduced one run just after it; of the medians of the first designs of the processes, which
@@ -48,6 +48,9 @@ from scaling import measure  # noqa: E402  (the worker, one process per measurem
 
 N_VALUES = (25, 100, 400, 2_500, 10_000)
 ROUNDS = 5
+#: rounds up to N = 400, where one design takes 0.1-0.2 s and the shared machine's drift between processes
+#: is of the size of the difference measured (the rounds of a run spread by +-15 %)
+ROUNDS_SMALL = 11
 DAMPING = ((25, 0.1), (25, 0.15), (25, 0.2), (100, 0.1))
 FULL_SIZES = (3, 4, 5, 6, 8, 10, 12)
 OUTPUT_SIZES = (5, 10, 20)
@@ -98,7 +101,7 @@ def section_n(args):
         results[N] = {}
         # the NLP and the reduced method in alternation, ROUNDS processes each: a shared machine's
         # load drifts between processes, and the ratio is taken of the medians over the rounds
-        rounds = 1 if args.quick else (ROUNDS + 2 if N <= 400 else ROUNDS)
+        rounds = 1 if args.quick else (ROUNDS_SMALL if N <= 400 else ROUNDS)
         repeat = 1 if args.quick or N >= 2_500 else 5
         for method in ("nlp", "reduced", "gradient"):
             results[N][method] = None

@@ -348,7 +348,9 @@ def test_a_forced_solver_failure_is_a_labelled_result(status):
 
 
 def test_a_forced_solver_failure_exits_4_on_the_command_line(capsys):
-    ipopt = ["--ipopt", "obj_scaling_factor=1e200"]
+    # an objective scaled to 1e200 overflows MUMPS's factorisations in every call (the block KKT solver
+    # gets through it: its factored rounds reach the optimum, verified)
+    ipopt = ["--ipopt", "obj_scaling_factor=1e200", "--ipopt", "linear_solver=mumps"]
     code = main(["design", "rpv_lateral", "--points", "4", "--json", "-q", *ipopt])
     obj = cli_json(capsys.readouterr().out)
     assert code == EXIT_SOLVER

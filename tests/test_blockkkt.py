@@ -166,8 +166,8 @@ def test_a_singular_system_is_reported_with_its_rank():
     irn, icn, v = np.r_[irn, 3].astype(np.int32), np.r_[icn, 3].astype(np.int32), np.r_[v, 0.0]
     info = solver.factor(v, info_a=solver.analyse(K.shape[0], irn, icn))
     assert info[0] == 3  # IFLAG = 3: singular
-    # INFO(2): the rank of the factors. The blocks are eliminated first, so a block singular on its own
-    # counts its zero pivots even where the border would make up for one: never above the true rank
+    # INFO(2): the rank of the factors, n less the exactly zero pivots (as MA27: a pivot zero only up to
+    # rounding is kept, and Ipopt's residual test judges the solve); never above the true rank
     assert K.shape[0] - 2 <= info[1] <= np.linalg.matrix_rank(K) < K.shape[0]
 
 

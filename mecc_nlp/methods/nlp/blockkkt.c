@@ -34,7 +34,12 @@ typedef int fint;
 #define HEAD 16
 #define MIN_BLOCK 8       /* neighbouring components are merged up to at least this size */
 #define MAX_BLOCK 6000    /* a dense block larger than this is refused (IFLAG = -5) */
-#define ZERO_PIVOT 1e-300 /* with the relative test below: a pivot of exactly (or numerically) zero */
+/* A pivot is zero when it is exactly zero (up to underflow), as MA27 (CNTL(3) = 0) and MUMPS (no null
+ * pivot detection) decide: a tiny pivot of an ill-conditioned KKT matrix is kept, and Ipopt's residual
+ * test and iterative refinement judge the solve. Flagging pivots below 1e-16 of the block's largest
+ * entry as zero made Ipopt regularise every iteration near COMPleib REA4's optimum (condition 1e16),
+ * 53 iterations where MUMPS took 6. */
+#define ZERO_PIVOT 1e-300
 
 /* ------------------------------------------------------------------ dense Bunch-Kaufman LDL^T */
 
@@ -45,13 +50,7 @@ typedef int fint;
  * eigenvalues of D. c is scratch of 2 m. */
 static void bk_factor(double *a, int m, double *d, double *e, fint *piv, long *neg, long *zero, double *c) {
     const double alpha = (1.0 + sqrt(17.0)) / 8.0;
-    double big = 0.0;
-    for (int i = 0; i < m; i++)
-        for (int j = 0; j <= i; j++) {
-            double v = fabs(a[(long)i * m + j]);
-            if (v > big) big = v;
-        }
-    const double tiny = fmax(ZERO_PIVOT, 1e-16 * big);
+    const double tiny = ZERO_PIVOT;
 #define A_(i, j) a[(long)(i) * m + (j)]
     int k = 0;
     while (k < m) {

@@ -307,12 +307,14 @@ class Session:
         discrete = self.problem.discrete
         # the vectorised form where it is the faster (n <= 6: about half the eigendecomposition's time at
         # n = 5, N = 100-400); else one eigendecomposition per point, scipy for ill-conditioned ones
-        kron = Ac.shape[1] <= LQ_COSTS_KRON_STATES
-        lyap: KronLyapunov | EigLyapunov = KronLyapunov(Ac, discrete=discrete) if kron else EigLyapunov(Ac, discrete)
         M = loop_weight(self.Qs, self.Rs, self.Ns, Cs @ pts.H)
-        S = lyap.solve_transposed(M) if kron else lyap.solve_transposed(M, symmetric=True)
         X0 = self.X0s if self.dist is None else self.dist.covariance(pts.B, Cs)
-        L = lyap.solve(X0) if kron else lyap.solve(X0, symmetric=True)
+        if Ac.shape[1] <= LQ_COSTS_KRON_STATES:
+            kron = KronLyapunov(Ac, discrete=discrete)
+            S, L = kron.solve_transposed(M), kron.solve(X0)
+        else:
+            eig = EigLyapunov(Ac, discrete=discrete)
+            S, L = eig.solve_transposed(M, symmetric=True), eig.solve(X0, symmetric=True)
         if self.dist is None:
             return np.einsum("ijk,jk->i", S, self.X0s), S, L
         return np.einsum("ijk,ijk->i", S, X0) + self.dist.feedthrough(Cs), S, L
