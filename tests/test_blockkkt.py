@@ -16,6 +16,8 @@ from mecc_nlp import design
 from mecc_nlp.methods.nlp import kkt
 from mecc_nlp.scenarios import rpv_lateral
 
+from .helpers import random_plant_problem, rpv_problem
+
 LIB = kkt.library()
 needs_lib = pytest.mark.skipif(LIB is None, reason="the block KKT solver is not built (no C compiler at install)")
 MUMPS = {"ipopt": {"linear_solver": "mumps"}}
@@ -253,3 +255,29 @@ def test_a_call_the_block_solver_fails_is_made_again_with_mumps(monkeypatch):
     calls = res.solver_stats["rounds"]
     assert calls and all("MUMPS" in r["fallback"] for r in calls)
     assert f"MUMPS in {len(calls)} of {len(calls)} Ipopt calls" in res.message
+
+
+@needs_lib
+def test_degenerate_sizes_are_refused_as_ma27_refuses_them():
+    solver = MA27()
+    info = solver.analyse(0, np.zeros(0, np.int32), np.zeros(0, np.int32))
+    assert info[0] == -1  # N < 1
+    info = solver.analyse(3, np.array([1, 2, 9], np.int32), np.array([1, 2, 3], np.int32))
+    assert info[0] == 1  # an index out of range
+
+
+def test_without_the_library_the_nlp_uses_mumps(monkeypatch):
+
+    monkeypatch.setattr(kkt, "library", lambda: None)
+    res = design(rpv_problem(points=4), method="nlp")
+    assert res.success and res.solver_stats["linear_solver"] == "mumps"
+    assert res.message.endswith("(linear solver: mumps)")
+
+
+@needs_lib
+def test_blocks_too_large_to_factor_densely_are_left_to_mumps():
+
+    small, large = random_plant_problem(5), random_plant_problem(16)  # blocks of order 30 and 272
+    assert design(small, method="nlp").solver_stats["linear_solver"] == "block KKT"
+    res = design(large, method="nlp")
+    assert res.success and res.solver_stats["linear_solver"] == "mumps"

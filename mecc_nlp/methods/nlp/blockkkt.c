@@ -490,6 +490,11 @@ void ma27ad(const fint *N, const fint *NZ, const fint *IRN, const fint *ICN, fin
     long n = *N, nz = *NZ;
     memset(INFO, 0, 20 * sizeof(fint));
     *OPS = 0.0;
+    if (n <= 0 || nz < 0) { /* nothing to factor (MA27: IFLAG = -1 for N < 1, -2 for NZ < 0) */
+        INFO[0] = n <= 0 ? -1 : -2;
+        INFO[1] = (fint)(n <= 0 ? n : nz);
+        return;
+    }
     fint *deg = (fint *)calloc(n + 1, sizeof(fint));
     fint *parent = (fint *)malloc(sizeof(fint) * (n + 1));
     fint *comp = (fint *)malloc(sizeof(fint) * (n + 1));
@@ -623,6 +628,10 @@ void ma27bd(const fint *N, const fint *NZ, const fint *IRN, const fint *ICN, dou
     (void)IW1, (void)ICNTL, (void)CNTL;
     long n = *N, nz = *NZ, nb = *NSTEPS;
     memset(INFO, 0, 20 * sizeof(fint));
+    if (n <= 0 || nz < 0 || nb < 1 || nb > n) { /* not a structure of ma27ad's */
+        INFO[0] = -1;
+        return;
+    }
     Layout L;
     if (layout_from(&L, n, nz, IKEEP, nb)) {
         INFO[0] = -1;
