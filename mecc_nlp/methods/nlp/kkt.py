@@ -10,7 +10,9 @@ structure is found from the sparsity pattern, so every form of the NLP uses it. 
 MUMPS's to rounding (benchmarks/NLP.md compares the two).
 
 The library is built at install time when a C compiler is present (``setup.py``, an optional
-extension); without it, or when the caller names a linear solver, Ipopt's MUMPS is used.
+extension). Ipopt's MUMPS is used without it, when the caller names a linear solver, when a point's
+block is larger than :data:`BLOCK_MAX_ORDER`, and for a call the block solver failed
+(``Session._call`` makes it again with MUMPS).
 """
 
 from __future__ import annotations
