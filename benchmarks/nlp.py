@@ -89,6 +89,11 @@ def kkt_floor(n: int, n_free: int, N: int, repeat: int = 5) -> float:
     return best
 
 
+def _own(result, *parts):
+    """A method's own part of a measured design call (the sum of those timings), None if it did not run."""
+    return sum(result.get(k, 0.0) for k in parts) if "total" in result else None
+
+
 def _last_full(rounds, N):
     full = [r for r in rounds or [] if r.get("points") == N and r.get("iter")]
     return full[-1] if full else None
@@ -99,8 +104,8 @@ def section_n(args):
     results, rows = {}, []
     for N in Ns:
         results[N] = {}
-        # the NLP and the reduced method in alternation, ROUNDS processes each: a shared machine's
-        # load drifts between processes, and the ratio is taken of the medians over the rounds
+        # the NLP, the reduced method and the NLP with MUMPS in alternation, a process each per round: a
+        # shared machine's load drifts between processes, and the ratio is taken of the medians over the rounds
         rounds = 1 if args.quick else (ROUNDS_SMALL if N <= 400 else ROUNDS)
         repeat = 1 if args.quick or N >= 2_500 else 5
         for method in ("nlp", "reduced", "gradient"):
@@ -136,12 +141,12 @@ def section_n(args):
         mumps = results[N].get("nlp_mumps") or {}
         last = _last_full(nlp.get("rounds"), N)
         last_m = _last_full(mumps.get("rounds"), N)
-        own_mumps = mumps.get("build", 0.0) + mumps.get("solve", 0.0) if "total" in mumps else None
+        own_mumps = _own(mumps, "build", "solve")
         floor = kkt_floor(5, 5, N)
         per_it = last["seconds"] / last["iter"] if last else None
         results[N]["floor"] = floor
-        own_nlp = nlp.get("build", 0.0) + nlp.get("solve", 0.0) if "total" in nlp else None
-        own_red = red.get("coarse", 0.0) + red.get("solve", 0.0) if "total" in red else None
+        own_nlp = _own(nlp, "build", "solve")
+        own_red = _own(red, "coarse", "solve")
         first = (nlp.get("median_first"), red.get("median_first"))
         rows.append(
             [

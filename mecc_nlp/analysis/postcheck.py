@@ -296,6 +296,16 @@ def _stack_cached(
     return cache[key]
 
 
+def _kept_stacks(
+    problem: Problem, w: np.ndarray, key: Any, locate: Callable[[int], str] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """An expensive plant's stacks on a grid of at most GRID_CACHE_POINTS points, computed once and kept
+    (:func:`_stack_cached`); None where the plant is evaluated batch by batch instead."""
+    if key is None or w.shape[0] > GRID_CACHE_POINTS or not problem.plant.expensive:
+        return None
+    return _stack_cached(problem, w, key, locate)
+
+
 def _pure_numpy(plant: Any) -> bool:
     """Whether evaluating the plant is numpy only (constant, affine, or batched by numpy like a
     sampled or compensator-augmented plant of those: safe on worker threads)."""
@@ -324,8 +334,7 @@ def _batched(
 
     M = w.shape[0]
     workers = max(1, min(os.cpu_count() or 1, 8))
-    cached = cache_key is not None and M <= GRID_CACHE_POINTS and problem.plant.expensive
-    full = _stack_cached(problem, w, cache_key, locate) if cached else None
+    full = _kept_stacks(problem, w, cache_key, locate)
 
     def closed(lo: int, hi: int) -> np.ndarray:
         try:
@@ -507,7 +516,7 @@ def postcheck(
             return "the design point" if M == 1 else f"design point {i} ({problem.points.label(i)})"
 
         # an expensive plant's stacks on this grid are kept by the eigenvalue pass above: not evaluated again
-        kept = _stack_cached(problem, w, key, locate) if problem.plant.expensive and M <= GRID_CACHE_POINTS else None
+        kept = _kept_stacks(problem, w, key, locate)
         em = summarize(margins_at(problem, C, w, kept), coords, names, units, len(plant_inputs(problem)), point)
         meets &= not spec.margin_failures(em)
     pc = PostCheck(

@@ -158,33 +158,8 @@ static void bk_factor(double *a, int m, double *d, double *e, fint *piv, long *n
 #undef A_
 }
 
-/* x <- L^-1 P x */
-static void bk_forward(const double *a, int m, const fint *piv, double *x) {
-    int k = 0;
-    while (k < m) {
-        if (piv[k] >= 0) {
-            int kp = piv[k];
-            double t = x[k];
-            x[k] = x[kp];
-            x[kp] = t;
-            double xk = x[k];
-            if (xk != 0.0)
-                for (int i = k + 1; i < m; i++) x[i] -= a[(long)i * m + k] * xk;
-            k += 1;
-        } else {
-            int kp = -1 - piv[k];
-            double t = x[k + 1];
-            x[k + 1] = x[kp];
-            x[kp] = t;
-            double x1 = x[k], x2 = x[k + 1];
-            for (int i = k + 2; i < m; i++) x[i] -= a[(long)i * m + k] * x1 + a[(long)i * m + k + 1] * x2;
-            k += 2;
-        }
-    }
-}
-
-/* X <- L^-1 P X for the m x s matrix X (row major: a row per unknown, s right-hand sides) */
-static void bk_forward_multi(const double *a, int m, const fint *piv, double *X, long s) {
+/* X <- L^-1 P X for the m x s matrix X (row major: a row per unknown, s right-hand sides; s = 1: a vector) */
+static void bk_forward(const double *a, int m, const fint *piv, double *X, long s) {
     int k = 0;
     while (k < m) {
         if (piv[k] >= 0) {
@@ -222,8 +197,8 @@ static void bk_forward_multi(const double *a, int m, const fint *piv, double *X,
     }
 }
 
-/* X <- D^-1 X for the m x s matrix X */
-static void bk_diag_multi(const double *d, const double *e, int m, const fint *piv, double *X, long s) {
+/* X <- D^-1 X for the m x s matrix X (a zero pivot's part is set to zero) */
+static void bk_diag(const double *d, const double *e, int m, const fint *piv, double *X, long s) {
     int k = 0;
     while (k < m) {
         double *x1 = X + (long)k * s;
@@ -241,24 +216,6 @@ static void bk_diag_multi(const double *d, const double *e, int m, const fint *p
                 x1[r] = i11 * u + i12 * v;
                 x2[r] = i12 * u + i22 * v;
             }
-            k += 2;
-        }
-    }
-}
-
-/* x <- D^-1 x (a zero pivot's part is set to zero) */
-static void bk_diag(const double *d, const double *e, int m, const fint *piv, double *x) {
-    int k = 0;
-    while (k < m) {
-        if (piv[k] >= 0) {
-            x[k] = d[k] != 0.0 ? x[k] / d[k] : 0.0;
-            k += 1;
-        } else {
-            double d11 = d[k], d21 = e[k], d22 = d[k + 1];
-            double det = d11 * d22 - d21 * d21;
-            double x1 = x[k], x2 = x[k + 1];
-            x[k] = det != 0 ? (d22 * x1 - d21 * x2) / det : 0.0;
-            x[k + 1] = det != 0 ? (d11 * x2 - d21 * x1) / det : 0.0;
             k += 2;
         }
     }
@@ -702,9 +659,9 @@ void ma27bd(const fint *N, const fint *NZ, const fint *IRN, const fint *ICN, dou
             bk_factor(K, (int)m, d, e, pv, &neg, &zero, c);
             /* V = L^-1 P E (m x s); Z -= V^T D^-1 V */
             if (s == 0) continue;
-            bk_forward_multi(K, (int)m, pv, V, s);
+            bk_forward(K, (int)m, pv, V, s);
             memcpy(t, V, sizeof(double) * m * s);
-            bk_diag_multi(d, e, (int)m, pv, t, s);
+            bk_diag(d, e, (int)m, pv, t, s);
             for (long l = 0; l < m; l++) {
                 const double *tl = t + l * s, *vl = V + l * s;
                 for (long r = 0; r < s; r++) {
@@ -781,18 +738,18 @@ void ma27cd(const fint *N, const double *A, const fint *LA, const fint *IW, cons
         View v = view(F, &off, start, piv, b, s);
         if (v.m == 0) continue;
         for (long l = 0; l < v.m; l++) y[l] = RHS[perm[start[b] + l]];
-        bk_forward(v.K, (int)v.m, v.piv, y);
+        bk_forward(v.K, (int)v.m, v.piv, y, 1);
         for (long l = 0; l < v.m; l++) RHS[perm[start[b] + l]] = y[l];
         if (s == 0) continue;
-        bk_diag(v.d, v.e, (int)v.m, v.piv, y);
+        bk_diag(v.d, v.e, (int)v.m, v.piv, y, 1);
         for (long l = 0; l < v.m; l++)
             for (long r = 0; r < s; r++) xs[r] -= v.V[l * s + r] * y[l];
     }
     if (s > 0) { /* the separator: Z x_s = r_s - sum_b E_b^T K_b^-1 r_b */
         const double *dz = Z + s * s, *ez = dz + s;
         const fint *pz = piv + (n - s);
-        bk_forward(Z, (int)s, pz, xs);
-        bk_diag(dz, ez, (int)s, pz, xs);
+        bk_forward(Z, (int)s, pz, xs, 1);
+        bk_diag(dz, ez, (int)s, pz, xs, 1);
         bk_backward(Z, (int)s, pz, xs);
     }
     /* back: x_b = P_b^T L_b^-T D_b^-1 (y_b - V_b x_s) */
@@ -805,7 +762,7 @@ void ma27cd(const fint *N, const double *A, const fint *LA, const fint *IW, cons
             y[l] = acc;
         }
         if (v.m == 0) continue;
-        bk_diag(v.d, v.e, (int)v.m, v.piv, y);
+        bk_diag(v.d, v.e, (int)v.m, v.piv, y, 1);
         bk_backward(v.K, (int)v.m, v.piv, y);
         for (long l = 0; l < v.m; l++) RHS[perm[start[b] + l]] = y[l];
     }
