@@ -69,7 +69,8 @@ def library() -> str | None:
 def linear_solver_options(ipopt: dict[str, Any], user: dict[str, Any] | None, block_order: int) -> dict[str, Any]:
     """Ipopt's options with the block solver put in, unless the caller chose a linear solver (or an HSL
     library), the block solver is not built or the NLP's per-point blocks are larger than
-    :data:`BLOCK_MAX_ORDER`; ``ipopt`` is the defaults with the caller's options."""
+    :data:`BLOCK_MAX_ORDER`; ``ipopt`` is the defaults with the caller's options, returned itself (the
+    same object) where nothing is put in, which is how ``Session._call`` tells the two apart."""
     user = user or {}
     path = library()
     if path is None or "linear_solver" in user or "hsllib" in user or block_order > BLOCK_MAX_ORDER:
